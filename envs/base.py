@@ -1,0 +1,22 @@
+"""The task contract shared by every pe_jax task.
+
+Gridworld tasks (``envs.gridworld``)
+    ``reset(key) -> GridState`` and ``step(state, action) -> GridState``, pure and jit-able,
+    vmap-able over keys / states. ``GridState`` exposes at least ``pos`` (MiniGrid ``(x, y)``,
+    int32 ``(2,)``), ``dir`` (int32), ``step_count``, ``reward``, ``terminated``,
+    ``truncated``. Static facts: ``width``, ``height``, ``n_cells``, ``max_steps``,
+    ``n_actions`` and the reachable-cell set for evaluation.
+
+Continuous MJX tasks (``envs.point_umaze``, ``envs.fetch_reach``)
+    Brax ``Env``/``State`` conventions (``brax.envs.base.State``): ``state.obs``,
+    ``state.reward``, ``state.done`` (float, terminated or truncated), ``state.metrics``,
+    ``state.info``. ``state.info`` carries the goal-conditioned fields:
+    ``achieved_goal`` ``(goal_dim,)``, ``desired_goal`` ``(goal_dim,)``, ``step_count`` (int32),
+    ``terminated`` and ``truncated`` (bool), ``success`` (bool). Static facts:
+    ``observation_size``, ``action_size``, ``action_low`` / ``action_high`` ``(action_size,)``,
+    ``goal_dim``, ``goal_low`` / ``goal_high`` ``(goal_dim,)`` (the goal box),
+    ``success_threshold``, ``episode_length``, ``eval_goals`` ``(n, goal_dim)`` and
+    ``success(achieved_goal, goal) -> bool`` (broadcasting over leading axes).
+
+No task auto-resets, does I/O or prints.
+"""

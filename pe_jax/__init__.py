@@ -1,0 +1,39 @@
+"""pe_jax: intrinsically motivated goal exploration (IMGEP) with post-exploration in JAX.
+
+The public entry points::
+
+    cfg = pe_jax.config("MiniGrid-FourRooms-v0", eps=0.1)
+    state, metrics = jax.jit(pe_jax.train)(cfg, jax.random.key(seed))
+
+``train`` is pure: ``jax.jit(jax.vmap(pe_jax.train, in_axes=(None, 0)))(cfg, keys)`` runs many
+seeds in one compiled call.
+"""
+
+from __future__ import annotations
+
+from pe_jax.config import config, task_kind
+
+__version__ = "0.1.0"
+__all__ = ["config", "train", "task_kind", "__version__"]
+
+
+def train(config, key):
+    """Run the whole IMGEP loop of ``config`` from ``key``: ``(final_state, metrics)``.
+
+    Dispatches on the config type: tabular Q-learning for the MiniGrid tasks
+    (:func:`pe_jax.imgep.train_tabular`), DDPG + HER for the MuJoCo tasks
+    (:func:`pe_jax.imgep_deep.train_deep`). Pure and jit-able; not jitted here.
+    """
+    from pe_jax.config_tabular import TabularConfig
+
+    if isinstance(config, TabularConfig):
+        from pe_jax.imgep import train_tabular
+
+        return train_tabular(config, key)
+    from pe_jax.config_deep import DeepConfig
+
+    if isinstance(config, DeepConfig):
+        from pe_jax.imgep_deep import train_deep
+
+        return train_deep(config, key)
+    raise TypeError(f"train expects a config from pe_jax.config(...), got {type(config).__name__}")

@@ -1,0 +1,117 @@
+"""Config construction and validation shared by every agent.
+
+``pe_jax.config(task_name, **overrides)`` returns a frozen config with the paper's defaults for
+that task (``../shared/PROTOCOL.md``): a :class:`pe_jax.config_tabular.TabularConfig` for the
+MiniGrid tasks and a :class:`pe_jax.config_deep.DeepConfig` for the MuJoCo tasks. Every value is
+validated when the config is built, before anything compiles; a bad value raises ``ValueError``
+naming the field.
+
+Config fields that set shapes or loop lengths are static (pytree aux data); float
+hyper-parameters are array leaves, so ``jax.vmap`` can sweep them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+DEEP_TASKS = ("FetchReach-v4", "PointUMaze-v1")
+
+
+def task_kind(task_name: str) -> str:
+    """``"tabular"`` for MiniGrid ids, ``"deep"`` for the MuJoCo tasks.
+
+    Raises:
+      ValueError: the name is not a registered task.
+    """
+    import envs
+
+    if task_name not in envs.registered():
+        raise ValueError(
+            f"config field 'task': unknown task {task_name!r}; known: {', '.join(envs.registered())}"
+        )
+    return "deep" if task_name in DEEP_TASKS else "tabular"
+
+
+def config(task_name: str, **overrides: Any):
+    """The paper's config for ``task_name``, with ``overrides`` applied and validated.
+
+    Args:
+      task_name: a task id from ``envs.registered()``.
+      **overrides: config fields to change (an unknown field name is an error).
+
+    Returns:
+      A frozen, validated config dataclass (a JAX pytree).
+    """
+    if task_kind(task_name) == "tabular":
+        from pe_jax.config_tabular import TabularConfig as cls
+    else:
+        from pe_jax.config_deep import DeepConfig as cls
+    check_fields(cls, overrides)
+    return cls.for_task(task_name, **overrides)
+
+
+def check_fields(cls: type, overrides: dict[str, Any]) -> None:
+    """Raise ``ValueError`` for override names that are not fields of ``cls``."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown config field(s) {unknown} for {cls.__name__}; known fields: {sorted(known)}"
+        )
+
+
+def _is_concrete(value: Any) -> bool:
+    """False for JAX tracers (validation is skipped inside transformations)."""
+    try:
+        import jax
+
+        return not isinstance(value, jax.core.Tracer)
+    except Exception:  # pragma: no cover
+        return True
+
+
+def check_range(
+    field: str,
+    value: Any,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> None:
+    """Check ``lo <= value <= hi`` elementwise (open bounds on request); NaN is rejected.
+
+    Works for Python numbers and arrays (a sweep over a hyper-parameter passes an array).
+    """
+    if not _is_concrete(value):
+        return
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"config field {field!r} must be a number, got {value!r}") from None
+    bad = np.isnan(arr) | ((arr <= lo) if lo_open else (arr < lo))
+    bad |= (arr >= hi) if hi_open else (arr > hi)
+    if np.any(bad):
+        lb = "(" if lo_open else "["
+        rb = ")" if hi_open else "]"
+        raise ValueError(f"config field {field!r} must lie in {lb}{lo}, {hi}{rb}, got {value!r}")
+
+
+def check_int(field: str, value: Any, lo: int = 1, hi: float = math.inf) -> None:
+    """Check that ``value`` is a Python int with ``lo <= value <= hi``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"config field {field!r} must be an integer, got {value!r}")
+    if not lo <= value <= hi:
+        raise ValueError(f"config field {field!r} must lie in [{lo}, {hi}], got {value!r}")
+
+
+def check_choice(field: str, value: Any, choices: Iterable[Any]) -> None:
+    """Check that ``value`` is one of ``choices``."""
+    choices = tuple(choices)
+    if value not in choices:
+        raise ValueError(f"config field {field!r} must be one of {choices}, got {value!r}")
