@@ -14,7 +14,32 @@ from __future__ import annotations
 from pe_jax.config import config, task_kind
 
 __version__ = "0.1.0"
-__all__ = ["config", "train", "task_kind", "__version__"]
+__all__ = ["config", "train", "trainer", "task_kind", "__version__"]
+
+
+def trainer(config):
+    """The trainer module for ``config``: :mod:`pe_jax.imgep` or :mod:`pe_jax.imgep_deep`.
+
+    Both expose the same chunked interface, used by the sweep to show progress:
+    ``init(config, key) -> state``, ``run_evals(config, state, n) -> (state, metrics)`` (runs
+    ``n`` evaluation intervals; ``n`` static; metrics stacked over a leading axis of length
+    ``n``) and ``final_metrics(config, state) -> dict``. ``train(config, key)`` equals
+    ``init`` followed by ``run_evals`` over ``config.num_evals`` intervals, with the final
+    metrics merged in.
+    """
+    from pe_jax.config_tabular import TabularConfig
+
+    if isinstance(config, TabularConfig):
+        from pe_jax import imgep
+
+        return imgep
+    from pe_jax.config_deep import DeepConfig
+
+    if isinstance(config, DeepConfig):
+        from pe_jax import imgep_deep
+
+        return imgep_deep
+    raise TypeError(f"expected a config from pe_jax.config(...), got {type(config).__name__}")
 
 
 def train(config, key):
