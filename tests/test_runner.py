@@ -1,0 +1,141 @@
+"""experiments.runner on one device: stacking, chunking, compile counts, progress, keys;
+experiments.distributed helpers. (Multi-device checks: tests/test_sharding.py.)"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments import distributed, runner
+from tests import toy_trainer as toy
+
+
+def _keys(n: int, seed: int = 0):
+    return jax.random.split(jax.random.key(seed), n)
+
+
+def _numpy_walk(cfg: toy.ToyConfig, key) -> dict[str, np.ndarray]:
+    """NumPy reference of the toy walk, same random draws (uniforms taken from JAX)."""
+    pos = int(cfg.layout_seed) % 3 - 1
+    visits = np.zeros(toy.N_CELLS, np.int32)
+    visits[pos + toy.RADIUS] += 1
+    max_abs, out_pos = abs(pos), []
+    for _ in range(cfg.num_evals):
+        for _ in range(cfg.steps_per_eval):
+            key, k = jax.random.split(key)
+            up = float(jax.random.uniform(k)) < np.float32(cfg.drift)
+            pos = int(np.clip(pos + (1 if up else -1), -toy.RADIUS, toy.RADIUS))
+            visits[pos + toy.RADIUS] += 1
+            max_abs = max(max_abs, abs(pos))
+        out_pos.append(pos)
+    return {"pos": np.array(out_pos), "final_pos": pos, "max_abs": max_abs, "visits": visits}
+
+
+def test_run_arm_matches_numpy_reference_per_run():
+    """Each row is the run of its own config and key (checked against a NumPy walk)."""
+    configs = toy.make_configs(3, num_evals=3, steps_per_eval=4)
+    keys = _keys(3, seed=5)
+    out = runner.run_arm(configs, keys, trainer=toy)
+    assert out["pos"].shape == (3, 3) and out["visits"].shape == (3, 3, toy.N_CELLS)
+    assert out["final_pos"].shape == (3,) and out["max_abs"].shape == (3,)
+    for i in range(3):
+        ref = _numpy_walk(configs[i], keys[i])
+        np.testing.assert_array_equal(out["pos"][i], ref["pos"])
+        assert out["final_pos"][i] == ref["final_pos"] and out["max_abs"][i] == ref["max_abs"]
+        np.testing.assert_array_equal(out["visits"][i, -1], ref["visits"])
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 7, 50])
+def test_chunked_execution_does_not_change_results(chunk):
+    configs = toy.make_configs(3)
+    keys = _keys(3, seed=1)
+    whole = runner.run_arm(configs, keys, trainer=toy)
+    chunked = runner.run_arm(configs, keys, trainer=toy, chunk_evals=chunk)
+    assert sorted(whole) == sorted(chunked)
+    for k in whole:
+        np.testing.assert_array_equal(whole[k], chunked[k], err_msg=k)
+
+
+def test_compiles_init_once_and_at_most_two_chunk_lengths():
+    """num_evals=7, chunk 3 → chunks 3, 3, 1: run_evals traced for n=3 and n=1 only, once each;
+    a second arm with the same static fields compiles nothing new."""
+    configs = toy.make_configs(2, num_evals=7, steps_per_eval=17)  # static fields unique here
+    before = toy.TRACES.copy()
+    calls = []
+    runner.run_arm(
+        configs, _keys(2), trainer=toy, chunk_evals=3, progress=lambda *a: calls.append(a)
+    )
+    delta = toy.TRACES - before
+    assert delta == {"init": 1, "run_evals_3": 1, "run_evals_1": 1, "final": 1}, delta
+    assert calls == [(3, 7), (6, 7), (7, 7)]
+    before = toy.TRACES.copy()
+    other = [c.replace(drift=0.9) for c in configs]
+    runner.run_arm(other, _keys(2, 3), trainer=toy, chunk_evals=3)
+    assert toy.TRACES - before == {}
+
+
+def test_chunk_sizes():
+    assert runner.chunk_sizes(10, None) == [10]
+    assert runner.chunk_sizes(10, 20) == [10]
+    assert runner.chunk_sizes(10, 5) == [5, 5]
+    assert runner.chunk_sizes(10, 4) == [4, 4, 2]
+    with pytest.raises(ValueError):
+        runner.chunk_sizes(10, 0)
+
+
+def test_keys_matter_and_same_key_is_deterministic():
+    configs = toy.make_configs(4)
+    same = [configs[0]] * 4
+    keys = _keys(4, seed=2)
+    a = runner.run_arm(same, keys, trainer=toy)
+    assert len({tuple(r) for r in a["pos"]}) > 1  # different keys, different walks
+    b = runner.run_arm(same, jnp.stack([keys[1]] * 4), trainer=toy)
+    assert all(np.array_equal(b["pos"][0], r) for r in b["pos"])
+    np.testing.assert_array_equal(b["pos"][0], a["pos"][1])
+
+
+def test_raw_uint32_keys_accepted():
+    configs = toy.make_configs(2)
+    keys = _keys(2, seed=4)
+    a = runner.run_arm(configs, keys, trainer=toy)
+    b = runner.run_arm(configs, jax.random.key_data(keys), trainer=toy)
+    np.testing.assert_array_equal(a["visits"], b["visits"])
+
+
+def test_stack_configs_and_errors():
+    configs = toy.make_configs(3)
+    stacked = runner.stack_configs(configs)
+    assert stacked.drift.shape == (3,) and stacked.drift.dtype == np.float32
+    assert stacked.layout_seed.dtype == np.int32 and stacked.num_evals == configs[0].num_evals
+    with pytest.raises(ValueError, match="static"):
+        runner.stack_configs([configs[0], configs[1].replace(num_evals=3)])
+    with pytest.raises(ValueError):
+        runner.stack_configs([])
+    with pytest.raises(ValueError, match="keys"):
+        runner.run_arm(configs, _keys(2), trainer=toy)
+
+
+def test_single_process_distributed_helpers():
+    assert distributed.initialize(env={}) is False
+    assert distributed.initialize(env={"JAX_NUM_PROCESSES": "1"}) is False
+    assert (
+        distributed.initialize(env={"PE_JAX_DISTRIBUTED": "0", "JAX_NUM_PROCESSES": "4"}) is False
+    )
+    with pytest.raises(ValueError, match="JAX_PROCESS_ID"):
+        distributed.initialize(env={"JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "x"})
+    assert distributed.process_count() == 1 and distributed.is_main()
+    assert distributed.host_suffix() == ""
+    np.testing.assert_array_equal(distributed.local_runs(5), np.arange(5))
+
+
+def test_merge_host_results():
+    a = {"run_index": np.array([2, 0]), "x": np.array([[2.0], [0.0]]), "meta": np.array(7)}
+    b = {"run_index": np.array([1]), "x": np.array([[1.0]]), "meta": np.array(7)}
+    m = distributed.merge_host_results([a, b])
+    np.testing.assert_array_equal(m["x"], [[0.0], [1.0], [2.0]])
+    np.testing.assert_array_equal(m["run_index"], [0, 1, 2])
+    assert m["meta"] == 7
+    with pytest.raises(ValueError, match="permutation"):
+        distributed.merge_host_results([a, a])
