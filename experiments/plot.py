@@ -1,0 +1,337 @@
+"""Draw the paper's figures from the results files alone.
+
+Usage::
+
+    python -m experiments.plot [--results DIR] [--out DIR] [--only fig3,...]
+
+For every figure config in ``experiments/configs/`` (the figure's definition: panels, metric,
+arms and colours) this reads the matching results files under ``--results`` (default
+``results/``) and writes ``<out>/<figure>.png`` and ``<out>/<figure>.pdf`` (default
+``figures/``). Nothing is recomputed and no JAX code runs.
+
+Figure kinds:
+
+* ``curves``: one panel per task, the metric (``success``, ``entropy``, ...) against env steps,
+  one line per arm (PE on blue, PE off orange), the mean over runs with a band of ± one
+  standard error. FourRooms runs over ε are pooled, so the curve is the average over ε.
+* ``traces_heatmaps``: Fig. 4, a 2 × ``n_arms`` grid: on top one recorded episode per arm on the
+  board (go phase solid, post-exploration dashed, the episode's goal a green square, the start
+  a triangle), below the per-cell visit counts accumulated up to the evaluation point nearest
+  ``at_steps`` env steps (mean over the selected runs, log colour scale, walls grey).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from experiments import results as R
+from experiments.stats import mean_and_se
+
+FORMATS = ("png", "pdf")
+DEFAULT_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def figure_paths(names: Sequence[str], out: str | os.PathLike = "figures") -> list[Path]:
+    """The files :func:`draw_figures` writes for figures ``names`` (PNG and PDF each)."""
+    return [Path(out) / f"{n}.{ext}" for n in names for ext in FORMATS]
+
+
+def _run_config(name: str, cfgs: dict) -> dict:
+    cfg = cfgs[name]
+    while "source" in cfg:
+        cfg = cfgs[cfg["source"]]
+    return cfg
+
+
+def _arm_styles(run_cfg: dict) -> dict[str, dict]:
+    styles = {}
+    for i, a in enumerate(run_cfg["arms"]):
+        styles[a["name"]] = {
+            "label": a.get("label", a["name"]),
+            "color": a.get("color", DEFAULT_COLORS[i % len(DEFAULT_COLORS)]),
+        }
+    return styles
+
+
+def _results_for(name: str, cfgs: dict, loaded: dict) -> dict[tuple[str, str], R.Results]:
+    """``{(task, arm): Results}`` of the config that owns figure ``name``'s runs."""
+    owner = _run_config(name, cfgs)["name"]
+    return {(t, a): res for (c, t, a), res in loaded.items() if c == owner}
+
+
+# --------------------------------------------------------------------------------------------
+# Curves (Fig. 3, 5, 6 and the adaptive figure)
+# --------------------------------------------------------------------------------------------
+
+
+def draw_curves(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list[Path]:
+    """One panel per task: ``cfg["plot"]["metric"]`` vs env steps, mean ± SE per arm."""
+    plt = _plt()
+    metric = cfg["plot"].get("metric", "success")
+    tasks = [t for t in run_cfg["tasks"] if any(k[0] == t["task"] for k in res)]
+    if not tasks:
+        return []
+    styles = _arm_styles(run_cfg)
+    n = len(tasks)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
+    for ax, t in zip(axes[0], tasks):
+        smoke = False
+        for arm in [a["name"] for a in run_cfg["arms"]]:
+            r = res.get((t["task"], arm))
+            if r is None or metric not in r.arrays:
+                continue
+            smoke |= bool(r.meta.get("spec", {}).get("smoke"))
+            y = np.asarray(r.arrays[metric], np.float64)
+            x = np.asarray(r.arrays["env_steps"], np.float64).mean(axis=0)
+            m, se = mean_and_se(y)
+            st = styles[arm]
+            ax.plot(x, m, color=st["color"], label=f"{st['label']} (n={y.shape[0]})", lw=1.6)
+            ax.fill_between(x, m - se, m + se, color=st["color"], alpha=0.25, lw=0)
+        ax.set_title(t.get("label", t["task"]) + (" [smoke]" if smoke else ""))
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(cfg["plot"].get("ylabel", metric))
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    fig.suptitle(cfg.get("title", cfg["name"]), fontsize=10)
+    fig.tight_layout()
+    return _save(fig, out, cfg["name"])
+
+
+# --------------------------------------------------------------------------------------------
+# Traces and heat maps (Fig. 4)
+# --------------------------------------------------------------------------------------------
+
+
+def _selected_runs(r: R.Results, select: dict) -> np.ndarray:
+    """Indices of the runs whose grid point matches ``select`` (all runs if none match)."""
+    grid = r.meta.get("grid") or [{}] * int(r.meta["n_runs"])
+    idx = [
+        i
+        for i, g in enumerate(grid)
+        if all(k in g and np.isclose(float(g[k]), float(v)) for k, v in select.items())
+    ]
+    return np.asarray(idx if idx else range(len(grid)), dtype=int)
+
+
+def nearest_eval(env_steps: np.ndarray, at_steps: float) -> int:
+    """Index of the evaluation point whose mean env-step count is nearest ``at_steps``."""
+    x = np.asarray(env_steps, np.float64)
+    x = x.mean(axis=0) if x.ndim == 2 else x
+    return int(np.argmin(np.abs(x - at_steps)))
+
+
+def pick_trace(r: R.Results, runs: np.ndarray, k: int) -> int | None:
+    """The run whose episode at eval ``k`` is shown: the first selected run that reached its
+    goal (and, if the arm post-explored, one with post-exploration steps); else the first."""
+    if "trace_pos" not in r.arrays or "trace_phase" not in r.arrays:
+        return None
+    phase = r.arrays["trace_phase"][:, k]  # (n_runs, L)
+    has_pe = (phase == 2).any(axis=-1)
+    for i in runs:
+        if has_pe[i]:
+            return int(i)
+    if "trace_goal" in r.arrays:
+        pos, goal = r.arrays["trace_pos"][:, k], r.arrays["trace_goal"][:, k]
+        for i in runs:
+            valid = phase[i] > 0
+            if valid.any() and np.array_equal(pos[i][valid][-1], goal[i]):
+                return int(i)
+    return int(runs[0])
+
+
+def _board_image(ax, r: R.Results, shape: tuple[int, int]) -> None:
+    walls = r.arrays.get("board_walls")
+    lava = r.arrays.get("board_lava")
+    img = np.ones((*shape, 3))
+    if lava is not None:
+        img[lava.astype(bool)] = (1.0, 0.55, 0.2)
+    if walls is not None:
+        img[walls.astype(bool)] = (0.35, 0.35, 0.35)
+    ax.imshow(img, origin="upper", interpolation="nearest")
+
+
+def _grid_shape(r: R.Results) -> tuple[int, int]:
+    if "board_walls" in r.arrays:
+        return tuple(r.arrays["board_walls"].shape)
+    n = r.arrays["visit_counts"].shape[-1] if "visit_counts" in r.arrays else 0
+    side = int(round(np.sqrt(n)))
+    return (side, side)
+
+
+def _style_board(ax, shape):
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_xlim(-0.5, shape[1] - 0.5)
+    ax.set_ylim(shape[0] - 0.5, -0.5)
+
+
+def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list[Path]:
+    """Fig. 4: a trace per arm (top row) and the visit heat map near ``at_steps`` (bottom)."""
+    plt = _plt()
+    from matplotlib import colors
+    from matplotlib.patches import Rectangle
+
+    spec = cfg["plot"]
+    task = spec["task"]
+    arms = [a for a in cfg.get("arms", run_cfg["arms"]) if (task, a["name"]) in res]
+    if not arms:
+        return []
+    fig, axes = plt.subplots(2, len(arms), figsize=(3.6 * len(arms), 7.0), squeeze=False)
+    letters = "abcdefgh"
+    for j, a in enumerate(arms):
+        r = res[(task, a["name"])]
+        label = a.get("label", a["name"])
+        shape = _grid_shape(r)
+        runs = _selected_runs(r, spec.get("select", {}))
+        k = nearest_eval(r.arrays["env_steps"][runs], spec.get("at_steps", np.inf))
+        steps = int(np.round(r.arrays["env_steps"][runs, k].mean()))
+        # --- trace ---
+        ax = axes[0, j]
+        _board_image(ax, r, shape)
+        i = pick_trace(r, runs, k)
+        if i is not None:
+            pos = r.arrays["trace_pos"][i, k]  # (L, 2) (x, y)
+            phase = r.arrays["trace_phase"][i, k]  # (L,) 0 pad, 1 go, 2 post-explore
+            if "trace_goal" in r.arrays:
+                gx, gy = r.arrays["trace_goal"][i, k]
+                ax.add_patch(Rectangle((gx - 0.5, gy - 0.5), 1, 1, color="tab:green", alpha=0.9))
+            go = np.flatnonzero(phase == 1)
+            pe = np.flatnonzero(phase == 2)
+            if go.size:
+                seg = pos[go]
+                ax.plot(seg[:, 0], seg[:, 1], "-", color="tab:blue", lw=1.8, label="go")
+                ax.plot(seg[0, 0], seg[0, 1], "^", color="black", ms=7, label="start")
+            if pe.size:
+                seg = pos[np.concatenate([go[-1:], pe]) if go.size else pe]
+                ax.plot(seg[:, 0], seg[:, 1], "--", color="tab:red", lw=1.8, label="post-explore")
+            ax.legend(fontsize=7, loc="lower left")
+        ax.set_title(f"({letters[j]}) trace, {label} (≈{steps:,} steps)", fontsize=9)
+        _style_board(ax, shape)
+        # --- heat map ---
+        ax = axes[1, j]
+        if "visit_counts" in r.arrays:
+            counts = r.arrays["visit_counts"][runs, k].astype(np.float64).mean(axis=0)
+            counts = counts.reshape(shape)  # cell index y * W + x
+            walls = r.arrays.get("board_walls")
+            masked = np.ma.masked_where(
+                (counts <= 0) | (walls.astype(bool) if walls is not None else False), counts
+            )
+            _board_image(ax, r, shape)
+            vmax = max(float(counts.max()), 1.0)
+            im = ax.imshow(
+                masked,
+                origin="upper",
+                cmap="viridis",
+                norm=colors.LogNorm(vmin=min(1.0, vmax), vmax=vmax),
+                interpolation="nearest",
+            )
+            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="visits")
+        ax.set_title(
+            f"({letters[len(arms) + j]}) visits, {label}, {steps:,} steps (mean of {len(runs)})",
+            fontsize=9,
+        )
+        _style_board(ax, shape)
+    fig.suptitle(cfg.get("title", cfg["name"]), fontsize=10)
+    fig.tight_layout()
+    return _save(fig, out, cfg["name"])
+
+
+# --------------------------------------------------------------------------------------------
+# Driver
+# --------------------------------------------------------------------------------------------
+
+DRAWERS: dict[str, Callable] = {"curves": draw_curves, "traces_heatmaps": draw_traces_heatmaps}
+
+
+def _save(fig, out: Path, name: str) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in FORMATS:
+        p = out / f"{name}.{ext}"
+        tmp = out / f".{name}.tmp.{ext}"
+        fig.savefig(tmp, dpi=150, format=ext)
+        os.replace(tmp, p)
+        paths.append(p)
+    _plt().close(fig)
+    return paths
+
+
+def _up_to_date(targets: list[Path], sources: list[Path]) -> bool:
+    if not all(p.exists() for p in targets):
+        return False
+    newest = max((s.stat().st_mtime for s in sources), default=0.0)
+    return min(p.stat().st_mtime for p in targets) >= newest
+
+
+def draw_figures(
+    results_dir: str | os.PathLike,
+    out: str | os.PathLike,
+    names: Sequence[str],
+    cfgs: dict,
+    *,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+) -> dict[str, list[Path]]:
+    """Draw figures ``names`` from the results under ``results_dir`` into ``out``.
+
+    A figure is redrawn only when one of its files is missing or older than a results file it
+    shows (or with ``force``). Figures without any results are skipped with a message.
+    Returns ``{name: written paths}`` (empty list when skipped or up to date).
+    """
+    results_dir, out = Path(results_dir), Path(out)
+    loaded = R.load_dir(results_dir)
+    written: dict[str, list[Path]] = {}
+    for name in names:
+        cfg = cfgs[name]
+        run_cfg = _run_config(name, cfgs)
+        res = _results_for(name, cfgs, loaded)
+        if cfg["plot"]["kind"] == "traces_heatmaps":
+            res = {k: v for k, v in res.items() if k[0] == cfg["plot"]["task"]}
+        if not res:
+            log(f"[figure] {name}: skipped, no results for it under {results_dir}")
+            written[name] = []
+            continue
+        targets = figure_paths([name], out)
+        if not force and _up_to_date(targets, [r.path for r in res.values()]):
+            log(f"[figure] {name}: up to date")
+            written[name] = []
+            continue
+        drawer = DRAWERS[cfg["plot"]["kind"]]
+        written[name] = drawer(cfg, run_cfg, res, out)
+        log(f"[figure] {name}: wrote {', '.join(str(p) for p in written[name])}")
+    return written
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m experiments.plot``: redraw every figure from the results files."""
+    from experiments.sweep import CONFIG_DIR, load_configs
+
+    p = argparse.ArgumentParser(prog="python -m experiments.plot", description="Draw the figures.")
+    p.add_argument("--results", type=Path, default=Path("results"), help="results folder")
+    p.add_argument("--out", type=Path, default=Path("figures"), help="figures folder")
+    p.add_argument("--only", default="", help="comma-separated figures")
+    p.add_argument("--configs", type=Path, default=CONFIG_DIR, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    cfgs = load_configs(args.configs)
+    names = [s for s in args.only.split(",") if s] or list(cfgs)
+    draw_figures(args.results, args.out, names, cfgs, force=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

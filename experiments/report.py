@@ -1,0 +1,271 @@
+"""``results/REPORT.md``: per task and arm the headline numbers with 95% bootstrap intervals.
+
+Usage::
+
+    python -m experiments.report [--results DIR]
+
+For every config that owns runs (``fig3``, ``fig5``, later ``adaptive``) one section; in it, per
+task, a table of the arms: final success, normalised area under the success curve, final
+coverage and final visitation entropy (each the mean over runs with its 95% percentile-bootstrap
+interval, :mod:`experiments.stats`), the number of runs, the wall time and the machine of the
+arm; then each comparison of the config (``"compare": [["pe_on", "pe_off"]]``) as the
+difference of the means with its paired bootstrap interval. Built from the results files alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from experiments import results as R
+from experiments import stats as S
+
+#: (column title, function(results arrays) -> per-run values) for the tables.
+METRICS: tuple[tuple[str, Callable[[dict], np.ndarray]], ...] = (
+    ("final success", lambda a: S.final_value(a["success"])),
+    ("AUC (success)", lambda a: S.normalised_auc(a["env_steps"], a["success"])),
+    ("final coverage", lambda a: S.final_value(a["coverage"])),
+    ("final entropy", lambda a: S.final_value(a["entropy"])),
+)
+OPTIONAL_METRICS: tuple[tuple[str, Callable[[dict], np.ndarray]], ...] = (
+    ("final task success", lambda a: S.final_value(a["task_success"])),
+)
+
+
+def _fmt(iv: S.Interval, digits: int = 3) -> str:
+    return f"{iv.mean:.{digits}g} [{iv.lo:.{digits}g}, {iv.hi:.{digits}g}]"
+
+
+def _fmt_wall(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.1f} s"
+    return f"{seconds / 60:.1f} min"
+
+
+def _metrics_for(arrays: dict) -> list[tuple[str, Callable]]:
+    return [(n, f) for n, f in (*METRICS, *OPTIONAL_METRICS) if _has_inputs(n, arrays)]
+
+
+def _has_inputs(name: str, arrays: dict) -> bool:
+    need = {
+        "final success": ("success",),
+        "AUC (success)": ("success", "env_steps"),
+        "final coverage": ("coverage",),
+        "final entropy": ("entropy",),
+        "final task success": ("task_success",),
+    }[name]
+    return all(k in arrays for k in need)
+
+
+def _finite(values: np.ndarray) -> np.ndarray:
+    return np.asarray(values, np.float64)
+
+
+def _interval(values: np.ndarray, groups, **kw) -> S.Interval | None:
+    v = _finite(values)
+    if v.size == 0 or not np.all(np.isfinite(v)):
+        return None
+    return S.bootstrap_ci(v, groups, **kw)
+
+
+def task_table(
+    arms: list[tuple[str, R.Results]], *, n_resamples: int, seed: int
+) -> tuple[list[str], list[str]]:
+    """Markdown header and rows for one task: one row per arm."""
+    names = [n for n, _ in _metrics_for(arms[0][1].arrays)]
+    header = ["arm", "runs", *names, "wall time", "machine"]
+    rows = []
+    for label, r in arms:
+        groups = r.arrays.get("run_group")
+        cells = [label, str(r.meta["n_runs"])]
+        for _, fn in _metrics_for(r.arrays):
+            iv = _interval(fn(r.arrays), groups, n_resamples=n_resamples, seed=seed)
+            cells.append(_fmt(iv) if iv is not None else "n/a (non-finite)")
+        cells.append(_fmt_wall(float(r.meta.get("wall_time_s", float("nan")))))
+        cells.append(R.describe_device(r.meta.get("device", {})))
+        rows.append(cells)
+    return header, rows
+
+
+def _paired(a: R.Results, b: R.Results) -> bool:
+    keys = ("run_group", "run_rep")
+    return all(k in a.arrays and k in b.arrays for k in keys) and all(
+        np.array_equal(a.arrays[k], b.arrays[k]) for k in keys
+    )
+
+
+def diff_rows(
+    pairs: list[tuple[str, R.Results, R.Results]], *, n_resamples: int, seed: int
+) -> tuple[list[str], list[str]]:
+    """Markdown header and rows of the differences ``mean(a) - mean(b)`` with their intervals."""
+    first = pairs[0][1].arrays
+    ms = _metrics_for(first)
+    header = ["difference", *[f"Δ {n}" for n, _ in ms], "pairing"]
+    rows = []
+    for label, a, b in pairs:
+        paired = _paired(a, b)
+        cells = [label]
+        for _, fn in ms:
+            va, vb = _finite(fn(a.arrays)), _finite(fn(b.arrays))
+            if not (np.all(np.isfinite(va)) and np.all(np.isfinite(vb))):
+                cells.append("n/a (non-finite)")
+                continue
+            iv = S.bootstrap_diff(
+                va,
+                vb,
+                a.arrays.get("run_group") if paired else None,
+                paired=paired,
+                n_resamples=n_resamples,
+                seed=seed,
+            )
+            mark = " *" if iv.lo > 0 or iv.hi < 0 else ""
+            cells.append(_fmt(iv) + mark)
+        cells.append("paired (same seeds, layouts)" if paired else "independent")
+        rows.append(cells)
+    return header, rows
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def build_report(
+    results_dir: str | os.PathLike,
+    cfgs: dict,
+    *,
+    n_resamples: int = S.DEFAULT_RESAMPLES,
+    seed: int = S.DEFAULT_SEED,
+) -> str:
+    """The text of REPORT.md for the results under ``results_dir``."""
+    results_dir = Path(results_dir)
+    loaded = R.load_dir(results_dir)
+    lines = [
+        "# pe_jax sweep report",
+        "",
+        f"Generated by `python -m experiments.report` from the results files in "
+        f"`{results_dir}` ({len(loaded)} arms). Do not edit: it is rewritten by `make sweep`.",
+        "",
+        "Every number is the mean over runs (seeds × grid points such as ε or layouts) with its "
+        f"95% percentile-bootstrap interval in brackets ({n_resamples} resamples of the runs, "
+        f"stratified by grid point, NumPy seed {seed}). *final* = at the last evaluation; "
+        "*AUC* = trapezoid area under the success curve over env steps divided by the "
+        "env-step range (1 = solved from the first evaluation on); *coverage* = cells (bins) "
+        "visited; *entropy* = −Σ p log p of the visit counts (nats). Differences are "
+        "resampled paired (same run indices for both arms: same seeds and layouts); "
+        "`*` marks an interval that excludes 0.",
+        "",
+    ]
+    smoke = any(r.meta.get("spec", {}).get("smoke") for r in loaded.values())
+    if smoke:
+        lines += [
+            "**Smoke budgets** (tiny budgets for CI): these numbers say nothing about the paper's "
+            "claims.",
+            "",
+        ]
+    total_wall = 0.0
+    machines: dict[str, set[str]] = {}
+    for name, cfg in cfgs.items():
+        if "source" in cfg:
+            continue
+        have = {(t, a): r for (c, t, a), r in loaded.items() if c == name}
+        if not have:
+            continue
+        lines += [f"## {name}: {cfg.get('title', name)}", ""]
+        if cfg.get("description"):
+            lines += [cfg["description"], ""]
+        drawn_by = [n for n, c in cfgs.items() if c.get("source") == name]
+        if drawn_by:
+            lines += [f"Its runs are also drawn in: {', '.join(drawn_by)}.", ""]
+        arm_labels = {a["name"]: a.get("label", a["name"]) for a in cfg["arms"]}
+        for t in cfg["tasks"]:
+            arms = [
+                (arm_labels[a], have[(t["task"], a)]) for a in arm_labels if (t["task"], a) in have
+            ]
+            if not arms:
+                continue
+            lines += [f"### {t.get('label', t['task'])} (`{t['task']}`)", ""]
+            r0 = arms[0][1]
+            steps = int(np.max(r0.arrays["env_steps"][:, -1]))
+            lines += [
+                f"{r0.meta['n_runs']} runs per arm, {r0.meta['num_evals']} evaluations, "
+                f"{steps:,} env steps per run.",
+                "",
+            ]
+            header, rows = task_table(arms, n_resamples=n_resamples, seed=seed)
+            lines += _table(header, rows) + [""]
+            pairs = []
+            for a, b in cfg.get("compare", []):
+                if (t["task"], a) in have and (t["task"], b) in have:
+                    label = f"{arm_labels[a]} − {arm_labels[b]}"
+                    pairs.append((label, have[(t["task"], a)], have[(t["task"], b)]))
+            if pairs:
+                header, rows = diff_rows(pairs, n_resamples=n_resamples, seed=seed)
+                lines += _table(header, rows) + [""]
+            for _, r in arms:
+                total_wall += float(r.meta.get("wall_time_s", 0.0))
+                dev = R.describe_device(r.meta.get("device", {}))
+                machines.setdefault(dev, set()).add(r.meta.get("git", {}).get("commit", "?")[:10])
+    lines += ["## Machines and provenance", ""]
+    for dev, commits in sorted(machines.items()):
+        lines.append(f"- {dev}; git commit(s) {', '.join(sorted(commits))}")
+    lines += [
+        "",
+        f"Total wall time of the arms (compilation included): {_fmt_wall(total_wall)}.",
+        "Every results file also carries its full configs, package versions, device and "
+        "timestamps (`experiments.results.load(path).meta`).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_report(
+    results_dir: str | os.PathLike,
+    cfgs: dict,
+    *,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+    **kw,
+) -> Path | None:
+    """Write ``<results_dir>/REPORT.md`` if missing or older than a results file; its path.
+
+    Returns ``None`` (and writes nothing) when there are no results or it is up to date.
+    """
+    results_dir = Path(results_dir)
+    path = results_dir / "REPORT.md"
+    sources = list(results_dir.glob("*/*.npz"))
+    if not sources:
+        log(f"[report] no results under {results_dir}")
+        return None
+    newest = max(p.stat().st_mtime for p in sources)
+    if not force and path.exists() and path.stat().st_mtime >= newest:
+        log(f"[report] {path}: up to date")
+        return None
+    text = build_report(results_dir, cfgs, **kw)
+    tmp = path.with_name(".REPORT.md.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    log(f"[report] wrote {path}")
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m experiments.report``: rewrite REPORT.md from the results files."""
+    from experiments.sweep import CONFIG_DIR, load_configs
+
+    p = argparse.ArgumentParser(prog="python -m experiments.report")
+    p.add_argument("--results", type=Path, default=Path("results"), help="results folder")
+    p.add_argument("--resamples", type=int, default=S.DEFAULT_RESAMPLES)
+    p.add_argument("--configs", type=Path, default=CONFIG_DIR, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    write_report(args.results, load_configs(args.configs), force=True, n_resamples=args.resamples)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,340 @@
+"""Results files of the sweep: one ``.npz`` per arm, written atomically, carrying provenance.
+
+A results file holds the arm's metric arrays (leading axis = runs; per-evaluation metrics have a
+second axis of length ``num_evals``) and one JSON document under the key ``__meta__``:
+
+* ``spec`` / ``spec_hash``: what was asked for (config name, task, arm, per-run overrides,
+  seeds, budgets); a re-run whose spec hash differs recomputes the file.
+* ``configs``: every run's full config (``dataclasses.fields``, arrays as lists).
+* ``versions``: package versions; ``device``: JAX backend, devices, CPU, host;
+  ``git``: commit and whether the tracked tree was dirty; ``wall_time_s``, start/finish (UTC).
+* ``complete``: ``True``; written only after every array is in place.
+
+The file is written to a temporary name in the same folder, flushed and ``fsync``-ed, and then
+moved over the final name with :func:`os.replace`, so a reader sees either the old file, the
+new one, or none. :func:`check` detects files that are truncated, unreadable, incomplete,
+inconsistent in shape, or written for another spec.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import hashlib
+import importlib.metadata
+import json
+import os
+import platform
+import subprocess
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+META_KEY = "__meta__"
+FORMAT_VERSION = 1
+#: Per-evaluation metrics every results file must hold, shape ``(n_runs, num_evals)``.
+REQUIRED_CURVES = ("env_steps", "success", "coverage", "entropy")
+#: Packages whose versions go into every results file.
+PACKAGES = (
+    "pe_jax",
+    "jax",
+    "jaxlib",
+    "numpy",
+    "flax",
+    "optax",
+    "chex",
+    "mujoco",
+    "mujoco-mjx",
+    "brax",
+    "gymnasium",
+    "minigrid",
+    "gymnasium-robotics",
+    "matplotlib",
+)
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+class Results(NamedTuple):
+    """A loaded results file: ``arrays`` (name -> ndarray) and ``meta`` (the JSON document)."""
+
+    arrays: dict[str, np.ndarray]
+    meta: dict[str, Any]
+    path: Path
+
+
+class Invalid(Exception):
+    """A results file that must be recomputed; the message says why."""
+
+
+# --------------------------------------------------------------------------------------------
+# Serialisation helpers
+# --------------------------------------------------------------------------------------------
+
+
+def to_jsonable(value: Any) -> Any:
+    """``value`` as plain JSON types: arrays -> (nested) lists, dataclasses -> dicts.
+
+    Config dataclasses (``flax.struct`` or plain) become ``{field: value}`` through
+    :func:`dataclasses.fields`; NumPy / JAX scalars become Python numbers; anything else
+    becomes its ``repr``.
+    """
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if value is None or isinstance(value, bool | int | float | str):
+        if isinstance(value, float) and not np.isfinite(value):
+            return str(value)
+        return value
+    if isinstance(value, np.generic):
+        return to_jsonable(value.item())
+    if hasattr(value, "__array__") and hasattr(value, "dtype") and hasattr(value, "shape"):
+        try:
+            arr = np.asarray(value)
+        except Exception:  # typed PRNG keys and other exotic arrays
+            return repr(value)
+        if arr.dtype.kind in "biuf":
+            return to_jsonable(arr.tolist())
+        return repr(value)
+    return repr(value)
+
+
+def spec_hash(spec: dict[str, Any]) -> str:
+    """SHA-256 (first 16 hex digits) of the canonical JSON of ``spec``."""
+    blob = json.dumps(to_jsonable(spec), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------------------------
+# Provenance
+# --------------------------------------------------------------------------------------------
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of :data:`PACKAGES` (``"missing"`` for absent ones)."""
+    out = {}
+    for name in PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "missing"
+    out["python"] = platform.python_version()
+    return out
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def device_info() -> dict[str, Any]:
+    """The machine: JAX backend and devices, CPU model and core count, OS, host name."""
+    info: dict[str, Any] = {
+        "cpu": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "host": platform.node(),
+    }
+    try:
+        import jax
+
+        devs = jax.devices()
+        info["backend"] = jax.default_backend()
+        info["devices"] = [f"{d.platform}:{getattr(d, 'device_kind', '?')}" for d in devs]
+        info["device_count"] = len(devs)
+        info["process_count"] = jax.process_count()
+    except Exception as e:  # pragma: no cover - JAX missing or broken
+        info["backend"] = f"unavailable ({e})"
+    return info
+
+
+def describe_device(info: dict[str, Any]) -> str:
+    """A one-line human description of :func:`device_info` (used in logs and REPORT.md)."""
+    backend = info.get("backend", "?")
+    devs = info.get("devices") or []
+    if backend == "cpu":
+        return f"CPU ({info.get('cpu', '?')}, {info.get('cpu_count', '?')} cores)"
+    kinds = sorted(set(d.split(":", 1)[-1] for d in devs))
+    return f"{len(devs)}× {', '.join(kinds)} ({backend})"
+
+
+def git_info(root: Path = REPO_ROOT) -> dict[str, Any]:
+    """``{"commit": sha or "unknown", "dirty": bool or None}`` for the repository at ``root``."""
+
+    def _git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            ["git", *args], cwd=root, capture_output=True, text=True, timeout=10, check=False
+        )
+
+    try:
+        head = _git("rev-parse", "HEAD")
+        if head.returncode != 0:
+            return {"commit": "unknown", "dirty": None}
+        dirty = _git("diff", "--quiet", "HEAD", "--").returncode != 0
+        return {"commit": head.stdout.strip(), "dirty": dirty}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": "unknown", "dirty": None}
+
+
+def utc_now() -> str:
+    """The current time, ISO 8601, UTC, seconds."""
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def provenance(wall_time_s: float, started: str, **extra: Any) -> dict[str, Any]:
+    """The provenance block of a results file: versions, device, git, times, ``extra``."""
+    return {
+        "versions": package_versions(),
+        "device": device_info(),
+        "git": git_info(),
+        "wall_time_s": float(wall_time_s),
+        "started_utc": started,
+        "finished_utc": utc_now(),
+        **extra,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Writing, loading, checking
+# --------------------------------------------------------------------------------------------
+
+
+def _as_saveable(arrays: dict[str, Any]) -> dict[str, np.ndarray]:
+    out = {}
+    for name, value in arrays.items():
+        if name == META_KEY:
+            raise ValueError(f"array name {META_KEY!r} is reserved")
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "biuf":
+            raise ValueError(f"metric {name!r} has non-numeric dtype {arr.dtype}")
+        out[name] = arr
+    return out
+
+
+def write(path: str | os.PathLike, arrays: dict[str, Any], meta: dict[str, Any]) -> Path:
+    """Write ``arrays`` and ``meta`` to ``path`` atomically (temp file, fsync, ``os.replace``).
+
+    ``meta`` gets ``complete: True`` and ``format_version``; the folder is created if needed.
+    Returns the final path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = _as_saveable(arrays)
+    meta = {**to_jsonable(meta), "format_version": FORMAT_VERSION, "complete": True}
+    payload[META_KEY] = np.array(json.dumps(meta, sort_keys=True))
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    try:  # make the rename durable
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:  # pragma: no cover - e.g. platforms without directory fds
+        pass
+    return path
+
+
+def load(path: str | os.PathLike) -> Results:
+    """Load a results file; raises :class:`Invalid` when it cannot be read or is incomplete.
+
+    Every member is read in full, so a truncated or corrupted file (bad zip directory, CRC
+    mismatch) is detected here.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise Invalid("missing")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            names = list(z.files)
+            if META_KEY not in names:
+                raise Invalid("no metadata (incomplete write)")
+            arrays = {n: z[n] for n in names if n != META_KEY}
+            meta = json.loads(str(z[META_KEY][()]))
+    except Invalid:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+        raise Invalid(f"unreadable ({type(e).__name__}: {e})") from None
+    except Exception as e:  # zlib.error and friends
+        raise Invalid(f"unreadable ({type(e).__name__}: {e})") from None
+    if not meta.get("complete"):
+        raise Invalid("completion marker absent")
+    return Results(arrays=arrays, meta=meta, path=path)
+
+
+def validate(res: Results, expected_hash: str | None = None) -> None:
+    """Raise :class:`Invalid` unless ``res`` is complete and self-consistent.
+
+    Checks: the spec hash (when ``expected_hash`` is given), that every key in
+    :data:`REQUIRED_CURVES` is present with shape ``(n_runs, num_evals)`` as recorded in the
+    metadata, and that every other array has ``n_runs`` rows.
+    """
+    meta = res.meta
+    if expected_hash is not None and meta.get("spec_hash") != expected_hash:
+        raise Invalid(f"stale (spec hash {meta.get('spec_hash')} != {expected_hash})")
+    try:
+        n_runs, num_evals = int(meta["n_runs"]), int(meta["num_evals"])
+    except (KeyError, TypeError, ValueError):
+        raise Invalid("metadata lacks n_runs/num_evals") from None
+    for key in REQUIRED_CURVES:
+        if key not in res.arrays:
+            raise Invalid(f"required metric {key!r} missing")
+        if res.arrays[key].shape != (n_runs, num_evals):
+            raise Invalid(
+                f"metric {key!r} has shape {res.arrays[key].shape}, expected {(n_runs, num_evals)}"
+            )
+    for key, arr in res.arrays.items():
+        if key.startswith("board_"):
+            continue
+        if arr.ndim == 0 or arr.shape[0] != n_runs:
+            raise Invalid(f"metric {key!r} has shape {arr.shape}, expected {n_runs} runs first")
+
+
+def check(path: str | os.PathLike, expected_hash: str | None = None) -> tuple[bool, str]:
+    """``(True, "done")`` for a finished valid file, else ``(False, reason)``."""
+    try:
+        res = load(path)
+        validate(res, expected_hash)
+    except Invalid as e:
+        return False, str(e)
+    return True, "done"
+
+
+def load_dir(root: str | os.PathLike) -> dict[tuple[str, str, str], Results]:
+    """Every valid results file under ``root``: ``{(config, task, arm): Results}``.
+
+    Invalid files are skipped (the sweep recomputes them); the keys come from the metadata,
+    not the file names.
+    """
+    out = {}
+    for p in sorted(Path(root).glob("*/*.npz")):
+        try:
+            res = load(p)
+            validate(res)
+        except Invalid:
+            continue
+        spec = res.meta.get("spec", {})
+        out[(spec.get("config"), spec.get("task"), spec.get("arm"))] = res
+    return out

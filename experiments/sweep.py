@@ -1,0 +1,576 @@
+"""``make sweep``: run every arm of the paper's figures, resumably, then draw figures and a report.
+
+Usage::
+
+    python -m experiments.sweep [--only fig3,fig4,...] [--smoke] [--seeds N] [--out DIR]
+                                [--figures DIR] [--force] [--device cpu|gpu] [--list]
+
+Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
+**arms** (e.g. PE on / off, each a dict of config overrides) and its **tasks** (each with
+budget overrides, a **grid** of per-run overrides such as ``eps`` or ``layout_seed``, a number
+of repetitions, and a ``smoke`` block with tiny budgets). A config with ``"source"`` draws its
+figure from another config's results and has no runs of its own (Fig. 4 from Fig. 3's FourRooms
+runs, Fig. 6 from Fig. 5's).
+
+An **arm** = (config, task, arm) = ``len(grid) × reps`` runs executed together by
+:func:`experiments.runner.run_arm` (``jit(vmap(train))``, chunked for progress). Run ``(g, r)``
+(grid point ``g``, repetition ``r``) gets the key ``fold_in(fold_in(key(seed), g), r)``, the
+same in every arm, so arms are compared on the same seeds and layouts.
+
+Each arm writes ``<out>/<config>/<task>__<arm>.npz`` atomically (:mod:`experiments.results`).
+A re-run skips finished files whose spec is unchanged, recomputes missing, truncated,
+incomplete or stale ones, and ``--force`` recomputes everything selected. Afterwards the
+figures (``<figures>/<config>.png`` and ``.pdf``) and ``<out>/REPORT.md`` are redrawn from the
+results files whenever they are older than the results they show.
+
+Smoke mode (``--smoke``) uses every task's ``smoke`` block and writes to ``results/smoke`` and
+``figures/smoke`` by default, so it never overwrites the full sweep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import itertools
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from experiments import results as R
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+DEFAULT_OUT = Path("results")
+DEFAULT_FIGURES = Path("figures")
+SMOKE_SUBDIR = "smoke"
+
+
+class ArmSpec(NamedTuple):
+    """One arm of the sweep: the runs of one (config, task, arm) triple."""
+
+    config: str  # config (figure) name, e.g. "fig3"
+    task: str  # task id, e.g. "MiniGrid-FourRooms-v0"
+    task_label: str  # short label, e.g. "FourRooms"
+    arm: str  # arm name, e.g. "pe_on"
+    arm_label: str  # e.g. "PE on"
+    seed: int  # base seed of the config
+    overrides: tuple[dict, ...]  # per-run config overrides, length n_runs
+    grid: tuple[dict, ...]  # per-run grid point (subset of overrides), length n_runs
+    group: tuple[int, ...]  # per-run grid-point index g
+    rep: tuple[int, ...]  # per-run repetition index r
+    smoke: bool
+
+    @property
+    def n_runs(self) -> int:
+        """Number of runs in the arm."""
+        return len(self.overrides)
+
+    @property
+    def name(self) -> str:
+        """``config/task__arm``, used in logs."""
+        return f"{self.config}/{self.task}__{self.arm}"
+
+    def path(self, out: Path) -> Path:
+        """The results file of this arm under ``out``."""
+        return Path(out) / self.config / f"{self.task}__{self.arm}.npz"
+
+    def spec(self) -> dict[str, Any]:
+        """What this arm computes (hashed into the results file to detect stale results)."""
+        return {
+            "config": self.config,
+            "task": self.task,
+            "arm": self.arm,
+            "seed": self.seed,
+            "overrides": list(self.overrides),
+            "group": list(self.group),
+            "rep": list(self.rep),
+            "smoke": self.smoke,
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# Configs
+# --------------------------------------------------------------------------------------------
+
+
+def load_configs(config_dir: str | os.PathLike = CONFIG_DIR) -> dict[str, dict]:
+    """Every ``*.json`` (and ``*.toml``) config in ``config_dir``, validated, by name."""
+    out: dict[str, dict] = {}
+    for p in sorted(Path(config_dir).iterdir()):
+        if p.suffix == ".json":
+            cfg = json.loads(p.read_text())
+        elif p.suffix == ".toml":
+            import tomllib
+
+            cfg = tomllib.loads(p.read_text())
+        else:
+            continue
+        name = cfg.get("name")
+        if name != p.stem:
+            raise ValueError(f"{p}: config 'name' must be the file stem {p.stem!r}, got {name!r}")
+        out[name] = cfg
+    for cfg in out.values():
+        _check_config(cfg, out)
+    return out
+
+
+def _check_config(cfg: dict, all_cfgs: dict[str, dict]) -> None:
+    name = cfg["name"]
+    if "plot" not in cfg or "kind" not in cfg["plot"]:
+        raise ValueError(f"config {name!r}: needs a 'plot' block with a 'kind'")
+    if "source" in cfg:
+        if cfg["source"] not in all_cfgs:
+            raise ValueError(f"config {name!r}: unknown source config {cfg['source']!r}")
+        if "tasks" in cfg:
+            raise ValueError(f"config {name!r}: a config with a 'source' has no tasks of its own")
+        return
+    for key in ("arms", "tasks"):
+        if not cfg.get(key):
+            raise ValueError(f"config {name!r}: needs a non-empty {key!r} list")
+    arm_names = [a["name"] for a in cfg["arms"]]
+    if len(set(arm_names)) != len(arm_names):
+        raise ValueError(f"config {name!r}: duplicate arm names {arm_names}")
+    for a, b in cfg.get("compare", []):
+        if a not in arm_names or b not in arm_names:
+            raise ValueError(f"config {name!r}: compare [{a!r}, {b!r}] names an unknown arm")
+    for t in cfg["tasks"]:
+        if "task" not in t:
+            raise ValueError(f"config {name!r}: every task entry needs a 'task'")
+        reps = t.get("reps", 1)
+        if not isinstance(reps, int) or reps < 1:
+            raise ValueError(f"config {name!r}, task {t['task']}: 'reps' must be a positive int")
+        for field, values in t.get("grid", {}).items():
+            if not isinstance(values, list) or not values:
+                raise ValueError(
+                    f"config {name!r}, task {t['task']}: grid {field!r} must be a non-empty list"
+                )
+
+
+def run_config_of(name: str, cfgs: dict[str, dict]) -> dict:
+    """The config that owns the runs of figure ``name`` (itself, or its ``source``)."""
+    cfg = cfgs[name]
+    while "source" in cfg:
+        cfg = cfgs[cfg["source"]]
+    return cfg
+
+
+def task_entry(t: dict, smoke: bool) -> dict:
+    """A task entry with its ``smoke`` block merged in (overrides merged, grid/reps replaced)."""
+    t = copy.deepcopy(t)
+    sm = t.pop("smoke", {}) or {}
+    if smoke:
+        t["overrides"] = {**t.get("overrides", {}), **sm.get("overrides", {})}
+        for key in ("grid", "reps"):
+            if key in sm:
+                t[key] = sm[key]
+    return t
+
+
+def expand(
+    cfgs: dict[str, dict],
+    only: Sequence[str] | None = None,
+    *,
+    smoke: bool = False,
+    seeds: int | None = None,
+) -> list[ArmSpec]:
+    """The arms that the selected figures need, in config order, without duplicates.
+
+    Args:
+      cfgs: configs from :func:`load_configs`.
+      only: figure names to select (default: all); a figure with a ``source`` selects the
+        source's arms (for Fig. 4 only its FourRooms task).
+      smoke: use the tasks' ``smoke`` blocks.
+      seeds: override the number of repetitions per grid point.
+    """
+    names = list(cfgs) if not only else list(only)
+    unknown = [n for n in names if n not in cfgs]
+    if unknown:
+        raise ValueError(f"unknown figure(s) {unknown}; known: {sorted(cfgs)}")
+    wanted: dict[str, set[str] | None] = {}  # run-config -> task filter (None = all)
+    for n in names:
+        cfg = cfgs[n]
+        owner = run_config_of(n, cfgs)["name"]
+        task_filter = cfg["plot"].get("task") if "source" in cfg else None
+        if owner in wanted and wanted[owner] is None:
+            continue
+        if task_filter is None:
+            wanted[owner] = None
+        else:
+            wanted.setdefault(owner, set()).add(task_filter)
+    arms: list[ArmSpec] = []
+    for owner in [c for c in cfgs if c in wanted]:
+        cfg = cfgs[owner]
+        for t in cfg["tasks"]:
+            filt = wanted[owner]
+            if filt is not None and t["task"] not in filt:
+                continue
+            t = task_entry(t, smoke)
+            grid = t.get("grid", {}) or {}
+            fields = list(grid)
+            points = [dict(zip(fields, vals)) for vals in itertools.product(*grid.values())]
+            reps = int(seeds if seeds is not None else t.get("reps", 1))
+            for a in cfg["arms"]:
+                ovs, gps, groups, rep_idx = [], [], [], []
+                for g, point in enumerate(points):
+                    for r in range(reps):
+                        ovs.append({**t.get("overrides", {}), **point, **a.get("overrides", {})})
+                        gps.append(point)
+                        groups.append(g)
+                        rep_idx.append(r)
+                arms.append(
+                    ArmSpec(
+                        config=owner,
+                        task=t["task"],
+                        task_label=t.get("label", t["task"]),
+                        arm=a["name"],
+                        arm_label=a.get("label", a["name"]),
+                        seed=int(cfg.get("seed", 0)),
+                        overrides=tuple(ovs),
+                        grid=tuple(gps),
+                        group=tuple(groups),
+                        rep=tuple(rep_idx),
+                        smoke=smoke,
+                    )
+                )
+    return arms
+
+
+# --------------------------------------------------------------------------------------------
+# Running one arm
+# --------------------------------------------------------------------------------------------
+
+
+class Unavailable(Exception):
+    """The trainer of a task is not installed / not implemented yet: the arm is skipped."""
+
+
+def default_make_config(task: str, **overrides: Any):
+    """``pe_jax.config(task, **overrides)``; :class:`Unavailable` if its trainer is absent."""
+    import pe_jax
+
+    try:
+        cfg = pe_jax.config(task, **overrides)
+        pe_jax.trainer(cfg)  # imports the trainer module
+    except (ImportError, NotImplementedError) as e:
+        raise Unavailable(f"trainer for {task} not available ({type(e).__name__}: {e})") from e
+    return cfg
+
+
+def default_run_arm():
+    """:func:`experiments.runner.run_arm`, or :class:`Unavailable` if the runner is absent."""
+    try:
+        from experiments.runner import run_arm
+    except ImportError as e:
+        raise Unavailable(f"experiments.runner not available ({e})") from e
+    return run_arm
+
+
+def make_keys(arm: ArmSpec):
+    """Run keys ``fold_in(fold_in(key(seed), g), r)``, a typed key array ``(n_runs,)``."""
+    import jax
+
+    base = jax.random.key(arm.seed)
+    keys = [jax.random.fold_in(jax.random.fold_in(base, g), r) for g, r in zip(arm.group, arm.rep)]
+    return jax.numpy.stack(keys)
+
+
+def board_arrays(task: str, cfg: Any) -> dict[str, np.ndarray]:
+    """Static board of a gridworld run, for the figures: walls, lava, start, task goal.
+
+    Returns ``board_walls`` / ``board_lava`` ``(H, W)`` bool (indexed ``[y, x]``) and
+    ``board_start`` / ``board_goal`` ``(2,)`` int32 ``(x, y)``. The board comes from the
+    tabular trainer's ``layout_of(config)`` when it has one, else from the config's
+    ``layout``: the paper's fixed board, or ``task.draw_layout(key(layout_seed))`` (the rule of
+    :class:`pe_jax.config_tabular.TabularConfig`); an empty dict if that fails (figures then
+    draw counts without walls). Lava boards differ per run; this is run 0's.
+    """
+    layout = None
+    try:
+        from pe_jax import imgep
+
+        if hasattr(imgep, "layout_of"):
+            layout = imgep.layout_of(cfg)
+    except Exception:
+        layout = None
+    if layout is None:
+        try:
+            import envs
+
+            kind = getattr(cfg, "layout", "paper" if "FourRooms" in task else "drawn")
+            if kind == "paper":
+                layout = envs.make(task, layout="paper").layout
+            else:  # TabularConfig: layout = task.draw_layout(key(layout_seed))
+                import jax
+
+                seed = int(np.asarray(getattr(cfg, "layout_seed", 0)))
+                layout = envs.make(task).draw_layout(jax.random.key(seed))
+        except Exception:
+            layout = None
+    if layout is None:
+        return {}
+    out: dict[str, np.ndarray] = {}
+    for name, dtype in (("walls", bool), ("lava", bool), ("goal", np.int32)):
+        val = getattr(layout, name, None)
+        if val is not None:
+            out[f"board_{name}"] = np.asarray(val).astype(dtype)
+    if getattr(layout, "start_pos", None) is not None:
+        out["board_start"] = np.asarray(layout.start_pos).astype(np.int32)
+    return out
+
+
+def _per_run_arrays(metrics: dict[str, Any], n_runs: int) -> tuple[dict, dict]:
+    """Split runner output into per-run arrays (leading axis n_runs) and other values."""
+    arrays, other = {}, {}
+    for k, v in metrics.items():
+        try:
+            arr = np.asarray(v)
+        except Exception:
+            other[k] = repr(v)
+            continue
+        if arr.dtype.kind in "biuf" and arr.ndim >= 1 and arr.shape[0] == n_runs:
+            arrays[k] = arr
+        else:
+            other[k] = R.to_jsonable(arr) if arr.size <= 64 else f"array{arr.shape}"
+    return arrays, other
+
+
+class ArmOutcome(NamedTuple):
+    """What happened to one arm: ``status`` in {"done", "skipped", "unavailable"}."""
+
+    arm: ArmSpec
+    status: str
+    message: str
+
+
+def run_one(
+    arm: ArmSpec,
+    out: Path,
+    *,
+    force: bool = False,
+    make_config: Callable[..., Any] = default_make_config,
+    run_arm: Callable[..., dict] | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+    cli: Sequence[str] = (),
+) -> ArmOutcome:
+    """Run one arm unless a finished, valid results file for the same spec exists.
+
+    Returns the outcome; the results file is written atomically with provenance.
+    """
+    path = arm.path(out)
+    h = R.spec_hash(arm.spec())
+    if not force:
+        ok, reason = R.check(path, h)
+        if ok:
+            log(f"[skip] {arm.name}: done ({path})")
+            return ArmOutcome(arm, "skipped", "done")
+        if reason != "missing":
+            log(f"[redo] {arm.name}: {reason}")
+    try:
+        configs = [make_config(arm.task, **ov) for ov in arm.overrides]
+        runner = run_arm if run_arm is not None else default_run_arm()
+    except Unavailable as e:
+        log(f"[skip] {arm.name}: {e}")
+        return ArmOutcome(arm, "unavailable", str(e))
+    num_evals = int(configs[0].num_evals)
+    keys = make_keys(arm)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=num_evals,
+            desc=f"{arm.config} {arm.task_label} {arm.arm_label}",
+            unit="eval",
+            leave=False,
+            file=sys.stderr,
+            disable=None,
+        )
+
+    def _progress(done: int, total: int) -> None:
+        if bar is not None:
+            if bar.total != total:
+                bar.total = total
+            bar.update(max(0, int(done) - bar.n))
+
+    started = R.utc_now()
+    t0 = time.perf_counter()
+    try:
+        metrics = runner(configs, keys, progress=_progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    arrays, other = _per_run_arrays(dict(metrics), arm.n_runs)
+    for key in R.REQUIRED_CURVES:
+        if key not in arrays or arrays[key].shape[:2] != (arm.n_runs, num_evals):
+            got = arrays[key].shape if key in arrays else None
+            raise RuntimeError(
+                f"{arm.name}: runner returned {key!r} with shape {got}, "
+                f"expected ({arm.n_runs}, {num_evals})"
+            )
+    arrays["run_group"] = np.asarray(arm.group, np.int32)
+    arrays["run_rep"] = np.asarray(arm.rep, np.int32)
+    if arm.task.startswith("MiniGrid"):
+        arrays.update(board_arrays(arm.task, configs[0]))
+    meta = {
+        "spec": arm.spec(),
+        "spec_hash": h,
+        "task_label": arm.task_label,
+        "arm_label": arm.arm_label,
+        "grid": list(arm.grid),
+        "n_runs": arm.n_runs,
+        "num_evals": num_evals,
+        "configs": [R.to_jsonable(c) for c in configs],
+        "runner_extra": other,
+        "command": list(cli),
+        **R.provenance(wall, started),
+    }
+    R.write(path, arrays, meta)
+    log(summary_line(arm, arrays, wall, meta["device"]))
+    return ArmOutcome(arm, "done", f"{wall:.1f} s")
+
+
+def summary_line(arm: ArmSpec, arrays: dict[str, np.ndarray], wall: float, device: dict) -> str:
+    """One line per finished arm: final success (mean ± SE), coverage, entropy, wall time."""
+    from experiments.stats import mean_and_se
+
+    parts = []
+    for key in ("success", "coverage", "entropy"):
+        m, se = mean_and_se(arrays[key][:, -1:])
+        parts.append(f"{key} {m[0]:.3g} ± {se[0]:.2g}")
+    steps = int(np.max(arrays["env_steps"][:, -1]))
+    nonfinite = ""
+    if "nonfinite" in arrays and np.any(np.asarray(arrays["nonfinite"]) > 0):
+        nonfinite = " [WARNING: non-finite values]"
+    return (
+        f"[done] {arm.name}: {arm.n_runs} runs × {steps} steps, final {', '.join(parts)}; "
+        f"wall {wall:.1f} s on {R.describe_device(device)}{nonfinite}"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The sweep
+# --------------------------------------------------------------------------------------------
+
+
+def list_arms(
+    arms: Sequence[ArmSpec],
+    out: Path,
+    make_config: Callable[..., Any] = default_make_config,
+    log: Callable[[str], None] = print,
+) -> None:
+    """Print every arm with its runs, budget and status (no training)."""
+    header = (
+        f"{'figure':<8}{'task':<30}{'arm':<10}{'runs':>6}{'steps/run':>11}"
+        f"{'eval every':>11}{'evals':>7}{'env steps':>13}  status"
+    )
+    log(header)
+    total = 0
+    for arm in arms:
+        try:
+            cfg = make_config(arm.task, **arm.overrides[0])
+            steps, every, evals = int(cfg.total_steps), int(cfg.eval_every), int(cfg.num_evals)
+            ok, reason = R.check(arm.path(out), R.spec_hash(arm.spec()))
+            status = "done" if ok else reason
+        except Unavailable as e:
+            ov = arm.overrides[0]
+            steps = int(ov.get("total_steps", 0))
+            every = int(ov.get("eval_every", 0))
+            evals = steps // every if every else 0
+            status = f"unavailable: {e}"
+        total += steps * arm.n_runs
+        log(
+            f"{arm.config:<8}{arm.task:<30}{arm.arm:<10}{arm.n_runs:>6}{steps:>11}"
+            f"{every:>11}{evals:>7}{steps * arm.n_runs:>13}  {status}"
+        )
+    log(f"{len(arms)} arms, {total} env steps in all")
+
+
+def run_sweep(
+    arms: Sequence[ArmSpec],
+    out: Path,
+    *,
+    force: bool = False,
+    make_config: Callable[..., Any] = default_make_config,
+    run_arm: Callable[..., dict] | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+    cli: Sequence[str] = (),
+) -> list[ArmOutcome]:
+    """Run (or skip) every arm in order; returns the outcomes."""
+    outcomes = []
+    t0 = time.perf_counter()
+    for arm in arms:
+        outcomes.append(
+            run_one(
+                arm,
+                out,
+                force=force,
+                make_config=make_config,
+                run_arm=run_arm,
+                progress=progress,
+                log=log,
+                cli=cli,
+            )
+        )
+    n = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "unavailable")}
+    log(
+        f"[sweep] {n['done']} arms run, {n['skipped']} already done, "
+        f"{n['unavailable']} unavailable; {time.perf_counter() - t0:.1f} s"
+    )
+    return outcomes
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line of ``python -m experiments.sweep``."""
+    p = argparse.ArgumentParser(prog="python -m experiments.sweep", description="Run the sweep.")
+    p.add_argument("--only", default="", help="comma-separated figures, e.g. fig3,fig4")
+    p.add_argument("--smoke", action="store_true", help="tiny budgets (CI); own output folders")
+    p.add_argument("--seeds", type=int, default=None, help="repetitions per grid point")
+    p.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
+    p.add_argument("--figures", type=Path, default=None, help="figures folder (default figures/)")
+    p.add_argument("--force", action="store_true", help="recompute finished arms")
+    p.add_argument("--device", choices=("cpu", "gpu"), default=None, help="JAX platform")
+    p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-figures", action="store_true", help="skip figures and report")
+    p.add_argument("--configs", type=Path, default=CONFIG_DIR, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.seeds is not None and args.seeds < 1:
+        p.error("--seeds must be >= 1")
+    sub = SMOKE_SUBDIR if args.smoke else ""
+    args.out = args.out if args.out is not None else DEFAULT_OUT / sub
+    args.figures = args.figures if args.figures is not None else DEFAULT_FIGURES / sub
+    args.only = [s for s in args.only.split(",") if s]
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: run the sweep, then redraw stale figures and the report."""
+    args = parse_args(argv)
+    if args.device is not None:
+        os.environ["JAX_PLATFORMS"] = "cuda" if args.device == "gpu" else "cpu"
+    cfgs = load_configs(args.configs)
+    arms = expand(cfgs, args.only or None, smoke=args.smoke, seeds=args.seeds)
+    if args.list:
+        list_arms(arms, args.out)
+        return 0
+    cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
+    run_sweep(arms, args.out, force=args.force, progress=not args.no_progress, cli=cli)
+    if not args.no_figures:
+        from experiments import plot, report
+
+        names = args.only or list(cfgs)
+        plot.draw_figures(args.out, args.figures, names, cfgs, log=print)
+        report.write_report(args.out, cfgs, log=print)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,163 @@
+"""Statistics (bootstrap intervals, AUC) against references, and REPORT.md / figures built
+from synthetic results files (test data from ``tests.test_sweep.fake_run_arm``)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments import plot as P
+from experiments import report as Rep
+from experiments import stats as St
+from experiments import sweep as S
+from tests.test_sweep import _cfgs, fake_make_config, fake_run_arm
+
+
+def test_auc_matches_trapezoid_reference():
+    rng = np.random.default_rng(1)
+    x = np.cumsum(rng.uniform(50, 150, size=(4, 9)), axis=1)
+    y = rng.uniform(size=(4, 9))
+    ref = np.array([np.trapezoid(y[i], x[i]) / (x[i, -1] - x[i, 0]) for i in range(4)])
+    np.testing.assert_allclose(St.normalised_auc(x, y), ref, rtol=1e-12)
+    np.testing.assert_allclose(St.normalised_auc(x[0], np.ones((2, 9))), [1.0, 1.0])
+    np.testing.assert_allclose(St.final_value(y), y[:, -1])
+
+
+def test_bootstrap_ci_against_scipy():
+    from scipy import stats as sps
+
+    rng = np.random.default_rng(2)
+    v = rng.normal(0.6, 0.2, size=30)
+    iv = St.bootstrap_ci(v, n_resamples=20000)
+    ref = sps.bootstrap(
+        (v,), np.mean, n_resamples=20000, method="percentile", random_state=np.random.default_rng(3)
+    ).confidence_interval
+    assert iv.mean == pytest.approx(v.mean())
+    assert iv.lo == pytest.approx(ref.low, abs=0.01) and iv.hi == pytest.approx(ref.high, abs=0.01)
+    # normal-theory check of the width: ±1.96 s/√n
+    half = 1.96 * v.std(ddof=0) / np.sqrt(v.size)
+    assert (iv.hi - iv.lo) / 2 == pytest.approx(half, rel=0.1)
+
+
+def test_bootstrap_is_reproducible_and_stratified():
+    v = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    g = np.array([0, 0, 0, 1, 1, 1])
+    assert St.bootstrap_ci(v, g) == St.bootstrap_ci(v, g)
+    # stratified: every resample keeps three runs of each group, so the mean is always 0.5
+    iv = St.bootstrap_ci(v, g)
+    assert iv.lo == iv.hi == 0.5
+    idx = St.resample_indices(6, g, n_resamples=100, seed=0)
+    assert np.all(np.isin(idx[:, :3], [0, 1, 2])) and np.all(np.isin(idx[:, 3:], [3, 4, 5]))
+    assert St.bootstrap_ci(v).lo < 0.5 < St.bootstrap_ci(v).hi  # unstratified varies
+
+
+def test_paired_difference():
+    rng = np.random.default_rng(4)
+    base = rng.normal(0, 1, 40)  # large between-run spread, shared by both arms
+    a, b = base + 0.1, base
+    paired = St.bootstrap_diff(a, b)
+    indep = St.bootstrap_diff(a, b, paired=False)
+    assert paired.mean == pytest.approx(0.1)
+    assert paired.lo == pytest.approx(0.1) and paired.hi == pytest.approx(0.1)
+    assert indep.lo < 0 < indep.hi  # pairing is what resolves the difference
+    with pytest.raises(ValueError):
+        St.bootstrap_diff(a, b[:10])
+
+
+def test_mean_and_se():
+    y = np.array([[0.0, 1.0], [2.0, 3.0], [4.0, 8.0]])
+    m, se = St.mean_and_se(y)
+    np.testing.assert_allclose(m, [2.0, 4.0])
+    np.testing.assert_allclose(se, y.std(axis=0, ddof=1) / np.sqrt(3))
+    assert np.all(St.mean_and_se(y[:1])[1] == 0)
+
+
+@pytest.fixture
+def synthetic_results(tmp_path):
+    """A results folder of the synthetic two-figure configs (test data)."""
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    arms = S.expand(cfgs)
+    out = tmp_path / "results"
+    S.run_sweep(
+        arms,
+        out,
+        make_config=fake_make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=lambda s: None,
+    )
+    return cfgs, arms, out
+
+
+def test_report_numbers_and_sections(synthetic_results):
+    cfgs, arms, out = synthetic_results
+    path = Rep.write_report(out, cfgs, log=lambda s: None, n_resamples=2000)
+    text = path.read_text()
+    assert "## figa: synthetic" in text and "### A (`TaskA`)" in text and "### B (`TaskB`)" in text
+    assert "Its runs are also drawn in: figb." in text
+    assert "| PE on − PE off |" in text and "paired (same seeds, layouts)" in text
+    # the PE on final success of TaskA, recomputed directly from the file
+    from experiments import results as R
+
+    r = R.load(arms[0].path(out))
+    iv = St.bootstrap_ci(r.arrays["success"][:, -1], r.arrays["run_group"], n_resamples=2000)
+    assert Rep._fmt(iv) in text
+    assert "CPU (" in text and "Total wall time" in text
+    # the synthetic PE effect is positive and resolved on AUC
+    on, off = R.load(arms[0].path(out)), R.load(arms[1].path(out))
+    auc = lambda r: St.normalised_auc(r.arrays["env_steps"], r.arrays["success"])
+    d = St.bootstrap_diff(auc(on), auc(off), on.arrays["run_group"], n_resamples=2000)
+    assert d.lo > 0 and (Rep._fmt(d) + " *") in text
+    # up to date: not rewritten; newer results: rewritten
+    logs = []
+    assert Rep.write_report(out, cfgs, log=logs.append) is None and "up to date" in logs[0]
+
+
+def test_curve_figures_from_results_alone(synthetic_results):
+    cfgs, _, out = synthetic_results
+    figs = out.parent / "figures"
+    logs = []
+    written = P.draw_figures(out, figs, ["figa", "figb"], cfgs, log=logs.append)
+    assert written == {
+        "figa": P.figure_paths(["figa"], figs),
+        "figb": P.figure_paths(["figb"], figs),
+    }
+    for p in P.figure_paths(["figa", "figb"], figs):
+        assert p.stat().st_size > 1000
+    assert P.draw_figures(out, figs, ["figa"], cfgs, log=logs.append) == {"figa": []}
+
+
+def test_traces_heatmaps_figure(synthetic_results, tmp_path):
+    cfgs, arms, out = synthetic_results
+    cfgs = dict(cfgs)
+    cfgs["figc"] = {
+        "name": "figc",
+        "source": "figa",
+        "plot": {
+            "kind": "traces_heatmaps",
+            "task": "TaskA",
+            "select": {"eps": 0.3},
+            "at_steps": 1000,
+        },
+    }
+    from experiments import results as R
+
+    r = R.load(arms[0].path(out))
+    assert P.nearest_eval(r.arrays["env_steps"], 1000) == 1
+    runs = P._selected_runs(r, {"eps": 0.3})
+    np.testing.assert_array_equal(runs, [3, 4, 5])
+    assert P.pick_trace(r, runs, 1) == 3  # PE on: first selected run with post-exploration
+    written = P.draw_figures(out, tmp_path / "f", ["figc"], cfgs, log=lambda s: None)
+    assert [p.suffix for p in written["figc"]] == [".png", ".pdf"]
+
+
+def test_figure_without_results_is_skipped(tmp_path):
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    logs = []
+    assert P.draw_figures(tmp_path / "none", tmp_path / "f", ["figa"], cfgs, log=logs.append) == {
+        "figa": []
+    }
+    assert "skipped" in logs[0]
+    assert json.dumps(cfgs)  # configs stay plain data

@@ -1,0 +1,149 @@
+"""Results files: atomic write, load, truncation / staleness detection, provenance."""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+
+import numpy as np
+import pytest
+
+from experiments import results as R
+
+
+def _arrays(n_runs=3, k=4):
+    """Test data (synthetic), shaped like a runner's metrics."""
+    rng = np.random.default_rng(0)
+    return {
+        "env_steps": np.tile((np.arange(k) + 1) * 100, (n_runs, 1)).astype(np.int32),
+        "success": rng.uniform(size=(n_runs, k)).astype(np.float32),
+        "coverage": rng.integers(0, 50, size=(n_runs, k)).astype(np.int32),
+        "entropy": rng.uniform(size=(n_runs, k)).astype(np.float32),
+        "visit_counts": rng.integers(0, 9, size=(n_runs, k, 25)).astype(np.int32),
+        "board_walls": np.zeros((5, 5), bool),
+    }
+
+
+def _meta(n_runs=3, k=4, spec=None):
+    spec = spec or {"config": "figX", "task": "T", "arm": "a"}
+    return {"spec": spec, "spec_hash": R.spec_hash(spec), "n_runs": n_runs, "num_evals": k}
+
+
+def test_roundtrip_and_no_temp_files(tmp_path):
+    arrays = _arrays()
+    path = R.write(tmp_path / "figX" / "T__a.npz", arrays, _meta())
+    assert sorted(os.listdir(path.parent)) == ["T__a.npz"]  # temp file moved, none left
+    res = R.load(path)
+    for k, v in arrays.items():
+        np.testing.assert_array_equal(res.arrays[k], v)
+        assert res.arrays[k].dtype == v.dtype
+    assert res.meta["complete"] is True and res.meta["format_version"] == R.FORMAT_VERSION
+    assert R.check(path, R.spec_hash(res.meta["spec"])) == (True, "done")
+
+
+@pytest.mark.parametrize("keep", [0.2, 0.5, 0.9, 0.999])
+def test_truncated_file_is_detected(tmp_path, keep):
+    path = R.write(tmp_path / "T__a.npz", _arrays(), _meta())
+    blob = path.read_bytes()
+    path.write_bytes(blob[: int(len(blob) * keep)])
+    ok, reason = R.check(path)
+    assert not ok and "unreadable" in reason
+
+
+def test_corrupted_member_is_detected(tmp_path):
+    path = R.write(tmp_path / "T__a.npz", _arrays(), _meta())
+    blob = bytearray(path.read_bytes())
+    mid = len(blob) // 3  # inside a compressed member: CRC / zlib error on read
+    blob[mid : mid + 64] = bytes(64)
+    path.write_bytes(bytes(blob))
+    assert not R.check(path)[0]
+
+
+def test_missing_marker_keys_and_shapes(tmp_path):
+    # A file without the metadata member (e.g. written by something else).
+    p = tmp_path / "raw.npz"
+    np.savez(p, **_arrays())
+    assert R.check(p) == (False, "no metadata (incomplete write)")
+    # Metadata present but the completion marker absent.
+    p2 = tmp_path / "nomark.npz"
+    meta = json.dumps(_meta())  # no "complete"
+    np.savez(p2, __meta__=np.array(meta), **_arrays())
+    assert R.check(p2) == (False, "completion marker absent")
+    # A required metric missing.
+    arrays = _arrays()
+    del arrays["entropy"]
+    p3 = R.write(tmp_path / "noent.npz", arrays, _meta())
+    assert R.check(p3) == (False, "required metric 'entropy' missing")
+    # Wrong shape (fewer evaluations than the metadata says).
+    arrays = _arrays(k=3)
+    p4 = R.write(tmp_path / "short.npz", arrays, _meta(k=4))
+    ok, reason = R.check(p4)
+    assert not ok and "shape" in reason
+    assert R.check(tmp_path / "absent.npz") == (False, "missing")
+
+
+def test_stale_spec_is_detected(tmp_path):
+    path = R.write(tmp_path / "T__a.npz", _arrays(), _meta())
+    other = R.spec_hash({"config": "figX", "task": "T", "arm": "a", "seed": 1})
+    ok, reason = R.check(path, other)
+    assert not ok and reason.startswith("stale")
+
+
+def test_spec_hash_is_canonical():
+    a = {"x": 1, "y": [1, 2], "z": {"b": 0.1, "a": True}}
+    b = {"z": {"a": True, "b": 0.1}, "y": [1, 2], "x": 1}
+    assert R.spec_hash(a) == R.spec_hash(b)
+    assert R.spec_hash(a) != R.spec_hash({**a, "x": 2})
+
+
+def test_write_rejects_non_numeric(tmp_path):
+    with pytest.raises(ValueError, match="non-numeric"):
+        R.write(tmp_path / "bad.npz", {**_arrays(), "names": np.array(["a", "b", "c"])}, _meta())
+
+
+def test_failed_write_keeps_old_file(tmp_path):
+    path = R.write(tmp_path / "T__a.npz", _arrays(), _meta())
+    before = path.read_bytes()
+
+    class Boom:
+        __array_priority__ = 0
+
+        def __array__(self, dtype=None, copy=None):
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError):
+        R.write(path, {**_arrays(), "x": Boom()}, _meta())
+    assert path.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["T__a.npz"]
+
+
+def test_provenance_fields():
+    prov = R.provenance(12.5, R.utc_now())
+    assert prov["wall_time_s"] == 12.5
+    assert prov["versions"]["jax"] != "missing" and prov["versions"]["numpy"] == np.__version__
+    assert prov["device"]["backend"] == "cpu" and prov["device"]["device_count"] >= 1
+    assert len(prov["git"]["commit"]) == 40 or prov["git"]["commit"] == "unknown"
+    assert "CPU" in R.describe_device(prov["device"])
+
+
+def test_to_jsonable_dataclass_and_arrays():
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True)
+    class C:
+        a: int
+        b: np.ndarray
+        c: tuple
+
+    out = R.to_jsonable(C(1, np.array([0.5, 1.5], np.float32), (2, 3)))
+    assert out == {"a": 1, "b": [0.5, 1.5], "c": [2, 3]}
+    json.dumps(out)
+
+
+def test_load_dir_keys_by_spec(tmp_path):
+    R.write(tmp_path / "figX" / "T__a.npz", _arrays(), _meta())
+    (tmp_path / "figX" / "T__b.npz").write_bytes(b"PK\x03\x04garbage")
+    got = R.load_dir(tmp_path)
+    assert list(got) == [("figX", "T", "a")]
+    assert zipfile.is_zipfile(got[("figX", "T", "a")].path)

@@ -1,0 +1,326 @@
+"""The sweep: arm expansion, keys, resume / skip / redo / force, --list, and the smoke sweep.
+
+Most tests drive the sweep with a *synthetic* runner (``fake_run_arm``: test data of the shape
+``experiments.runner.run_arm`` returns, no training) so they are fast; ``test_smoke_sweep``
+runs the real trainers with the configs' smoke budgets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import results as R
+from experiments import sweep as S
+
+W = H = 7  # synthetic board for the fake runner
+
+
+@dataclasses.dataclass(frozen=True)
+class FakeConfig:
+    """Test stand-in for a pe_jax config (the fields the sweep reads)."""
+
+    task: str
+    total_steps: int = 1000
+    eval_every: int = 250
+    eps: float = 0.1
+    layout_seed: int = 0
+    post_explore: float = 1.0
+
+    @property
+    def num_evals(self) -> int:
+        return self.total_steps // self.eval_every
+
+
+def fake_make_config(task, **overrides):
+    """Synthetic config builder; unknown fields are an error as in pe_jax.config."""
+    return FakeConfig(task=task, **overrides)
+
+
+CALLS: list[int] = []
+
+
+def fake_run_arm(configs, keys, *, chunk_evals=None, progress=None, mesh=None):
+    """Test data: metrics of the runner's shapes; PE on succeeds faster (synthetic effect)."""
+    import jax
+
+    CALLS.append(len(configs))
+    n, k = len(configs), configs[0].num_evals
+    seeds = np.asarray(jax.random.key_data(keys))[:, -1].astype(np.uint64)
+    noise = np.stack([np.random.default_rng(int(s)).uniform(-0.05, 0.05, k) for s in seeds])
+    x = (np.arange(k) + 1) * configs[0].eval_every
+    pe = np.array([c.post_explore for c in configs])[:, None]
+    rate = (1.0 + pe) / configs[0].total_steps
+    success = np.clip(1 - np.exp(-3 * rate * x) + noise, 0, 1)
+    for done in range(1, k + 1):
+        if progress is not None:
+            progress(done, k)
+    L = 12
+    phase = np.zeros((n, k, L), np.int32)
+    phase[:, :, :8] = 1
+    phase[:, :, 8:11] = 2 * (pe[:, :, None] > 0)
+    pos = np.stack([np.minimum(np.arange(L), 5) + 1, np.full(L, 3)], -1)
+    return {
+        "env_steps": np.tile(x, (n, 1)).astype(np.int32),
+        "success": success.astype(np.float32),
+        "coverage": (success * 40).astype(np.float32),
+        "entropy": (success * 3).astype(np.float32),
+        "visit_counts": np.tile(np.arange(W * H), (n, k, 1)).astype(np.int32),
+        "trace_pos": np.broadcast_to(pos, (n, k, L, 2)).astype(np.int32),
+        "trace_phase": phase,
+        "trace_goal": np.tile(np.array([5, 3]), (n, k, 1)).astype(np.int32),
+        "q_final_mean": success[:, -1].astype(np.float32),
+    }
+
+
+def _cfgs(tmp_path: Path) -> Path:
+    """Two synthetic figure configs written as data files (test data)."""
+    d = tmp_path / "configs"
+    d.mkdir(exist_ok=True)
+    figa = {
+        "name": "figa",
+        "title": "synthetic",
+        "plot": {"kind": "curves", "metric": "success"},
+        "seed": 3,
+        "arms": [
+            {
+                "name": "pe_on",
+                "label": "PE on",
+                "color": "tab:blue",
+                "overrides": {"post_explore": 1.0},
+            },
+            {
+                "name": "pe_off",
+                "label": "PE off",
+                "color": "tab:orange",
+                "overrides": {"post_explore": 0.0},
+            },
+        ],
+        "compare": [["pe_on", "pe_off"]],
+        "tasks": [
+            {
+                "task": "TaskA",
+                "label": "A",
+                "overrides": {"total_steps": 2000, "eval_every": 500},
+                "grid": {"eps": [0.0, 0.3]},
+                "reps": 3,
+                "smoke": {"overrides": {"total_steps": 400, "eval_every": 200}, "reps": 1},
+            },
+            {
+                "task": "TaskB",
+                "label": "B",
+                "overrides": {"eps": 0.1},
+                "grid": {"layout_seed": [0, 1, 2]},
+                "reps": 2,
+            },
+        ],
+    }
+    figb = {"name": "figb", "source": "figa", "plot": {"kind": "curves", "metric": "entropy"}}
+    (d / "figa.json").write_text(json.dumps(figa))
+    (d / "figb.json").write_text(json.dumps(figb))
+    return d
+
+
+def _run(tmp_path, argv=(), **kw):
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    arms = S.expand(cfgs, **kw)
+    logs: list[str] = []
+    out = tmp_path / "results"
+    outcomes = S.run_sweep(
+        arms,
+        out,
+        make_config=fake_make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=logs.append,
+        force="--force" in argv,
+    )
+    return cfgs, arms, outcomes, logs, out
+
+
+def test_expand_runs_grid_and_overrides(tmp_path):
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    arms = S.expand(cfgs)
+    assert [(a.task, a.arm, a.n_runs) for a in arms] == [
+        ("TaskA", "pe_on", 6),
+        ("TaskA", "pe_off", 6),
+        ("TaskB", "pe_on", 6),
+        ("TaskB", "pe_off", 6),
+    ]
+    a = arms[0]
+    assert a.overrides[0] == {
+        "total_steps": 2000,
+        "eval_every": 500,
+        "eps": 0.0,
+        "post_explore": 1.0,
+    }
+    assert [o["eps"] for o in a.overrides] == [0.0] * 3 + [0.3] * 3
+    assert a.group == (0, 0, 0, 1, 1, 1) and a.rep == (0, 1, 2, 0, 1, 2)
+    assert arms[3].overrides[5] == {"eps": 0.1, "layout_seed": 2, "post_explore": 0.0}
+    # smoke block: budgets merged, reps replaced, grid kept
+    sm = S.expand(cfgs, smoke=True)[0]
+    assert (
+        sm.n_runs == 2 and sm.overrides[1]["total_steps"] == 400 and sm.overrides[1]["eps"] == 0.3
+    )
+    # --seeds overrides the repetitions; a sourced figure selects its source's arms
+    assert S.expand(cfgs, seeds=1)[0].n_runs == 2
+    assert S.expand(cfgs, ["figb"]) == arms
+    with pytest.raises(ValueError, match="unknown figure"):
+        S.expand(cfgs, ["nope"])
+
+
+def test_keys_shared_between_arms_and_stable_in_reps(tmp_path):
+    import jax
+
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    on, off = S.expand(cfgs)[:2]
+    k_on, k_off = (np.asarray(jax.random.key_data(S.make_keys(a))) for a in (on, off))
+    np.testing.assert_array_equal(k_on, k_off)  # same seeds in both arms
+    assert len({tuple(r) for r in k_on}) == on.n_runs  # distinct runs
+    few = S.expand(cfgs, seeds=1)[0]  # run (g, r) keeps its key when reps change
+    k_few = np.asarray(jax.random.key_data(S.make_keys(few)))
+    np.testing.assert_array_equal(k_few, k_on[[0, 3]])
+
+
+def test_bad_configs_are_rejected(tmp_path):
+    d = _cfgs(tmp_path)
+    cfg = json.loads((d / "figa.json").read_text())
+    cfg["compare"] = [["pe_on", "nope"]]
+    (d / "figa.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="unknown arm"):
+        S.load_configs(d)
+    cfg["compare"] = []
+    cfg["tasks"][0]["reps"] = 0
+    (d / "figa.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="reps"):
+        S.load_configs(d)
+
+
+def test_results_written_with_provenance(tmp_path):
+    CALLS.clear()
+    _, arms, outcomes, logs, out = _run(tmp_path)
+    assert [o.status for o in outcomes] == ["done"] * 4 and CALLS == [6] * 4
+    res = R.load(arms[0].path(out))
+    meta = res.meta
+    assert meta["spec"]["task"] == "TaskA" and meta["spec_hash"] == R.spec_hash(arms[0].spec())
+    assert meta["configs"][4] == dataclasses.asdict(
+        fake_make_config("TaskA", **arms[0].overrides[4])
+    )
+    assert meta["versions"]["jax"] != "missing" and meta["device"]["backend"] == "cpu"
+    assert "commit" in meta["git"] and meta["wall_time_s"] >= 0 and meta["finished_utc"]
+    assert res.arrays["success"].shape == (6, 4) and res.arrays["visit_counts"].shape == (6, 4, 49)
+    np.testing.assert_array_equal(res.arrays["run_group"], arms[0].group)
+    assert sum(line.startswith("[done]") for line in logs) == 4
+    assert "final success" in logs[0] and "wall" in logs[0]
+
+
+def test_second_invocation_does_no_work(tmp_path):
+    _, arms, _, _, out = _run(tmp_path)
+    mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*.npz")}
+    CALLS.clear()
+    _, _, outcomes, logs, _ = _run(tmp_path)
+    assert CALLS == [] and [o.status for o in outcomes] == ["skipped"] * 4
+    assert all(line.startswith("[skip]") for line in logs[:-1])
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.npz")} == mtimes
+
+
+def test_truncated_and_stale_files_are_redone(tmp_path):
+    _, arms, _, _, out = _run(tmp_path)
+    victim = arms[1].path(out)
+    blob = victim.read_bytes()
+    victim.write_bytes(blob[: len(blob) // 2])  # interrupted mid-write (without os.replace)
+    CALLS.clear()
+    _, _, outcomes, logs, _ = _run(tmp_path)
+    assert [o.status for o in outcomes] == ["skipped", "done", "skipped", "skipped"]
+    assert any(line.startswith(f"[redo] {arms[1].name}: unreadable") for line in logs)
+    assert R.check(victim)[0]
+    # a changed budget (spec) makes the old file stale: recomputed
+    CALLS.clear()
+    _, arms2, outcomes, logs, _ = _run(tmp_path, seeds=1)
+    assert [o.status for o in outcomes] == ["done"] * 4 and CALLS == [2, 2, 3, 3]
+    assert any("stale" in line for line in logs)
+
+
+def test_force_recomputes(tmp_path):
+    _run(tmp_path)
+    CALLS.clear()
+    _, _, outcomes, _, _ = _run(tmp_path, argv=["--force"])
+    assert [o.status for o in outcomes] == ["done"] * 4 and len(CALLS) == 4
+
+
+def test_unavailable_trainer_skips_cleanly(tmp_path):
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    arms = S.expand(cfgs)
+
+    def make_config(task, **ov):
+        if task == "TaskB":
+            raise S.Unavailable("trainer for TaskB not available (test)")
+        return fake_make_config(task, **ov)
+
+    logs: list[str] = []
+    outcomes = S.run_sweep(
+        arms,
+        tmp_path / "r",
+        make_config=make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=logs.append,
+    )
+    assert [o.status for o in outcomes] == ["done", "done", "unavailable", "unavailable"]
+    assert any("TaskB not available" in line for line in logs)
+
+
+def test_progress_callback_feeds_bar(tmp_path, capsys):
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    arm = S.expand(cfgs, smoke=True)[0]
+    seen = []
+
+    def run_arm(configs, keys, progress=None, **kw):
+        def spy(done, total):
+            seen.append((done, total))
+            progress(done, total)
+
+        return fake_run_arm(configs, keys, progress=spy)
+
+    S.run_one(
+        arm,
+        tmp_path / "r",
+        make_config=fake_make_config,
+        run_arm=run_arm,
+        progress=True,
+        log=lambda s: None,
+    )
+    assert seen == [(1, 2), (2, 2)]
+
+
+def test_list_prints_arms_and_budgets(tmp_path):
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    logs: list[str] = []
+    S.list_arms(S.expand(cfgs), tmp_path / "r", make_config=fake_make_config, log=logs.append)
+    assert len(logs) == 6
+    assert logs[1].split()[:7] == ["figa", "TaskA", "pe_on", "6", "2000", "500", "4"]
+    assert logs[1].split()[7] == "12000" and logs[1].endswith("missing")
+    assert logs[-1] == "4 arms, 36000 env steps in all"
+
+
+def test_real_configs_expand():
+    cfgs = S.load_configs()
+    assert {"fig3", "fig4", "fig5", "fig6"} <= set(cfgs)
+    full = {(a.config, a.task, a.arm): a for a in S.expand(cfgs)}
+    assert full[("fig3", "MiniGrid-FourRooms-v0", "pe_on")].n_runs == 15
+    assert full[("fig3", "MiniGrid-LavaGapS7-v0", "pe_off")].n_runs == 50
+    assert full[("fig5", "PointUMaze-v1", "pe_on")].n_runs == 10
+    fig4 = S.expand(cfgs, ["fig4"])
+    assert {a.task for a in fig4} == {"MiniGrid-FourRooms-v0"}
+    assert all(a.config == "fig3" for a in fig4)
+
+
+def test_cli_list_full_budgets(capsys):
+    assert S.main(["--list", "--out", os.devnull + "-nonexistent"]) == 0
+    out = capsys.readouterr().out
+    assert "MiniGrid-FourRooms-v0" in out and "500000" in out and "env steps in all" in out
