@@ -254,6 +254,9 @@ def reachable_cells(layout: Layout) -> jax.Array:
     return reach
 
 
+_reachable_jit = jax.jit(reachable_cells)
+
+
 # ------------------------------------------------------------------------------------------
 # Generators (MiniGrid's distributions)
 # ------------------------------------------------------------------------------------------
@@ -274,15 +277,46 @@ def _four_rooms_walls(size: int = 19) -> np.ndarray:
     return walls
 
 
-def _uniform_cell(key: jax.Array, mask: jax.Array) -> jax.Array:
-    """A cell ``(x, y)`` drawn uniformly from the true cells of ``mask`` ``(H, W)``."""
+def _uniform_ints(bits: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """Integers uniform on ``[lo, hi)`` from random words ``bits`` ``(2, ...)`` uint32.
+
+    ``lo + (b_1 · 2^32 + b_0) mod (hi - lo)`` computed in uint32 arithmetic (spans below
+    2^16): the modulo bias is below ``span / 2^64``, far under anything measurable.
+    """
+    lo = jnp.asarray(lo, jnp.int32)
+    span = (jnp.asarray(hi, jnp.int32) - lo).astype(jnp.uint32)
+    two32 = (jnp.uint32(2**31) % span) * jnp.uint32(2) % span  # 2^32 mod span
+    r = ((bits[1] % span) * two32 + bits[0] % span) % span
+    return lo + r.astype(jnp.int32)
+
+
+def _kth_cell(mask: jax.Array, k: jax.Array) -> jax.Array:
+    """The ``k``-th true cell of ``mask`` ``(H, W)`` in cell-index order, as ``(x, y)``."""
     w = mask.shape[1]
-    idx = jax.random.categorical(key, jnp.where(mask.reshape(-1), 0.0, -jnp.inf))
+    idx = jnp.argmax(jnp.cumsum(mask.reshape(-1).astype(jnp.int32)) > k)
     return jnp.stack([idx % w, idx // w]).astype(jnp.int32)
 
 
+def _uniform_cell(bits: jax.Array, mask: jax.Array) -> jax.Array:
+    """A cell ``(x, y)`` uniform over the true cells of ``mask``; ``bits`` ``(2,)`` uint32."""
+    return _kth_cell(mask, _uniform_ints(bits, 0, jnp.sum(mask)))
+
+
+def _permutation(bits: jax.Array, n: int) -> jax.Array:
+    """A uniform random permutation of ``0..n-1`` (Fisher-Yates); ``bits`` ``(2, n)``."""
+    perm = jnp.arange(n, dtype=jnp.int32)
+    if n < 2:
+        return perm
+    i = np.arange(n - 1)
+    js = _uniform_ints(bits[:, : n - 1], i, n)  # j_i ~ U{i..n-1}
+    for k in range(n - 1):
+        a, b = perm[k], perm[js[k]]
+        perm = perm.at[js[k]].set(a).at[k].set(b)
+    return perm
+
+
 def draw_four_rooms(key: jax.Array) -> Layout:
-    """A FourRooms board with MiniGrid's distribution (19×19).
+    """A FourRooms board with MiniGrid's distribution (19×19, ``FourRoomsEnv._gen_grid``).
 
     Doors, in MiniGrid's order: ``(9, U{1..8})``, ``(U{1..8}, 9)``, ``(U{10..17}, 9)``,
     ``(9, U{10..17})``; then the agent uniform over the 260 open cells, its direction
@@ -290,27 +324,26 @@ def draw_four_rooms(key: jax.Array) -> Layout:
     """
     size = 19
     mid = size // 2
-    k_doors, k_agent, k_dir, k_goal = jax.random.split(key, 4)
-    kd = jax.random.split(k_doors, 4)
+    bits = jax.random.bits(key, (2, 7), jnp.uint32)
     lo = jnp.array([1, 1, mid + 1, mid + 1], jnp.int32)
-    along = jax.vmap(lambda k, a: jax.random.randint(k, (), a, a + mid - 1))(kd, lo)
+    along = _uniform_ints(bits[:, :4], lo, lo + mid - 1)
     # doors 0 and 3 sit in the vertical wall x = mid, doors 1 and 2 in the horizontal y = mid
     vertical = jnp.array([True, False, False, True])
     dx = jnp.where(vertical, mid, along)
     dy = jnp.where(vertical, along, mid)
     walls = jnp.asarray(_four_rooms_walls(size)).at[dy, dx].set(False)
-    agent = _uniform_cell(k_agent, ~walls)
-    start_dir = jax.random.randint(k_dir, (), 0, 4)
+    agent = _uniform_cell(bits[:, 4], ~walls)
+    start_dir = _uniform_ints(bits[:, 5], 0, 4)
     ys = jnp.arange(size)[:, None]
     xs = jnp.arange(size)[None, :]
     not_agent = ~((xs == agent[0]) & (ys == agent[1]))
-    goal = _uniform_cell(k_goal, ~walls & not_agent)
+    goal = _uniform_cell(bits[:, 6], ~walls & not_agent)
     return Layout(
         walls=walls,
         lava=jnp.zeros((size, size), bool),
         goal=goal,
         start_pos=agent,
-        start_dir=start_dir.astype(jnp.int32),
+        start_dir=start_dir,
     )
 
 
@@ -321,12 +354,11 @@ def draw_lava_gap(key: jax.Array, size: int) -> Layout:
     over rows ``1..H-2`` with one gap at ``y = U{1..H-2}``.
     """
     h = w = size
-    k_x, k_y = jax.random.split(key)
-    gx = jax.random.randint(k_x, (), 2, w - 2)
-    gy = jax.random.randint(k_y, (), 1, h - 1)
+    bits = jax.random.bits(key, (2, 2), jnp.uint32)
+    gap = _uniform_ints(bits, jnp.array([2, 1]), jnp.array([w - 2, h - 1]))
     ys = jnp.arange(h)[:, None]
     xs = jnp.arange(w)[None, :]
-    lava = (xs == gx) & (ys >= 1) & (ys <= h - 2) & (ys != gy)
+    lava = (xs == gap[0]) & (ys >= 1) & (ys <= h - 2) & (ys != gap[1])
     return Layout(
         walls=jnp.asarray(_border_walls(h, w)),
         lava=lava,
@@ -340,23 +372,25 @@ def draw_crossing(key: jax.Array, size: int, num_crossings: int, lava: bool) -> 
     """A Crossing board with MiniGrid's distribution (``CrossingEnv._gen_grid``).
 
     Candidate rivers: vertical at ``x ∈ {2, 4, .., size-3}`` and horizontal at
-    ``y ∈ {2, 4, .., size-3}``; a uniformly random set of ``num_crossings`` of them becomes
-    lava (or wall) rows/columns over the interior. A path from the top-left room crosses
-    every river once: its sequence of moves (``h`` across a vertical river, ``v`` across a
-    horizontal one) is a uniformly random arrangement, and each crossing opens one cell
-    uniformly along the river within the current room. Agent ``(1, 1)`` facing east, goal
+    ``y ∈ {2, 4, .., size-3}``; a uniformly random set of ``num_crossings`` of them (the first
+    ones of a uniform shuffle) becomes lava (or wall) columns/rows over the interior. A path
+    from the top-left room crosses every river once: its sequence of moves (``h`` across a
+    vertical river, ``v`` across a horizontal one) is a uniform shuffle of ``n_v`` h's and
+    ``n_h`` v's, and move ``k``, made from room ``(i_k, j_k)`` (``i_k`` = h's before it,
+    ``j_k`` = v's before it), opens one cell uniformly along its river within that room:
+    ``h``: ``(X_{i_k+1}, U{Y_{j_k}+1 .. Y_{j_k+1}-1})``, ``v``:
+    ``(U{X_{i_k}+1 .. X_{i_k+1}-1}, Y_{j_k+1})`` with ``X = [0, sorted v-rivers, W-1]`` and
+    ``Y = [0, sorted h-rivers, H-1]``. Agent ``(1, 1)`` facing east, goal
     ``(size-2, size-2)``.
     """
     h = w = size
-    k_rivers, k_path, k_open = jax.random.split(key, 3)
+    n = num_crossings
     cand = np.arange(2, size - 2, 2)
     n_cand = len(cand)
-    # candidates 0..n_cand-1 are vertical rivers at x = cand, n_cand.. horizontal at y = cand
-    chosen = (
-        jnp.zeros(2 * n_cand, bool)
-        .at[jax.random.permutation(k_rivers, 2 * n_cand)[:num_crossings]]
-        .set(True)
-    )
+    bits = jax.random.bits(key, (2, 2 * n_cand + 2 * n), jnp.uint32)
+    # candidates 0..n_cand-1: vertical rivers at x = cand; n_cand..: horizontal at y = cand
+    perm = _permutation(bits[:, : 2 * n_cand], 2 * n_cand)
+    chosen = jnp.zeros(2 * n_cand, bool).at[perm[:n]].set(True)
     is_v, is_h = chosen[:n_cand], chosen[n_cand:]
     n_v = jnp.sum(is_v)
     cand_j = jnp.asarray(cand, jnp.int32)
@@ -366,41 +400,29 @@ def draw_crossing(key: jax.Array, size: int, num_crossings: int, lava: bool) -> 
         pos = jnp.sort(jnp.where(flags, cand_j, far))
         return jnp.concatenate([jnp.zeros(1, jnp.int32), pos, jnp.full(1, far, jnp.int32)])
 
-    limits_v = limits(is_v, w - 1)  # x limits of the rooms
-    limits_h = limits(is_h, h - 1)  # y limits of the rooms
+    x_lim = limits(is_v, w - 1)  # X: x limits of the rooms
+    y_lim = limits(is_h, h - 1)  # Y: y limits of the rooms
     ys = jnp.arange(h)[:, None]
     xs = jnp.arange(w)[None, :]
     col = jnp.zeros(w, bool).at[cand_j].set(is_v)
     row = jnp.zeros(h, bool).at[cand_j].set(is_h)
     interior = (xs >= 1) & (xs <= w - 2) & (ys >= 1) & (ys <= h - 2)
     obstacle = (col[None, :] | row[:, None]) & interior
-    # path move k is "h" (cross a vertical river) iff its rank in a random permutation < n_v
-    across_v = jax.random.permutation(k_path, num_crossings) < n_v
-
-    def open_one(carry, xs_k):
-        obst, room_i, room_j = carry
-        move_h, key_k = xs_k
-        r = jax.random.randint(
-            key_k,
-            (),
-            jnp.where(move_h, limits_h[room_j] + 1, limits_v[room_i] + 1),
-            jnp.where(move_h, limits_h[room_j + 1], limits_v[room_i + 1]),
-        )
-        ox = jnp.where(move_h, limits_v[room_i + 1], r)
-        oy = jnp.where(move_h, r, limits_h[room_j + 1])
-        obst = obst.at[oy, ox].set(False)
-        step_h = move_h.astype(jnp.int32)
-        return (obst, room_i + step_h, room_j + 1 - step_h), None
-
-    keys = jax.random.split(k_open, num_crossings)
-    (obstacle, _, _), _ = jax.lax.scan(
-        open_one, (obstacle, jnp.int32(0), jnp.int32(0)), (across_v, keys)
-    )
+    # move k is "h" iff its rank in a uniform permutation is < n_v (a uniform arrangement)
+    move_h = _permutation(bits[:, 2 * n_cand : 2 * n_cand + n], n) < n_v
+    step_h = move_h.astype(jnp.int32)
+    room_i = jnp.cumsum(step_h) - step_h
+    room_j = jnp.arange(n, dtype=jnp.int32) - room_i
+    lo = jnp.where(move_h, y_lim[room_j] + 1, x_lim[room_i] + 1)
+    hi = jnp.where(move_h, y_lim[room_j + 1], x_lim[room_i + 1])
+    r = _uniform_ints(bits[:, 2 * n_cand + n :], lo, hi)
+    ox = jnp.where(move_h, x_lim[room_i + 1], r)
+    oy = jnp.where(move_h, r, y_lim[room_j + 1])
+    obstacle = obstacle.at[oy, ox].set(False)
     border = jnp.asarray(_border_walls(h, w))
-    no = jnp.zeros((h, w), bool)
     return Layout(
         walls=(border | obstacle) if not lava else border,
-        lava=obstacle if lava else no,
+        lava=obstacle if lava else jnp.zeros((h, w), bool),
         goal=jnp.array([w - 2, h - 2], jnp.int32),
         start_pos=jnp.array([1, 1], jnp.int32),
         start_dir=jnp.zeros((), jnp.int32),
@@ -416,9 +438,12 @@ def _four_rooms_from_doors(doors, agent, agent_dir, goal) -> Layout:
 
 #: MiniGrid ``FourRooms-v0`` ``reset(seed=11)`` board (PROTOCOL §2): doors (2, 9), (9, 2),
 #: (9, 13), (16, 9); agent (11, 11) facing west; goal (2, 7); 260 open cells.
-FOUR_ROOMS_PAPER = _four_rooms_from_doors(
-    doors=[(2, 9), (9, 2), (9, 13), (16, 9)], agent=(11, 11), agent_dir=2, goal=(2, 7)
-)
+#: Built under ``ensure_compile_time_eval``: this module may first be imported inside a trace
+#: (a lazy import in jitted code), and a module constant must not become that trace's tracer.
+with jax.ensure_compile_time_eval():
+    FOUR_ROOMS_PAPER = _four_rooms_from_doors(
+        doors=[(2, 9), (9, 2), (9, 13), (16, 9)], agent=(11, 11), agent_dir=2, goal=(2, 7)
+    )
 
 
 # ------------------------------------------------------------------------------------------
@@ -488,7 +513,7 @@ class GridTask:
 
     def reachable(self, layout: Layout) -> jax.Array:
         """``(H, W)`` bool, the cells reachable from the start (:func:`reachable_cells`)."""
-        return reachable_cells(layout)
+        return _reachable_jit(layout)
 
     def cell_index(self, pos: jax.Array) -> jax.Array:
         """Cell index ``y * width + x`` of positions ``(..., 2)``."""
@@ -521,13 +546,13 @@ def _build(
     mask = None
     if layout is not None:
         _check_layout(layout, size, size, name)
-        mask = np.asarray(jax.jit(reachable_cells)(layout))
+        mask = np.asarray(_reachable_jit(layout))
     return GridTask(
         name=name,
         width=size,
         height=size,
         max_steps=int(max_steps),
-        generator=generator,
+        generator=jax.jit(generator),  # jitted so that eager calls compile once
         layout=layout,
         reachable_mask=mask,
     )
