@@ -1,0 +1,266 @@
+"""Config of the deep-RL agent: DDPG + HER ('future') inside the IMGEP loop (PROTOCOL §3).
+
+``pe_jax.config("FetchReach-v4", **overrides)`` builds a :class:`DeepConfig` through
+:meth:`DeepConfig.for_task`. Shapes, loop lengths and switches that change the program are
+static (pytree aux data); float hyper-parameters are array leaves, so seeds and
+hyper-parameters vmap together, and post-exploration on/off (``post_explore``, a leaf) is the
+same compiled program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+from flax import struct
+
+from pe_jax.config import check_choice, check_int, check_range
+
+PE_RULES = ("fixed",)
+EVAL_SUCCESS = ("last", "any")
+
+# Paper Table 5 plus the protocol's RAs (go limit, budgets, evaluation success rule).
+_TASK_DEFAULTS: dict[str, dict[str, Any]] = {
+    "FetchReach-v4": dict(
+        tau=0.0,
+        random_eps=0.01,
+        noise_eps=0.01,
+        n_pe=30,
+        n_bins=20,
+        batch_size=16,
+        go_limit=50,
+        total_steps=50_000,
+        eval_every=1_000,
+        eval_success="last",
+    ),
+    "PointUMaze-v1": dict(
+        tau=0.01,
+        random_eps=0.1,
+        noise_eps=0.1,
+        n_pe=50,
+        n_bins=100,
+        batch_size=2,
+        go_limit=100,
+        total_steps=500_000,
+        eval_every=10_000,
+        eval_success="any",
+    ),
+}
+
+
+def _checkable(value: Any) -> bool:
+    """True for concrete numbers and arrays (not tracers or other pytree placeholders)."""
+    import jax
+
+    if isinstance(value, jax.core.Tracer):
+        return False
+    return isinstance(value, int | float | np.ndarray | np.generic | jax.Array)
+
+
+def _static(default: Any = dataclasses.MISSING) -> Any:
+    return struct.field(pytree_node=False, default=default)
+
+
+@struct.dataclass
+class DeepConfig:
+    """DDPG + HER ('future') with goal exploration and post-exploration.
+
+    Static fields (set shapes or loop lengths; changing one recompiles):
+      task: task id (``"FetchReach-v4"``, ``"PointUMaze-v1"``, or any registered continuous
+        task with the :mod:`envs.base` contract).
+      total_steps: budget of environment steps; every step counts (go, post-exploration,
+        goal-space initialisation episode).
+      eval_every: evaluation interval in environment steps; training runs whole cycles until
+        ``env_steps >= (i + 1) * eval_every``, then evaluates (RA: a cycle is never split, so
+        an evaluation point can be passed by less than one cycle; ``env_steps`` records the
+        actual count).
+      go_limit: go time limit ``T`` (RA: 50 FetchReach, 100 PointUMaze). With ``imgep=False``
+        it is the episode length (every episode runs ``go_limit`` steps, as the reference).
+      n_pe: post-exploration steps after the goal is reached (paper Table 5).
+      n_bins: bins per goal dimension over the task's goal box (paper Table 5).
+      batch_size: transitions per gradient step (paper Table 5, RA: taken literally; the
+        reference default, used by the benchmark, is 256).
+      replay_k: 'future' relabelling ratio, relabel probability ``1 - 1/(1 + k)``.
+      hidden: hidden layer sizes of actor and critic (reference: 3 x 256 ReLU).
+      n_rollouts_per_cycle: episodes collected per cycle, in parallel (reference: 2).
+      n_batches: gradient steps per cycle (reference: 40).
+      buffer_size: replay capacity in transitions (reference 1e6; default ``min(1e6,
+        total_steps)``).
+      buffer_slack: RA: the buffer holds ``ceil(buffer_slack * buffer_size / slot_len)``
+        fixed-length episode slots (``slot_len = go_limit + n_pe`` with ``imgep``, else
+        ``go_limit``). Goal-directed episodes stop early, so a slot is often only partly
+        used; default 2 with ``imgep`` (1 without). When full, the oldest episode is
+        overwritten (RA: FIFO; the reference overwrites random slots, which it never reaches
+        at these budgets).
+      imgep: ``True``: goals drawn from the binned goal space, go phase ends when the goal is
+        reached, then post-exploration; ``False``: plain DDPG + HER on the task's own goals
+        (the reference algorithm), full-length episodes.
+      pe_rule: when/how long to post-explore; ``"fixed"``: ``n_pe`` steps every time the goal
+        is reached (paper).
+      clip_obs: clip of raw observations and goals before normalising (reference 200).
+      clip_range: clip of normalised inputs (reference 5).
+      norm_eps: normaliser's minimum std (reference 0.01).
+      eval_success: ``"last"``: an evaluation episode succeeds if the goal is within the
+        threshold at its last step (FetchReach, as the reference); ``"any"``: at any step
+        (PointUMaze, where reaching ends the episode). RA (PROTOCOL §3).
+      n_test_rollouts: episodes on the task's own goal distribution per evaluation
+        (reference: 10).
+      eval_goal_set: evaluate on the task's ``eval_goals`` (RA: default on; the benchmark
+        turns it off to match the reference's per-epoch work; ``success`` is then NaN).
+
+    Array leaves (vmap-able):
+      lr_actor, lr_critic: Adam step sizes (paper Table 5: 0.001).
+      gamma: discount (0.98). Critic target clipped to ``[-1/(1-gamma), 0]``.
+      polyak: target averaging ``theta' <- polyak theta' + (1 - polyak) theta``, once per
+        cycle (reference 0.95).
+      action_l2: actor penalty ``action_l2 * mean((a / max_action)^2)`` (reference 1.0).
+      random_eps: probability of a uniform random action in the go phase (paper Table 5).
+      noise_eps: Gaussian action noise, std ``noise_eps * max_action`` (paper Table 5).
+      tau: goal-sampling temperature, ``p(bin) ∝ (1/n)^tau`` over visited bins (Table 5).
+      post_explore: 1.0 on, 0.0 off (a leaf: both arms share one compiled program).
+
+    RAs not tied to a single field (see the README list):
+      * Goal-space initialisation (imgep only): one episode of the uniform random policy of
+        length ``go_limit``, counted in the budget, its states counted in the bins, and the
+        episode stored in the replay with its last achieved goal as the desired goal.
+      * Every state of an episode (start state included) adds one count to its bin; achieved
+        goals outside the goal box count in the nearest edge bin.
+      * Goals: a visited bin drawn by ``p(bin)``, then a point uniform in that bin.
+      * Variable-length episodes are stored in fixed-length slots with their valid length;
+        replayed transitions are uniform over all stored valid transitions and 'future'
+        goals are drawn from the valid part of the same episode only.
+      * Post-exploration actions are uniform over the action box; they are stored and
+        relabelled like go steps. Task termination ends an episode; truncation by the task's
+        own step limit is ignored (the rollout length is ours). Critic targets never stop
+        at termination (as the reference).
+      * Actions with an asymmetric box use ``max_action = (high - low)/2`` around the centre
+        ``(high + low)/2`` (actor ``centre + max_action tanh``; critic input and L2 penalty
+        on ``(a - centre)/max_action``); for a symmetric box this is the reference.
+      * Evaluation: deterministic actor, ``go_limit`` steps per goal; ``success`` over the
+        task's ``eval_goals``, ``task_success`` over ``n_test_rollouts`` episodes of the
+        task's own goals.
+      * Network init as PyTorch ``nn.Linear`` (uniform ``±1/sqrt(fan_in)``), as the
+        reference.
+    """
+
+    task: str = _static()
+    total_steps: int = _static()
+    eval_every: int = _static()
+    go_limit: int = _static()
+    n_pe: int = _static()
+    n_bins: int = _static()
+    batch_size: int = _static()
+    replay_k: int = _static(4)
+    hidden: tuple[int, ...] = _static((256, 256, 256))
+    n_rollouts_per_cycle: int = _static(2)
+    n_batches: int = _static(40)
+    buffer_size: int | None = _static(None)
+    buffer_slack: float | None = _static(None)
+    imgep: bool = _static(True)
+    pe_rule: str = _static("fixed")
+    clip_obs: float = _static(200.0)
+    clip_range: float = _static(5.0)
+    norm_eps: float = _static(0.01)
+    eval_success: str = _static("last")
+    n_test_rollouts: int = _static(10)
+    eval_goal_set: bool = _static(True)
+
+    lr_actor: Any = 1e-3
+    lr_critic: Any = 1e-3
+    gamma: Any = 0.98
+    polyak: Any = 0.95
+    action_l2: Any = 1.0
+    random_eps: Any = 0.01
+    noise_eps: Any = 0.01
+    tau: Any = 0.0
+    post_explore: Any = 1.0
+
+    @classmethod
+    def for_task(cls, task_name: str, **overrides: Any) -> DeepConfig:
+        """The paper's config for ``task_name`` (Table 5 + PROTOCOL §3), with overrides.
+
+        Tasks without a defaults row (e.g. a test task) take FetchReach's values.
+        """
+        base = dict(_TASK_DEFAULTS.get(task_name, _TASK_DEFAULTS["FetchReach-v4"]))
+        base.update(overrides)
+        return cls(task=task_name, **base)
+
+    def __post_init__(self) -> None:
+        import envs
+
+        if self.task not in envs.registered():
+            raise ValueError(f"config field 'task': unknown task {self.task!r}")
+        check_int("total_steps", self.total_steps, 1)
+        check_int("eval_every", self.eval_every, 1, self.total_steps)
+        check_int("go_limit", self.go_limit, 1)
+        check_int("n_pe", self.n_pe, 0)
+        check_int("n_bins", self.n_bins, 1)
+        check_int("batch_size", self.batch_size, 1)
+        check_int("replay_k", self.replay_k, 0)
+        if not isinstance(self.hidden, tuple) or not self.hidden:
+            raise ValueError(f"config field 'hidden' must be a non-empty tuple, got {self.hidden}")
+        for h in self.hidden:
+            check_int("hidden", h, 1)
+        check_int("n_rollouts_per_cycle", self.n_rollouts_per_cycle, 1)
+        check_int("n_batches", self.n_batches, 0)
+        if self.buffer_size is not None:
+            check_int("buffer_size", self.buffer_size, 1)
+        if self.buffer_slack is not None:
+            check_range("buffer_slack", self.buffer_slack, 0.0, lo_open=True)
+        if not isinstance(self.imgep, bool):
+            raise ValueError(f"config field 'imgep' must be a bool, got {self.imgep!r}")
+        if not isinstance(self.eval_goal_set, bool):
+            raise ValueError(f"config field 'eval_goal_set' must be a bool, got {self.imgep!r}")
+        check_choice("pe_rule", self.pe_rule, PE_RULES)
+        check_choice("eval_success", self.eval_success, EVAL_SUCCESS)
+        check_range("clip_obs", self.clip_obs, 0.0, lo_open=True)
+        check_range("clip_range", self.clip_range, 0.0, lo_open=True)
+        check_range("norm_eps", self.norm_eps, 0.0, lo_open=True)
+        check_int("n_test_rollouts", self.n_test_rollouts, 1)
+        leaves = (
+            self.lr_actor,
+            self.lr_critic,
+            self.gamma,
+            self.polyak,
+            self.action_l2,
+            self.random_eps,
+            self.noise_eps,
+            self.tau,
+            self.post_explore,
+        )
+        if not all(_checkable(v) for v in leaves):
+            return  # unflattened inside a transformation (tracers, lowering placeholders)
+        check_range("lr_actor", self.lr_actor, 0.0)
+        check_range("lr_critic", self.lr_critic, 0.0)
+        check_range("gamma", self.gamma, 0.0, 1.0, hi_open=True)
+        check_range("polyak", self.polyak, 0.0, 1.0)
+        check_range("action_l2", self.action_l2, 0.0)
+        check_range("random_eps", self.random_eps, 0.0, 1.0)
+        check_range("noise_eps", self.noise_eps, 0.0)
+        check_range("tau", self.tau, 0.0)
+        check_range("post_explore", self.post_explore, 0.0, 1.0)
+
+    # --- derived values (computed, never written back) ----------------------------------
+    @property
+    def num_evals(self) -> int:
+        """Number of evaluation points: ``total_steps // eval_every``."""
+        return self.total_steps // self.eval_every
+
+    @property
+    def slot_len(self) -> int:
+        """Fixed rollout length of one episode: ``go_limit + n_pe`` (imgep) or ``go_limit``."""
+        return self.go_limit + self.n_pe if self.imgep else self.go_limit
+
+    @property
+    def buffer_episodes(self) -> int:
+        """Episode slots of the replay buffer (see ``buffer_size``, ``buffer_slack``)."""
+        size = self.buffer_size if self.buffer_size is not None else min(10**6, self.total_steps)
+        slack = self.buffer_slack if self.buffer_slack is not None else (2.0 if self.imgep else 1.0)
+        return max(self.n_rollouts_per_cycle + 1, math.ceil(slack * size / self.slot_len))
+
+    @property
+    def future_p(self) -> float:
+        """Probability that a replayed goal is relabelled: ``1 - 1/(1 + replay_k)``."""
+        return 1.0 - 1.0 / (1.0 + self.replay_k)

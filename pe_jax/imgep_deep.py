@@ -1,0 +1,399 @@
+"""The IMGEP loop of the paper's Algorithm 1 with DDPG + HER, jit-compiled end to end.
+
+Outline (Algorithm 1 line -> function):
+
+    Initialise G, n (one random episode)       init -> _rollout(random_policy=True)
+    while budget left:                         run_evals -> _interval (while_loop of cycles)
+      g ~ p(g)                                 _cycle -> goal_bins.sample_goal
+      s = Env.reset(); go until g reached      _rollout (go phase: actor + exploration noise)
+      post-explore n_pe random steps if
+        g was reached                          _rollout (phase mask, same fixed-length scan)
+      update G, n                              _cycle -> goal_bins.add_visits
+      store T (+ T_r) in M                     _cycle -> replay.store_episodes
+      sample a batch, relabel ('future'),      _cycle -> replay.sample_her_transitions,
+        update the agent                                  agents.ddpg.update (n_batches),
+                                                          agents.ddpg.soft_update_targets
+    every eval_every steps: evaluate           _evaluate (deterministic actor, inside jit)
+
+A cycle collects ``n_rollouts_per_cycle`` episodes in parallel, stores them, updates the
+normalisers (from ``slot_len`` relabelled transitions of the new episodes, as the reference),
+takes ``n_batches`` gradient steps and one soft target update (the reference's cycle). With
+``config.imgep = False`` the same loop is plain DDPG + HER on the task's own goals with
+full-length episodes (the reference algorithm).
+
+Chunked interface (see :func:`pe_jax.trainer`): ``init``, ``run_evals``, ``final_metrics``;
+``train_deep = init + run_evals(num_evals) + final_metrics``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pe_jax import goal_bins, replay
+from pe_jax.agents import ddpg
+from pe_jax.config_deep import DeepConfig
+
+# --- task access ------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=None)
+def _task(name: str):
+    import envs
+
+    with jax.ensure_compile_time_eval():  # task constants stay concrete if built under a trace
+        return envs.make(name)
+
+
+class _Static(NamedTuple):
+    """Task facts and networks, derived from the config at trace time."""
+
+    task: Any
+    spec: ddpg.DDPGSpec
+    box: ddpg.ActionBox
+    goal_low: jax.Array
+    goal_high: jax.Array
+    n_bins_total: int
+
+
+def _static(config: DeepConfig) -> _Static:
+    task = _task(config.task)
+    spec = ddpg.make_spec(
+        config.hidden,
+        int(task.observation_size),
+        int(task.goal_dim),
+        int(task.action_size),
+        config.clip_obs,
+        config.clip_range,
+        config.norm_eps,
+    )
+    return _Static(
+        task=task,
+        spec=spec,
+        box=ddpg.action_box(task.action_low, task.action_high),
+        goal_low=jnp.asarray(task.goal_low, jnp.float32),
+        goal_high=jnp.asarray(task.goal_high, jnp.float32),
+        n_bins_total=goal_bins.n_total_bins(int(task.goal_dim), config.n_bins),
+    )
+
+
+# --- state ------------------------------------------------------------------------------
+
+
+class TrainState(NamedTuple):
+    """Everything the loop carries between evaluations."""
+
+    agent: ddpg.DDPGState
+    buffer: replay.ReplayBuffer  # E episode slots of slot_len steps
+    counts: jax.Array  # (n_bins ** goal_dim,) int32 visits per bin
+    env_steps: jax.Array  # () int32, every step taken so far
+    n_evals: jax.Array  # () int32, evaluations done
+    nonfinite: jax.Array  # () bool, sticky: a NaN/inf appeared in params or losses
+    key: jax.Array  # PRNG key
+
+
+class _StepCarry(NamedTuple):
+    env_state: Any  # brax State of one episode
+    reached: jax.Array  # () bool, goal reached during the go phase
+    pe_steps: jax.Array  # () int32, post-exploration steps taken
+    alive: jax.Array  # () bool, episode not over
+    key: jax.Array
+
+
+class _StepOut(NamedTuple):
+    obs: jax.Array  # (obs_dim,) observation before the step
+    ag: jax.Array  # (goal_dim,) achieved goal before the step
+    action: jax.Array  # (action_dim,)
+    valid: jax.Array  # () bool, the step belongs to the episode
+    obs_next: jax.Array  # (obs_dim,)
+    ag_next: jax.Array  # (goal_dim,)
+
+
+# --- one episode ------------------------------------------------------------------------
+
+
+def _rollout(
+    config: DeepConfig,
+    st: _Static,
+    agent: ddpg.DDPGState,
+    key: jax.Array,
+    goal: jax.Array,
+    *,
+    random_policy: bool,
+) -> replay.Episodes:
+    """One episode in a fixed-length slot of ``slot_len`` steps, with a valid-prefix mask.
+
+    Phases (masks, never Python branches):
+      go   ``alive & ~reached & t < go_limit`` (imgep; plain: ``alive & t < go_limit``):
+           exploration action of the actor (uniform random for the initial episode);
+      pe   ``alive & reached & pe_steps < n_pe & post_explore``: uniform random action.
+    ``reached`` turns on when a go step ends within the success threshold of ``goal`` (imgep
+    only); ``alive`` turns off after the first step that is in neither phase or that
+    terminates the task. Steps after the episode are computed and discarded.
+
+    With ``config.imgep = False`` the goal is the task's own desired goal from ``reset``.
+    """
+    task = st.task
+    k_reset, k_steps = jax.random.split(key)
+    s0 = task.reset(k_reset)
+    if not config.imgep and not random_policy:
+        goal = s0.info["desired_goal"].astype(jnp.float32)
+    stop_at_goal = config.imgep and not random_policy
+    pe_on = config.post_explore > 0.5
+
+    def step(c: _StepCarry, t: jax.Array):
+        k, k_act, k_rand = jax.random.split(c.key, 3)
+        obs = c.env_state.obs
+        ag = c.env_state.info["achieved_goal"]
+        go = c.alive & ~c.reached & (t < config.go_limit)
+        pe = c.alive & c.reached & (c.pe_steps < config.n_pe) & pe_on
+        a_rand = jax.random.uniform(
+            k_rand, (st.spec.action_dim,), minval=st.box.low, maxval=st.box.high
+        )
+        if random_policy:
+            a = a_rand
+        else:
+            pi = ddpg.act_deterministic(st.spec, agent, obs, goal, st.box)
+            a_go = ddpg.explore_action(k_act, pi, st.box, config.noise_eps, config.random_eps)
+            a = jnp.where(pe, a_rand, a_go)
+        nxt = task.step(c.env_state, a)
+        ag_next = nxt.info["achieved_goal"]
+        valid = go | pe
+        reached = c.reached | (go & task.success(ag_next, goal)) if stop_at_goal else c.reached
+        alive = valid & ~nxt.info["terminated"]
+        out = _StepOut(obs, ag, a, valid, nxt.obs, ag_next)
+        return _StepCarry(nxt, reached, c.pe_steps + pe.astype(jnp.int32), alive, k), out
+
+    carry0 = _StepCarry(
+        env_state=s0,
+        reached=jnp.zeros((), bool),
+        pe_steps=jnp.zeros((), jnp.int32),
+        alive=jnp.ones((), bool),
+        key=k_steps,
+    )
+    _, out = jax.lax.scan(step, carry0, jnp.arange(config.slot_len))
+    length = jnp.sum(out.valid).astype(jnp.int32)
+    if random_policy:
+        goal = out.ag_next[length - 1]  # RA: the random episode is labelled with its last ag
+    return replay.Episodes(
+        obs=jnp.concatenate([out.obs, out.obs_next[-1:]], 0).astype(jnp.float32),
+        ag=jnp.concatenate([out.ag, out.ag_next[-1:]], 0).astype(jnp.float32),
+        g=goal.astype(jnp.float32),
+        actions=out.action.astype(jnp.float32),
+        length=length,
+    )
+
+
+def _add_episodes(
+    config: DeepConfig, st: _Static, state: TrainState, eps: replay.Episodes, key: jax.Array
+) -> TrainState:
+    """Count visited states in their bins, store the episodes, update the normalisers.
+
+    The normalisers see ``slot_len`` 'future'-relabelled transitions drawn from the new
+    episodes (the reference's ``_update_normalizer``): observations and relabelled goals.
+    """
+    states_valid = jnp.arange(config.slot_len + 1)[None, :] <= eps.length[:, None]
+    counts = goal_bins.add_visits(
+        state.counts, eps.ag, states_valid, st.goal_low, st.goal_high, config.n_bins
+    )
+    buffer = replay.store_episodes(state.buffer, eps)
+    tr = replay.sample_her_transitions(
+        key, eps, config.slot_len, config.future_p, st.task.success
+    )
+    agent = ddpg.update_normalisers(st.spec, state.agent, tr.obs, tr.g)
+    return state._replace(
+        agent=agent,
+        buffer=buffer,
+        counts=counts,
+        env_steps=state.env_steps + jnp.sum(eps.length).astype(jnp.int32),
+    )
+
+
+# --- one cycle --------------------------------------------------------------------------
+
+
+class _IntervalCarry(NamedTuple):
+    state: TrainState
+    actor_loss_sum: jax.Array  # () float32
+    critic_loss_sum: jax.Array  # () float32
+    n_updates: jax.Array  # () int32
+
+
+def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry:
+    """Collect ``n_rollouts_per_cycle`` episodes, learn ``n_batches`` steps, soft update."""
+    state = c.state
+    key, k_goal, k_roll, k_norm, k_learn = jax.random.split(state.key, 5)
+    n = config.n_rollouts_per_cycle
+    if config.imgep:
+        goals = jax.vmap(
+            lambda k: goal_bins.sample_goal(
+                k, state.counts, config.tau, st.goal_low, st.goal_high, config.n_bins
+            )
+        )(jax.random.split(k_goal, n))
+    else:
+        goals = jnp.zeros((n, st.spec.goal_dim), jnp.float32)  # replaced by the task's goals
+    eps = jax.vmap(lambda k, g: _rollout(config, st, state.agent, k, g, random_policy=False))(
+        jax.random.split(k_roll, n), goals
+    )
+    state = _add_episodes(config, st, state._replace(key=key), eps, k_norm)
+
+    def learn(agent: ddpg.DDPGState, k: jax.Array):
+        tr = replay.sample_her_transitions(
+            k, state.buffer.data, config.batch_size, config.future_p, st.task.success
+        )
+        batch = ddpg.make_batch(st.spec, agent, tr)
+        agent, l_a, l_c = ddpg.update(
+            st.spec,
+            agent,
+            batch,
+            gamma=config.gamma,
+            action_l2=config.action_l2,
+            lr_actor=config.lr_actor,
+            lr_critic=config.lr_critic,
+            box=st.box,
+        )
+        return agent, (l_a, l_c)
+
+    agent, (l_a, l_c) = jax.lax.scan(learn, state.agent, jax.random.split(k_learn, config.n_batches))
+    agent = ddpg.soft_update_targets(agent, config.polyak)
+    finite = ddpg.params_finite(agent) & jnp.all(jnp.isfinite(l_a)) & jnp.all(jnp.isfinite(l_c))
+    state = state._replace(agent=agent, nonfinite=state.nonfinite | ~finite)
+    return _IntervalCarry(
+        state=state,
+        actor_loss_sum=c.actor_loss_sum + jnp.sum(l_a),
+        critic_loss_sum=c.critic_loss_sum + jnp.sum(l_c),
+        n_updates=c.n_updates + config.n_batches,
+    )
+
+
+# --- evaluation -------------------------------------------------------------------------
+
+
+def _eval_episode(
+    config: DeepConfig, st: _Static, agent: ddpg.DDPGState, key: jax.Array, goal: jax.Array | None
+) -> jax.Array:
+    """Deterministic actor for ``go_limit`` steps toward ``goal`` (``None``: the task's goal).
+
+    Success: within the threshold at the last step (``eval_success="last"``) or at any step
+    (``"any"``).
+    """
+    s0 = st.task.reset(key)
+    g = s0.info["desired_goal"].astype(jnp.float32) if goal is None else goal
+
+    def step(s, _):
+        a = ddpg.act_deterministic(st.spec, agent, s.obs, g, st.box)
+        nxt = st.task.step(s, a)
+        return nxt, st.task.success(nxt.info["achieved_goal"], g)
+
+    _, hits = jax.lax.scan(step, s0, None, length=config.go_limit)
+    return hits[-1] if config.eval_success == "last" else jnp.any(hits)
+
+
+def _evaluate(
+    config: DeepConfig, st: _Static, agent: ddpg.DDPGState, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """``(success on eval_goals, task_success on n_test_rollouts own-goal episodes)``."""
+    k_set, k_task = jax.random.split(key)
+    if config.eval_goal_set:
+        goals = jnp.asarray(st.task.eval_goals, jnp.float32)
+        keys = jax.random.split(k_set, goals.shape[0])
+        hits = jax.vmap(lambda k, g: _eval_episode(config, st, agent, k, g))(keys, goals)
+        success = jnp.mean(hits.astype(jnp.float32))
+    else:
+        success = jnp.full((), jnp.nan, jnp.float32)
+    keys = jax.random.split(k_task, config.n_test_rollouts)
+    task_hits = jax.vmap(lambda k: _eval_episode(config, st, agent, k, None))(keys)
+    return success, jnp.mean(task_hits.astype(jnp.float32))
+
+
+# --- public interface -------------------------------------------------------------------
+
+
+def init(config: DeepConfig, key: jax.Array) -> TrainState:
+    """Fresh agent, empty buffer and counts; with ``imgep`` also the goal-space
+    initialisation episode (uniform random policy, ``go_limit`` steps, in the budget)."""
+    st = _static(config)
+    k_agent, k_init, k_norm, key = jax.random.split(key, 4)
+    task = st.task
+    state = TrainState(
+        agent=ddpg.init(st.spec, k_agent),
+        buffer=replay.init_buffer(
+            config.buffer_episodes,
+            config.slot_len,
+            st.spec.obs_dim,
+            st.spec.goal_dim,
+            st.spec.action_dim,
+        ),
+        counts=jnp.zeros((st.n_bins_total,), jnp.int32),
+        env_steps=jnp.zeros((), jnp.int32),
+        n_evals=jnp.zeros((), jnp.int32),
+        nonfinite=jnp.zeros((), bool),
+        key=key,
+    )
+    if config.imgep:
+        g0 = jnp.zeros((int(task.goal_dim),), jnp.float32)
+        ep = _rollout(config, st, state.agent, k_init, g0, random_policy=True)
+        eps = jax.tree.map(lambda x: x[None], ep)
+        state = _add_episodes(config, st, state, eps, k_norm)
+    return state
+
+
+def _interval(config: DeepConfig, st: _Static, state: TrainState) -> tuple[TrainState, dict]:
+    """Train (whole cycles) until ``env_steps >= (n_evals + 1) eval_every``, then evaluate."""
+    target = (state.n_evals + 1) * config.eval_every
+    c0 = _IntervalCarry(
+        state=state,
+        actor_loss_sum=jnp.zeros((), jnp.float32),
+        critic_loss_sum=jnp.zeros((), jnp.float32),
+        n_updates=jnp.zeros((), jnp.int32),
+    )
+    c = jax.lax.while_loop(
+        lambda c: c.state.env_steps < target, lambda c: _cycle(config, st, c), c0
+    )
+    state = c.state
+    key, k_eval = jax.random.split(state.key)
+    success, task_success = _evaluate(config, st, state.agent, k_eval)
+    n_upd = jnp.maximum(c.n_updates, 1).astype(jnp.float32)
+    metrics = {
+        "env_steps": state.env_steps,
+        "success": success,
+        "task_success": task_success,
+        "coverage": goal_bins.coverage(state.counts),
+        "entropy": goal_bins.entropy(state.counts),
+        "actor_loss": c.actor_loss_sum / n_upd,
+        "critic_loss": c.critic_loss_sum / n_upd,
+        "nonfinite": state.nonfinite,
+    }
+    return state._replace(key=key, n_evals=state.n_evals + 1), metrics
+
+
+def run_evals(config: DeepConfig, state: TrainState, n: int) -> tuple[TrainState, dict]:
+    """Run ``n`` (static) evaluation intervals; metrics stacked over a leading axis ``n``.
+
+    Per-interval metrics: ``env_steps`` (steps taken so far), ``success`` (fraction of the
+    task's ``eval_goals`` reached; NaN if ``eval_goal_set`` is off), ``task_success`` (the
+    task's own goals), ``coverage`` (visited bins), ``entropy`` (paper Eq. 5 over the bins),
+    ``actor_loss`` / ``critic_loss`` (means over the interval's gradient steps) and
+    ``nonfinite`` (a NaN/inf has appeared in parameters or losses).
+    """
+    st = _static(config)
+    return jax.lax.scan(lambda s, _: _interval(config, st, s), state, None, length=n)
+
+
+def final_metrics(config: DeepConfig, state: TrainState) -> dict:
+    """``{"visit_counts": (n_bins,) * goal_dim int32}``: visits per bin at the end."""
+    d = int(_task(config.task).goal_dim)
+    return {"visit_counts": state.counts.reshape((config.n_bins,) * d)}
+
+
+def train_deep(config: DeepConfig, key: jax.Array) -> tuple[TrainState, dict]:
+    """The whole loop: ``init``, ``config.num_evals`` intervals, final metrics merged in.
+
+    Pure and jit-able; ``jax.jit(jax.vmap(train_deep, in_axes=(None, 0)))`` runs seeds.
+    """
+    state = init(config, key)
+    state, metrics = run_evals(config, state, config.num_evals)
+    return state, {**metrics, **final_metrics(config, state)}
