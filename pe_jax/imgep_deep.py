@@ -200,9 +200,7 @@ def _add_episodes(
         state.counts, eps.ag, states_valid, st.goal_low, st.goal_high, config.n_bins
     )
     buffer = replay.store_episodes(state.buffer, eps)
-    tr = replay.sample_her_transitions(
-        key, eps, config.slot_len, config.future_p, st.task.success
-    )
+    tr = replay.sample_her_transitions(key, eps, config.slot_len, config.future_p, st.task.success)
     agent = ddpg.update_normalisers(st.spec, state.agent, tr.obs, tr.g)
     return state._replace(
         agent=agent,
@@ -257,7 +255,9 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
         )
         return agent, (l_a, l_c)
 
-    agent, (l_a, l_c) = jax.lax.scan(learn, state.agent, jax.random.split(k_learn, config.n_batches))
+    agent, (l_a, l_c) = jax.lax.scan(
+        learn, state.agent, jax.random.split(k_learn, config.n_batches)
+    )
     agent = ddpg.soft_update_targets(agent, config.polyak)
     finite = ddpg.params_finite(agent) & jnp.all(jnp.isfinite(l_a)) & jnp.all(jnp.isfinite(l_c))
     state = state._replace(agent=agent, nonfinite=state.nonfinite | ~finite)

@@ -141,6 +141,7 @@ def gather(
     success_fn: Callable[[jax.Array, jax.Array], jax.Array],
 ) -> Transitions:
     """The transitions named by ``idx``, goals relabelled where ``idx.her``, rewards recomputed."""
+    data = jax.tree.map(jnp.asarray, data)
     ep, t = idx.ep, idx.t
     ag_next = data.ag[ep, t + 1]
     g = jnp.where(idx.her[:, None], data.ag[ep, idx.future_t], data.g[ep])
@@ -162,4 +163,5 @@ def sample_her_transitions(
     success_fn: Callable[[jax.Array, jax.Array], jax.Array],
 ) -> Transitions:
     """:func:`sample_index` then :func:`gather`: a relabelled batch from ``data``."""
+    data = jax.tree.map(jnp.asarray, data)
     return gather(data, sample_index(key, data.length, batch_size, future_p), success_fn)

@@ -174,9 +174,7 @@ def test_termination_ends_episode():
     agent = imgep_deep.init(cfg, jax.random.key(0)).agent
     roll = jax.jit(
         jax.vmap(
-            lambda k: imgep_deep._rollout(
-                cfg, st, agent, k, jnp.zeros((2,)), random_policy=True
-            )
+            lambda k: imgep_deep._rollout(cfg, st, agent, k, jnp.zeros((2,)), random_policy=True)
         )
     )
     eps = roll(jax.random.split(jax.random.key(1), 64))

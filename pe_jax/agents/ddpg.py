@@ -59,7 +59,9 @@ class MLP(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
             x = nn.relu(
-                nn.Dense(h, kernel_init=_torch_kernel_init, bias_init=_torch_bias_init(x.shape[-1]))(x)
+                nn.Dense(
+                    h, kernel_init=_torch_kernel_init, bias_init=_torch_bias_init(x.shape[-1])
+                )(x)
             )
         return nn.Dense(
             self.out, kernel_init=_torch_kernel_init, bias_init=_torch_bias_init(x.shape[-1])
@@ -108,7 +110,9 @@ def normaliser_init(dim: int) -> Normaliser:
     return Normaliser(jnp.zeros((dim,), jnp.float32), jnp.zeros((dim,), jnp.float32), jnp.ones(()))
 
 
-def normaliser_update(norm: Normaliser, v: jax.Array, weight: jax.Array | None = None) -> Normaliser:
+def normaliser_update(
+    norm: Normaliser, v: jax.Array, weight: jax.Array | None = None
+) -> Normaliser:
     """Add rows of ``v`` ``(n, dim)`` (optionally weighted 0/1) to the running sums."""
     w = jnp.ones(v.shape[:1], jnp.float32) if weight is None else weight.astype(jnp.float32)
     return Normaliser(
@@ -217,9 +221,7 @@ def preprocess(spec: DDPGSpec, state: DDPGState, obs: jax.Array, g: jax.Array) -
     )
 
 
-def update_normalisers(
-    spec: DDPGSpec, state: DDPGState, obs: jax.Array, g: jax.Array
-) -> DDPGState:
+def update_normalisers(spec: DDPGSpec, state: DDPGState, obs: jax.Array, g: jax.Array) -> DDPGState:
     """Add clipped ``obs`` ``(n, obs_dim)`` and goals ``g`` ``(n, goal_dim)`` to the sums."""
     o = jnp.clip(obs, -spec.clip_obs, spec.clip_obs)
     g = jnp.clip(g, -spec.clip_obs, spec.clip_obs)
