@@ -40,7 +40,7 @@ from pe_jax.config_deep import DeepConfig
 # --- task access ------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _task(name: str):
     import envs
 
