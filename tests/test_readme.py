@@ -1,0 +1,27 @@
+"""The README's Python snippets run as written, and its commands name real targets."""
+
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _blocks(lang: str) -> list[str]:
+    return re.findall(rf"```{lang}\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_readme_python_snippets_run():
+    blocks = _blocks("python")
+    assert blocks, "the README has no Python snippet"
+    for code in blocks:
+        exec(compile(code, "README.md", "exec"), {"__name__": "__readme__"})
+
+
+def test_readme_make_targets_exist():
+    makefile = (README.parent / "Makefile").read_text()
+    targets = set(re.findall(r"^([a-z][\w-]*):", makefile, flags=re.M))
+    used = set()
+    for block in _blocks("bash"):
+        used |= set(re.findall(r"\bmake ([a-z][\w-]*)", block))
+    assert used, "the README shows no make command"
+    assert used <= targets, f"README uses unknown make targets: {sorted(used - targets)}"
