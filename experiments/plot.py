@@ -145,7 +145,11 @@ def pick_trace(r: R.Results, runs: np.ndarray, k: int) -> int | None:
     for i in runs:
         if has_pe[i]:
             return int(i)
-    if "trace_goal" in r.arrays:
+    if "trace_reached" in r.arrays:
+        for i in runs:
+            if r.arrays["trace_reached"][i, k]:
+                return int(i)
+    elif "trace_goal" in r.arrays:
         pos, goal = r.arrays["trace_pos"][:, k], r.arrays["trace_goal"][:, k]
         for i in runs:
             valid = phase[i] > 0

@@ -50,6 +50,11 @@ DEFAULT_FIGURES = Path("figures")
 SMOKE_SUBDIR = "smoke"
 
 
+def log_line(line: str) -> None:
+    """Print one log line to stdout, flushed (logs interleave with the stderr progress bars)."""
+    print(line, flush=True)
+
+
 class ArmSpec(NamedTuple):
     """One arm of the sweep: the runs of one (config, task, arm) triple."""
 
@@ -253,6 +258,10 @@ def default_make_config(task: str, **overrides: Any):
     """``pe_jax.config(task, **overrides)``; :class:`Unavailable` if its trainer is absent."""
     import pe_jax
 
+    if task.startswith("MiniGrid"):
+        # Import the boards outside any jit trace: envs.gridworld builds FOUR_ROOMS_PAPER with
+        # jnp ops at import time, which would leak a tracer if first imported inside a trace.
+        import envs.gridworld  # noqa: F401
     try:
         cfg = pe_jax.config(task, **overrides)
         pe_jax.trainer(cfg)  # imports the trainer module
@@ -275,8 +284,8 @@ def make_keys(arm: ArmSpec):
     import jax
 
     base = jax.random.key(arm.seed)
-    keys = [jax.random.fold_in(jax.random.fold_in(base, g), r) for g, r in zip(arm.group, arm.rep)]
-    return jax.numpy.stack(keys)
+    fold = jax.vmap(lambda g, r: jax.random.fold_in(jax.random.fold_in(base, g), r))
+    return fold(np.asarray(arm.group, np.uint32), np.asarray(arm.rep, np.uint32))
 
 
 def board_arrays(task: str, cfg: Any) -> dict[str, np.ndarray]:
@@ -284,7 +293,7 @@ def board_arrays(task: str, cfg: Any) -> dict[str, np.ndarray]:
 
     Returns ``board_walls`` / ``board_lava`` ``(H, W)`` bool (indexed ``[y, x]``) and
     ``board_start`` / ``board_goal`` ``(2,)`` int32 ``(x, y)``. The board comes from the
-    tabular trainer's ``layout_of(config)`` when it has one, else from the config's
+    tabular trainer's ``initial_layout(config)`` when it has one, else from the config's
     ``layout``: the paper's fixed board, or ``task.draw_layout(key(layout_seed))`` (the rule of
     :class:`pe_jax.config_tabular.TabularConfig`); an empty dict if that fails (figures then
     draw counts without walls). Lava boards differ per run; this is run 0's.
@@ -293,8 +302,8 @@ def board_arrays(task: str, cfg: Any) -> dict[str, np.ndarray]:
     try:
         from pe_jax import imgep
 
-        if hasattr(imgep, "layout_of"):
-            layout = imgep.layout_of(cfg)
+        if hasattr(imgep, "initial_layout"):
+            layout = imgep.initial_layout(cfg)
     except Exception:
         layout = None
     if layout is None:
@@ -355,7 +364,7 @@ def run_one(
     make_config: Callable[..., Any] = default_make_config,
     run_arm: Callable[..., dict] | None = None,
     progress: bool = True,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = log_line,
     cli: Sequence[str] = (),
 ) -> ArmOutcome:
     """Run one arm unless a finished, valid results file for the same spec exists.
@@ -463,7 +472,7 @@ def list_arms(
     arms: Sequence[ArmSpec],
     out: Path,
     make_config: Callable[..., Any] = default_make_config,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = log_line,
 ) -> None:
     """Print every arm with its runs, budget and status (no training)."""
     header = (
@@ -500,7 +509,7 @@ def run_sweep(
     make_config: Callable[..., Any] = default_make_config,
     run_arm: Callable[..., dict] | None = None,
     progress: bool = True,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = log_line,
     cli: Sequence[str] = (),
 ) -> list[ArmOutcome]:
     """Run (or skip) every arm in order; returns the outcomes."""
@@ -567,8 +576,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from experiments import plot, report
 
         names = args.only or list(cfgs)
-        plot.draw_figures(args.out, args.figures, names, cfgs, log=print)
-        report.write_report(args.out, cfgs, log=print)
+        plot.draw_figures(args.out, args.figures, names, cfgs, log=log_line)
+        report.write_report(args.out, cfgs, log=log_line)
     return 0
 
 
