@@ -47,6 +47,9 @@ __all__ = [
     "run_chunk",
     "final_arm",
     "chunk_sizes",
+    "jitted_init",
+    "jitted_run_evals",
+    "jitted_final",
     "fetch_local",
     "run_arm",
 ]
@@ -170,7 +173,7 @@ def plan_arm(configs: Sequence[Any], keys, *, mesh: Mesh | None = None, trainer=
 
 
 @functools.lru_cache(maxsize=64)
-def _jit_init(trainer, mesh: Mesh, key_impl):
+def jitted_init(trainer, mesh: Mesh, key_impl):
     """``jit(vmap(trainer.init))`` from raw key data, run axis sharded in and out."""
     sharding = run_axis_sharding(mesh)
 
@@ -182,7 +185,7 @@ def _jit_init(trainer, mesh: Mesh, key_impl):
 
 
 @functools.lru_cache(maxsize=64)
-def _jit_run_evals(trainer, mesh: Mesh, n: int):
+def jitted_run_evals(trainer, mesh: Mesh, n: int):
     """``jit(vmap(trainer.run_evals(., ., n)))``, state donated, run axis sharded in and out."""
     sharding = run_axis_sharding(mesh)
 
@@ -198,7 +201,7 @@ def _jit_run_evals(trainer, mesh: Mesh, n: int):
 
 
 @functools.lru_cache(maxsize=64)
-def _jit_final(trainer, mesh: Mesh):
+def jitted_final(trainer, mesh: Mesh):
     """``jit(vmap(trainer.final_metrics))``, run axis sharded in and out."""
     sharding = run_axis_sharding(mesh)
     return jax.jit(
@@ -210,7 +213,7 @@ def _jit_final(trainer, mesh: Mesh):
 
 def init_arm(plan: ArmPlan):
     """Initial training state of every run, ``(n_pad, ...)`` leaves sharded over the mesh."""
-    return _jit_init(plan.trainer, plan.mesh, plan.key_impl)(plan.config, plan.key_data)
+    return jitted_init(plan.trainer, plan.mesh, plan.key_impl)(plan.config, plan.key_data)
 
 
 def run_chunk(plan: ArmPlan, state, n: int):
@@ -218,12 +221,12 @@ def run_chunk(plan: ArmPlan, state, n: int):
 
     Metrics leaves are ``(n_pad, n, ...)``. ``state`` is donated (do not reuse it).
     """
-    return _jit_run_evals(plan.trainer, plan.mesh, int(n))(plan.config, state)
+    return jitted_run_evals(plan.trainer, plan.mesh, int(n))(plan.config, state)
 
 
 def final_arm(plan: ArmPlan, state):
     """``trainer.final_metrics`` of every run, ``(n_pad, ...)`` leaves."""
-    return _jit_final(plan.trainer, plan.mesh)(plan.config, state)
+    return jitted_final(plan.trainer, plan.mesh)(plan.config, state)
 
 
 def chunk_sizes(num_evals: int, chunk_evals: int | None) -> list[int]:

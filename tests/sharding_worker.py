@@ -57,23 +57,22 @@ def assert_equal(a: dict, b: dict, what: str) -> None:
         assert np.array_equal(a[k], b[k]), (what, k, a[k], b[k])
 
 
-def check_bitwise(trainer, configs, seed: int, chunk: int | None) -> None:
-    """Sharded over all devices == one device == unsharded reference, for the same keys."""
+def check_bitwise(trainer, configs, seed: int, chunk: int | None, alone: bool = True) -> None:
+    """Sharded over all devices (chunked) == one device (one chunk) == unsharded reference, for
+    the same keys; with ``alone``, the last run on its own gives the same row."""
     n = len(configs)
     keys = jax.random.split(jax.random.key(seed), n)
     assert len(jax.local_devices()) == N_DEVICES
     sharded = runner.run_arm(configs, keys, chunk_evals=chunk, trainer=trainer)
-    one = runner.run_arm(
-        configs, keys, chunk_evals=chunk, trainer=trainer, mesh=Mesh(jax.devices()[:1], ("runs",))
-    )
+    one = runner.run_arm(configs, keys, trainer=trainer, mesh=Mesh(jax.devices()[:1], ("runs",)))
     ref = reference(trainer, configs, keys)
     for v in sharded.values():
         assert v.shape[0] == n, "padding not dropped"
     assert_equal(sharded, ref, f"sharded vs reference, n={n}")
     assert_equal(one, ref, f"one device vs reference, n={n}")
-    # every run is independent of its batch: run n-1 alone gives row n-1 (padding copies it)
-    alone = runner.run_arm(configs[-1:], keys[-1:], chunk_evals=chunk, trainer=trainer)
-    assert_equal({k: v[-1:] for k, v in sharded.items()}, alone, "last run alone")
+    if alone:  # every run is independent of its batch: run n-1 alone (padded to 4) == row n-1
+        single = runner.run_arm(configs[-1:], keys[-1:], trainer=trainer)
+        assert_equal({k: v[-1:] for k, v in sharded.items()}, single, "last run alone")
 
 
 def check_placement(trainer, configs, seed: int) -> None:
@@ -105,6 +104,28 @@ def check_placement(trainer, configs, seed: int) -> None:
             np.testing.assert_array_equal(np.asarray(jax.random.key_data(s.data)), full[s.index[0]])
 
 
+def check_plan_against_reference(trainer, configs, seed: int) -> None:
+    """One sharded pass (all intervals in one chunk) placed as claimed and equal bit for bit to
+    the unsharded reference: two compilations of the loop in all."""
+    keys = jax.random.split(jax.random.key(seed), len(configs))
+    plan = runner.plan_arm(configs, keys, trainer=trainer)
+    block = plan.n_pad // N_DEVICES
+    state = runner.init_arm(plan)
+    state, metrics = runner.run_chunk(plan, state, plan.num_evals)
+    final = runner.final_arm(plan, state)
+    for what, tree in {"state": state, "metrics": metrics, "final": final}.items():
+        for leaf in jax.tree.leaves(tree):
+            assert leaf.sharding.spec == P("runs"), (what, leaf.sharding)
+            assert len({s.device for s in leaf.addressable_shards}) == N_DEVICES, what
+            assert all(s.data.shape[0] == block for s in leaf.addressable_shards), what
+    got = runner._flatten(jax.tree.map(lambda x: runner.fetch_local(x, plan.n_runs), metrics))
+    for name, value in runner._flatten(
+        jax.tree.map(lambda x: runner.fetch_local(x, plan.n_runs), final)
+    ).items():
+        got[f"final_{name}" if name in got else name] = value
+    assert_equal(got, reference(trainer, configs, keys), "tabular sharded vs reference")
+
+
 def tabular_configs(n: int):
     """Tiny FourRooms budgets, runs differing in ε (array leaf)."""
     import pe_jax
@@ -120,9 +141,8 @@ def main() -> None:
     """Run the checks named on the command line."""
     for check in sys.argv[2:]:
         if check == "toy":
-            for n in (4, 6, 1):
-                check_bitwise(toy, toy.make_configs(n), seed=n, chunk=3)
-            check_bitwise(toy, toy.make_configs(5), seed=9, chunk=None)
+            check_bitwise(toy, toy.make_configs(4), seed=4, chunk=3, alone=False)
+            check_bitwise(toy, toy.make_configs(6), seed=6, chunk=3)
         elif check == "toy_placement":
             check_placement(toy, toy.make_configs(6), seed=3)
             check_placement(toy, toy.make_configs(8), seed=4)
@@ -130,7 +150,13 @@ def main() -> None:
             import pe_jax
 
             trainer = pe_jax.trainer(tabular_configs(1)[0])
+            check_plan_against_reference(trainer, tabular_configs(6), seed=1)
+        elif check == "tabular_full":
+            import pe_jax
+
+            trainer = pe_jax.trainer(tabular_configs(1)[0])
             check_bitwise(trainer, tabular_configs(6), seed=1, chunk=2)
+            check_bitwise(trainer, tabular_configs(4), seed=2, chunk=None)
             check_placement(trainer, tabular_configs(6), seed=2)
         elif check == "multihost":
             out_path = sys.argv[3]

@@ -44,16 +44,25 @@ def _run_worker(*args: str, timeout: float = 120) -> str:
 
 
 def test_toy_sharded_bitwise_equal_unsharded_4_devices():
-    """4, 6, 1 and 5 runs on 4 devices: equal bits to one device and to plain jit(vmap)."""
+    """4 and 6 runs on 4 devices: equal bits to one device and to plain jit(vmap); placement."""
     out = _run_worker("4", "toy", "toy_placement")
     assert "ok toy" in out and "ok toy_placement" in out
 
 
 def test_tabular_sharded_bitwise_equal_unsharded_4_devices():
-    """The real tabular trainer: 6 runs (not a multiple of 4) sharded == unsharded; placement."""
+    """The real tabular trainer: 6 runs (not a multiple of 4) sharded == unsharded, bitwise;
+    state, metrics and final metrics split over the 4 devices."""
     pytest.importorskip("pe_jax.imgep")
     out = _run_worker("4", "tabular", timeout=240)
     assert "ok tabular" in out
+
+
+@pytest.mark.slow
+def test_tabular_sharded_full_4_devices():
+    """Tabular trainer: chunked, 6 and 4 runs, one device, each run alone; placement."""
+    pytest.importorskip("pe_jax.imgep")
+    out = _run_worker("4", "tabular_full", timeout=900)
+    assert "ok tabular_full" in out
 
 
 def _free_port() -> int:
