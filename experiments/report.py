@@ -153,7 +153,8 @@ def build_report(
         "",
         "Every number is the mean over runs (seeds × grid points such as ε or layouts) with its "
         f"95% percentile-bootstrap interval in brackets ({n_resamples} resamples of the runs, "
-        f"stratified by grid point, NumPy seed {seed}). *final* = at the last evaluation; "
+        f"stratified by grid point unless a grid point has a single run, NumPy seed {seed}). "
+        "*final* = at the last evaluation; "
         "*AUC* = trapezoid area under the success curve over env steps divided by the "
         "env-step range (1 = solved from the first evaluation on); *coverage* = cells (bins) "
         "visited; *entropy* = −Σ p log p of the visit counts (nats). Differences are "
@@ -210,13 +211,16 @@ def build_report(
             for _, r in arms:
                 total_wall += float(r.meta.get("wall_time_s", 0.0))
                 dev = R.describe_device(r.meta.get("device", {}))
-                machines.setdefault(dev, set()).add(r.meta.get("git", {}).get("commit", "?")[:10])
+                git = r.meta.get("git", {})
+                commit = git.get("commit", "?")[:10] + (" (dirty)" if git.get("dirty") else "")
+                machines.setdefault(dev, set()).add(commit)
     lines += ["## Machines and provenance", ""]
     for dev, commits in sorted(machines.items()):
         lines.append(f"- {dev}; git commit(s) {', '.join(sorted(commits))}")
     lines += [
         "",
-        f"Total wall time of the arms (compilation included): {_fmt_wall(total_wall)}.",
+        f"Total wall time of the arms: {_fmt_wall(total_wall)} (an arm's wall time includes "
+        "the compilation of its program when no earlier arm of the same run compiled it).",
         "Every results file also carries its full configs, package versions, device and "
         "timestamps (`experiments.results.load(path).meta`).",
         "",

@@ -11,7 +11,8 @@ Per run (one row of a results file):
 Across runs, the percentile bootstrap: resample the runs with replacement ``B`` times, take the
 mean of each resample, and report the ``α/2`` and ``1 - α/2`` quantiles of those means.
 Resampling is **stratified** by group when groups are given (each ε value or layout keeps its
-number of runs, as in the balanced design that the curves average over). For a difference
+number of runs, as in the balanced design that the curves average over); if some group has a
+single run, the runs are resampled unstratified. For a difference
 between two arms run on the same seeds and layouts, runs are resampled **paired** (the same
 indices for both arms). A fixed NumPy seed makes every interval reproducible.
 """
@@ -62,12 +63,17 @@ def normalised_auc(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _strata(n: int, groups: np.ndarray | None) -> list[np.ndarray]:
+    """Run indices per stratum; a single stratum when ``groups`` is None or when some group
+    has only one run (resampling a lone run within its group would have no variance)."""
     if groups is None:
         return [np.arange(n)]
     groups = np.asarray(groups)
     if groups.shape != (n,):
         raise ValueError(f"groups has shape {groups.shape}, expected ({n},)")
-    return [np.flatnonzero(groups == g) for g in np.unique(groups)]
+    strata = [np.flatnonzero(groups == g) for g in np.unique(groups)]
+    if min(len(s) for s in strata) < 2:
+        return [np.arange(n)]
+    return strata
 
 
 def resample_indices(

@@ -48,6 +48,7 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 DEFAULT_OUT = Path("results")
 DEFAULT_FIGURES = Path("figures")
 SMOKE_SUBDIR = "smoke"
+PROGRESS_UPDATES = 10  # progress-bar updates per arm (chunks of the compiled run)
 
 
 def log_line(line: str) -> None:
@@ -254,6 +255,13 @@ class Unavailable(Exception):
     """The trainer of a task is not installed / not implemented yet: the arm is skipped."""
 
 
+def _tuples(value: Any) -> Any:
+    """JSON lists as (nested) tuples: static config fields such as ``hidden`` are tuples."""
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
 def default_make_config(task: str, **overrides: Any):
     """``pe_jax.config(task, **overrides)``; :class:`Unavailable` if its trainer is absent."""
     import pe_jax
@@ -262,6 +270,7 @@ def default_make_config(task: str, **overrides: Any):
         # Import the boards outside any jit trace: envs.gridworld builds FOUR_ROOMS_PAPER with
         # jnp ops at import time, which would leak a tracer if first imported inside a trace.
         import envs.gridworld  # noqa: F401
+    overrides = {k: _tuples(v) for k, v in overrides.items()}
     try:
         cfg = pe_jax.config(task, **overrides)
         pe_jax.trainer(cfg)  # imports the trainer module
@@ -277,6 +286,12 @@ def default_run_arm():
     except ImportError as e:
         raise Unavailable(f"experiments.runner not available ({e})") from e
     return run_arm
+
+
+def chunk_evals(num_evals: int, updates: int = PROGRESS_UPDATES) -> int:
+    """Evaluations per compiled chunk: ``ceil(num_evals / updates)``, so the bar moves about
+    ``updates`` times (at most two chunk lengths, so at most two compilations)."""
+    return max(1, -(-int(num_evals) // int(updates)))
 
 
 def make_keys(arm: ArmSpec):
@@ -410,7 +425,7 @@ def run_one(
     started = R.utc_now()
     t0 = time.perf_counter()
     try:
-        metrics = runner(configs, keys, progress=_progress)
+        metrics = runner(configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress)
     finally:
         if bar is not None:
             bar.close()

@@ -161,3 +161,9 @@ def test_figure_without_results_is_skipped(tmp_path):
     }
     assert "skipped" in logs[0]
     assert json.dumps(cfgs)  # configs stay plain data
+
+
+def test_single_run_strata_fall_back_to_unstratified():
+    v = np.array([0.1, 0.5, 0.9])
+    assert St.bootstrap_ci(v, np.array([0, 1, 2])) == St.bootstrap_ci(v)
+    assert St.bootstrap_ci(v, np.array([0, 1, 2])).lo < St.bootstrap_ci(v).hi

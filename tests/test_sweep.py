@@ -324,3 +324,70 @@ def test_cli_list_full_budgets(capsys):
     assert S.main(["--list", "--out", os.devnull + "-nonexistent"]) == 0
     out = capsys.readouterr().out
     assert "MiniGrid-FourRooms-v0" in out and "500000" in out and "env steps in all" in out
+
+
+# --------------------------------------------------------------------------------------------
+# The real smoke sweep (real trainers, the configs' smoke budgets)
+# --------------------------------------------------------------------------------------------
+
+
+def _smoke(tmp_path, only, capsys):
+    out, figs = tmp_path / "results", tmp_path / "figures"
+    argv = ["--smoke", "--only", only, "--out", str(out), "--figures", str(figs), "--no-progress"]
+    assert S.main(argv) == 0
+    return out, figs, capsys.readouterr().out
+
+
+def _check_smoke(names, out, figs, log):
+    from experiments import plot as P
+
+    cfgs = S.load_configs()
+    arms = S.expand(cfgs, names, smoke=True)
+    for arm in arms:
+        path = arm.path(out)
+        assert R.check(path, R.spec_hash(arm.spec())) == (True, "done"), path
+        meta = R.load(path).meta
+        assert meta["spec"]["smoke"] is True and len(meta["configs"]) == arm.n_runs
+        assert meta["configs"][0]["task"] == arm.task
+        assert meta["versions"]["jax"] != "missing" and meta["device"]["backend"] == "cpu"
+        assert meta["git"]["commit"] and meta["wall_time_s"] > 0
+        assert f"[done] {arm.name}:" in log
+    for p in P.figure_paths(names, figs):
+        assert p.stat().st_size > 1000, p
+    report = (out / "REPORT.md").read_text()
+    assert "Smoke budgets" in report and "PE on − PE off" in report
+    return arms
+
+
+def test_smoke_sweep_tabular(tmp_path, capsys):
+    """Real tabular trainers (Fig. 3 and 4 at smoke budgets): results, figures, report; a second
+    invocation does no work; a truncated results file is detected and recomputed."""
+    names = ["fig3", "fig4"]
+    out, figs, log = _smoke(tmp_path, ",".join(names), capsys)
+    arms = _check_smoke(names, out, figs, log)
+    assert len(arms) == 6
+    files = sorted(out.rglob("*.npz")) + sorted(figs.iterdir()) + [out / "REPORT.md"]
+    mtimes = {p: p.stat().st_mtime_ns for p in files}
+    # second invocation: every arm skipped, nothing rewritten
+    _, _, log2 = _smoke(tmp_path, ",".join(names), capsys)
+    assert "[sweep] 0 arms run, 6 already done" in log2 and "[done]" not in log2
+    assert {p: p.stat().st_mtime_ns for p in files} == mtimes
+    # an interrupted write (truncated file) is detected and only that arm is redone
+    victim = arms[-1].path(out)
+    victim.write_bytes(victim.read_bytes()[:1000])
+    _, _, log3 = _smoke(tmp_path, ",".join(names), capsys)
+    assert f"[redo] {arms[-1].name}: unreadable" in log3
+    assert "[sweep] 1 arms run, 5 already done" in log3
+    assert R.check(victim)[0]
+
+
+@pytest.mark.slow
+def test_smoke_sweep_all(tmp_path, capsys):
+    """The whole smoke sweep (`make sweep SMOKE=1`), deep figures included."""
+    names = list(S.load_configs())
+    out, figs, log = _smoke(tmp_path, ",".join(names), capsys)
+    if "unavailable" in log.split("[sweep]")[-1].split(";")[0].split(",")[-1] and (
+        "0 unavailable" not in log
+    ):
+        pytest.skip("some trainer is not available: " + log)
+    _check_smoke(names, out, figs, log)
