@@ -6,9 +6,12 @@ Usage::
                                 [--figures DIR] [--force] [--device cpu|gpu] [--list]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
-**arms** (e.g. PE on / off, each a dict of config overrides) and its **tasks** (each with
-budget overrides, a **grid** of per-run overrides such as ``eps`` or ``layout_seed``, a number
-of repetitions, and a ``smoke`` block with tiny budgets). A config with ``"source"`` draws its
+**arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
+plus optional per-task ``task_overrides``) and its **tasks** (each with budget overrides, a
+**grid** of per-run overrides such as ``eps`` or ``layout_seed``, a number of repetitions, and a
+``smoke`` block with tiny budgets). A run's overrides are, later winning: the task's, its grid
+point, the arm's, the arm's ``task_overrides[task]``. ``compare`` lists the arm pairs whose
+difference the report gives, e.g. ``[["pe_on", "pe_off"]]``. A config with ``"source"`` draws its
 figure from another config's results and has no runs of its own (Fig. 4 from Fig. 3's FourRooms
 runs, Fig. 6 from Fig. 5's).
 
@@ -224,7 +227,14 @@ def expand(
                 ovs, gps, groups, rep_idx = [], [], [], []
                 for g, point in enumerate(points):
                     for r in range(reps):
-                        ovs.append({**t.get("overrides", {}), **point, **a.get("overrides", {})})
+                        ovs.append(
+                            {
+                                **t.get("overrides", {}),
+                                **point,
+                                **a.get("overrides", {}),
+                                **a.get("task_overrides", {}).get(t["task"], {}),
+                            }
+                        )
                         gps.append(point)
                         groups.append(g)
                         rep_idx.append(r)

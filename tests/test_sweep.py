@@ -187,6 +187,17 @@ def test_keys_shared_between_arms_and_stable_in_reps(tmp_path):
     np.testing.assert_array_equal(k_few, k_on[[0, 3]])
 
 
+def test_arm_task_overrides_win(tmp_path):
+    d = _cfgs(tmp_path)
+    cfg = json.loads((d / "figa.json").read_text())
+    cfg["arms"][0]["task_overrides"] = {"TaskB": {"eps": 0.5}}
+    (d / "figa.json").write_text(json.dumps(cfg))
+    arms = S.expand(S.load_configs(d))
+    assert arms[0].overrides[0]["eps"] == 0.0  # TaskA: grid value
+    assert [o["eps"] for o in arms[2].overrides] == [0.5] * 6  # TaskB, pe_on
+    assert [o["eps"] for o in arms[3].overrides] == [0.1] * 6  # TaskB, pe_off
+
+
 def test_bad_configs_are_rejected(tmp_path):
     d = _cfgs(tmp_path)
     cfg = json.loads((d / "figa.json").read_text())
