@@ -46,6 +46,7 @@ __all__ = [
     "make_four_rooms",
     "make_lava_gap",
     "reachable_cells",
+    "render_ascii",
 ]
 
 #: Number of MiniGrid actions (left, right, forward, pickup, drop, toggle, done).
@@ -255,6 +256,20 @@ def reachable_cells(layout: Layout) -> jax.Array:
 
 
 _reachable_jit = jax.jit(reachable_cells)
+
+
+def render_ascii(layout: Layout, pos=None, direction=None) -> str:
+    """The board as text, one line per row ``y``: ``#`` wall, ``~`` lava, ``G`` goal,
+    ``.`` floor, and the agent (at ``pos``, default the start) as ``> v < ^``."""
+    walls, lava = np.asarray(layout.walls), np.asarray(layout.lava)
+    rows = np.where(walls, "#", np.where(lava, "~", ".")).astype(object)
+    gx, gy = (int(v) for v in np.asarray(layout.goal))
+    if gx >= 0:
+        rows[gy, gx] = "G"
+    x, y = (int(v) for v in np.asarray(layout.start_pos if pos is None else pos))
+    d = int(np.asarray(layout.start_dir if direction is None else direction))
+    rows[y, x] = ">v<^"[d]
+    return "\n".join("".join(r) for r in rows)
 
 
 # ------------------------------------------------------------------------------------------

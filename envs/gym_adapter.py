@@ -24,9 +24,9 @@ import jax
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["GymAdapter"]
+from envs.gridworld import render_ascii
 
-_ARROWS = ">v<^"
+__all__ = ["GymAdapter"]
 
 
 def _is_grid(task: Any) -> bool:
@@ -143,12 +143,4 @@ class GymAdapter(gym.Env):
         """``"ansi"``: the board as text (``#`` wall, ``~`` lava, ``G`` goal, arrow agent)."""
         if self.render_mode != "ansi" or self._state is None:
             return None
-        layout = self._state.layout
-        walls, lava = np.asarray(layout.walls), np.asarray(layout.lava)
-        rows = np.where(walls, "#", np.where(lava, "~", ".")).astype(object)
-        gx, gy = np.asarray(layout.goal)
-        if gx >= 0:
-            rows[gy, gx] = "G"
-        x, y = np.asarray(self._state.pos)
-        rows[y, x] = _ARROWS[int(self._state.dir)]
-        return "\n".join("".join(r) for r in rows)
+        return render_ascii(self._state.layout, self._state.pos, self._state.dir)
