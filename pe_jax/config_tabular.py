@@ -74,7 +74,9 @@ class TabularConfig:
         ``"absolute"`` (four moves E/S/W/N, one env step each; Q indexed by ``(x, y)``, since
         the direction no longer affects any outcome).
       pe_rule: when and how long to post-explore (:data:`pe_jax.post_explore.PE_RULES`);
-        ``"fixed"`` is the paper's ``ceil(p_pe · l)`` after every reached goal.
+        ``"fixed"`` is the paper's ``ceil(p_pe · l)`` after every reached goal; ``"none"``
+        never; adaptive rules ``"quantile"``, ``"frontier"``, ``"novelty"``
+        (:mod:`pe_jax.adaptive`).
       max_pe_len: static upper bound of the post-exploration length; the rollout has fixed
         length ``go_limit + max_pe_len``. Default ``ceil(p_pe · go_limit)``.
       layout: ``"paper"`` (FourRooms: PROTOCOL's fixed board, MiniGrid ``reset(seed=11)``) or
@@ -96,6 +98,17 @@ class TabularConfig:
       layout_seed: integer seed of the drawn board,
         ``layout = task.draw_layout(jax.random.key(layout_seed))`` (seeds 0..9 give the ten
         lava boards; ignored for ``layout="paper"``).
+      pe_quantile: ``q`` of ``pe_rule="quantile"``: post-explore only if the share of the goal
+        space less visited than the goal is below ``q`` (in [0, 1]; 1 = fixed, 0 = none;
+        default 0.5).
+      pe_frontier: ``κ`` of ``pe_rule="frontier"``: post-explore only if the goal has at least
+        ``κ`` free unvisited neighbour cells (≥ 0; 0 = fixed, > 4 = none; default 1).
+      pe_beta: ``β`` of ``pe_rule="novelty"``: ``n_pe = ceil(p_pe · l · min(c, (n̄/n(g))^β))``
+        with ``n̄`` the geometric-mean visit count of the goal space (≥ 0; 0 = fixed;
+        default 0.5).
+      pe_scale_cap: ``c`` of ``pe_rule="novelty"``, the largest factor over the fixed length
+        (≥ 0; default 2; with ``pe_rule="novelty"`` the default ``max_pe_len`` is
+        ``ceil(p_pe · max(1, c) · go_limit)``).
 
     Replication assumptions (RA; PROTOCOL §2 plus the ones the protocol leaves open):
       * ``layout="paper"`` for FourRooms (PROTOCOL's board); ``"drawn"`` from
@@ -139,6 +152,10 @@ class TabularConfig:
     her_fraction: Any = 0.5
     post_explore: Any = 1.0
     layout_seed: Any = 0
+    pe_quantile: Any = 0.5
+    pe_frontier: Any = 1.0
+    pe_beta: Any = 0.5
+    pe_scale_cap: Any = 2.0
 
     def __post_init__(self):
         import envs
@@ -171,6 +188,10 @@ class TabularConfig:
             ("her_fraction", 0.0, 1.0),
             ("post_explore", 0.0, 1.0),
             ("layout_seed", 0.0, 2.0**31 - 1),
+            ("pe_quantile", 0.0, 1.0),
+            ("pe_frontier", 0.0, math.inf),
+            ("pe_beta", 0.0, math.inf),
+            ("pe_scale_cap", 0.0, math.inf),
         ):
             value = getattr(self, name)
             if _is_value(value):
@@ -181,7 +202,8 @@ class TabularConfig:
                 raise ValueError(
                     f"config field 'layout_seed' must be an integer, got {self.layout_seed!r}"
                 )
-        if self.pe_rule == "fixed" and _is_value(self.p_pe) and not _is_tracer(self.p_pe):
+        fixed_len = self.pe_rule in ("fixed", "quantile", "frontier")  # n_pe = ceil(p_pe · l)
+        if fixed_len and _is_value(self.p_pe) and not _is_tracer(self.p_pe):
             need = math.ceil(float(np.max(np.asarray(self.p_pe, np.float64))) * self.go_limit)
             if need > self.max_pe_len:
                 raise ValueError(
@@ -210,6 +232,9 @@ class TabularConfig:
             p_pe = kw.get("p_pe", cls.p_pe)
             if _is_value(p_pe) and not _is_tracer(p_pe):
                 p_max = float(np.max(np.asarray(p_pe, np.float64)))
+                if kw.get("pe_rule") == "novelty":  # lengths up to pe_scale_cap × the fixed one
+                    cap = np.asarray(kw.get("pe_scale_cap", cls.pe_scale_cap), np.float64)
+                    p_max *= max(1.0, float(np.max(cap)))
                 if np.isfinite(p_max) and p_max >= 0:
                     kw["max_pe_len"] = math.ceil(p_max * int(kw["go_limit"]))
                 else:

@@ -18,9 +18,15 @@ import jax.numpy as jnp
 
 
 class GoalSpace(NamedTuple):
-    """Visit counts over the cells; the goal space is the set of cells with a non-zero count."""
+    """Visit counts over the cells; the goal space is the set of cells with a non-zero count.
+
+    ``blocked`` (optional) is the grid of the cells, ``(H, W)`` bool, true on cells that can never
+    be visited (walls); ``counts`` is its C-order flattening. Only rules that look at the
+    neighbourhood of a goal (:func:`pe_jax.adaptive.frontier_rule`) need it.
+    """
 
     counts: jax.Array  # (n_cells,) int32
+    blocked: jax.Array | None = None  # (H, W) bool walls, or None
 
 
 def init(n_cells: int) -> GoalSpace:

@@ -157,7 +157,7 @@ def _rollout(
         terminal = env.terminated
         go_len = c.go_len + in_go.astype(jnp.int32)
         counts = c.counts.at[cell].add(live.astype(jnp.int32))
-        decision = decide(config, gsp.GoalSpace(counts), goal, go_len)
+        decision = decide(config, gsp.GoalSpace(counts, layout.walls), goal, go_len)
         phase, pe_left = next_phase(
             c.phase, go_len, c.pe_left, reached, terminal, config.go_limit, decision
         )

@@ -97,3 +97,7 @@ def next_phase(
         jnp.int32
     )
     return new_phase, pe_left_new
+
+
+# The adaptive rules (none, quantile, frontier, novelty) register themselves in PE_RULES.
+from pe_jax import adaptive as _adaptive  # noqa: E402, F401

@@ -1,0 +1,314 @@
+"""Adaptive post-exploration rules (pe_jax.adaptive): hand-made goal-space states, a NumPy
+reference on random states, config validation, and exact reduction to ``fixed`` / ``none`` of
+the whole training run at the parameters' limits (same key, same metrics bitwise)."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pe_jax
+from pe_jax import adaptive
+from pe_jax.goal_space import GoalSpace
+from pe_jax.post_explore import PE_RULES, decide
+
+FOUR_ROOMS = "MiniGrid-FourRooms-v0"
+
+# A 4×5 board (H=4, W=5), walls on the border row 0 and column 0; cells y·W + x.
+#   y\x 0 1 2 3 4
+#   0   # # # # #
+#   1   # 3 1 . .
+#   2   # 1 6 2 .
+#   3   # # 1 # .
+WALLS = np.array(
+    [
+        [1, 1, 1, 1, 1],
+        [1, 0, 0, 0, 0],
+        [1, 0, 0, 0, 0],
+        [1, 1, 0, 1, 0],
+    ],
+    bool,
+)
+COUNTS = np.array(
+    [
+        [0, 0, 0, 0, 0],
+        [0, 3, 1, 0, 0],
+        [0, 1, 6, 2, 0],
+        [0, 0, 1, 0, 0],
+    ],
+    np.int32,
+)
+
+
+def _cell(x: int, y: int) -> int:
+    return y * 5 + x
+
+
+def _gs() -> GoalSpace:
+    return GoalSpace(jnp.asarray(COUNTS.reshape(-1)), jnp.asarray(WALLS))
+
+
+def _cfg(**kw):
+    return pe_jax.config(FOUR_ROOMS, total_steps=600, eval_every=300, **kw)
+
+
+# ------------------------------------------------------------------------------------------
+# Building blocks on a hand-made state
+# ------------------------------------------------------------------------------------------
+
+
+def test_rank_fraction_hand_made():
+    # G = {3, 1, 1, 6, 2, 1}: |G| = 6.
+    counts = jnp.asarray(COUNTS.reshape(-1))
+    assert float(adaptive.rank_fraction(counts, _cell(2, 2))) == pytest.approx(5 / 6)  # n=6
+    assert float(adaptive.rank_fraction(counts, _cell(1, 1))) == pytest.approx(4 / 6)  # n=3
+    assert float(adaptive.rank_fraction(counts, _cell(3, 2))) == pytest.approx(3 / 6)  # n=2
+    assert float(adaptive.rank_fraction(counts, _cell(2, 1))) == 0.0  # n=1, least visited
+
+
+def test_free_unvisited_neighbours_hand_made():
+    counts, walls = jnp.asarray(COUNTS.reshape(-1)), jnp.asarray(WALLS)
+    k = lambda x, y: int(adaptive.free_unvisited_neighbours(counts, walls, _cell(x, y)))  # noqa: E731
+    assert k(1, 1) == 0  # W, N walls; E (2,1) and S (1,2) visited
+    assert k(2, 1) == 1  # E (3,1) free and unvisited; N wall; W, S visited
+    assert k(3, 2) == 2  # N (3,1), E (4,2) free unvisited; S (3,3) wall; W visited
+    assert k(2, 3) == 0  # bottom row: S outside the grid; W, E walls; N visited
+    assert k(4, 3) == 1  # E, S outside; W wall; N (4,2) free unvisited
+    assert k(2, 2) == 0  # all four visited
+
+
+def test_novelty_scale_hand_made():
+    counts = jnp.asarray(COUNTS.reshape(-1))
+    log_ref = np.mean(np.log([3, 1, 1, 6, 2, 1]))
+    for x, y, n in ((2, 2, 6), (2, 1, 1), (3, 2, 2)):
+        s = float(adaptive.novelty_scale(counts, _cell(x, y), 0.5, 10.0))
+        assert s == pytest.approx(math.exp(0.5 * (log_ref - math.log(n))), rel=1e-6)
+    # The cap binds for rare goals; β = 0 gives exactly min(c, 1).
+    assert float(adaptive.novelty_scale(counts, _cell(2, 1), 4.0, 1.5)) == 1.5
+    assert float(adaptive.novelty_scale(counts, _cell(2, 1), 0.0, 2.0)) == 1.0
+    assert float(adaptive.novelty_scale(counts, _cell(2, 1), 0.0, 0.25)) == 0.25
+
+
+# ------------------------------------------------------------------------------------------
+# Decisions on the hand-made state (through decide, so the max_pe_len clip applies)
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("rule", "params", "x", "y", "go_len", "do_pe", "n_pe"),
+    [
+        ("fixed", {}, 2, 2, 9, True, 5),
+        ("none", {}, 2, 1, 9, False, 0),
+        # quantile: F = 5/6, 4/6, 3/6, 0 for n = 6, 3, 2, 1.
+        ("quantile", {"pe_quantile": 0.5}, 2, 1, 9, True, 5),
+        ("quantile", {"pe_quantile": 0.5}, 3, 2, 9, False, 5),  # F = 0.5, not < 0.5
+        ("quantile", {"pe_quantile": 0.51}, 3, 2, 9, True, 5),
+        ("quantile", {"pe_quantile": 1.0}, 2, 2, 9, True, 5),
+        ("quantile", {"pe_quantile": 0.0}, 2, 1, 9, False, 5),
+        # frontier: k = 0 at (1,1), 1 at (2,1), 2 at (3,2).
+        ("frontier", {"pe_frontier": 1.0}, 1, 1, 9, False, 5),
+        ("frontier", {"pe_frontier": 1.0}, 2, 1, 9, True, 5),
+        ("frontier", {"pe_frontier": 2.0}, 2, 1, 9, False, 5),
+        ("frontier", {"pe_frontier": 2.0}, 3, 2, 9, True, 5),
+        ("frontier", {"pe_frontier": 0.0}, 1, 1, 9, True, 5),
+        ("frontier", {"pe_frontier": 5.0}, 3, 2, 9, False, 5),
+        # novelty: n̄ = (3·1·1·6·2·1)^(1/6) = 36^(1/6) ≈ 1.817; l = 10, p_pe = 0.5: base 5.
+        ("novelty", {"pe_beta": 1.0, "pe_scale_cap": 2.0}, 2, 1, 10, True, 10),  # s=min(2,1.82)
+        ("novelty", {"pe_beta": 1.0, "pe_scale_cap": 1.5}, 2, 1, 10, True, 8),  # capped: 7.5
+        ("novelty", {"pe_beta": 1.0, "pe_scale_cap": 2.0}, 2, 2, 10, True, 2),  # 5·0.303
+        ("novelty", {"pe_beta": 0.0, "pe_scale_cap": 2.0}, 2, 2, 10, True, 5),
+        ("novelty", {"pe_beta": 1.0, "pe_scale_cap": 0.0}, 2, 1, 10, False, 0),
+        ("novelty", {"pe_beta": 8.0, "pe_scale_cap": 100.0}, 2, 1, 10, True, 50),  # max_pe_len
+    ],
+)
+def test_decisions_hand_made(rule, params, x, y, go_len, do_pe, n_pe):
+    cfg = _cfg(pe_rule=rule, max_pe_len=50, **params)
+    d = decide(cfg, _gs(), jnp.int32(_cell(x, y)), jnp.int32(go_len))
+    assert bool(d.do_pe) is do_pe
+    if do_pe:
+        assert int(d.n_pe) == n_pe
+
+
+def test_novelty_hand_made_value():
+    # (2,1): s = n̄ / 1 = 36^(1/6); n_pe = ceil(5 · s) with cap 2 -> ceil(9.08) = 10.
+    assert math.ceil(5 * 36 ** (1 / 6)) == 10
+    assert math.ceil(5 * 36 ** (1 / 6) / 6) == 2
+
+
+def test_post_explore_switch_turns_every_rule_off():
+    for rule in ("fixed", "quantile", "frontier", "novelty"):
+        cfg = _cfg(pe_rule=rule, post_explore=0.0, pe_quantile=1.0, pe_frontier=0.0)
+        d = decide(cfg, _gs(), jnp.int32(_cell(2, 1)), jnp.int32(9))
+        assert not bool(d.do_pe), rule
+
+
+def test_frontier_needs_the_grid():
+    cfg = _cfg(pe_rule="frontier")
+    with pytest.raises(ValueError, match="frontier"):
+        decide(cfg, GoalSpace(jnp.asarray(COUNTS.reshape(-1))), jnp.int32(1), jnp.int32(3))
+
+
+def test_rules_registered():
+    for name in ("fixed", "none", "quantile", "frontier", "novelty"):
+        assert name in PE_RULES
+
+
+# ------------------------------------------------------------------------------------------
+# NumPy reference on random states (jitted, vmapped over states)
+# ------------------------------------------------------------------------------------------
+
+
+def _np_decision(counts, walls, goal, go_len, rule, p):
+    h, w = walls.shape
+    grid = counts.reshape(h, w)
+    gy, gx = divmod(goal, w)
+    n_g = counts[goal]
+    visited = counts[counts > 0]
+    n_fix = math.ceil(np.float32(0.5) * np.float32(go_len))
+    if rule == "quantile":
+        frac = np.sum(visited < n_g) / len(visited)
+        return frac < p, n_fix
+    if rule == "frontier":
+        k = 0
+        for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            y, x = gy + dy, gx + dx
+            if 0 <= y < h and 0 <= x < w and not walls[y, x] and grid[y, x] == 0:
+                k += 1
+        return k >= p, n_fix
+    ref = np.exp(np.mean(np.log(visited.astype(np.float64))))
+    s = min(2.0, (ref / n_g) ** p)
+    n = min(math.ceil(0.5 * go_len * s), 50)
+    return n > 0, n
+
+
+@pytest.mark.parametrize(
+    ("rule", "field", "values"),
+    [
+        ("quantile", "pe_quantile", (0.1, 0.3, 0.7)),
+        ("frontier", "pe_frontier", (1.0, 2.0, 3.0)),
+        ("novelty", "pe_beta", (0.3, 1.0)),
+    ],
+)
+def test_rules_match_numpy_reference(rule, field, values):
+    rng = np.random.default_rng(7)
+    h, w, n_states = 6, 7, 40
+    walls = rng.random((n_states, h, w)) < 0.2
+    counts = np.where(walls, 0, rng.integers(0, 12, (n_states, h, w))) * (
+        rng.random((n_states, h, w)) < 0.6
+    )
+    goals = np.array(
+        [rng.choice(np.flatnonzero(c.reshape(-1) > 0)) if c.any() else 0 for c in counts]
+    )
+    # Make sure every goal is in G (it was just reached).
+    flat = counts.reshape(n_states, -1).astype(np.int32)
+    flat[np.arange(n_states), goals] = np.maximum(flat[np.arange(n_states), goals], 1)
+    go_lens = rng.integers(1, 60, n_states)
+    base = _cfg(pe_rule=rule, max_pe_len=50)
+
+    @jax.jit
+    def batch(v, c, wl, g, l):
+        cfg = base.replace(**{field: v})
+        one = lambda c1, w1, g1, l1: decide(cfg, GoalSpace(c1, w1), g1, l1)  # noqa: E731
+        return jax.vmap(one)(c, wl, g, l)
+
+    for v in values:
+        d = batch(jnp.float32(v), flat, walls, goals.astype(np.int32), go_lens.astype(np.int32))
+        for i in range(n_states):
+            do_pe, n = _np_decision(flat[i], walls[i], int(goals[i]), int(go_lens[i]), rule, v)
+            assert bool(d.do_pe[i]) == bool(do_pe), (rule, v, i)
+            if do_pe:
+                assert int(d.n_pe[i]) == n, (rule, v, i)
+
+
+# ------------------------------------------------------------------------------------------
+# Config
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("pe_quantile", 1.5),
+        ("pe_quantile", -0.1),
+        ("pe_frontier", -1.0),
+        ("pe_beta", -0.5),
+        ("pe_scale_cap", float("nan")),
+    ],
+)
+def test_config_rejects_bad_parameters(field, value):
+    with pytest.raises(ValueError, match=field):
+        _cfg(**{field: value})
+
+
+def test_config_rule_names_and_lengths():
+    with pytest.raises(ValueError, match="pe_rule"):
+        _cfg(pe_rule="sometimes")
+    assert _cfg(pe_rule="novelty").max_pe_len == 100  # ceil(0.5 · 2 · 100)
+    assert _cfg(pe_rule="novelty", pe_scale_cap=0.5).max_pe_len == 50
+    assert _cfg(pe_rule="quantile").max_pe_len == 50
+    with pytest.raises(ValueError, match="max_pe_len"):
+        _cfg(pe_rule="frontier", max_pe_len=10)
+
+
+# ------------------------------------------------------------------------------------------
+# Exact reduction of whole runs (tiny FourRooms budget, one compile per rule)
+# ------------------------------------------------------------------------------------------
+
+KEY_SEED = 5  # a key whose short run reaches goals where each rule decides differently
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """Metrics of short FourRooms runs, all from the same key, one compiled program per rule,
+    vmapped over the rule's parameter: ``{(rule, value): metrics}``."""
+    key = jax.random.key(KEY_SEED)
+    out = {}
+
+    def batch(name, rule, field, values, **kw):
+        cfg = _cfg(pe_rule=rule, max_pe_len=50, **kw)
+        f = jax.jit(jax.vmap(lambda v: pe_jax.train(cfg.replace(**{field: v}), key)[1]))
+        m = jax.tree.map(np.asarray, f(jnp.asarray(values, jnp.float32)))
+        for i, v in enumerate(values):
+            out[(name, v)] = jax.tree.map(lambda a: a[i], m)  # noqa: B023
+
+    batch("fixed", "fixed", "post_explore", [0.0, 1.0])
+    batch("none", "none", "post_explore", [1.0])
+    batch("quantile", "quantile", "pe_quantile", [0.0, 0.8, 1.0])
+    batch("frontier", "frontier", "pe_frontier", [0.0, 1.0, 5.0])
+    batch("novelty", "novelty", "pe_beta", [0.0, 1.0])
+    batch("novelty_cap", "novelty", "pe_scale_cap", [0.0], pe_beta=1.0)
+    return out
+
+
+def _same(a: dict, b: dict) -> bool:
+    assert a.keys() == b.keys()
+    return all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+
+
+@pytest.mark.parametrize(
+    ("arm", "reference"),
+    [
+        (("none", 1.0), ("fixed", 0.0)),
+        (("quantile", 1.0), ("fixed", 1.0)),
+        (("quantile", 0.0), ("fixed", 0.0)),
+        (("frontier", 0.0), ("fixed", 1.0)),
+        (("frontier", 5.0), ("fixed", 0.0)),
+        (("novelty", 0.0), ("fixed", 1.0)),
+        (("novelty_cap", 0.0), ("fixed", 0.0)),
+    ],
+)
+def test_limits_reduce_exactly(runs, arm, reference):
+    assert _same(runs[arm], runs[reference])
+
+
+def test_adaptive_rules_change_the_run(runs):
+    """Away from the limits the rules really differ from both fixed and none."""
+    on, off = runs[("fixed", 1.0)], runs[("fixed", 0.0)]
+    assert not _same(on, off)
+    for arm in (("quantile", 0.8), ("frontier", 1.0), ("novelty", 1.0)):
+        assert not _same(runs[arm], on), arm
+        assert not _same(runs[arm], off), arm
