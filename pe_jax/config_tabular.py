@@ -53,10 +53,16 @@ def _task_defaults(task: str) -> tuple[int, int, int, str]:
 
 
 def _is_value(x: Any) -> bool:
-    """True for numbers and arrays (validation skips pytree placeholders such as ``None``)."""
+    """True for numbers and arrays (validation skips pytree placeholders such as ``None``).
+
+    Python bools are placeholders too: ``custom_vmap`` rebuilds the config with a ``bool``
+    "batched" flag per leaf (``masked_while`` under a vmap over configs).
+    """
     import jax
 
-    return isinstance(x, int | float | bool | np.ndarray | np.generic | jax.Array)
+    if type(x) is bool:
+        return False
+    return isinstance(x, int | float | np.ndarray | np.generic | jax.Array)
 
 
 @struct.dataclass
@@ -84,6 +90,8 @@ class TabularConfig:
         the run).
       evaluate: run the evaluations (``False`` skips them; metrics ``success`` are then NaN;
         used by the throughput benchmark).
+      sweep_width: parallel slots of the Q-sweep (:func:`pe_jax.agents.tabular_q.sweep`);
+        changes the speed only, never the result.
 
     Array leaves (vmap-able):
       eps: ε of the ε-greedy go policy (paper: 0, 0.1, 0.3; default 0.1).
@@ -144,6 +152,7 @@ class TabularConfig:
     count_start: bool = struct.field(pytree_node=False, default=True)
     her_unique: bool = struct.field(pytree_node=False, default=False)
     evaluate: bool = struct.field(pytree_node=False, default=True)
+    sweep_width: int = struct.field(pytree_node=False, default=16)
     eps: Any = 0.1
     alpha: Any = 0.1
     gamma: Any = 0.99
@@ -166,6 +175,7 @@ class TabularConfig:
         check_int("eval_every", self.eval_every, 1, self.total_steps)
         check_int("go_limit", self.go_limit, 1)
         check_int("max_pe_len", self.max_pe_len, 0)
+        check_int("sweep_width", self.sweep_width, 1)
         check_choice("actions", self.actions, ACTION_SETS)
         from pe_jax.post_explore import PE_RULES
 

@@ -213,7 +213,7 @@ def _episode(config: TabularConfig, state: TrainState, active: jax.Array) -> Tra
     n_steps = jnp.sum(tr.phase != PAD).astype(jnp.int32)
     idx, valid = her.select_relabel(k_her, tr.phase, config.her_fraction)
     lanes = her.sweep_lanes(tr, goal, go_len, idx, valid, config.her_unique, active)
-    q = tabular_q.sweep(state.q, tr, lanes, config.alpha, config.gamma)
+    q = tabular_q.sweep(state.q, tr, lanes, config.alpha, config.gamma, config.sweep_width)
     goal_xy = jnp.stack([goal % task.width, goal // task.width])
     new_trace = _trace(state.layout, pos, tr.phase, goal_xy, reached)
     keep_trace = state.trace.reached & ~reached

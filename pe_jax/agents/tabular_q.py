@@ -127,29 +127,76 @@ class _SweepCarry(NamedTuple):
     q: jax.Array  # (n_states, n_goals, n_actions) float32
 
 
+class _Schedule(NamedTuple):
+    """Lanes packed into ``width`` parallel slots, each slot running its lanes in turn."""
+
+    lane: jax.Array  # (width, M) int32 lane id (J = the empty dummy lane)
+    start: jax.Array  # (width, M) int32 first iteration of each lane in its slot
+    total: jax.Array  # (width,) int32 iterations of each slot
+
+
+def pack_lanes(lanes: SweepLanes, width: int) -> _Schedule:
+    """Pack the lanes into ``width`` slots (lanes with the most work first, snake order).
+
+    A lane's work is ``repeats · (t_end + 1)`` updates. Lanes are sorted by decreasing work and
+    dealt to the slots in snake order (0..W-1, W-1..0, ...), so within a slot the work is
+    non-increasing and the empty lanes come last.
+    """
+    j = lanes.goal.shape[0]
+    m = -(-j // width)
+    work = lanes.repeats * (lanes.t_end + 1)
+    order = jnp.argsort(-work, stable=True).astype(jnp.int32)
+    order = jnp.concatenate([order, jnp.full((m * width - j,), j, jnp.int32)])
+    work_pad = jnp.concatenate([work, jnp.zeros((1,), work.dtype)])
+    p = jnp.arange(m * width)
+    rnd, pos = p // width, p % width
+    slot = jnp.where(rnd % 2 == 0, pos, width - 1 - pos)
+    lane = jnp.zeros((width, m), jnp.int32).at[slot, rnd].set(order)
+    w = work_pad[lane]
+    start = (jnp.cumsum(w, axis=1) - w).astype(jnp.int32)
+    return _Schedule(lane=lane, start=start, total=jnp.sum(w, axis=1).astype(jnp.int32))
+
+
 def sweep(
     q: jax.Array,
     tr: Transitions,
     lanes: SweepLanes,
     alpha: jax.Array,
     gamma: jax.Array,
+    width: int = 16,
 ) -> jax.Array:
     """Run the Q-learning sweeps of ``lanes`` over ``tr`` (see the module docstring).
 
-    Lane ``k`` at iteration ``i`` updates transition ``t = i mod (t_end_k + 1)`` while
-    ``i < repeats_k (t_end_k + 1)``; all lanes advance together, so the loop takes
-    ``max_k repeats_k (t_end_k + 1)`` iterations.
+    The lanes are packed into ``width`` (static) parallel slots (:func:`pack_lanes`); a slot
+    runs its lanes one after another, each lane its ``repeats`` sweeps over
+    ``t = 0..t_end``. Slots hold distinct goals, so the result equals running all sweeps
+    sequentially; the loop takes ``max_slot Σ repeats (t_end + 1)`` iterations. ``width``
+    changes the speed only.
 
     Returns:
       the updated table.
     """
-    length = lanes.t_end + 1  # (J,)
-    n_iter = lanes.repeats * length  # (J,)
+    j = lanes.goal.shape[0]
+    width = max(1, min(width, j))
+    sched = pack_lanes(lanes, width)
+    # Packed operands: one gather per iteration for each of schedule, lane, transition.
+    sched_ls = jnp.stack([sched.lane, sched.start], axis=-1)  # (W, M, 2)
+    lane_gl = jnp.stack(
+        [
+            jnp.concatenate([lanes.goal, jnp.zeros((1,), jnp.int32)]),
+            jnp.concatenate([lanes.t_end + 1, jnp.ones((1,), jnp.int32)]),
+        ],
+        axis=-1,
+    ).astype(jnp.int32)  # (J + 1, 2) goal, length
+    tr_p = jnp.stack(
+        [tr.s_tm1, tr.a_tm1, tr.s_t, tr.cell_t, tr.terminal_t.astype(jnp.int32)], axis=-1
+    ).astype(jnp.int32)  # (L, 5)
     consts = (
-        tr,
-        lanes,
-        length,
-        n_iter,
+        tr_p,
+        sched_ls,
+        sched.start[:, 1:],
+        sched.total,
+        lane_gl,
         jnp.asarray(alpha, jnp.float32),
         jnp.asarray(gamma, jnp.float32),
     )
@@ -158,17 +205,22 @@ def sweep(
         return c.i < jnp.max(cs[3])
 
     def body(cs, c, active):
-        tr, lanes, length, n_iter, alpha, gamma = cs
-        t = c.i % length  # (J,)
-        on = active & (c.i < n_iter)  # (J,)
-        s_tm1, a_tm1, s_t = tr.s_tm1[t], tr.a_tm1[t], tr.s_t[t]
-        r_t = (tr.cell_t[t] == lanes.goal).astype(jnp.float32)
-        done = (r_t > 0) | tr.terminal_t[t]
+        tr_p, sched_ls, later_starts, total, lane_gl, alpha, gamma = cs
+        m = jnp.sum(later_starts <= c.i, axis=1)  # (W,) current lane of each slot
+        ls = jnp.take_along_axis(sched_ls, m[:, None, None], axis=1)[:, 0]  # (W, 2)
+        gl = lane_gl[ls[:, 0]]  # (W, 2)
+        goal = gl[:, 0]
+        t = (c.i - ls[:, 1]) % gl[:, 1]  # (W,)
+        on = active & (c.i < total)  # (W,)
+        x = tr_p[t]  # (W, 5)
+        s_tm1, a_tm1, s_t = x[:, 0], x[:, 1], x[:, 2]
+        r_t = (x[:, 3] == goal).astype(jnp.float32)
+        done = (x[:, 3] == goal) | (x[:, 4] > 0)
         discount_t = gamma * (1.0 - done.astype(jnp.float32))
-        q_tm1 = c.q[s_tm1, lanes.goal, a_tm1]
-        q_t = c.q[s_t, lanes.goal]  # (J, n_actions)
-        delta = alpha * (q_learning_target(r_t, discount_t, q_t) - q_tm1)
-        q_new = c.q.at[s_tm1, lanes.goal, a_tm1].add(jnp.where(on, delta, 0.0))
+        rows = c.q[jnp.stack([s_tm1, s_t], axis=1), goal[:, None]]  # (W, 2, n_actions)
+        q_tm1 = jnp.take_along_axis(rows[:, 0], a_tm1[:, None], axis=1)[:, 0]
+        delta = alpha * (q_learning_target(r_t, discount_t, rows[:, 1]) - q_tm1)
+        q_new = c.q.at[s_tm1, goal, a_tm1].add(jnp.where(on, delta, 0.0))
         return _SweepCarry(i=c.i + active.astype(jnp.int32), q=q_new)
 
     out = masked_while(cond, body, _SweepCarry(i=jnp.int32(0), q=q), consts)
