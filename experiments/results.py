@@ -25,6 +25,7 @@ import importlib.metadata
 import json
 import os
 import platform
+import re
 import subprocess
 import tempfile
 import zipfile
@@ -322,17 +323,66 @@ def check(path: str | os.PathLike, expected_hash: str | None = None) -> tuple[bo
     return True, "done"
 
 
+_HOST_RE = re.compile(r"^(?P<base>.+)\.host(?P<p>\d+)of(?P<n>\d+)$")
+
+
+def merge_hosts(parts: list[Results]) -> Results:
+    """One :class:`Results` from the per-host files of a multi-host arm, runs in global order.
+
+    Per-run arrays are concatenated and ordered by ``run_index``; board arrays and the metadata
+    come from host 0, with ``n_runs`` the total, ``wall_time_s`` the slowest host's and
+    ``hosts`` every host's device block.
+
+    Raises:
+      Invalid: the parts do not hold every run exactly once.
+    """
+    parts = sorted(parts, key=lambda r: r.meta.get("host", {}).get("index", 0))
+    index = np.concatenate([r.arrays["run_index"] for r in parts])
+    order = np.argsort(index, kind="stable")
+    if not np.array_equal(index[order], np.arange(index.size)):
+        raise Invalid(f"host parts do not cover runs 0..{index.size - 1} exactly once")
+    arrays = {}
+    for name, first in parts[0].arrays.items():
+        if name.startswith("board_"):
+            arrays[name] = first
+        else:
+            arrays[name] = np.concatenate([r.arrays[name] for r in parts])[order]
+    meta = dict(parts[0].meta)
+    meta["n_runs"] = int(index.size)
+    meta["wall_time_s"] = max(float(r.meta.get("wall_time_s", 0.0)) for r in parts)
+    meta["hosts"] = [r.meta.get("device", {}) for r in parts]
+    return Results(arrays=arrays, meta=meta, path=parts[0].path)
+
+
 def load_dir(root: str | os.PathLike) -> dict[tuple[str, str, str], Results]:
     """Every valid results file under ``root``: ``{(config, task, arm): Results}``.
 
     Invalid files are skipped (the sweep recomputes them); the keys come from the metadata,
-    not the file names.
+    not the file names. The per-host files of a multi-host arm (``name.host{p}of{P}.npz``) are
+    merged when all ``P`` are present and valid, and skipped otherwise.
     """
     out = {}
+    hosts: dict[Path, list[Results]] = {}
+    expected: dict[Path, int] = {}
     for p in sorted(Path(root).glob("*/*.npz")):
         try:
             res = load(p)
             validate(res)
+        except Invalid:
+            continue
+        m = _HOST_RE.match(p.stem)
+        if m:
+            base = p.with_name(m["base"])
+            hosts.setdefault(base, []).append(res)
+            expected[base] = int(m["n"])
+            continue
+        spec = res.meta.get("spec", {})
+        out[(spec.get("config"), spec.get("task"), spec.get("arm"))] = res
+    for base, parts in hosts.items():
+        if len(parts) != expected[base]:
+            continue
+        try:
+            res = merge_hosts(parts)
         except Invalid:
             continue
         spec = res.meta.get("spec", {})

@@ -84,9 +84,9 @@ class ArmSpec(NamedTuple):
         """``config/task__arm``, used in logs."""
         return f"{self.config}/{self.task}__{self.arm}"
 
-    def path(self, out: Path) -> Path:
-        """The results file of this arm under ``out``."""
-        return Path(out) / self.config / f"{self.task}__{self.arm}.npz"
+    def path(self, out: Path, suffix: str = "") -> Path:
+        """The results file of this arm under ``out`` (``suffix``: a host's, multi-host)."""
+        return Path(out) / self.config / f"{self.task}__{self.arm}{suffix}.npz"
 
     def spec(self) -> dict[str, Any]:
         """What this arm computes (hashed into the results file to detect stale results)."""
@@ -394,15 +394,21 @@ def run_one(
 ) -> ArmOutcome:
     """Run one arm unless a finished, valid results file for the same spec exists.
 
-    Returns the outcome; the results file is written atomically with provenance.
+    Returns the outcome; the results file is written atomically with provenance. In a
+    multi-host JAX cluster every host writes its own runs to ``<task>__<arm>.host{p}of{P}.npz``
+    (with their global ``run_index``); an arm is skipped only when every host has its file.
     """
-    path = arm.path(out)
+    from experiments import distributed
+
+    path = arm.path(out, distributed.host_suffix())
     h = R.spec_hash(arm.spec())
     if not force:
         ok, reason = R.check(path, h)
-        if ok:
+        if _all_hosts(ok):
             log(f"[skip] {arm.name}: done ({path})")
             return ArmOutcome(arm, "skipped", "done")
+        if ok:
+            reason = "another host's results file is missing or invalid"
         if reason != "missing":
             log(f"[redo] {arm.name}: {reason}")
     try:
@@ -440,16 +446,18 @@ def run_one(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
-    arrays, other = _per_run_arrays(dict(metrics), arm.n_runs)
+    idx = _local_runs(arm.n_runs)  # this host's runs (all of them with one process)
+    arrays, other = _per_run_arrays(dict(metrics), len(idx))
     for key in R.REQUIRED_CURVES:
-        if key not in arrays or arrays[key].shape[:2] != (arm.n_runs, num_evals):
+        if key not in arrays or arrays[key].shape[:2] != (len(idx), num_evals):
             got = arrays[key].shape if key in arrays else None
             raise RuntimeError(
                 f"{arm.name}: runner returned {key!r} with shape {got}, "
-                f"expected ({arm.n_runs}, {num_evals})"
+                f"expected ({len(idx)}, {num_evals})"
             )
-    arrays["run_group"] = np.asarray(arm.group, np.int32)
-    arrays["run_rep"] = np.asarray(arm.rep, np.int32)
+    arrays["run_index"] = idx.astype(np.int32)
+    arrays["run_group"] = np.asarray(arm.group, np.int32)[idx]
+    arrays["run_rep"] = np.asarray(arm.rep, np.int32)[idx]
     if arm.task.startswith("MiniGrid"):
         arrays.update(board_arrays(arm.task, configs[0]))
     meta = {
@@ -458,7 +466,9 @@ def run_one(
         "task_label": arm.task_label,
         "arm_label": arm.arm_label,
         "grid": list(arm.grid),
-        "n_runs": arm.n_runs,
+        "n_runs": len(idx),
+        "n_runs_total": arm.n_runs,
+        "host": {"index": distributed.process_index(), "count": distributed.process_count()},
         "num_evals": num_evals,
         "configs": [R.to_jsonable(c) for c in configs],
         "runner_extra": other,
@@ -468,6 +478,30 @@ def run_one(
     R.write(path, arrays, meta)
     log(summary_line(arm, arrays, wall, meta["device"]))
     return ArmOutcome(arm, "done", f"{wall:.1f} s")
+
+
+def _all_hosts(flag: bool) -> bool:
+    """``flag`` and'ed over every host of the JAX cluster (``flag`` itself with one process).
+
+    Every host must take the same decision, since an arm's computation spans all hosts.
+    """
+    from experiments import distributed
+
+    if distributed.process_count() == 1:
+        return bool(flag)
+    from jax.experimental import multihost_utils
+
+    flags = multihost_utils.process_allgather(np.asarray([bool(flag)]))
+    return bool(np.all(flags))
+
+
+def _local_runs(n_runs: int) -> np.ndarray:
+    """Global indices of the runs this host computed (``arange(n_runs)`` with one process)."""
+    from experiments import distributed
+
+    if distributed.process_count() == 1:
+        return np.arange(n_runs)
+    return distributed.local_runs(n_runs)
 
 
 def summary_line(arm: ArmSpec, arrays: dict[str, np.ndarray], wall: float, device: dict) -> str:
@@ -591,13 +625,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.device is not None:
         os.environ["JAX_PLATFORMS"] = "cuda" if args.device == "gpu" else "cpu"
     cfgs = load_configs(args.configs)
+    if not args.list:
+        from experiments import distributed
+
+        distributed.initialize()  # joins a multi-host JAX cluster when one is configured
     arms = expand(cfgs, args.only or None, smoke=args.smoke, seeds=args.seeds)
     if args.list:
         list_arms(arms, args.out)
         return 0
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
     run_sweep(arms, args.out, force=args.force, progress=not args.no_progress, cli=cli)
-    if not args.no_figures:
+    from experiments import distributed
+
+    if not args.no_figures and distributed.is_main():
         from experiments import plot, report
 
         names = args.only or list(cfgs)

@@ -147,3 +147,21 @@ def test_load_dir_keys_by_spec(tmp_path):
     got = R.load_dir(tmp_path)
     assert list(got) == [("figX", "T", "a")]
     assert zipfile.is_zipfile(got[("figX", "T", "a")].path)
+
+
+def test_host_parts_are_merged_in_run_order(tmp_path):
+    full = _arrays(n_runs=5)
+    spec = {"config": "figX", "task": "T", "arm": "a"}
+    for p, idx in ((1, [3, 4]), (0, [0, 1, 2])):
+        part = {k: (v if k.startswith("board_") else v[idx]) for k, v in full.items()}
+        part["run_index"] = np.asarray(idx, np.int32)
+        meta = {**_meta(n_runs=len(idx), spec=spec), "host": {"index": p, "count": 2}}
+        R.write(tmp_path / "figX" / f"T__a.host{p}of2.npz", part, meta)
+    got = R.load_dir(tmp_path)[("figX", "T", "a")]
+    assert got.meta["n_runs"] == 5
+    for k, v in full.items():
+        np.testing.assert_array_equal(got.arrays[k], v)
+    np.testing.assert_array_equal(got.arrays["run_index"], np.arange(5))
+    # with one host's file missing the arm is not loaded
+    (tmp_path / "figX" / "T__a.host1of2.npz").unlink()
+    assert R.load_dir(tmp_path) == {}
