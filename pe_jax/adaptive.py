@@ -43,8 +43,10 @@ go phase just finished, so ``n(g) ≥ 1`` for a reached goal ``g``), ``l`` the g
     sizes ``max_pe_len`` for ``c · n_fix`` when ``pe_rule="novelty"``).
 
 The building blocks (:func:`rank_fraction`, :func:`free_unvisited_neighbours`,
-:func:`novelty_scale`) take plain arrays, so the binned goal space of the deep agent can use
-them too (counts per bin, the bins' grid, nothing blocked).
+:func:`novelty_scale`) take plain arrays. The deep agent (:mod:`pe_jax.imgep_deep`) applies the
+same rules to its binned goal space through :func:`decide_bins`: counts per bin, the bins'
+grid with nothing blocked, the bin of the achieved goal at the step that reached the goal, and
+``n_fix = n_pe`` (its fixed length, a static count) in place of ``ceil(p_pe · l)``.
 """
 
 from __future__ import annotations
@@ -54,11 +56,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from pe_jax import goal_bins
 from pe_jax.goal_space import GoalSpace
 from pe_jax.post_explore import PE_RULES, PEDecision, fixed_rule
 
 __all__ = [
     "ADAPTIVE_RULES",
+    "decide_bins",
     "free_unvisited_neighbours",
     "frontier_rule",
     "none_rule",
@@ -77,6 +81,20 @@ def _goal_index(counts: jax.Array, goal: jax.Array) -> jax.Array:
 def _pe_on(config: Any) -> jax.Array:
     """The on/off switch of every rule: ``post_explore ≠ 0``."""
     return jnp.asarray(config.post_explore) != 0
+
+
+def _fixed(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any) -> PEDecision:
+    """The fixed rule of the config's agent: ``ceil(p_pe · l)`` (tabular) or ``n_pe`` (deep)."""
+    if hasattr(config, "p_pe"):
+        return fixed_rule(gs, goal, go_len, config)
+    return PEDecision(do_pe=_pe_on(config), n_pe=jnp.full((), config.n_pe, jnp.int32))
+
+
+def _fixed_len(go_len: jax.Array, config: Any) -> jax.Array:
+    """``n_fix`` before rounding, float32: ``p_pe · l`` (tabular) or ``n_pe`` (deep)."""
+    if hasattr(config, "p_pe"):
+        return jnp.asarray(config.p_pe, jnp.float32) * jnp.asarray(go_len, jnp.float32)
+    return jnp.full((), config.n_pe, jnp.float32)
 
 
 def rank_fraction(counts: jax.Array, goal: jax.Array) -> jax.Array:
@@ -157,7 +175,7 @@ def quantile_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any
 
     ``F`` is :func:`rank_fraction`; ``q = 1`` is exactly ``fixed``, ``q = 0`` exactly ``none``.
     """
-    d = fixed_rule(gs, goal, go_len, config)
+    d = _fixed(gs, goal, go_len, config)
     rare = rank_fraction(gs.counts, goal) < jnp.asarray(config.pe_quantile, jnp.float32)
     return PEDecision(do_pe=d.do_pe & rare, n_pe=d.n_pe)
 
@@ -175,7 +193,7 @@ def frontier_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any
         raise ValueError(
             "pe_rule 'frontier' needs the goal space's grid: GoalSpace(counts, blocked=walls)"
         )
-    d = fixed_rule(gs, goal, go_len, config)
+    d = _fixed(gs, goal, go_len, config)
     k = free_unvisited_neighbours(gs.counts, gs.blocked, goal)
     border = k.astype(jnp.float32) >= jnp.asarray(config.pe_frontier, jnp.float32)
     return PEDecision(do_pe=d.do_pe & border, n_pe=d.n_pe)
@@ -184,7 +202,7 @@ def frontier_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any
 def novelty_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any) -> PEDecision:
     """Post-explore ``ceil(p_pe · l · s(g))`` steps after every reached goal (:func:`novelty_scale`
     with ``β = config.pe_beta``, ``c = config.pe_scale_cap``); ``β = 0``, ``c ≥ 1``: ``fixed``."""
-    base = jnp.asarray(config.p_pe, jnp.float32) * jnp.asarray(go_len, jnp.float32)
+    base = _fixed_len(go_len, config)
     s = novelty_scale(gs.counts, goal, config.pe_beta, config.pe_scale_cap)
     n = jnp.ceil(base * s).astype(jnp.int32)
     return PEDecision(do_pe=_pe_on(config), n_pe=n)
@@ -199,3 +217,34 @@ ADAPTIVE_RULES = {
 }
 
 PE_RULES.update(ADAPTIVE_RULES)
+
+
+def decide_bins(
+    config: Any,
+    counts: jax.Array,
+    achieved_goal: jax.Array,
+    goal_low: jax.Array,
+    goal_high: jax.Array,
+    go_len: jax.Array,
+) -> PEDecision:
+    """``config.pe_rule`` on the binned goal space of the deep agent (:mod:`pe_jax.goal_bins`).
+
+    The goal is the bin of ``achieved_goal`` (where the go phase ended); the bins form the grid
+    ``(n_bins,) * goal_dim`` with nothing blocked; the fixed length is ``config.n_pe``.
+    ``n_pe`` is clipped to ``[0, config.pe_slot_len]``; ``do_pe`` is false when it is 0.
+
+    Args:
+      config: a :class:`pe_jax.config_deep.DeepConfig`.
+      counts: ``(n_bins ** goal_dim,)`` visits per bin.
+      achieved_goal: ``(goal_dim,)``.
+      goal_low, goal_high: the goal box ``(goal_dim,)``.
+      go_len: go steps taken.
+    """
+    n_bins = config.n_bins
+    dim = int(goal_low.shape[0])
+    b = goal_bins.bin_index(achieved_goal, goal_low, goal_high, n_bins)
+    gs = GoalSpace(counts, blocked=jnp.zeros((n_bins,) * dim, bool))
+    rule = _fixed if config.pe_rule == "fixed" else PE_RULES[config.pe_rule]
+    d = rule(gs, b, go_len, config)
+    n = jnp.clip(jnp.asarray(d.n_pe, jnp.int32), 0, config.pe_slot_len)
+    return PEDecision(do_pe=jnp.asarray(d.do_pe, bool) & (n > 0), n_pe=n)

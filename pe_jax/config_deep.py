@@ -18,7 +18,7 @@ from flax import struct
 
 from pe_jax.config import check_choice, check_int, check_range
 
-PE_RULES = ("fixed",)
+PE_RULES = ("fixed", "none", "quantile", "frontier", "novelty")  # see pe_jax.adaptive
 EVAL_SUCCESS = ("last", "any")
 
 # Paper Table 5 plus the protocol's RAs (go limit, budgets, evaluation success rule).
@@ -98,7 +98,12 @@ class DeepConfig:
         reached, then post-exploration; ``False``: plain DDPG + HER on the task's own goals
         (the reference algorithm), full-length episodes.
       pe_rule: when/how long to post-explore; ``"fixed"``: ``n_pe`` steps every time the goal
-        is reached (paper).
+        is reached (paper); ``"none"``: never; adaptive rules ``"quantile"``, ``"frontier"``,
+        ``"novelty"`` on the bins (:func:`pe_jax.adaptive.decide_bins`; RA: decided from the
+        bin counts before the episode and the bin of the achieved goal that reached the goal).
+      max_pe_len: post-exploration slot of an episode (default ``n_pe``; with
+        ``pe_rule="novelty"`` ``ceil(n_pe · max(1, pe_scale_cap))``); adaptive lengths are
+        clipped to it.
       clip_obs: clip of raw observations and goals before normalising (reference 200).
       clip_range: clip of normalised inputs (reference 5).
       norm_eps: normaliser's minimum std (reference 0.01).
@@ -120,6 +125,9 @@ class DeepConfig:
       noise_eps: Gaussian action noise, std ``noise_eps * max_action`` (paper Table 5).
       tau: goal-sampling temperature, ``p(bin) ∝ (1/n)^tau`` over visited bins (Table 5).
       post_explore: 1.0 on, 0.0 off (a leaf: both arms share one compiled program).
+      pe_quantile, pe_frontier, pe_beta, pe_scale_cap: parameters of the adaptive rules, as in
+        :class:`pe_jax.config_tabular.TabularConfig` (defaults 0.5, 1, 0.5, 2; the fixed
+        length is ``n_pe``; a bin has ``2 · goal_dim`` neighbour bins).
 
     RAs not tied to a single field (see the README list):
       * Goal-space initialisation (imgep only): one episode of the uniform random policy of
@@ -160,6 +168,7 @@ class DeepConfig:
     buffer_slack: float | None = _static(None)
     imgep: bool = _static(True)
     pe_rule: str = _static("fixed")
+    max_pe_len: int | None = _static(None)
     clip_obs: float = _static(200.0)
     clip_range: float = _static(5.0)
     norm_eps: float = _static(0.01)
@@ -176,6 +185,10 @@ class DeepConfig:
     noise_eps: Any = 0.01
     tau: Any = 0.0
     post_explore: Any = 1.0
+    pe_quantile: Any = 0.5
+    pe_frontier: Any = 1.0
+    pe_beta: Any = 0.5
+    pe_scale_cap: Any = 2.0
 
     @classmethod
     def for_task(cls, task_name: str, **overrides: Any) -> DeepConfig:
@@ -185,6 +198,9 @@ class DeepConfig:
         """
         base = dict(_TASK_DEFAULTS.get(task_name, _TASK_DEFAULTS["FetchReach-v4"]))
         base.update(overrides)
+        if base.get("pe_rule") == "novelty" and base.get("max_pe_len") is None:
+            cap = np.asarray(base.get("pe_scale_cap", cls.pe_scale_cap), np.float64)
+            base["max_pe_len"] = math.ceil(base["n_pe"] * max(1.0, float(np.max(cap))))
         return cls(task=task_name, **base)
 
     def __post_init__(self) -> None:
@@ -214,6 +230,8 @@ class DeepConfig:
         if not isinstance(self.eval_goal_set, bool):
             raise ValueError(f"config field 'eval_goal_set' must be a bool, got {self.imgep!r}")
         check_choice("pe_rule", self.pe_rule, PE_RULES)
+        if self.max_pe_len is not None:
+            check_int("max_pe_len", self.max_pe_len, 0)
         check_choice("eval_success", self.eval_success, EVAL_SUCCESS)
         check_range("clip_obs", self.clip_obs, 0.0, lo_open=True)
         check_range("clip_range", self.clip_range, 0.0, lo_open=True)
@@ -229,6 +247,10 @@ class DeepConfig:
             self.noise_eps,
             self.tau,
             self.post_explore,
+            self.pe_quantile,
+            self.pe_frontier,
+            self.pe_beta,
+            self.pe_scale_cap,
         )
         if not all(_checkable(v) for v in leaves):
             return  # unflattened inside a transformation (tracers, lowering placeholders)
@@ -241,6 +263,10 @@ class DeepConfig:
         check_range("noise_eps", self.noise_eps, 0.0)
         check_range("tau", self.tau, 0.0)
         check_range("post_explore", self.post_explore, 0.0, 1.0)
+        check_range("pe_quantile", self.pe_quantile, 0.0, 1.0)
+        check_range("pe_frontier", self.pe_frontier, 0.0)
+        check_range("pe_beta", self.pe_beta, 0.0)
+        check_range("pe_scale_cap", self.pe_scale_cap, 0.0)
 
     # --- derived values (computed, never written back) ----------------------------------
     @property
@@ -250,8 +276,14 @@ class DeepConfig:
 
     @property
     def slot_len(self) -> int:
-        """Fixed rollout length of one episode: ``go_limit + n_pe`` (imgep) or ``go_limit``."""
-        return self.go_limit + self.n_pe if self.imgep else self.go_limit
+        """Fixed rollout length of one episode: ``go_limit + pe_slot_len`` (imgep) or
+        ``go_limit``."""
+        return self.go_limit + self.pe_slot_len if self.imgep else self.go_limit
+
+    @property
+    def pe_slot_len(self) -> int:
+        """Post-exploration steps an episode slot holds: ``max_pe_len``, default ``n_pe``."""
+        return self.n_pe if self.max_pe_len is None else self.max_pe_len
 
     @property
     def buffer_episodes(self) -> int:

@@ -33,7 +33,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from pe_jax import goal_bins, replay
+from pe_jax import adaptive, goal_bins, replay
 from pe_jax.agents import ddpg
 from pe_jax.config_deep import DeepConfig
 
@@ -99,6 +99,7 @@ class _StepCarry(NamedTuple):
     env_state: Any  # brax State of one episode
     reached: jax.Array  # () bool, goal reached during the go phase
     pe_steps: jax.Array  # () int32, post-exploration steps taken
+    pe_len: jax.Array  # () int32, post-exploration steps to take (n_pe, or the rule's)
     alive: jax.Array  # () bool, episode not over
     key: jax.Array
 
@@ -123,13 +124,17 @@ def _rollout(
     goal: jax.Array,
     *,
     random_policy: bool,
+    counts: jax.Array | None = None,
 ) -> replay.Episodes:
     """One episode in a fixed-length slot of ``slot_len`` steps, with a valid-prefix mask.
 
     Phases (masks, never Python branches):
       go   ``alive & ~reached & t < go_limit`` (imgep; plain: ``alive & t < go_limit``):
            exploration action of the actor (uniform random for the initial episode);
-      pe   ``alive & reached & pe_steps < n_pe & post_explore``: uniform random action.
+      pe   ``alive & reached & pe_steps < pe_len & post_explore``: uniform random action;
+           ``pe_len = n_pe`` (``pe_rule="fixed"``) or, for the other rules, decided when the
+           goal is reached by :func:`pe_jax.adaptive.decide_bins` from ``counts`` (the bin
+           counts before the episode) and the achieved goal (0 when the rule says no).
     ``reached`` turns on when a go step ends within the success threshold of ``goal`` (imgep
     only); ``alive`` turns off after the first step that is in neither phase or that
     terminates the task. Steps after the episode are computed and discarded.
@@ -143,13 +148,14 @@ def _rollout(
         goal = s0.info["desired_goal"].astype(jnp.float32)
     stop_at_goal = config.imgep and not random_policy
     pe_on = config.post_explore > 0.5
+    rule_decides = stop_at_goal and config.pe_rule != "fixed"
 
     def step(c: _StepCarry, t: jax.Array):
         k, k_act, k_rand = jax.random.split(c.key, 3)
         obs = c.env_state.obs
         ag = c.env_state.info["achieved_goal"]
         go = c.alive & ~c.reached & (t < config.go_limit)
-        pe = c.alive & c.reached & (c.pe_steps < config.n_pe) & pe_on
+        pe = c.alive & c.reached & (c.pe_steps < c.pe_len) & pe_on
         a_rand = jax.random.uniform(
             k_rand, (st.spec.action_dim,), minval=st.box.low, maxval=st.box.high
         )
@@ -163,14 +169,19 @@ def _rollout(
         ag_next = nxt.info["achieved_goal"]
         valid = go | pe
         reached = c.reached | (go & task.success(ag_next, goal)) if stop_at_goal else c.reached
+        pe_len = c.pe_len
+        if rule_decides:
+            d = adaptive.decide_bins(config, counts, ag_next, st.goal_low, st.goal_high, t + 1)
+            pe_len = jnp.where(reached & ~c.reached, jnp.where(d.do_pe, d.n_pe, 0), pe_len)
         alive = valid & ~nxt.info["terminated"]
         out = _StepOut(obs, ag, a, valid, nxt.obs, ag_next)
-        return _StepCarry(nxt, reached, c.pe_steps + pe.astype(jnp.int32), alive, k), out
+        return _StepCarry(nxt, reached, c.pe_steps + pe.astype(jnp.int32), pe_len, alive, k), out
 
     carry0 = _StepCarry(
         env_state=s0,
         reached=jnp.zeros((), bool),
         pe_steps=jnp.zeros((), jnp.int32),
+        pe_len=jnp.full((), config.n_pe, jnp.int32),
         alive=jnp.ones((), bool),
         key=k_steps,
     )
@@ -233,9 +244,11 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
         )(jax.random.split(k_goal, n))
     else:
         goals = jnp.zeros((n, st.spec.goal_dim), jnp.float32)  # replaced by the task's goals
-    eps = jax.vmap(lambda k, g: _rollout(config, st, state.agent, k, g, random_policy=False))(
-        jax.random.split(k_roll, n), goals
-    )
+    eps = jax.vmap(
+        lambda k, g: _rollout(
+            config, st, state.agent, k, g, random_policy=False, counts=state.counts
+        )
+    )(jax.random.split(k_roll, n), goals)
     state = _add_episodes(config, st, state._replace(key=key), eps, k_norm)
 
     def learn(agent: ddpg.DDPGState, k: jax.Array):

@@ -312,3 +312,87 @@ def test_adaptive_rules_change_the_run(runs):
     for arm in (("quantile", 0.8), ("frontier", 1.0), ("novelty", 1.0)):
         assert not _same(runs[arm], on), arm
         assert not _same(runs[arm], off), arm
+
+
+# ------------------------------------------------------------------------------------------
+# The deep agent's binned goal space (decide_bins) and its exact reduction
+# ------------------------------------------------------------------------------------------
+
+# 4 × 4 bins over the box [0, 4]^2; bin (i, j) = (dim 0, dim 1), flat index 4·i + j.
+BIN_COUNTS = np.array(
+    [
+        [0, 2, 0, 0],
+        [1, 5, 1, 0],
+        [0, 3, 0, 0],
+        [0, 0, 0, 0],
+    ],
+    np.int32,
+)
+
+
+def _toy(**kw):
+    from tests.test_ddpg_toy import toy_config
+
+    return toy_config(n_bins=4, **kw)
+
+
+@pytest.mark.parametrize(
+    ("rule", "params", "ag", "do_pe", "n_pe"),
+    [
+        # bin (1,1): n = 5, F = 4/5, no free unvisited neighbour.
+        ("quantile", {"pe_quantile": 0.8}, (1.5, 1.5), False, 10),
+        ("quantile", {"pe_quantile": 0.81}, (1.5, 1.5), True, 10),
+        ("frontier", {"pe_frontier": 1.0}, (1.5, 1.5), False, 10),
+        # bin (1,2): n = 1, F = 0, k = 3.
+        ("quantile", {"pe_quantile": 0.1}, (1.5, 2.5), True, 10),
+        ("frontier", {"pe_frontier": 3.0}, (1.5, 2.5), True, 10),
+        ("frontier", {"pe_frontier": 4.0}, (1.5, 2.5), False, 10),
+        # bin (3,3): never visited (n = 0): F = 0, k = 2 (two neighbours outside the box).
+        ("frontier", {"pe_frontier": 2.0}, (3.5, 3.5), True, 10),
+        ("frontier", {"pe_frontier": 2.5}, (3.5, 3.5), False, 10),
+        # novelty: n̄ = 30^(1/5) ≈ 1.974, n_pe = 10, slot 20 (cap 2).
+        ("novelty", {"pe_beta": 1.0}, (1.5, 1.5), True, 4),  # ceil(10 · 1.974 / 5)
+        ("novelty", {"pe_beta": 1.0}, (3.5, 3.5), True, 20),  # ceil(19.74)
+        ("novelty", {"pe_beta": 1.0, "pe_scale_cap": 1.5}, (3.5, 3.5), True, 15),
+        ("novelty", {"pe_beta": 0.0}, (3.5, 3.5), True, 10),
+        ("none", {}, (3.5, 3.5), False, 0),
+    ],
+)
+def test_decide_bins_hand_made(rule, params, ag, do_pe, n_pe):
+    cfg = _toy(pe_rule=rule, **params)
+    low, high = jnp.zeros(2), jnp.full((2,), 4.0)
+    counts = jnp.asarray(BIN_COUNTS.reshape(-1))
+    d = adaptive.decide_bins(cfg, counts, jnp.asarray(ag, jnp.float32), low, high, jnp.int32(7))
+    assert bool(d.do_pe) is do_pe
+    if do_pe:
+        assert int(d.n_pe) == n_pe
+
+
+def test_deep_config_parameters():
+    assert _toy(pe_rule="novelty").pe_slot_len == 20
+    assert _toy(pe_rule="novelty").slot_len == 40
+    assert _toy(pe_rule="quantile").slot_len == 30
+    with pytest.raises(ValueError, match="pe_quantile"):
+        _toy(pe_rule="quantile", pe_quantile=2.0)
+    with pytest.raises(ValueError, match="pe_rule"):
+        _toy(pe_rule="sometimes")
+
+
+@pytest.mark.slow
+def test_deep_limits_reduce_exactly():
+    """DDPG + HER on the toy task: quantile q = 1 / q = 0 equal fixed with PE on / off, and
+    novelty β = 0 equals fixed (same slot), bitwise, with the same key."""
+    key = jax.random.key(1)
+
+    def batch(field, values, **kw):
+        cfg = _toy(max_pe_len=10, **kw)
+        f = jax.jit(jax.vmap(lambda v: pe_jax.train(cfg.replace(**{field: v}), key)[1]))
+        m = jax.tree.map(np.asarray, f(jnp.asarray(values, jnp.float32)))
+        return [jax.tree.map(lambda a: a[i], m) for i in range(len(values))]  # noqa: B023
+
+    off, on = batch("post_explore", [0.0, 1.0])
+    q0, q_mid, q1 = batch("pe_quantile", [0.0, 0.5, 1.0], pe_rule="quantile")
+    b0, b1 = batch("pe_beta", [0.0, 1.0], pe_rule="novelty")
+    assert not _same(on, off)
+    assert _same(q1, on) and _same(q0, off)
+    assert _same(b0, on) and not _same(b1, on)
