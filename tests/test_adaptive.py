@@ -396,3 +396,30 @@ def test_deep_limits_reduce_exactly():
     assert not _same(on, off)
     assert _same(q1, on) and _same(q0, off)
     assert _same(b0, on) and not _same(b1, on)
+
+
+# ------------------------------------------------------------------------------------------
+# The experiment config
+# ------------------------------------------------------------------------------------------
+
+
+def test_adaptive_experiment_config():
+    """``adaptive.json``: every arm builds a valid config on all five tasks, and each task has
+    the seeds, grid, repetitions and budgets of the paper's figure (Fig. 3 / Fig. 5)."""
+    from experiments import sweep as S
+
+    cfgs = S.load_configs()
+    ad = cfgs["adaptive"]
+    assert [a["name"] for a in ad["arms"]] == ["none", "fixed", "quantile", "frontier", "novelty"]
+    paper = {t["task"]: (c, t) for c in (cfgs["fig3"], cfgs["fig5"]) for t in c["tasks"]}
+    assert {t["task"] for t in ad["tasks"]} == set(paper)
+    for t in ad["tasks"]:
+        c, ref = paper[t["task"]]
+        assert ad["seed"] == c["seed"]
+        for key in ("overrides", "grid", "reps"):
+            assert t.get(key) == ref.get(key), (t["task"], key)
+    arms = S.expand(cfgs, ["adaptive"])
+    assert len(arms) == 25
+    for arm in arms:
+        cfg = pe_jax.config(arm.task, **arm.overrides[0])
+        assert cfg.pe_rule == arm.arm
