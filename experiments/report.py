@@ -104,12 +104,13 @@ def diff_rows(
     """Markdown header and rows of the differences ``mean(a) - mean(b)`` with their intervals."""
     first = pairs[0][1].arrays
     ms = _metrics_for(first)
-    header = ["difference", *[f"Δ {n}" for n, _ in ms], "pairing"]
+    header = ["difference", *[f"Δ {n}" for n, _ in ms], "pairing", "verdict"]
     rows = []
     for label, a, b in pairs:
         paired = _paired(a, b)
         cells = [label]
-        for _, fn in ms:
+        ivs: dict[str, S.Interval] = {}
+        for name, fn in ms:
             va, vb = _finite(fn(a.arrays)), _finite(fn(b.arrays))
             if not (np.all(np.isfinite(va)) and np.all(np.isfinite(vb))):
                 cells.append("n/a (non-finite)")
@@ -124,9 +125,30 @@ def diff_rows(
             )
             mark = " *" if iv.lo > 0 or iv.hi < 0 else ""
             cells.append(_fmt(iv) + mark)
+            ivs[name] = iv
         cells.append("paired (same seeds, layouts)" if paired else "independent")
+        cells.append(verdict(label.split(" − ")[0], ivs))
         rows.append(cells)
     return header, rows
+
+
+def verdict(first: str, ivs: dict[str, S.Interval]) -> str:
+    """Plain words for a difference ``first − other``: per success metric, which arm is higher
+    when the 95% interval excludes 0, else "no clear difference"."""
+    parts = []
+    for name, short in (("AUC (success)", "AUC"), ("final success", "final success")):
+        iv = ivs.get(name)
+        if iv is None:
+            continue
+        word = (
+            f"{first} higher"
+            if iv.lo > 0
+            else f"{first} lower"
+            if iv.hi < 0
+            else "no clear difference"
+        )
+        parts.append(f"{short}: {word}")
+    return "; ".join(parts) if parts else "n/a"
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:

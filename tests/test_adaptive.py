@@ -423,3 +423,18 @@ def test_adaptive_experiment_config():
     for arm in arms:
         cfg = pe_jax.config(arm.task, **arm.overrides[0])
         assert cfg.pe_rule == arm.arm
+
+
+def test_report_verdict_words():
+    """The report's plain-words verdict on a difference (added for the adaptive section)."""
+    from experiments.report import verdict
+    from experiments.stats import Interval
+
+    ivs = {
+        "AUC (success)": Interval(0.05, 0.01, 0.09, 10),
+        "final success": Interval(-0.01, -0.03, 0.02, 10),
+    }
+    assert verdict("quantile", ivs) == "AUC: quantile higher; final success: no clear difference"
+    ivs["final success"] = Interval(-0.05, -0.08, -0.02, 10)
+    assert verdict("novelty", ivs).endswith("final success: novelty lower")
+    assert verdict("x", {}) == "n/a"
