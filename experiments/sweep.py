@@ -411,6 +411,8 @@ def run_one(
             reason = "another host's results file is missing or invalid"
         if reason != "missing":
             log(f"[redo] {arm.name}: {reason}")
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a write that was killed
+        stale.unlink(missing_ok=True)
     try:
         configs = [make_config(arm.task, **ov) for ov in arm.overrides]
         runner = run_arm if run_arm is not None else default_run_arm()

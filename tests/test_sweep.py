@@ -245,11 +245,13 @@ def test_truncated_and_stale_files_are_redone(tmp_path):
     victim = arms[1].path(out)
     blob = victim.read_bytes()
     victim.write_bytes(blob[: len(blob) // 2])  # interrupted mid-write (without os.replace)
+    leftover = victim.with_name(f".{victim.name}.abc123.tmp")  # a killed atomic write
+    leftover.write_bytes(blob[:100])
     CALLS.clear()
     _, _, outcomes, logs, _ = _run(tmp_path)
     assert [o.status for o in outcomes] == ["skipped", "done", "skipped", "skipped"]
     assert any(line.startswith(f"[redo] {arms[1].name}: unreadable") for line in logs)
-    assert R.check(victim)[0]
+    assert R.check(victim)[0] and not leftover.exists()
     # a changed budget (spec) makes the old file stale: recomputed
     CALLS.clear()
     _, arms2, outcomes, logs, _ = _run(tmp_path, seeds=1)
