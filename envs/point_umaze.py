@@ -1,0 +1,575 @@
+"""mujoco-maze ``PointUMaze-v1`` as a pure, jit-able, vmap-able MuJoCo MJX task.
+
+The task is rebuilt from the facts of mujoco-maze (``kngwyu/mujoco-maze``: ``point.py``,
+``maze_env.py``, ``maze_env_utils.py``, ``maze_task.py``, ``assets/point.xml``); see
+PROTOCOL §3. Nothing of the package is imported (it needs ``mujoco-py``).
+
+Maze
+    U layout (row ``i`` = y, column ``j`` = x, ``B`` block, ``R`` robot start, ``E`` empty)::
+
+        B B B B B
+        B R E E B
+        B B B E B
+        B E E E B
+        B B B B B
+
+    Scaling ``s = 4``: the cell ``(i, j)`` is centred at ``(s·j - 4, s·i - 4)`` so that the
+    robot starts at the origin; every block is a box geom of half-size ``(2, 2, 1)`` centred at
+    height 1 (``contype = conaffinity = 1``). The free area is ``x, y ∈ [-2, 10]`` minus the
+    middle block; the task's goal is ``(0, 2·s) = (0, 8)``.
+
+Point robot (``point.xml``)
+    timestep 0.02 s, RK4; body ``torso`` at the origin with slide joints ``x``, ``y`` and a
+    hinge ``θ`` about z (no limits, damping or armature); geoms ``pointbody`` (sphere r 0.5 at
+    height 0.5) and ``pointarrow`` (box half-size ``(0.5, 0.1, 0.1)`` at ``(0.6, 0, 0.5)``),
+    density 100, friction ``(1, 0.5, 0.5)``, condim 3, ``conaffinity = 0`` (they collide with
+    the floor plane and the blocks). Two motors exist only to carry the action ranges
+    ``a ∈ [-1, 1] × [-0.25, 0.25]``; their controls stay zero.
+
+Step (``PointEnv.step`` inside ``MazeEnv.step``), for the action ``a = (a₀, a₁)``::
+
+    θ' = θ + a₁, wrapped once: θ' += 2π if θ' < -π; θ' -= 2π if θ' > π
+    x' = x + cos θ'·a₀,  y' = y + sin θ'·a₀          (kinematic, not through forces)
+    q̇' = clip(q̇, -10, 10)
+    (q, q̇) ← one MuJoCo physics step from (x', y', θ'; q̇')   (contacts with blocks and floor)
+
+then the manual collision against the wall segments (block edges that face a free cell, pushed
+out by the robot radius 0.4): if the move ``p_old → p_new`` of the xy position crosses a
+segment, take the crossing ``h`` nearest to ``p_old`` and the mirror image ``r`` of ``p_new``
+in that segment's line; the position becomes ``h + 0.8·(r - h)``, or ``p_old`` if the move
+``p_old → h + 0.8·(r - h)`` still crosses a segment. Velocities are left as the physics step
+made them.
+
+Observation ``[x, y, θ, ẋ, ẏ, θ̇, 0.001·t]`` (``t`` the step count after the step); the
+achieved goal is ``(x, y)``. Reward (``GoalRewardUMaze``): ``1`` if ``‖(x, y) - (0, 8)‖ ≤ 0.6``
+else ``-0.0001``; that event also terminates. mujoco-maze registers the task with
+``max_episode_steps=1000`` (truncation). Reset: ``q = q₀ + U(-0.1, 0.1)³``,
+``q̇ = U[0, 0.1)³`` (the distribution of the recorded reference resets; mujoco-maze's source
+draws ``0.1·N(0, 1)`` for ``q̇``, see :data:`RESET_QVEL_NOTE`).
+
+Deviations from the reference, all measured in ``tests/test_point_umaze.py``: physics is MJX
+(float32) instead of MuJoCo C (float64); actions are not clipped (neither does the reference).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+#: The U maze of mujoco-maze's ``GoalRewardUMaze.create_maze`` (rows are y, columns x).
+U_LAYOUT: tuple[str, ...] = ("BBBBB", "BREEB", "BBBEB", "BEEEB", "BBBBB")
+#: ``maze_size_scaling`` of the point robot in the UMaze tasks.
+MAZE_SCALING = 4.0
+#: ``maze_height``: blocks are ``maze_height·scaling = 2`` high.
+MAZE_HEIGHT = 0.5
+#: ``PointEnv.RADIUS``: how far the wall segments are pushed out of the blocks.
+COLLISION_RADIUS = 0.4
+#: ``MazeEnv(restitution_coef=0.8)``.
+RESTITUTION = 0.8
+#: ``PointEnv.VELOCITY_LIMITS``.
+VELOCITY_LIMIT = 10.0
+#: ``GoalRewardUMaze``: goal at ``(0, 2·scaling)``, threshold 0.6, step penalty -0.0001.
+GOAL = (0.0, 2.0 * MAZE_SCALING)
+SUCCESS_THRESHOLD = 0.6
+PENALTY = -0.0001
+#: ``gym.envs.register(..., max_episode_steps=1000)`` in mujoco-maze's ``__init__``.
+EPISODE_LENGTH = 1000
+#: Reset noise half-width on ``qpos`` and width on ``qvel``.
+RESET_NOISE = 0.1
+RESET_QVEL_NOTE = (
+    "mujoco-maze's PointEnv.reset_model draws qvel = 0.1*randn; the recorded reference resets "
+    "(tests/data/point_umaze_v1.npz) all lie in [0, 0.1), i.e. 0.1*U[0, 1): we follow the "
+    "recording and PROTOCOL §3."
+)
+#: MJX ``max_geom_pairs``: collision pairs per collision function (see :func:`maze_xml`).
+MAX_GEOM_PAIRS = 4
+#: Moves shorter than this are no moves (``CollisionDetector.detect``).
+_MIN_MOVE = 1e-8
+
+
+def _cell_centre(i: int, j: int, layout: tuple[str, ...], scaling: float) -> tuple[float, float]:
+    """Centre ``(x, y)`` of cell ``(i, j)``, with the robot's start cell at the origin."""
+    (ri, rj) = next((a, b) for a, row in enumerate(layout) for b, c in enumerate(row) if c == "R")
+    return (j - rj) * scaling, (i - ri) * scaling
+
+
+def maze_xml(
+    layout: tuple[str, ...] = U_LAYOUT,
+    scaling: float = MAZE_SCALING,
+    max_geom_pairs: int = MAX_GEOM_PAIRS,
+    solver: str = "Newton",
+    floor_contact: bool = True,
+) -> str:
+    """MJCF of the point robot in the maze (physics facts of ``point.xml`` + ``MazeEnv``).
+
+    Only what changes the dynamics is kept (no textures, lights, goal marker). Blocks are box
+    geoms of half-size ``(s/2, s/2, h·s/2)`` at height ``h·s/2`` (``h = 0.5``).
+
+    Two changes that leave the MuJoCo C dynamics unchanged but make MJX cheaper:
+
+    * the arrow box never meets the floor (its lowest face is at z = 0.4 and the body cannot
+      move in z or tilt), so that pair is filtered out by collision bits: floor
+      ``contype=1, conaffinity=2``, sphere ``contype=3``, arrow ``contype=1`` (sphere-floor,
+      sphere-block and arrow-block pairs remain);
+    * ``max_geom_pairs`` (an MJX custom numeric; -1 = all): MJX runs each collision function
+      only on the nearest pairs by bounding sphere. The robot can touch at most three blocks at
+      once (a corner), so 4 loses nothing.
+    """
+    half = 0.5 * scaling
+    hz = 0.5 * MAZE_HEIGHT * scaling
+    blocks = []
+    for i, row in enumerate(layout):
+        for j, c in enumerate(row):
+            if c == "B":
+                x, y = _cell_centre(i, j, layout, scaling)
+                blocks.append(
+                    f'<geom name="block_{i}_{j}" type="box" pos="{x} {y} {hz}" '
+                    f'size="{half} {half} {hz}" contype="1" conaffinity="1"/>'
+                )
+    floor_bits = 'contype="1" conaffinity="2"' if floor_contact else 'contype="0" conaffinity="0"'
+    custom = (
+        f'<custom><numeric name="max_geom_pairs" data="{int(max_geom_pairs)}"/></custom>'
+        if max_geom_pairs >= 0
+        else ""
+    )
+    return f"""<mujoco model="point_umaze">
+  <compiler inertiafromgeom="true" angle="degree" coordinate="local"/>
+  <option timestep="0.02" integrator="RK4" solver="{solver}"/>
+  {custom}
+  <default>
+    <joint limited="false" armature="0" damping="0"/>
+    <geom condim="3" conaffinity="0" margin="0" friction="1 0.5 0.5" density="100"/>
+  </default>
+  <worldbody>
+    <geom name="floor" type="plane" pos="0 0 0" size="40 40 40" {floor_bits}
+          condim="3"/>
+    <body name="torso" pos="0 0 0">
+      <geom name="pointbody" type="sphere" contype="3" size="0.5" pos="0 0 0.5"/>
+      <geom name="pointarrow" type="box" size="0.5 0.1 0.1" pos="0.6 0 0.5"/>
+      <joint name="ballx" type="slide" axis="1 0 0" pos="0 0 0"/>
+      <joint name="bally" type="slide" axis="0 1 0" pos="0 0 0"/>
+      <joint name="rot" type="hinge" axis="0 0 1" pos="0 0 0" limited="false"/>
+    </body>
+    {"".join(blocks)}
+  </worldbody>
+  <actuator>
+    <motor joint="ballx" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor joint="rot" ctrlrange="-0.25 0.25" ctrllimited="true"/>
+  </actuator>
+</mujoco>"""
+
+
+def wall_segments(
+    layout: tuple[str, ...] = U_LAYOUT,
+    scaling: float = MAZE_SCALING,
+    radius: float = COLLISION_RADIUS,
+) -> np.ndarray:
+    """The manual-collision segments ``(n, 2, 2)`` (``[k, 0]`` start, ``[k, 1]`` end point).
+
+    For every block (row-major) and every neighbour direction ``(dx, dy)`` in the order
+    ``(0, -1), (-1, 0), (0, 1), (1, 0)`` whose cell is free (``R`` or ``E``, inside the grid),
+    the block's side facing it, on the block square grown by ``radius``: with
+    ``[x₋, x₊] × [y₋, y₊] = centre ± (s/2 + radius)``, from
+    ``(x₊ if dx = 1 else x₋, y₊ if dy = 1 else y₋)`` to
+    ``(x₋ if dx = -1 else x₊, y₋ if dy = -1 else y₊)``. The order fixes ties (first wins).
+    """
+    h, w = len(layout), len(layout[0])
+
+    def free(i: int, j: int) -> bool:
+        return 0 <= i < h and 0 <= j < w and layout[i][j] in "RE"
+
+    segs = []
+    off = 0.5 * scaling + radius
+    for i in range(h):
+        for j in range(w):
+            if layout[i][j] != "B":
+                continue
+            xc, yc = _cell_centre(i, j, layout, scaling)
+            x0, x1, y0, y1 = xc - off, xc + off, yc - off, yc + off
+            for dx, dy in ((0, -1), (-1, 0), (0, 1), (1, 0)):
+                if not free(i + dy, j + dx):
+                    continue
+                p = (x1 if dx == 1 else x0, y1 if dy == 1 else y0)
+                q = (x0 if dx == -1 else x1, y0 if dy == -1 else y1)
+                segs.append((p, q))
+    return np.asarray(segs, dtype=np.float64)
+
+
+def evaluation_goals(
+    layout: tuple[str, ...] = U_LAYOUT,
+    scaling: float = MAZE_SCALING,
+    radius: float = COLLISION_RADIUS,
+    spacing: float = 1.0,
+) -> np.ndarray:
+    """Evaluation goals ``(n, 2)`` (PROTOCOL §3, RA): centres of a ``spacing`` grid.
+
+    The grid tiles the bounding box of the free cells (for the U maze ``[-2, 10]²``, 12 × 12
+    cells of 1 × 1, centres at ``-1.5, -0.5, …, 9.5``). A centre is kept iff it lies in a free
+    maze cell and outside every block square grown by the collision radius
+    (``|x - x_b| < s/2 + radius`` and ``|y - y_b| < s/2 + radius`` excludes it), i.e. where the
+    robot's centre can be. Order: row-major over y then x. U maze: 112 goals (the bottom
+    corridor 48, the right column 16, the top corridor 48).
+    """
+    free = [
+        _cell_centre(i, j, layout, scaling)
+        for i, row in enumerate(layout)
+        for j, c in enumerate(row)
+        if c in "RE"
+    ]
+    blocks = [
+        _cell_centre(i, j, layout, scaling)
+        for i, row in enumerate(layout)
+        for j, c in enumerate(row)
+        if c == "B"
+    ]
+    half = 0.5 * scaling
+    fx = np.array([p[0] for p in free])
+    fy = np.array([p[1] for p in free])
+    xs = np.arange(fx.min() - half + 0.5 * spacing, fx.max() + half, spacing)
+    ys = np.arange(fy.min() - half + 0.5 * spacing, fy.max() + half, spacing)
+    goals = []
+    grown = half + radius
+    for y in ys:
+        for x in xs:
+            in_free = any(abs(x - cx) < half and abs(y - cy) < half for cx, cy in free)
+            in_wall = any(abs(x - bx) < grown and abs(y - by) < grown for bx, by in blocks)
+            if in_free and not in_wall:
+                goals.append((x, y))
+    return np.asarray(goals, dtype=np.float32)
+
+
+# --- manual segment collision (MazeEnv.step + CollisionDetector) -----------------------------
+
+
+def _cross(a: jax.Array, b: jax.Array) -> jax.Array:
+    """2-d cross product ``a × b = a_x b_y - a_y b_x`` over the last axis."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+class Crossing(NamedTuple):
+    """The nearest crossing of a move with the wall segments."""
+
+    hit: jax.Array  # () bool: the move crosses at least one segment
+    point: jax.Array  # (2,) crossing point h nearest to the move's start
+    reflection: jax.Array  # (2,) mirror image of the move's end in that segment's line
+
+
+def detect_crossing(old: jax.Array, new: jax.Array, segments: jax.Array) -> Crossing:
+    """``CollisionDetector.detect(old, new)`` for segments ``(n, 2, 2)``.
+
+    A move ``m = new - old`` with ``‖m‖ > 1e-8`` crosses segment ``p₁ → p₂`` (``v = p₂ - p₁``)
+    iff ``(v × (old - p₁))·(v × (new - p₁)) ≤ 0`` and ``(m × (p₁ - old))·(m × (p₂ - old)) ≤ 0``
+    (touching counts). The crossing is ``h = old + (v × (p₁ - old))/(v × m)·m``; the mirror
+    image of ``new`` is ``2·proj - new`` with ``proj = p₁ + v·((new - p₁)·v)/‖v‖²``. Among the
+    crossings the one with the smallest ``‖h - old‖`` wins (the first on ties). A move parallel
+    to a segment (``v × m = 0``), a division by zero in the reference, counts as no crossing.
+    """
+    p1, p2 = segments[:, 0], segments[:, 1]
+    v = p2 - p1
+    m = new - old
+    moved = jnp.sqrt(jnp.sum(m * m)) > _MIN_MOVE
+    line_splits_move = _cross(v, old - p1) * _cross(v, new - p1) <= 0.0
+    move_splits_line = _cross(m, p1 - old) * _cross(m, p2 - old) <= 0.0
+    denom = _cross(v, m)
+    ok = denom != 0.0
+    hit = moved & line_splits_move & move_splits_line & ok
+    scale = _cross(v, p2 - old) / jnp.where(ok, denom, 1.0)
+    point = old + scale[:, None] * m
+    proj = p1 + v * (jnp.sum((new - p1) * v, axis=-1) / jnp.sum(v * v, axis=-1))[:, None]
+    refl = 2.0 * proj - new
+    dist = jnp.where(hit, jnp.sqrt(jnp.sum((point - old) ** 2, axis=-1)), jnp.inf)
+    k = jnp.argmin(dist)
+    return Crossing(hit=jnp.any(hit), point=point[k], reflection=refl[k])
+
+
+def resolve_collision(
+    old: jax.Array, new: jax.Array, segments: jax.Array, restitution: float = RESTITUTION
+) -> jax.Array:
+    """Position after the manual collision (``MazeEnv.step``), shape ``(2,)``.
+
+    ``p = h + e·(r - h)`` (``e`` = restitution) if ``old → new`` crosses a wall, then ``old`` if
+    ``old → p`` crosses one too; ``new`` if there is no crossing.
+    """
+    c = detect_crossing(old, new, segments)
+    bounced = c.point + restitution * (c.reflection - c.point)
+    again = detect_crossing(old, bounced, segments).hit
+    return jnp.where(c.hit, jnp.where(again, old, bounced), new)
+
+
+def kinematic_update(qpos: jax.Array, qvel: jax.Array, action: jax.Array):
+    """``PointEnv.step`` before the physics: returns ``(qpos', qvel')``.
+
+    ``θ' = wrap(θ + a₁)`` (one ``±2π`` correction), ``x' = x + cos θ'·a₀``,
+    ``y' = y + sin θ'·a₀``, ``q̇' = clip(q̇, -10, 10)``.
+    """
+    theta = qpos[2] + action[1]
+    theta = jnp.where(
+        theta < -jnp.pi, theta + 2 * jnp.pi, jnp.where(theta > jnp.pi, theta - 2 * jnp.pi, theta)
+    )
+    x = qpos[0] + jnp.cos(theta) * action[0]
+    y = qpos[1] + jnp.sin(theta) * action[0]
+    qpos = jnp.stack([x, y, theta])
+    return qpos, jnp.clip(qvel, -VELOCITY_LIMIT, VELOCITY_LIMIT)
+
+
+#: RK4 tableau as stages: state offset ``a_i`` (times the previous stage's derivative) and
+#: weight ``b_i``; stage 0 is the start state itself.
+_RK4_STAGES = np.array([[0.0, 1 / 6], [0.5, 1 / 3], [0.5, 1 / 3], [1.0, 1 / 6]])
+
+
+def rk4_step(model: mjx.Model, data: mjx.Data) -> mjx.Data:
+    """One MuJoCo RK4 step (``mj_RungeKutta``) for hinge/slide joints, one ``forward`` traced.
+
+    With ``x = (q, q̇)`` and ``F(x) = (q̇, q̈(x))`` from ``mjx.forward`` (collision,
+    constraints and solver included)::
+
+        k₀ = F(x₀),  k₁ = F(x₀ + h/2·k₀),  k₂ = F(x₀ + h/2·k₁),  k₃ = F(x₀ + h·k₂)
+        x₁ = x₀ + h·(k₀ + 2k₁ + 2k₂ + k₃)/6
+
+    The four stages run as a ``lax.scan`` (MJX's own ``rungekutta4`` traces ``forward`` four
+    times), which keeps the compile time down. Positions integrate linearly, exact for the
+    point robot's slide and hinge joints (no quaternions). The solver warm start of every stage
+    is the input's ``qacc_warmstart``; the result carries the last stage's ``qacc`` as the next
+    warm start, as MJX does.
+    """
+    h = model.opt.timestep
+    q0, v0 = data.qpos, data.qvel
+
+    def stage(carry, ab):
+        sum_v, sum_a, k_v, k_a, _ = carry
+        a, b = ab[0], ab[1]
+        d = mjx.forward(model, data.replace(qpos=q0 + a * h * k_v, qvel=v0 + a * h * k_a))
+        return (sum_v + b * d.qvel, sum_a + b * d.qacc, d.qvel, d.qacc, d.qacc), None
+
+    zero = jnp.zeros_like(v0)
+    carry0 = (zero, zero, zero, zero, zero)
+    (sum_v, sum_a, _, _, qacc), _ = jax.lax.scan(stage, carry0, jnp.asarray(_RK4_STAGES, v0.dtype))
+    return data.replace(
+        qpos=q0 + h * sum_v,
+        qvel=v0 + h * sum_a,
+        qacc=qacc,
+        qacc_warmstart=qacc,
+        time=data.time + h,
+    )
+
+
+class PointUMaze(Env):
+    """mujoco-maze ``PointUMaze-v1`` on MJX, following Brax's ``Env`` (see :mod:`envs.base`).
+
+    ``state.pipeline_state`` is the ``mjx.Data``; ``state.info`` holds ``achieved_goal`` (2,),
+    ``desired_goal`` (2,), ``step_count`` int32, ``terminated``/``truncated``/``success`` bool.
+    """
+
+    observation_size_: int = 7
+
+    def __init__(
+        self,
+        episode_length: int = EPISODE_LENGTH,
+        reset_noise: float = RESET_NOISE,
+        floor_contact: bool = True,
+    ):
+        """Build the MuJoCo model and its MJX copy.
+
+        Args:
+          episode_length: truncation horizon (mujoco-maze: 1000).
+          reset_noise: half-width of the ``qpos`` noise, width of the ``qvel`` noise.
+        """
+        if int(episode_length) < 1:
+            raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+        if not reset_noise >= 0.0:
+            raise ValueError(f"reset_noise must be >= 0, got {reset_noise}")
+        self.mj_model = mujoco.MjModel.from_xml_string(maze_xml(floor_contact=floor_contact))
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self._data0 = mjx.make_data(self.mjx_model)
+        self.segments = wall_segments()  # (n_seg, 2, 2) float64
+        self.episode_length = int(episode_length)
+        self.reset_noise = float(reset_noise)
+        # static task facts (envs.base)
+        self.action_low = np.array([-1.0, -0.25], dtype=np.float32)
+        self.action_high = np.array([1.0, 0.25], dtype=np.float32)
+        self.goal_dim = 2
+        self.goal_low = np.array([-2.0, -2.0], dtype=np.float32)
+        self.goal_high = np.array([10.0, 10.0], dtype=np.float32)
+        self.success_threshold = SUCCESS_THRESHOLD
+        self.goal = np.array(GOAL, dtype=np.float32)
+        self.eval_goals = evaluation_goals()
+        self.init_qpos = np.zeros(3, dtype=np.float32)
+        self.init_qvel = np.zeros(3, dtype=np.float32)
+
+    # -- Brax Env properties ---------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        """7: ``[x, y, θ, ẋ, ẏ, θ̇, 0.001·t]``."""
+        return 7
+
+    @property
+    def action_size(self) -> int:
+        """2: forward displacement and turn."""
+        return 2
+
+    @property
+    def backend(self) -> str:
+        """``"mjx"``."""
+        return "mjx"
+
+    # -- task facts --------------------------------------------------------------------------
+    def success(self, achieved_goal: jax.Array, goal: jax.Array) -> jax.Array:
+        """``‖achieved_goal - goal‖₂ ≤ 0.6`` over the last axis (broadcasting)."""
+        d = jnp.asarray(achieved_goal) - jnp.asarray(goal)
+        return jnp.sqrt(jnp.sum(d * d, axis=-1)) <= self.success_threshold
+
+    def _obs(self, data: mjx.Data, step_count: jax.Array) -> jax.Array:
+        """``[qpos, qvel, 0.001·t]`` (7,)."""
+        t = jnp.asarray(step_count, jnp.float32) * 0.001
+        return jnp.concatenate([data.qpos, data.qvel, t[None]]).astype(jnp.float32)
+
+    def _state(self, data: mjx.Data, step_count: jax.Array, reward: jax.Array) -> State:
+        xy = data.qpos[:2]
+        goal = jnp.asarray(self.goal)
+        terminated = self.success(xy, goal)
+        truncated = step_count >= self.episode_length
+        info: dict[str, Any] = {
+            "achieved_goal": xy,
+            "desired_goal": goal,
+            "step_count": step_count,
+            "terminated": terminated,
+            "truncated": truncated,
+            "success": terminated,
+        }
+        done = jnp.logical_or(terminated, truncated).astype(jnp.float32)
+        return State(
+            pipeline_state=data,
+            obs=self._obs(data, step_count),
+            reward=jnp.asarray(reward, jnp.float32),
+            done=done,
+            metrics={},
+            info=info,
+        )
+
+    def reset_to(self, qpos: jax.Array, qvel: jax.Array, step_count: int | jax.Array = 0) -> State:
+        """Deterministic state with the given ``qpos`` (3,) and ``qvel`` (3,) (jit-able).
+
+        Only ``qpos``/``qvel`` (and ``step_count``) are set; the derived fields of
+        ``pipeline_state`` (``xpos``, contacts, ...) are those of the zero state until the next
+        :meth:`step` (whose physics begins with ``forward``), which keeps reset cheap to compile.
+        """
+        data = self._data0.replace(
+            qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32)
+        )
+        return self._state(data, jnp.asarray(step_count, jnp.int32), jnp.float32(0.0))
+
+    def reset(self, rng: jax.Array) -> State:
+        """``q = U(-0.1, 0.1)³``, ``q̇ = U[0, 0.1)³`` (around the zero start pose)."""
+        k_pos, k_vel = jax.random.split(rng)
+        c = self.reset_noise
+        qpos = self.init_qpos + jax.random.uniform(k_pos, (3,), minval=-c, maxval=c)
+        qvel = self.init_qvel + jax.random.uniform(k_vel, (3,), minval=0.0, maxval=c)
+        return self.reset_to(qpos, qvel)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Kinematic update, velocity clip, one MJX step, manual collision, reward, flags.
+
+        ``r = 1`` if ``‖xy - (0, 8)‖ ≤ 0.6`` (and ``terminated``), else ``-0.0001``;
+        ``truncated = t ≥ episode_length``. No auto-reset.
+        """
+        data = state.pipeline_state
+        action = jnp.asarray(action, jnp.float32)
+        old_xy = data.qpos[:2]
+        qpos, qvel = kinematic_update(data.qpos, data.qvel, action)
+        data = rk4_step(self.mjx_model, data.replace(qpos=qpos, qvel=qvel))
+        xy = resolve_collision(old_xy, data.qpos[:2], jnp.asarray(self.segments, jnp.float32))
+        data = data.replace(qpos=data.qpos.at[:2].set(xy))
+        step_count = state.info["step_count"] + 1
+        reached = self.success(xy, jnp.asarray(self.goal))
+        reward = jnp.where(reached, 1.0, PENALTY)
+        return self._state(data, step_count, reward)
+
+
+def make_point_umaze(**opts: Any) -> PointUMaze:
+    """Factory registered as ``"PointUMaze-v1"`` (options: see :class:`PointUMaze`)."""
+    return PointUMaze(**opts)
+
+
+# --- CPU reference baseline (plain MuJoCo C + NumPy, for experiments/bench_mjx.py) ----------
+
+
+def _np_detect(old: np.ndarray, new: np.ndarray, segs: np.ndarray):
+    """NumPy twin of :func:`detect_crossing`: ``None`` or ``(h, r)``."""
+    m = new - old
+    if np.hypot(m[0], m[1]) <= _MIN_MOVE:
+        return None
+    best = None
+    for p1, p2 in segs:
+        v = p2 - p1
+        c = lambda a, b: a[0] * b[1] - a[1] * b[0]  # noqa: E731
+        if c(v, old - p1) * c(v, new - p1) > 0 or c(m, p1 - old) * c(m, p2 - old) > 0:
+            continue
+        den = c(v, m)
+        if den == 0.0:
+            continue
+        h = old + c(v, p2 - old) / den * m
+        proj = p1 + v * (np.dot(new - p1, v) / np.dot(v, v))
+        dist = np.hypot(*(h - old))
+        if best is None or dist < best[0]:
+            best = (dist, h, 2.0 * proj - new)
+    return None if best is None else best[1:]
+
+
+def reference_step(model: mujoco.MjModel, data: mujoco.MjData, action: np.ndarray) -> None:
+    """One mujoco-maze step in place on MuJoCo C data (float64, NumPy collision)."""
+    segs = _REF_SEGMENTS
+    old = data.qpos[:2].copy()
+    q = data.qpos.copy()
+    q[2] += action[1]
+    if q[2] < -np.pi:
+        q[2] += 2 * np.pi
+    elif q[2] > np.pi:
+        q[2] -= 2 * np.pi
+    q[0] += np.cos(q[2]) * action[0]
+    q[1] += np.sin(q[2]) * action[0]
+    data.qpos[:] = q
+    data.qvel[:] = np.clip(data.qvel, -VELOCITY_LIMIT, VELOCITY_LIMIT)
+    mujoco.mj_step(model, data)
+    new = data.qpos[:2].copy()
+    hit = _np_detect(old, new, segs)
+    if hit is not None:
+        h, r = hit
+        p = h + RESTITUTION * (r - h)
+        data.qpos[:2] = old if _np_detect(old, p, segs) is not None else p
+
+
+_REF_SEGMENTS = wall_segments()
+
+
+def reference_mujoco_loop(n_steps: int, seed: int) -> float:
+    """Env steps per second of plain MuJoCo C + the same kinematic/collision logic in Python.
+
+    The CPU reference baseline for ``experiments/bench_mjx.py``: one model, uniform random
+    actions in the action box, resetting as the task does every ``EPISODE_LENGTH`` steps.
+    Returns ``n_steps / wall-clock seconds`` (``time.perf_counter``).
+    """
+    rng = np.random.default_rng(seed)
+    model = mujoco.MjModel.from_xml_string(maze_xml())
+    data = mujoco.MjData(model)
+    lo, hi = np.array([-1.0, -0.25]), np.array([1.0, 0.25])
+    actions = rng.uniform(lo, hi, size=(n_steps, 2))
+
+    def reset():
+        data.qpos[:] = rng.uniform(-RESET_NOISE, RESET_NOISE, 3)
+        data.qvel[:] = rng.uniform(0.0, RESET_NOISE, 3)
+        mujoco.mj_forward(model, data)
+
+    reset()
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        if k and k % EPISODE_LENGTH == 0:
+            reset()
+        reference_step(model, data, actions[k])
+    return n_steps / (time.perf_counter() - t0)
