@@ -1,0 +1,566 @@
+"""gymnasium-robotics ``FetchReach-v4`` in MuJoCo MJX: a jit-able, vmap-able port.
+
+The model is the reference's own: ``fetch/reach.xml`` (with ``shared.xml``, ``robot.xml`` and
+the meshes) is read from the installed ``gymnasium_robotics`` package, never copied, and edited
+in memory through :class:`mujoco.MjSpec` where MJX needs it:
+
+* **contacts** (option ``contacts``): the reference model collides every robot mesh with
+  everything. In random-action episodes the only contacts that occur are the base on the floor
+  (always: four hull vertices within the 0.001 margin), the two gripper fingers (boxes) on the
+  table (a box), and rarely the upper arm against the head. ``"reduced"`` (default) keeps the
+  first two: finger–table as box–box pairs, and base–floor through four small spheres placed at
+  the reference's own contact vertices (same points, distances and mixed contact parameters);
+  ``"none"`` switches contacts off; ``"all"`` keeps every reference contact with the mesh
+  margins moved into the floor (slow to compile). See :func:`mjx_model_spec`.
+* **solver iterations** (options ``iterations``, ``ls_iterations``): the reference solves with
+  Newton, 100 iterations and 50 line-search iterations at tolerance 1e-8; MJX caps both
+  (default 4 and 8; plain MuJoCo with these caps stays within ~4e-6 m of the reference).
+* **weld reference acceleration**: MuJoCo's C engine subtracts ``J̇v`` from the reference
+  acceleration of weld rows; MJX's JAX implementation does not, which alone moves the gripper
+  ~1.4 cm from the reference in an episode. The physics step adds the term back
+  (:func:`weld_jdotv`); with it, float64 MJX matches plain MuJoCo to ~1e-15.
+
+Dynamics of one environment step (the reference's ``MujocoFetchEnv.step``):
+
+1. ``a = clip(action, -1, 1)``; the mocap is reset to the gripper body pose
+   (``reset_mocap2body_xpos``), then ``mocap_pos += 0.05 a[:3]`` and
+   ``mocap_quat += (1, 0, 1, 0)`` (MuJoCo normalises the quaternion); the gripper action
+   ``a[3]`` is ignored (blocked gripper).
+2. 20 physics steps of 0.002 s (``mj_step``).
+3. The two finger joints are set to 0 and the kinematics recomputed (``_step_callback``).
+4. Observation ``o = [p_grip, q_fingers, v_grip·dt, qd_fingers·dt]`` with ``dt = 0.04`` s and
+   ``v_grip = J_p(grip site) qd``; achieved goal ``p_grip``; reward
+   ``r = -[‖p_grip - g‖ > 0.05]``; success ``‖p_grip - g‖ < 0.05``; never terminated;
+   truncated when ``step_count >= 50``.
+
+The start state is deterministic and computed once, at construction, on the CPU with plain
+MuJoCo and the unmodified reference model, exactly as the reference's ``_env_setup``: slides
+set to ``(0.4049, 0.48, 0)``, mocap welds reset, the mocap placed at
+``p_grip + (-0.498, 0.005, -0.431 + 0.2)`` with quaternion ``(1, 0, 1, 0)``, then 10 × 20
+``mj_step``. The goal is ``g = p_grip,0 + U(-0.15, 0.15)^3`` (FetchReach has no object, so
+``target_in_the_air`` and ``target_offset`` do not enter).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+from mujoco.mjx._src import math as mjx_math
+from mujoco.mjx._src.support import jac_dot
+
+# --- reference constants (gymnasium_robotics/envs/fetch/reach.py, fetch_env.py) ----------
+N_SUBSTEPS = 20
+EPISODE_LENGTH = 50
+TARGET_RANGE = 0.15
+DISTANCE_THRESHOLD = 0.05
+POS_CTRL_SCALE = 0.05
+GRIPPER_ROTATION = (1.0, 0.0, 1.0, 0.0)
+GRIPPER_EXTRA_HEIGHT = 0.2
+INITIAL_SLIDES = {"robot0:slide0": 0.4049, "robot0:slide1": 0.48, "robot0:slide2": 0.0}
+GRIPPER_OFFSET = (-0.498, 0.005, -0.431 + GRIPPER_EXTRA_HEIGHT)
+FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
+FINGER_GEOMS = ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
+GRIP_SITE = "robot0:grip"
+GRIPPER_BODY = "robot0:gripper_link"
+TABLE_BODY = "table0"
+TABLE_GEOM = "table0:geom"  # unnamed in the reference XML; named here
+FLOOR_GEOM = "floor0"
+BASE_GEOM = "robot0:base_link"
+CONTACT_CHOICES = ("reduced", "none", "all")
+BASE_SPHERE_RADIUS = 0.01
+EVAL_GRID = 5
+
+
+def reference_xml_path() -> str:
+    """Path of ``fetch/reach.xml`` inside the installed ``gymnasium_robotics`` package."""
+    import gymnasium_robotics
+
+    root = os.path.dirname(gymnasium_robotics.__file__)
+    return os.path.join(root, "envs", "assets", "fetch", "reach.xml")
+
+
+def reference_model() -> mujoco.MjModel:
+    """The unmodified reference model, as ``FetchReach-v4`` loads it."""
+    return mujoco.MjModel.from_xml_path(reference_xml_path())
+
+
+def _id(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
+    i = mujoco.mj_name2id(model, obj, name)
+    if i < 0:
+        raise ValueError(f"{name!r} is not part of the FetchReach model")
+    return i
+
+
+def reset_mocap_welds(model: mujoco.MjModel) -> None:
+    """The reference's ``reset_mocap_welds``: weld data ``[:7] = (0, 0, 0, 0, 0, 0, 1)``.
+
+    Anchor and relative position become 0 and the first entry of the relative quaternion 1;
+    it edits ``model.eq_data`` in place, as the reference does on its own model.
+    """
+    for i in range(model.neq):
+        if int(model.eq_type[i]) == int(mujoco.mjtEq.mjEQ_WELD):
+            model.eq_data[i, :7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def reference_start_data(model: mujoco.MjModel) -> mujoco.MjData:
+    """The reference's deterministic start state (``_env_setup``), with plain MuJoCo on the CPU.
+
+    Slides set to their initial values, :func:`reset_mocap_welds` (which edits
+    ``model.eq_data``, as the reference does), ``mj_forward``, the mocap placed at
+    ``p_grip + (-0.498, 0.005, -0.231)`` with quaternion ``(1, 0, 1, 0)``, then 10 × 20
+    ``mj_step``. Returns the ``MjData`` (float64) as the last ``mj_step`` left it: its
+    ``site_xpos`` is the reference's ``initial_gripper_xpos`` (computed before that step's
+    integration).
+    """
+    data = mujoco.MjData(model)
+    for name, value in INITIAL_SLIDES.items():
+        data.qpos[model.jnt_qposadr[_id(model, mujoco.mjtObj.mjOBJ_JOINT, name)]] = value
+    reset_mocap_welds(model)
+    mujoco.mj_forward(model, data)
+    site = _id(model, mujoco.mjtObj.mjOBJ_SITE, GRIP_SITE)
+    mocap = model.body_mocapid[_id(model, mujoco.mjtObj.mjOBJ_BODY, "robot0:mocap")]
+    data.mocap_pos[mocap] = np.asarray(GRIPPER_OFFSET) + data.site_xpos[site]
+    data.mocap_quat[mocap] = GRIPPER_ROTATION
+    for _ in range(10):
+        mujoco.mj_step(model, data, nstep=N_SUBSTEPS)
+    return data
+
+
+def base_floor_points(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """The base mesh's floor-contact vertices in the base body frame, (k, 3).
+
+    MuJoCo's plane–mesh collision puts a contact at ``v - ½ dist n`` for each of (up to four)
+    hull vertices ``v`` within the margin of the plane; the base hardly moves (its slides have
+    damping 1e11), so these vertices stay the same. Recovered from the contacts of ``data``:
+    ``v = pos + ½ dist n``.
+    """
+    base = _id(model, mujoco.mjtObj.mjOBJ_GEOM, BASE_GEOM)
+    floor = _id(model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_GEOM)
+    body = model.geom_bodyid[base]
+    rot = data.xmat[body].reshape(3, 3)
+    points = []
+    for c in data.contact[: data.ncon]:
+        if {int(c.geom1), int(c.geom2)} == {base, floor}:
+            vertex = c.pos + 0.5 * c.dist * c.frame[:3]
+            points.append(rot.T @ (vertex - data.xpos[body]))
+    if not points:
+        raise ValueError("FetchReach: no base-floor contact in the start state")
+    return np.array(points)
+
+
+def mjx_model_spec(
+    contacts: str = "reduced", base_points: np.ndarray | None = None
+) -> mujoco.MjSpec:
+    """The reference model as an :class:`mujoco.MjSpec`, edited for MJX.
+
+    ``contacts``:
+      ``"reduced"`` (default): the two finger boxes against the table box, and the base against
+      the floor, where the base mesh is replaced by small spheres at ``base_points`` (its
+      floor-contact vertices, :func:`base_floor_points`), each touching the floor at the same
+      point and distance, with the base geom's contact parameters (margin included). No other
+      pair is generated (``contype``/``conaffinity`` bits: table 1/0, fingers 0/1, base spheres
+      2/0, floor 0/2, every other geom 0/0). Contact parameters are mixed from the geoms, as in
+      the reference.
+      ``"none"``: contacts disabled.
+      ``"all"``: every reference contact. MJX refuses non-zero margins on meshes; MuJoCo
+      activates a contact below ``margin`` and acts on ``dist - margin``, so the meshes' 0.001
+      margin against the floor is moved into the floor (raised by 0.001) and the mesh margins
+      set to 0; mesh–mesh and mesh–box pairs lose their margin.
+    """
+    if contacts not in CONTACT_CHOICES:
+        raise ValueError(f"contacts must be one of {CONTACT_CHOICES}, got {contacts!r}")
+    spec = mujoco.MjSpec.from_file(reference_xml_path())
+    spec.body(TABLE_BODY).geoms[0].name = TABLE_GEOM
+    floor = spec.geom(FLOOR_GEOM)
+    base = spec.geom(BASE_GEOM)
+    if contacts == "none":
+        spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        for geom in spec.geoms:
+            geom.contype = 0
+            geom.conaffinity = 0
+    elif contacts == "reduced":
+        if base_points is None:
+            raise ValueError('contacts="reduced" needs base_points (base_floor_points)')
+        bits = {TABLE_GEOM: (1, 0), FLOOR_GEOM: (0, 2)}
+        bits.update({name: (0, 1) for name in FINGER_GEOMS})
+        for geom in spec.geoms:
+            geom.contype, geom.conaffinity = bits.get(geom.name, (0, 0))
+        # The base body has an explicit <inertial>, so these geoms add no mass.
+        body = spec.body("robot0:base_link")
+        for i, point in enumerate(np.asarray(base_points)):
+            body.add_geom(
+                name=f"{BASE_GEOM}:floor{i}",
+                type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                size=[BASE_SPHERE_RADIUS, 0.0, 0.0],
+                pos=point + np.array([0.0, 0.0, BASE_SPHERE_RADIUS]),
+                contype=2,
+                conaffinity=0,
+                condim=base.condim,
+                friction=base.friction,
+                solref=base.solref,
+                solimp=base.solimp,
+                solmix=base.solmix,
+                margin=base.margin,
+                gap=base.gap,
+                priority=base.priority,
+                group=5,
+                rgba=[0.0, 0.0, 0.0, 0.0],
+            )
+    else:
+        floor.pos = floor.pos + np.array([0.0, 0.0, base.margin - floor.margin])
+    for geom in spec.geoms:
+        if geom.type == mujoco.mjtGeom.mjGEOM_MESH:
+            geom.margin = 0.0
+    return spec
+
+
+def _ancestor_dof_mask(model: mujoco.MjModel, body: int) -> np.ndarray:
+    """(nv,) bool: dofs that move ``body`` (the nonzero columns of its Jacobian)."""
+    chain = set()
+    b = body
+    while b > 0:
+        chain.add(b)
+        b = model.body_parentid[b]
+    return np.array([model.dof_bodyid[i] in chain for i in range(model.nv)])
+
+
+def _quat_conj(q: jax.Array) -> jax.Array:
+    """``(w, -x, -y, -z)`` (``mju_negQuat``)."""
+    return q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
+
+
+def _quat_deriv(q: jax.Array, omega: jax.Array) -> jax.Array:
+    """``q̇ = ½ (0, ω) ⊗ q`` for a world-frame angular velocity ω (``mju_derivQuat``)."""
+    return 0.5 * mjx_math.quat_mul(jnp.concatenate([jnp.zeros((1,), q.dtype), omega]), q)
+
+
+def weld_jdotv(m: mjx.Model, d: mjx.Data, body1: int, body2: int, relquat, torquescale):
+    """``J̇ v`` of a body–body weld (6,), the term MuJoCo ≥ 3.x subtracts from ``efc_aref``.
+
+    MuJoCo's C engine (``mj_referenceConstraint`` → ``mj_Jdotv``) sets the reference
+    acceleration of connect/weld rows to ``a_ref = -b J v - k i r - J̇ v``; MJX's JAX
+    implementation omits ``J̇ v``, and on FetchReach's mocap weld that alone moves the gripper
+    by about 1.4 cm over an episode. With the anchors at the body origins (the reference's
+    ``reset_mocap_welds`` zeroes them), ``r = J₁ - J₂`` in translation and, in rotation,
+    ``½ vec(q̄₂ ⊗ (J₁ - J₂)v ⊗ q₁ q_rel)``·torquescale, whose time derivative gives
+
+      translation: ``J̇v[:3] = J̇ₚ(p₁) v - J̇ₚ(p₂) v``
+      rotation:    ``J̇v[3:] = ½ vec(q̄̇₂ ⊗ Δω ⊗ q₀ᵣ + q̄₂ ⊗ Δ(J̇ᵣv) ⊗ q₀ᵣ + q̄₂ ⊗ Δω ⊗ q̇₀ᵣ)``·ts
+
+    with ``q₀ᵣ = q₁ ⊗ q_rel``, ``Δω = ω₁ - ω₂`` (from ``cvel``), ``q̇ = ½ (0, ω) ⊗ q``.
+    Needs ``d`` after ``fwd_velocity`` (``cvel``, ``cdof_dot``).
+    """
+    jp1, jr1 = jac_dot(m, d, d.xpos[body1], body1)
+    jp2, jr2 = jac_dot(m, d, d.xpos[body2], body2)
+    trans = d.qvel @ jp1 - d.qvel @ jp2
+    djrdv = d.qvel @ jr1 - d.qvel @ jr2
+    q1, q2 = d.xquat[body1], d.xquat[body2]
+    w1, w2 = d.cvel[body1, :3], d.cvel[body2, :3]
+    dw = w1 - w2
+    q0r = mjx_math.quat_mul(q1, relquat)
+    q0r_dot = mjx_math.quat_mul(_quat_deriv(q1, w1), relquat)
+    negq2 = _quat_conj(q2)
+    negq2_dot = _quat_conj(_quat_deriv(q2, w2))
+    t1 = mjx_math.quat_mul(mjx_math.quat_mul_axis(negq2_dot, dw), q0r)
+    t2 = mjx_math.quat_mul(mjx_math.quat_mul_axis(negq2, djrdv), q0r)
+    t3 = mjx_math.quat_mul(mjx_math.quat_mul_axis(negq2, dw), q0r_dot)
+    rot = 0.5 * (t1 + t2 + t3)[1:] * torquescale
+    return jnp.concatenate([trans, rot])
+
+
+class FetchReach(Env):
+    """``FetchReach-v4`` as a Brax ``Env`` on MJX (see the module docstring for the dynamics).
+
+    ``state.pipeline_state`` is the :class:`mujoco.mjx.Data`; ``state.info`` holds
+    ``achieved_goal`` (3,), ``desired_goal`` (3,), ``step_count`` () int32, ``terminated``,
+    ``truncated`` and ``success`` () bool.
+    """
+
+    def __init__(
+        self,
+        contacts: str = "reduced",
+        iterations: int = 4,
+        ls_iterations: int = 8,
+        episode_length: int = EPISODE_LENGTH,
+        impl: str = "jax",
+    ):
+        """Build the MJX model and the start state.
+
+        Args:
+          contacts: ``"reduced"`` (finger–table and base–floor, default), ``"none"`` or
+            ``"all"`` (see :func:`mjx_model_spec`).
+          iterations: constraint-solver iterations (reference: 100).
+          ls_iterations: line-search iterations (reference: 50).
+          episode_length: steps before truncation (reference ``max_episode_steps``: 50).
+          impl: MJX implementation, ``"jax"`` (every device) or ``"warp"`` (NVIDIA GPUs).
+        """
+        if int(iterations) < 1 or int(ls_iterations) < 1:
+            raise ValueError("iterations and ls_iterations must be >= 1")
+        if int(episode_length) < 1:
+            raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+        self.contacts = contacts
+        self.episode_length = int(episode_length)
+
+        # Start state: the unmodified reference model, plain MuJoCo.
+        ref = reference_model()
+        ref_data = reference_start_data(ref)
+        site = _id(ref, mujoco.mjtObj.mjOBJ_SITE, GRIP_SITE)
+        # As the reference: site_xpos of the last mj_step (computed before its integration).
+        start = {
+            "qpos": ref_data.qpos.copy(),
+            "qvel": ref_data.qvel.copy(),
+            "grip_pos": ref_data.site_xpos[site].copy(),
+        }
+        mujoco.mj_forward(ref, ref_data)  # the contacts of the start state itself
+
+        # MJX model: the edited spec, the reference's weld reset applied to it as well.
+        spec = mjx_model_spec(contacts, base_floor_points(ref, ref_data))
+        mj_model = spec.compile()
+        reset_mocap_welds(mj_model)
+        mj_model.opt.iterations = int(iterations)
+        mj_model.opt.ls_iterations = int(ls_iterations)
+        self.mj_model = mj_model
+        self.impl = impl
+        self.mjx_model = mjx.put_model(mj_model, impl=impl)
+        self._setup_weld(mj_model)
+
+        # Reset data: mj_resetData, start qpos/qvel, mj_forward (the reference's _reset_sim).
+        data = mujoco.MjData(mj_model)
+        data.qpos[:] = start["qpos"]
+        data.qvel[:] = start["qvel"]
+        mujoco.mj_forward(mj_model, data)
+        self._data0 = mjx.put_data(mj_model, data, impl=impl)
+
+        self._site = _id(mj_model, mujoco.mjtObj.mjOBJ_SITE, GRIP_SITE)
+        self._gripper = _id(mj_model, mujoco.mjtObj.mjOBJ_BODY, GRIPPER_BODY)
+        self._finger_qadr = np.array(
+            [
+                mj_model.jnt_qposadr[_id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, n)]
+                for n in FINGER_JOINTS
+            ]
+        )
+        self._finger_vadr = np.array(
+            [
+                mj_model.jnt_dofadr[_id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, n)]
+                for n in FINGER_JOINTS
+            ]
+        )
+        self._jac_mask = _ancestor_dof_mask(mj_model, int(mj_model.site_bodyid[self._site]))
+        self._dt = N_SUBSTEPS * float(mj_model.opt.timestep)
+        self.initial_gripper_xpos = start["grip_pos"]
+        self.start_qpos = start["qpos"]
+        self.start_qvel = start["qvel"]
+        self._float = self._data0.qpos.dtype  # float32 unless jax_enable_x64
+        self._obs0 = jnp.asarray(self._obs_np(data), self._float)
+
+        # Static facts.
+        self.goal_dim = 3
+        self.goal_low = jnp.asarray(start["grip_pos"] - TARGET_RANGE, jnp.float32)
+        self.goal_high = jnp.asarray(start["grip_pos"] + TARGET_RANGE, jnp.float32)
+        self.action_low = -jnp.ones(4, jnp.float32)
+        self.action_high = jnp.ones(4, jnp.float32)
+        self.success_threshold = DISTANCE_THRESHOLD
+        self.eval_goals = _grid_goals(self.goal_low, self.goal_high, EVAL_GRID)
+
+    def _setup_weld(self, mj_model: mujoco.MjModel) -> None:
+        """Static facts of the single mocap weld, checked against what :func:`weld_jdotv` needs."""
+        if mj_model.neq != 1 or int(mj_model.eq_type[0]) != int(mujoco.mjtEq.mjEQ_WELD):
+            raise ValueError("FetchReach: expected exactly one weld equality (the mocap weld)")
+        if int(mj_model.eq_objtype[0]) != int(mujoco.mjtObj.mjOBJ_BODY):
+            raise ValueError("FetchReach: expected a body-body weld")
+        if np.any(mj_model.eq_data[0, :6] != 0.0):
+            raise ValueError("FetchReach: weld anchors must be zero (reset_mocap_welds)")
+        self._weld_body1 = int(mj_model.eq_obj1id[0])
+        self._weld_body2 = int(mj_model.eq_obj2id[0])
+        self._weld_relquat = jnp.asarray(mj_model.eq_data[0, 6:10])
+        self._weld_torquescale = float(mj_model.eq_data[0, 10])
+        # MJX orders equality rows first: the weld's six rows are efc rows 0..5.
+        self._weld_rows = np.arange(6)
+
+    # --- Brax Env properties -------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        """10: grip pos (3), finger qpos (2), grip velocity·dt (3), finger velocity·dt (2)."""
+        return 10
+
+    @property
+    def action_size(self) -> int:
+        """4: gripper displacement (3, scaled by 0.05 m) and the (blocked) gripper command."""
+        return 4
+
+    @property
+    def backend(self) -> str:
+        """``"mjx"``."""
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        """Seconds per environment step: 20 × 0.002."""
+        return self._dt
+
+    # --- maths -----------------------------------------------------------------------------
+    def success(self, achieved_goal: jax.Array, goal: jax.Array) -> jax.Array:
+        """``‖ag - g‖ < 0.05`` over the last axis (broadcasting over leading axes)."""
+        d = jnp.linalg.norm(jnp.asarray(achieved_goal) - jnp.asarray(goal), axis=-1)
+        return d < self.success_threshold
+
+    def reward(self, achieved_goal: jax.Array, goal: jax.Array) -> jax.Array:
+        """Sparse reward ``-[‖ag - g‖ > 0.05]`` (the reference's ``compute_reward``)."""
+        d = jnp.linalg.norm(jnp.asarray(achieved_goal) - jnp.asarray(goal), axis=-1)
+        return -(d > self.success_threshold).astype(d.dtype)
+
+    def sample_goal(self, key: jax.Array) -> jax.Array:
+        """``g = p_grip,0 + U(-0.15, 0.15)^3`` (the reference's ``_sample_goal``), (3,)."""
+        u = jax.random.uniform(key, (3,), minval=-TARGET_RANGE, maxval=TARGET_RANGE)
+        return jnp.asarray(self.initial_gripper_xpos, u.dtype) + u
+
+    def _obs_np(self, data: mujoco.MjData) -> np.ndarray:
+        """The reference observation from a forwarded plain-MuJoCo ``data`` (float64, (10,))."""
+        jacp = np.zeros((3, self.mj_model.nv))
+        mujoco.mj_jacSite(self.mj_model, data, jacp, None, self._site)
+        return np.concatenate(
+            [
+                data.site_xpos[self._site],
+                data.qpos[self._finger_qadr],
+                jacp @ data.qvel * self._dt,
+                data.qvel[self._finger_vadr] * self._dt,
+            ]
+        )
+
+    def _obs(self, d: mjx.Data) -> jax.Array:
+        """Observation from MJX data after kinematics and ``com_pos``.
+
+        ``v_grip = Σ_dofs (cdof_lin + cdof_ang × (p_grip - c_root)) qd`` over the dofs that move
+        the gripper (``mj_jacSite``), then ``o = [p_grip, q_f, v_grip dt, qd_f dt]``.
+        """
+        p = d.site_xpos[self._site]
+        root = self.mj_model.body_rootid[self.mj_model.site_bodyid[self._site]]
+        offset = p - d.subtree_com[root]
+        jacp = d.cdof[:, 3:] + jnp.cross(d.cdof[:, :3], offset)  # (nv, 3)
+        jacp = jnp.where(self._jac_mask[:, None], jacp, 0.0)
+        velp = d.qvel @ jacp
+        return jnp.concatenate(
+            [p, d.qpos[self._finger_qadr], velp * self._dt, d.qvel[self._finger_vadr] * self._dt]
+        )
+
+    def _state(self, d: mjx.Data, obs: jax.Array, goal: jax.Array, step_count: jax.Array) -> State:
+        ag = obs[:3]
+        truncated = step_count >= self.episode_length
+        info = {
+            "achieved_goal": ag,
+            "desired_goal": goal,
+            "step_count": step_count,
+            "terminated": jnp.zeros((), bool),
+            "truncated": truncated,
+            "success": self.success(ag, goal),
+        }
+        return State(
+            pipeline_state=d,
+            obs=obs,
+            reward=self.reward(ag, goal),
+            done=truncated.astype(obs.dtype),
+            metrics={},
+            info=info,
+        )
+
+    # --- contract ----------------------------------------------------------------------------
+    def reset(self, rng: jax.Array) -> State:
+        """Start state with a goal drawn from the reference distribution (reward, done = 0)."""
+        goal = self.sample_goal(rng)
+        state = self._state(self._data0, self._obs0, goal, jnp.zeros((), jnp.int32))
+        zero = jnp.zeros((), self._float)
+        return state.replace(reward=zero, done=zero)
+
+    def reset_to(
+        self,
+        qpos: jax.Array,
+        qvel: jax.Array,
+        goal: jax.Array,
+        qacc_warmstart: jax.Array | None = None,
+        step_count: jax.Array | int = 0,
+    ) -> State:
+        """A state injected from reference (plain MuJoCo) state variables, for parity tests.
+
+        Args:
+          qpos: (nq,) joint positions; qvel: (nv,) velocities; goal: (3,) desired goal.
+          qacc_warmstart: (nv,) the solver warm start (``data.qacc_warmstart``); zeros if None.
+          step_count: the step counter of the injected state.
+        """
+        m = self.mjx_model
+        d = self._data0.replace(
+            qpos=jnp.asarray(qpos, self._float),
+            qvel=jnp.asarray(qvel, self._float),
+            qacc_warmstart=(
+                jnp.zeros_like(self._data0.qacc_warmstart)
+                if qacc_warmstart is None
+                else jnp.asarray(qacc_warmstart, self._float)
+            ),
+        )
+        d = mjx.com_pos(m, mjx.kinematics(m, d))
+        return self._state(
+            d, self._obs(d), jnp.asarray(goal, self._float), jnp.asarray(step_count, jnp.int32)
+        )
+
+    def _physics_step(self, d: mjx.Data) -> mjx.Data:
+        """One ``mj_step`` (Euler): MJX's ``forward`` + ``euler`` with the weld ``J̇v`` term.
+
+        The JAX implementation runs MJX's stages one by one and, between velocity and
+        acceleration stages, subtracts :func:`weld_jdotv` from the weld rows of ``efc_aref``,
+        as MuJoCo's C engine does; MJX-Warp (``impl="warp"``) uses ``mjx.step`` unchanged.
+        """
+        m = self.mjx_model
+        if self.impl != "jax":
+            return mjx.step(m, d)
+        d = mjx.fwd_position(m, d)
+        d = mjx.fwd_velocity(m, d)
+        jdv = weld_jdotv(
+            m, d, self._weld_body1, self._weld_body2, self._weld_relquat, self._weld_torquescale
+        )
+        aref = d._impl.efc_aref.at[self._weld_rows].add(-jdv)
+        d = d.replace(_impl=d._impl.replace(efc_aref=aref))
+        d = mjx.fwd_actuation(m, d)
+        d = mjx.fwd_acceleration(m, d)
+        d = mjx.solve(m, d)
+        return mjx.euler(m, d)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One FetchReach step: mocap update, 20 substeps, finger reset, observation."""
+        m = self.mjx_model
+        d = state.pipeline_state
+        a = jnp.clip(action, -1.0, 1.0)
+        # reset_mocap2body_xpos, then the position delta and the fixed rotation.
+        mocap_pos = d.xpos[self._gripper] + POS_CTRL_SCALE * a[:3]
+        mocap_quat = d.xquat[self._gripper] + jnp.asarray(GRIPPER_ROTATION)
+        d = d.replace(mocap_pos=mocap_pos[None], mocap_quat=mocap_quat[None])
+
+        def substep(d_t: mjx.Data, _: Any) -> tuple[mjx.Data, None]:
+            return self._physics_step(d_t), None
+
+        d, _ = jax.lax.scan(substep, d, None, length=N_SUBSTEPS)
+        # _step_callback: blocked gripper, then mj_forward (kinematics is all the obs needs).
+        d = d.replace(qpos=d.qpos.at[self._finger_qadr].set(0.0))
+        d = mjx.com_pos(m, mjx.kinematics(m, d))
+        step_count = state.info["step_count"] + 1
+        return self._state(d, self._obs(d), state.info["desired_goal"], step_count)
+
+
+def _grid_goals(low: jax.Array, high: jax.Array, n: int) -> jax.Array:
+    """(n³, 3) centres of an n×n×n partition of the box ``[low, high]``."""
+    frac = (np.arange(n) + 0.5) / n
+    axes = [
+        np.asarray(low)[i] + frac * (np.asarray(high)[i] - np.asarray(low)[i]) for i in range(3)
+    ]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return jnp.asarray(grid, jnp.float32)
+
+
+def make_fetch_reach(**opts: Any) -> FetchReach:
+    """Factory registered as ``"FetchReach-v4"``; ``opts`` are :class:`FetchReach` arguments."""
+    return FetchReach(**opts)

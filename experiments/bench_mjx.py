@@ -1,0 +1,231 @@
+"""Benchmark, part ``mjx``: env steps/s of the MJX tasks against their reference step loops.
+
+For each MJX task (``FetchReach-v4``, ``PointUMaze-v1``) and each ``N`` in the list (CPU
+default ``1, 16, 64``; ``--gpu``: ``1024, 4096, 16384``), ``N`` copies take ``T`` uniformly
+random actions from the action box (drawn inside the loop) in one jitted ``lax.scan`` of
+``task.step`` (vmapped for ``N > 1``); no resets (both tasks step on past their time limit).
+Compile time is measured apart (``lower().compile()``); run time is the median over repeats of
+the compiled call, with ``block_until_ready``. An env step of FetchReach is 20 physics steps.
+
+Baselines, measured in the same run on the same machine (CPU, one thread of Python):
+
+* FetchReach: the reference env itself, ``gymnasium.make("FetchReach-v4")`` (its wrappers
+  included), stepped with uniformly random actions and reset at truncation. gymnasium-robotics
+  1.4.2's joint helpers fail an enum comparison under mujoco 4; the benchmark swaps the
+  ``mujoco`` module those helpers see for a proxy with integer joint types while it runs
+  (:func:`reference_fetch_reach`), without touching the package.
+* PointUMaze: mujoco-maze cannot be installed here, so the baseline is plain MuJoCo C stepping
+  the same model with the same kinematic update and wall collision in a Python loop
+  (``envs.point_umaze.reference_mujoco_loop``).
+
+Usage::
+
+    python -m experiments.bench_mjx [--quick] [--gpu] [--n 1 16 64] [--steps 20]
+                                    [--tasks FetchReach-v4 PointUMaze-v1] [--impl jax]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import statistics
+import time
+import types
+from collections.abc import Iterator, Sequence
+
+import jax
+import mujoco
+import numpy as np
+
+import envs
+
+TASKS = ("FetchReach-v4", "PointUMaze-v1")
+N_CPU = (1, 16, 64)
+N_GPU = (1024, 4096, 16384)
+
+
+def mjx_rollout(task, n: int, n_steps: int):
+    """``(states, key) -> states``: ``n_steps`` random-action steps of ``n`` copies (jitted)."""
+    step = task.step if n == 1 else jax.vmap(task.step)
+    shape = (task.action_size,) if n == 1 else (n, task.action_size)
+    low, high = task.action_low, task.action_high
+
+    def rollout(states, key):
+        def body(carry, _):
+            s, k = carry
+            k, k_act = jax.random.split(k)
+            a = jax.random.uniform(k_act, shape, minval=low, maxval=high)
+            return (step(s, a), k), None
+
+        (states, _), _ = jax.lax.scan(body, (states, key), None, length=n_steps)
+        return states
+
+    return jax.jit(rollout)
+
+
+def time_mjx(task, n: int, n_steps: int, repeats: int, seed: int = 0) -> dict:
+    """Compile time, median run time and env steps/s of :func:`mjx_rollout`."""
+    k_reset, k_run = jax.random.split(jax.random.key(seed))
+    if n == 1:
+        states = jax.jit(task.reset)(k_reset)
+    else:
+        states = jax.jit(jax.vmap(task.reset))(jax.random.split(k_reset, n))
+    jax.block_until_ready(states)
+    fn = mjx_rollout(task, n, n_steps)
+    t0 = time.perf_counter()
+    compiled = fn.lower(states, k_run).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(states, k_run))  # warm-up
+    times = []
+    for r in range(repeats):
+        key = jax.random.fold_in(k_run, r)
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(states, key))
+        times.append(time.perf_counter() - t0)
+    run_s = statistics.median(times)
+    return {"compile_s": compile_s, "run_s": run_s, "steps_per_s": n * n_steps / run_s}
+
+
+@contextlib.contextmanager
+def reference_fetch_reach() -> Iterator:
+    """``gymnasium.make("FetchReach-v4")`` with gymnasium-robotics' joint helpers made to work.
+
+    Under mujoco 4, ``np.int32(t) in (mjtJoint.mjJNT_HINGE, mjtJoint.mjJNT_SLIDE)`` is False
+    (the enum no longer compares equal to the integer), so ``mujoco_utils.set_joint_qpos``
+    asserts. While the context is open, ``mujoco_utils`` sees a proxy of ``mujoco`` whose
+    ``mjtJoint`` members are ints; the package is restored on exit.
+    """
+    import gymnasium as gym
+    import gymnasium_robotics
+    from gymnasium_robotics.utils import mujoco_utils
+
+    class _Joints:
+        mjJNT_FREE = int(mujoco.mjtJoint.mjJNT_FREE)
+        mjJNT_BALL = int(mujoco.mjtJoint.mjJNT_BALL)
+        mjJNT_SLIDE = int(mujoco.mjtJoint.mjJNT_SLIDE)
+        mjJNT_HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
+
+    class _Proxy(types.ModuleType):
+        mjtJoint = _Joints
+
+        def __getattr__(self, name):
+            return getattr(mujoco, name)
+
+    gym.register_envs(gymnasium_robotics)
+    saved = mujoco_utils.mujoco
+    mujoco_utils.mujoco = _Proxy("mujoco")
+    try:
+        env = gym.make("FetchReach-v4")
+        try:
+            yield env
+        finally:
+            env.close()
+    finally:
+        mujoco_utils.mujoco = saved
+
+
+def time_fetch_reach_reference(n_steps: int, repeats: int, seed: int = 0) -> float:
+    """Median env steps/s of the reference ``FetchReach-v4`` step loop (random actions)."""
+    rng = np.random.default_rng(seed)
+    rates = []
+    with reference_fetch_reach() as env:
+        for r in range(repeats):
+            env.reset(seed=seed + r)
+            actions = rng.uniform(-1.0, 1.0, (n_steps, 4)).astype(np.float32)
+            t0 = time.perf_counter()
+            for a in actions:
+                _, _, terminated, truncated, _ = env.step(a)
+                if terminated or truncated:
+                    env.reset()
+            rates.append(n_steps / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def time_point_umaze_reference(n_steps: int, repeats: int, seed: int = 0) -> float:
+    """Median env steps/s of plain MuJoCo C + Python running PointUMaze's step logic."""
+    from envs.point_umaze import reference_mujoco_loop
+
+    return statistics.median(reference_mujoco_loop(n_steps, seed + r) for r in range(repeats))
+
+
+BASELINES = {
+    "FetchReach-v4": (time_fetch_reach_reference, "gymnasium.make('FetchReach-v4') env.step loop"),
+    "PointUMaze-v1": (time_point_umaze_reference, "plain MuJoCo C + Python loop (same logic)"),
+}
+
+
+def run(
+    quick: bool = False,
+    n_parallel: Sequence[int] | None = None,
+    n_steps: int | None = None,
+    tasks: Sequence[str] = TASKS,
+    gpu: bool = False,
+    impl: str = "jax",
+) -> list[dict]:
+    """All rows of the ``mjx`` part (see the module docstring).
+
+    Args:
+      quick: small budgets (CPU ``N`` = 1, 64; fewer steps and repeats).
+      n_parallel: the ``N`` list; default ``N_CPU`` (``N_GPU`` with ``gpu``).
+      n_steps: env steps per timed call; default 20 (quick 5), 50 on a GPU.
+      tasks: task ids.
+      gpu: large-``N`` mode (1024–16384 copies) for an accelerator.
+      impl: FetchReach's MJX implementation (``"jax"``; ``"warp"`` on NVIDIA GPUs).
+    """
+    device = str(jax.devices()[0])
+    if n_parallel is None:
+        n_parallel = N_GPU if gpu else ((1, 64) if quick else N_CPU)
+    if n_steps is None:
+        n_steps = 50 if gpu else (5 if quick else 20)
+    repeats = 3 if quick else 5
+    base_steps = 200 if quick else 1_000
+    rows = []
+    for name in tasks:
+        task = (
+            envs.make(name, impl=impl)
+            if (name == "FetchReach-v4" and impl != "jax")
+            else envs.make(name)
+        )
+        fn, base_note = BASELINES[name]
+        baseline = fn(base_steps, repeats)
+        for n in n_parallel:
+            t = time_mjx(task, n, n_steps, repeats)
+            rows.append(
+                {
+                    "part": "mjx",
+                    "name": name,
+                    "n_parallel": n,
+                    "device": device,
+                    **t,
+                    "baseline_steps_per_s": baseline,
+                    "ratio": t["steps_per_s"] / baseline,
+                    "note": f"{n_steps} steps × {n}, median of {repeats}; baseline {base_note}"
+                    + (f"; impl={impl}" if name == "FetchReach-v4" else ""),
+                }
+            )
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print the table of :func:`run`."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small budgets")
+    ap.add_argument("--gpu", action="store_true", help=f"large-N mode: N = {N_GPU}")
+    ap.add_argument("--n", type=int, nargs="+", default=None, help="parallel copies (N list)")
+    ap.add_argument("--steps", type=int, default=None, help="env steps per timed call")
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    ap.add_argument("--impl", default="jax", choices=("jax", "warp"), help="FetchReach MJX impl")
+    args = ap.parse_args(argv)
+    rows = run(args.quick, args.n, args.steps, args.tasks, args.gpu, args.impl)
+    print(f"device: {rows[0]['device']}")
+    head = f"{'task':16s} {'N':>6s} {'compile s':>9s} {'run s':>8s} {'steps/s':>12s} "
+    print(head + f"{'baseline/s':>11s} {'ratio':>9s}")
+    for r in rows:
+        print(
+            f"{r['name']:16s} {r['n_parallel']:6d} {r['compile_s']:9.2f} {r['run_s']:8.3f} "
+            f"{r['steps_per_s']:12.4g} {r['baseline_steps_per_s']:11.4g} {r['ratio']:9.3g}"
+        )
+
+
+if __name__ == "__main__":
+    main()
