@@ -15,8 +15,8 @@ On the CPU the device count is forced (``--xla_force_host_platform_device_count`
 subprocess per count; on accelerators all local devices are used, and with several devices also
 one. The seed count doubles until ``max_seeds``, an out-of-memory error, or a run slower than
 the time limit. The baseline of every row is the one-seed, one-device throughput of the same
-benchmark run; the row where doubling the seeds stops adding at least 10 % throughput is marked
-in ``note``.
+benchmark run; the fewest seeds whose throughput is within 10 % of the peak is marked in
+``note`` (where throughput stops growing).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK = "MiniGrid-FourRooms-v0"
-GAIN = 1.10  # a doubling of seeds that adds less than 10 % throughput: saturated
+GAIN = 1.10  # within 10 % of the peak throughput: saturated
 
 
 def settings(quick: bool, platform: str) -> dict:
@@ -42,7 +42,7 @@ def settings(quick: bool, platform: str) -> dict:
     if platform == "cpu":
         return dict(
             steps=5_000 if quick else 20_000,
-            max_seeds=16 if quick else 64,
+            max_seeds=16 if quick else 256,
             repeats=2 if quick else 3,
             time_limit=20.0 if quick else 60.0,
         )
@@ -170,19 +170,26 @@ def measure(
 
 
 def mark_saturation(rows: list[dict]) -> None:
-    """Note the row after which doubling the seeds adds less than ``GAIN - 1`` throughput."""
+    """Note where throughput stops growing: the fewest seeds within ``GAIN`` of the peak.
+
+    ``n* = min{n : steps_per_s(n) ≥ max steps_per_s / GAIN}``; more seeds than ``n*`` add less
+    than ``GAIN - 1`` (10 %) throughput. Robust to one noisy dip, unlike comparing neighbours.
+    If ``n*`` is the largest count run, throughput is still growing there.
+    """
     done = [r for r in rows if r.get("steps_per_s")]
-    for a, b in zip(done, done[1:]):
-        gain = b["steps_per_s"] / a["steps_per_s"]
-        if gain < GAIN:
-            a["note"] = (
-                f"throughput stops growing here: {b['n_parallel']} seeds give "
-                f"{100 * (gain - 1):+.0f} %"
-            )
-            return
-    if done:
-        last = done[-1]
-        last["note"] = (last.get("note") or "") + "still growing at the largest count run"
+    if not done:
+        return
+    peak = max(done, key=lambda r: r["steps_per_s"])
+    first = next(r for r in done if r["steps_per_s"] >= peak["steps_per_s"] / GAIN)
+    if first is done[-1]:
+        first["note"] = (first.get("note") or "") + "still growing at the largest count run"
+        return
+    first["note"] = (
+        f"throughput stops growing here: within {100 * (GAIN - 1):.0f} % of the peak "
+        f"({peak['steps_per_s']:,.0f} steps/s at {peak['n_parallel']} seeds)"
+    )
+    if first.get("state_mb_per_seed"):
+        first["note"] += f"; state {first['state_mb_per_seed']:.1f} MB/seed"
 
 
 def add_baseline(rows: list[dict]) -> None:

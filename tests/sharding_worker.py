@@ -137,6 +137,25 @@ def tabular_configs(n: int):
     ]
 
 
+def deep_configs(n: int):
+    """Tiny FetchReach DDPG + HER budgets, runs alternating post-exploration on / off."""
+    import pe_jax
+
+    return [
+        pe_jax.config(
+            "FetchReach-v4",
+            total_steps=200,
+            eval_every=100,
+            hidden=(16, 16),
+            batch_size=8,
+            n_batches=2,
+            n_test_rollouts=1,
+            post_explore=float(i % 2),
+        )
+        for i in range(n)
+    ]
+
+
 def main() -> None:
     """Run the checks named on the command line."""
     for check in sys.argv[2:]:
@@ -158,6 +177,11 @@ def main() -> None:
             check_bitwise(trainer, tabular_configs(6), seed=1, chunk=2)
             check_bitwise(trainer, tabular_configs(4), seed=2, chunk=None)
             check_placement(trainer, tabular_configs(6), seed=2)
+        elif check == "deep":
+            import pe_jax
+
+            trainer = pe_jax.trainer(deep_configs(1)[0])
+            check_plan_against_reference(trainer, deep_configs(3), seed=3)
         elif check == "multihost":
             out_path = sys.argv[3]
             configs = toy.make_configs(7)

@@ -65,6 +65,14 @@ def test_tabular_sharded_full_4_devices():
     assert "ok tabular_full" in out
 
 
+@pytest.mark.slow
+def test_deep_sharded_bitwise_equal_unsharded_2_devices():
+    """DDPG + HER (FetchReach, tiny networks): 3 runs on 2 devices == unsharded, bitwise."""
+    pytest.importorskip("pe_jax.imgep_deep")
+    out = _run_worker("2", "deep", timeout=1800)
+    assert "ok deep" in out
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("localhost", 0))
