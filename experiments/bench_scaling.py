@@ -2,7 +2,8 @@
 
 Usage::
 
-    python -m experiments.bench_scaling [--quick] [--max-seeds N] [--steps S] [--json PATH]
+    python -m experiments.bench_scaling [--quick] [--max-seeds N] [--seeds 1,64,4096]
+        [--steps S] [--repeats R] [--time-limit SECONDS] [--json PATH]
 
 Runs the tabular trainer (FourRooms, the paper's board, evaluations off so only training steps
 are timed) for ``1, 2, 4, …`` seeds through :mod:`experiments.runner` (run axis sharded over a
@@ -103,6 +104,17 @@ def time_arm(plan, repeats: int) -> tuple[float, float, int]:
     return compile_s, statistics.median(times), state_bytes
 
 
+def _peak_gb(device) -> float | None:
+    """Peak bytes in use on ``device`` so far, in GiB (None where JAX does not report it)."""
+    try:
+        stats = device.memory_stats()
+    except Exception:
+        return None
+    if not stats or "peak_bytes_in_use" not in stats:
+        return None
+    return stats["peak_bytes_in_use"] / 2**30
+
+
 def _nbytes(x) -> int:
     """Bytes of array ``x`` (typed key arrays: their raw key data)."""
     import jax
@@ -157,6 +169,7 @@ def measure(
                 run_s=run_s,
                 steps_per_s=sps,
                 state_mb_per_seed=state_bytes / plan.n_pad / 2**20,
+                peak_device_gb=_peak_gb(first),
             )
         )
         print(
@@ -202,6 +215,14 @@ def add_baseline(rows: list[dict]) -> None:
             r["ratio"] = r["steps_per_s"] / base_sps
 
 
+def _seed_counts(cfg: dict, n_devices: int) -> list[int]:
+    """``cfg["seeds"]`` (a comma-separated list) if given, else doublings from the device
+    count up to ``cfg["max_seeds"]``."""
+    if cfg.get("seeds"):
+        return [int(n) for n in str(cfg["seeds"]).split(",") if n.strip()]
+    return _doublings(cfg["max_seeds"], start=n_devices)
+
+
 def _doublings(max_seeds: int, start: int = 1) -> list[int]:
     """``start, 2·start, 4·start, …`` up to ``max_seeds``."""
     out, n = [], start
@@ -227,7 +248,7 @@ def local_rows(quick: bool, n_devices: int | None = None, **overrides) -> list[d
     rows = measure(
         lambda n: tabular_configs(n, cfg["steps"]),
         cfg["steps"],
-        _doublings(cfg["max_seeds"], start=len(devices)),
+        _seed_counts(cfg, len(devices)),
         mesh=mesh,
         repeats=cfg["repeats"],
         time_limit=cfg["time_limit"],
@@ -283,10 +304,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--max-seeds", type=int, default=None)
     ap.add_argument("--steps", type=int, default=None, help="env steps per run")
+    ap.add_argument("--seeds", default=None, help="explicit seed counts, e.g. 1,64,1024,8192")
+    ap.add_argument("--repeats", type=int, default=None, help="timed repeats per point")
+    ap.add_argument("--time-limit", type=float, default=None, help="stop after a slower run")
     ap.add_argument("--json", default=None, help="also write the rows here")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    overrides = dict(max_seeds=args.max_seeds, steps=args.steps)
+    overrides = dict(
+        max_seeds=args.max_seeds,
+        steps=args.steps,
+        seeds=args.seeds,
+        repeats=args.repeats,
+        time_limit=args.time_limit,
+    )
     if args.worker is not None:
         rows = local_rows(args.quick, args.worker, **overrides)
         print("ROWS " + json.dumps(rows), flush=True)

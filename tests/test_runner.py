@@ -139,3 +139,36 @@ def test_merge_host_results():
     assert m["meta"] == 7
     with pytest.raises(ValueError, match="permutation"):
         distributed.merge_host_results([a, a])
+
+
+# --- experiments.bench / bench_scaling report helpers (no timing) ---------------------------
+
+
+def test_bench_rows_table_and_missing_parts():
+    from experiments import bench
+
+    row = bench.normalise({"name": "x", "steps_per_s": 3e6, "baseline_steps_per_s": 1.5e6}, "p")
+    assert row["part"] == "p" and row["ratio"] == 2.0 and row["compile_s"] is None
+    table = bench.markdown_table([row])
+    assert table.splitlines()[2] == "| p | x | – | – | – | – | 3.00 M | 1.50 M | 2.00× |  |"
+    rows, status = bench.run_parts(["nonexistent_part"], quick=True)
+    assert rows == [] and status == {"nonexistent_part": "missing"}
+
+
+def test_scaling_saturation_and_baseline():
+    from experiments import bench_scaling as bs
+
+    def rows(sps):
+        return [{"n_parallel": 2**i, "n_devices": 1, "steps_per_s": v} for i, v in enumerate(sps)]
+
+    r = rows([10.0, 18.0, 30.0, 25.0, 31.0, 32.0])  # a noisy dip at 8 seeds
+    bs.mark_saturation(r)
+    assert [bool(x.get("note")) for x in r] == [False, False, True, False, False, False]
+    assert "peak (32 steps/s at 32 seeds)" in r[2]["note"]
+    r = rows([10.0, 20.0, 40.0])
+    bs.mark_saturation(r)
+    assert "still growing" in r[2]["note"]
+    bs.add_baseline(r)
+    assert [x["ratio"] for x in r] == [1.0, 2.0, 4.0]
+    assert bs._seed_counts({"max_seeds": 20}, 2) == [2, 4, 8, 16]
+    assert bs._seed_counts({"max_seeds": 20, "seeds": "1,64"}, 2) == [1, 64]
