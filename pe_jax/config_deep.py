@@ -114,6 +114,8 @@ class DeepConfig:
         (reference: 10).
       eval_goal_set: evaluate on the task's ``eval_goals`` (RA: default on; the benchmark
         turns it off to match the reference's per-epoch work; ``success`` is then NaN).
+      task_options: ``((name, value), ...)`` passed to ``envs.make(task, **options)`` (e.g.
+        ``(("contacts", "none"),)`` for FetchReach); default none: the task's defaults.
 
     Array leaves (vmap-able):
       lr_actor, lr_critic: Adam step sizes (paper Table 5: 0.001).
@@ -175,6 +177,7 @@ class DeepConfig:
     eval_success: str = _static("last")
     n_test_rollouts: int = _static(10)
     eval_goal_set: bool = _static(True)
+    task_options: tuple[tuple[str, Any], ...] = _static(())
 
     lr_actor: Any = 1e-3
     lr_critic: Any = 1e-3
@@ -229,6 +232,14 @@ class DeepConfig:
             raise ValueError(f"config field 'imgep' must be a bool, got {self.imgep!r}")
         if not isinstance(self.eval_goal_set, bool):
             raise ValueError(f"config field 'eval_goal_set' must be a bool, got {self.imgep!r}")
+        if not isinstance(self.task_options, tuple) or not all(
+            isinstance(o, tuple) and len(o) == 2 and isinstance(o[0], str)
+            for o in self.task_options
+        ):
+            raise ValueError(
+                f"config field 'task_options' must be a tuple of (name, value) pairs, "
+                f"got {self.task_options!r}"
+            )
         check_choice("pe_rule", self.pe_rule, PE_RULES)
         if self.max_pe_len is not None:
             check_int("max_pe_len", self.max_pe_len, 0)

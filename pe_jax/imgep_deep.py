@@ -2,7 +2,7 @@
 
 Outline (Algorithm 1 line -> function):
 
-    Initialise G, n (one random episode)       init -> _rollout(random_policy=True)
+    Initialise G, n (one random episode)       first _cycle -> _rollout(random_policy=True)
     while budget left:                         run_evals -> _interval (while_loop of cycles)
       g ~ p(g)                                 _cycle -> goal_bins.sample_goal
       s = Env.reset(); go until g reached      _rollout (go phase: actor + exploration noise)
@@ -41,11 +41,12 @@ from pe_jax.config_deep import DeepConfig
 
 
 @functools.cache
-def _task(name: str):
+def _task(name: str, options: tuple = ()):
+    """The task ``envs.make(name, **dict(options))``, built once per process."""
     import envs
 
     with jax.ensure_compile_time_eval():  # task constants stay concrete if built under a trace
-        return envs.make(name)
+        return envs.make(name, **dict(options))
 
 
 class _Static(NamedTuple):
@@ -60,7 +61,7 @@ class _Static(NamedTuple):
 
 
 def _static(config: DeepConfig) -> _Static:
-    task = _task(config.task)
+    task = _task(config.task, config.task_options)
     spec = ddpg.make_spec(
         config.hidden,
         int(task.observation_size),
@@ -122,8 +123,8 @@ def _rollout(
     agent: ddpg.DDPGState,
     key: jax.Array,
     goal: jax.Array,
-    *,
-    random_policy: bool,
+    random_policy: jax.Array,
+    active: jax.Array,
     counts: jax.Array | None = None,
 ) -> replay.Episodes:
     """One episode in a fixed-length slot of ``slot_len`` steps, with a valid-prefix mask.
@@ -136,17 +137,19 @@ def _rollout(
            goal is reached by :func:`pe_jax.adaptive.decide_bins` from ``counts`` (the bin
            counts before the episode) and the achieved goal (0 when the rule says no).
     ``reached`` turns on when a go step ends within the success threshold of ``goal`` (imgep
-    only); ``alive`` turns off after the first step that is in neither phase or that
-    terminates the task. Steps after the episode are computed and discarded.
+    only); ``alive`` starts as ``active`` and turns off after the first step that is in
+    neither phase or that terminates the task. Steps after the episode are computed and
+    discarded. ``random_policy`` (traced bool): the goal-space initialisation episode
+    (uniform random go actions, never reaches, labelled with its last achieved goal).
 
     With ``config.imgep = False`` the goal is the task's own desired goal from ``reset``.
     """
     task = st.task
     k_reset, k_steps = jax.random.split(key)
     s0 = task.reset(k_reset)
-    if not config.imgep and not random_policy:
+    if not config.imgep:
         goal = s0.info["desired_goal"].astype(jnp.float32)
-    stop_at_goal = config.imgep and not random_policy
+    stop_at_goal = config.imgep
     pe_on = config.post_explore > 0.5
     rule_decides = stop_at_goal and config.pe_rule != "fixed"
 
@@ -159,16 +162,16 @@ def _rollout(
         a_rand = jax.random.uniform(
             k_rand, (st.spec.action_dim,), minval=st.box.low, maxval=st.box.high
         )
-        if random_policy:
-            a = a_rand
-        else:
-            pi = ddpg.act_deterministic(st.spec, agent, obs, goal, st.box)
-            a_go = ddpg.explore_action(k_act, pi, st.box, config.noise_eps, config.random_eps)
-            a = jnp.where(pe, a_rand, a_go)
+        pi = ddpg.act_deterministic(st.spec, agent, obs, goal, st.box)
+        a_go = ddpg.explore_action(k_act, pi, st.box, config.noise_eps, config.random_eps)
+        a = jnp.where(pe | random_policy, a_rand, a_go)
         nxt = task.step(c.env_state, a)
         ag_next = nxt.info["achieved_goal"]
         valid = go | pe
-        reached = c.reached | (go & task.success(ag_next, goal)) if stop_at_goal else c.reached
+        if stop_at_goal:
+            reached = c.reached | (go & ~random_policy & task.success(ag_next, goal))
+        else:
+            reached = c.reached
         pe_len = c.pe_len
         if rule_decides:
             d = adaptive.decide_bins(config, counts, ag_next, st.goal_low, st.goal_high, t + 1)
@@ -182,13 +185,13 @@ def _rollout(
         reached=jnp.zeros((), bool),
         pe_steps=jnp.zeros((), jnp.int32),
         pe_len=jnp.full((), config.n_pe, jnp.int32),
-        alive=jnp.ones((), bool),
+        alive=jnp.asarray(active, bool),
         key=k_steps,
     )
     _, out = jax.lax.scan(step, carry0, jnp.arange(config.slot_len))
     length = jnp.sum(out.valid).astype(jnp.int32)
-    if random_policy:
-        goal = out.ag_next[length - 1]  # RA: the random episode is labelled with its last ag
+    # RA: the random episode is labelled with its last achieved goal
+    goal = jnp.where(random_policy, out.ag_next[jnp.maximum(length - 1, 0)], goal)
     return replay.Episodes(
         obs=jnp.concatenate([out.obs, out.obs_next[-1:]], 0).astype(jnp.float32),
         ag=jnp.concatenate([out.ag, out.ag_next[-1:]], 0).astype(jnp.float32),
@@ -206,7 +209,9 @@ def _add_episodes(
     The normalisers see ``slot_len`` 'future'-relabelled transitions drawn from the new
     episodes (the reference's ``_update_normalizer``): observations and relabelled goals.
     """
-    states_valid = jnp.arange(config.slot_len + 1)[None, :] <= eps.length[:, None]
+    states_valid = (jnp.arange(config.slot_len + 1)[None, :] <= eps.length[:, None]) & (
+        eps.length[:, None] > 0
+    )
     counts = goal_bins.add_visits(
         state.counts, eps.ag, states_valid, st.goal_low, st.goal_high, config.n_bins
     )
@@ -232,7 +237,12 @@ class _IntervalCarry(NamedTuple):
 
 
 def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry:
-    """Collect ``n_rollouts_per_cycle`` episodes, learn ``n_batches`` steps, soft update."""
+    """Collect ``n_rollouts_per_cycle`` episodes, learn ``n_batches`` steps, soft update.
+
+    With ``imgep``, the first cycle (``env_steps == 0``) collects the goal-space
+    initialisation episode instead (uniform random policy, ``go_limit`` steps; the other
+    slots of that cycle stay empty), so the task's step appears once in the training program.
+    """
     state = c.state
     key, k_goal, k_roll, k_norm, k_learn = jax.random.split(state.key, 5)
     n = config.n_rollouts_per_cycle
@@ -244,11 +254,18 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
         )(jax.random.split(k_goal, n))
     else:
         goals = jnp.zeros((n, st.spec.goal_dim), jnp.float32)  # replaced by the task's goals
+    idx = jnp.arange(n)
+    if config.imgep:
+        # The first cycle is the goal-space initialisation: one random-policy episode only.
+        first = state.env_steps == 0
+        random_ep = first & (idx == 0)
+        active = ~first | (idx == 0)
+    else:
+        random_ep = jnp.zeros((n,), bool)
+        active = jnp.ones((n,), bool)
     eps = jax.vmap(
-        lambda k, g: _rollout(
-            config, st, state.agent, k, g, random_policy=False, counts=state.counts
-        )
-    )(jax.random.split(k_roll, n), goals)
+        lambda k, g, r, a: _rollout(config, st, state.agent, k, g, r, a, counts=state.counts)
+    )(jax.random.split(k_roll, n), goals, random_ep, active)
     state = _add_episodes(config, st, state._replace(key=key), eps, k_norm)
 
     def learn(agent: ddpg.DDPGState, k: jax.Array):
@@ -286,15 +303,21 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
 
 
 def _eval_episode(
-    config: DeepConfig, st: _Static, agent: ddpg.DDPGState, key: jax.Array, goal: jax.Array | None
+    config: DeepConfig,
+    st: _Static,
+    agent: ddpg.DDPGState,
+    key: jax.Array,
+    goal: jax.Array,
+    own_goal: jax.Array,
 ) -> jax.Array:
-    """Deterministic actor for ``go_limit`` steps toward ``goal`` (``None``: the task's goal).
+    """Deterministic actor for ``go_limit`` steps toward ``goal`` (or, where ``own_goal``,
+    the task's own desired goal from ``reset``).
 
     Success: within the threshold at the last step (``eval_success="last"``) or at any step
     (``"any"``).
     """
     s0 = st.task.reset(key)
-    g = s0.info["desired_goal"].astype(jnp.float32) if goal is None else goal
+    g = jnp.where(own_goal, s0.info["desired_goal"].astype(jnp.float32), goal)
 
     def step(s, _):
         a = ddpg.act_deterministic(st.spec, agent, s.obs, g, st.box)
@@ -308,29 +331,34 @@ def _eval_episode(
 def _evaluate(
     config: DeepConfig, st: _Static, agent: ddpg.DDPGState, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """``(success on eval_goals, task_success on n_test_rollouts own-goal episodes)``."""
-    k_set, k_task = jax.random.split(key)
+    """``(success on eval_goals, task_success on n_test_rollouts own-goal episodes)``.
+
+    Both sets run as one batch of episodes (one copy of the task's step in the program).
+    """
+    n_task = config.n_test_rollouts
+    gd = st.spec.goal_dim
     if config.eval_goal_set:
-        goals = jnp.asarray(st.task.eval_goals, jnp.float32)
-        keys = jax.random.split(k_set, goals.shape[0])
-        hits = jax.vmap(lambda k, g: _eval_episode(config, st, agent, k, g))(keys, goals)
-        success = jnp.mean(hits.astype(jnp.float32))
+        goal_set = jnp.asarray(st.task.eval_goals, jnp.float32).reshape(-1, gd)
     else:
-        success = jnp.full((), jnp.nan, jnp.float32)
-    keys = jax.random.split(k_task, config.n_test_rollouts)
-    task_hits = jax.vmap(lambda k: _eval_episode(config, st, agent, k, None))(keys)
-    return success, jnp.mean(task_hits.astype(jnp.float32))
+        goal_set = jnp.zeros((0, gd), jnp.float32)
+    n_set = goal_set.shape[0]
+    goals = jnp.concatenate([goal_set, jnp.zeros((n_task, gd), jnp.float32)], 0)
+    own = jnp.arange(n_set + n_task) >= n_set
+    keys = jax.random.split(key, n_set + n_task)
+    hits = jax.vmap(lambda k, g, o: _eval_episode(config, st, agent, k, g, o))(keys, goals, own)
+    hits = hits.astype(jnp.float32)
+    success = jnp.mean(hits[:n_set]) if n_set else jnp.full((), jnp.nan, jnp.float32)
+    return success, jnp.mean(hits[n_set:])
 
 
 # --- public interface -------------------------------------------------------------------
 
 
 def init(config: DeepConfig, key: jax.Array) -> TrainState:
-    """Fresh agent, empty buffer and counts; with ``imgep`` also the goal-space
-    initialisation episode (uniform random policy, ``go_limit`` steps, in the budget)."""
+    """Fresh agent, empty buffer and counts (the goal-space initialisation episode is the
+    first cycle's, see :func:`_cycle`)."""
     st = _static(config)
-    k_agent, k_init, k_norm, key = jax.random.split(key, 4)
-    task = st.task
+    k_agent, key = jax.random.split(key)
     state = TrainState(
         agent=ddpg.init(st.spec, k_agent),
         buffer=replay.init_buffer(
@@ -346,11 +374,6 @@ def init(config: DeepConfig, key: jax.Array) -> TrainState:
         nonfinite=jnp.zeros((), bool),
         key=key,
     )
-    if config.imgep:
-        g0 = jnp.zeros((int(task.goal_dim),), jnp.float32)
-        ep = _rollout(config, st, state.agent, k_init, g0, random_policy=True)
-        eps = jax.tree.map(lambda x: x[None], ep)
-        state = _add_episodes(config, st, state, eps, k_norm)
     return state
 
 
@@ -398,7 +421,7 @@ def run_evals(config: DeepConfig, state: TrainState, n: int) -> tuple[TrainState
 
 def final_metrics(config: DeepConfig, state: TrainState) -> dict:
     """``{"visit_counts": (n_bins,) * goal_dim int32}``: visits per bin at the end."""
-    d = int(_task(config.task).goal_dim)
+    d = int(_task(config.task, config.task_options).goal_dim)
     return {"visit_counts": state.counts.reshape((config.n_bins,) * d)}
 
 

@@ -131,7 +131,7 @@ def test_train_metrics_and_budget():
     # env_steps equals the sum of stored episode lengths (buffer never wrapped here)
     assert int(jnp.sum(state.buffer.data.length)) == steps[-1]
     # every stored state (start included) was counted in a bin
-    n_eps = int(state.buffer.size)
+    n_eps = int(jnp.sum(state.buffer.data.length > 0))
     assert int(jnp.sum(m["visit_counts"])) == steps[-1] + n_eps
     assert m["visit_counts"].shape == (10, 10)
     for k in ("success", "task_success", "entropy", "actor_loss", "critic_loss"):
@@ -155,14 +155,14 @@ def test_post_explore_phase_lengths():
         L = np.asarray(d.length[:n])
         ag = np.asarray(d.ag[:n])
         g = np.asarray(d.g[:n])
-        for e in range(1, n):  # slot 0: goal-space initialisation episode
+        for e in range(2, n):  # slot 0: goal-space initialisation episode; 1: empty
             hits = np.asarray(task.success(jnp.asarray(ag[e, 1:]), jnp.asarray(g[e])))
             first = np.argmax(hits[: cfg_on.go_limit]) if hits[: cfg_on.go_limit].any() else None
             if first is None:
                 assert L[e] == cfg_on.go_limit
             else:
                 assert L[e] == first + 1 + (cfg_on.n_pe if pe else 0)
-        assert L[0] == cfg_on.go_limit
+        assert L[0] == cfg_on.go_limit and L[1] == 0
 
 
 def test_termination_ends_episode():
@@ -174,7 +174,9 @@ def test_termination_ends_episode():
     agent = imgep_deep.init(cfg, jax.random.key(0)).agent
     roll = jax.jit(
         jax.vmap(
-            lambda k: imgep_deep._rollout(cfg, st, agent, k, jnp.zeros((2,)), random_policy=True)
+            lambda k: imgep_deep._rollout(
+                cfg, st, agent, k, jnp.zeros((2,)), jnp.ones((), bool), jnp.ones((), bool)
+            )
         )
     )
     eps = roll(jax.random.split(jax.random.key(1), 64))
