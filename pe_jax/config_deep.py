@@ -133,8 +133,9 @@ class DeepConfig:
 
     RAs not tied to a single field (see the README list):
       * Goal-space initialisation (imgep only): one episode of the uniform random policy of
-        length ``go_limit``, counted in the budget, its states counted in the bins, and the
-        episode stored in the replay with its last achieved goal as the desired goal.
+        length ``go_limit`` (the first cycle, whose other episode slots stay empty), counted
+        in the budget, its states counted in the bins, stored in the replay with its last
+        achieved goal as the desired goal, and learnt from like any cycle.
       * Every state of an episode (start state included) adds one count to its bin; achieved
         goals outside the goal box count in the nearest edge bin.
       * Goals: a visited bin drawn by ``p(bin)``, then a point uniform in that bin.
