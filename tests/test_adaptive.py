@@ -382,10 +382,12 @@ def test_deep_config_parameters():
 def test_deep_limits_reduce_exactly():
     """DDPG + HER on the toy task: quantile q = 1 / q = 0 equal fixed with PE on / off, and
     novelty β = 0 equals fixed (same slot), bitwise, with the same key."""
+    from tests.test_ddpg_toy import toy_config
+
     key = jax.random.key(1)
 
     def batch(field, values, **kw):
-        cfg = _toy(max_pe_len=10, **kw)
+        cfg = toy_config(max_pe_len=10, **kw)  # 10 bins per dimension: goals get reached
         f = jax.jit(jax.vmap(lambda v: pe_jax.train(cfg.replace(**{field: v}), key)[1]))
         m = jax.tree.map(np.asarray, f(jnp.asarray(values, jnp.float32)))
         return [jax.tree.map(lambda a: a[i], m) for i in range(len(values))]  # noqa: B023
