@@ -1,4 +1,4 @@
-"""DDPG + HER on the MJX FetchReach task (slow tier: MJX steps are slow on a CPU)."""
+"""DDPG + HER on the MJX tasks FetchReach and PointUMaze (slow tier: MJX is slow on a CPU)."""
 
 from __future__ import annotations
 
@@ -48,3 +48,21 @@ def test_plain_ddpg_her_fetch_reach_learns():
     assert not np.any(np.asarray(m["nonfinite"]))
     assert ts[:5].max() >= 0.9, ts
     assert ts[-1] >= 0.95, ts
+
+
+def test_point_umaze_imgep_smoke():
+    """IMGEP with PE on PointUMaze (small budget): metrics finite, 100 x 100 bins counted."""
+    cfg = pe_jax.config(
+        "PointUMaze-v1", total_steps=1_000, eval_every=500, hidden=(32, 32), n_batches=4
+    )
+    state, m = jax.jit(pe_jax.train)(cfg, jax.random.key(0))
+    assert np.asarray(m["env_steps"])[-1] >= 1_000
+    assert m["visit_counts"].shape == (100, 100)
+    assert int(np.asarray(m["coverage"])[-1]) > 1
+    for k in ("success", "task_success", "entropy", "actor_loss", "critic_loss"):
+        assert np.all(np.isfinite(np.asarray(m[k]))), k
+    assert not np.any(np.asarray(m["nonfinite"]))
+    # every stored state is inside the goal box's bins (xy in [-2, 10])
+    assert int(np.asarray(m["visit_counts"]).sum()) == int(np.asarray(m["env_steps"])[-1]) + int(
+        (np.asarray(state.buffer.data.length) > 0).sum()
+    )
