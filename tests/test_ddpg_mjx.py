@@ -23,9 +23,8 @@ def test_fetch_reach_imgep_smoke():
     for k in ("success", "task_success", "entropy", "actor_loss", "critic_loss"):
         assert np.all(np.isfinite(np.asarray(m[k]))), k
     assert not np.any(np.asarray(m["nonfinite"]))
-    # post-exploration happened: some stored episode is longer than its go part could be
-    # unless the goal was reached (length > first success index + 1)
     lengths = np.asarray(state.buffer.data.length[: int(state.buffer.size)])
+    assert lengths[0] == cfg.go_limit and lengths[1] == 0  # goal-space initialisation cycle
     assert lengths.max() <= cfg.slot_len
 
 
