@@ -92,6 +92,8 @@ class TabularConfig:
         used by the throughput benchmark).
       sweep_width: parallel slots of the Q-sweep (:func:`pe_jax.agents.tabular_q.sweep`);
         changes the speed only, never the result.
+      sweep_chunk: sweep iterations per round of the training loop (a seed with a long
+        sweep keeps sweeping over rounds while vmapped seeds start new episodes); speed only.
 
     Array leaves (vmap-able):
       eps: ε of the ε-greedy go policy (paper: 0, 0.1, 0.3; default 0.1).
@@ -153,6 +155,7 @@ class TabularConfig:
     her_unique: bool = struct.field(pytree_node=False, default=False)
     evaluate: bool = struct.field(pytree_node=False, default=True)
     sweep_width: int = struct.field(pytree_node=False, default=16)
+    sweep_chunk: int = struct.field(pytree_node=False, default=200)
     eps: Any = 0.1
     alpha: Any = 0.1
     gamma: Any = 0.99
@@ -176,6 +179,7 @@ class TabularConfig:
         check_int("go_limit", self.go_limit, 1)
         check_int("max_pe_len", self.max_pe_len, 0)
         check_int("sweep_width", self.sweep_width, 1)
+        check_int("sweep_chunk", self.sweep_chunk, 1)
         check_choice("actions", self.actions, ACTION_SETS)
         from pe_jax.post_explore import PE_RULES
 

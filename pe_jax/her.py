@@ -46,12 +46,15 @@ def select_relabel(
     return idx.astype(jnp.int32), valid
 
 
-def first_reach(tr: Transitions, goals: jax.Array) -> jax.Array:
+def first_reach(tr: Transitions, goals: jax.Array, n_cells: int) -> jax.Array:
     """``t*`` for each goal: the first step whose next cell is the goal (``(J,)`` int32).
 
-    Goals never entered get ``0`` (callers only ask for entered cells)."""
-    hit = (tr.cell_t[None, :] == goals[:, None]) & (tr.phase[None, :] > 0)  # (J, L)
-    return jnp.argmax(hit, axis=1).astype(jnp.int32)
+    Computed by a scatter-min over the steps, ``first[c] = min{t : cell_t = c}``. Goals never
+    entered get ``L`` (callers only ask for entered cells)."""
+    n = tr.cell_t.shape[0]
+    t = jnp.arange(n, dtype=jnp.int32)
+    first = jnp.full((n_cells,), n, jnp.int32).at[tr.cell_t].min(jnp.where(tr.phase > 0, t, n))
+    return first[goals]
 
 
 def sweep_lanes(
@@ -60,6 +63,7 @@ def sweep_lanes(
     go_len: jax.Array,
     relabel_idx: jax.Array,
     relabel_valid: jax.Array,
+    n_cells: int,
     unique: bool = False,
     active: jax.Array | bool = True,
 ) -> SweepLanes:
@@ -68,24 +72,27 @@ def sweep_lanes(
     Jobs: ``0`` = the sampled goal ``g`` over the go part (``t_end = go_len - 1``), then one
     per relabelled step ``j`` with goal ``cell(s_j)`` and ``t_end = t*``. Jobs with the same goal
     are identical sweeps (a relabelled goal equal to ``g`` means ``g`` was reached, which ends
-    the go part), so a lane is (goal, t_end, number of jobs). With ``unique``, the relabelled
-    jobs of one goal count once. ``active=False`` gives no sweeps at all.
+    the go part), so a lane is (goal, t_end, number of jobs); the lane of a goal is its first
+    job. With ``unique``, the relabelled jobs of one goal count once. ``active=False`` gives
+    no sweeps at all.
 
     Returns:
       :class:`SweepLanes` with ``J = 1 + len(relabel_idx)`` lanes.
     """
+    goal = jnp.asarray(goal, jnp.int32)
     r_goal = tr.cell_t[relabel_idx]
-    goals = jnp.concatenate([jnp.asarray(goal, jnp.int32)[None], r_goal])  # (J,)
+    goals = jnp.concatenate([goal[None], r_goal])  # (J,)
     valid = jnp.concatenate([jnp.ones((1,), bool), relabel_valid]) & jnp.asarray(active)
-    t_end = jnp.concatenate([(jnp.asarray(go_len, jnp.int32) - 1)[None], first_reach(tr, r_goal)])
+    t_end = jnp.concatenate(
+        [(jnp.asarray(go_len, jnp.int32) - 1)[None], first_reach(tr, r_goal, n_cells)]
+    )
     j = goals.shape[0]
-    order = jnp.arange(j)
-    same = (goals[:, None] == goals[None, :]) & valid[:, None] & valid[None, :]  # (J, J)
-    leader = valid & ~jnp.any(same & (order[None, :] < order[:, None]), axis=1)
-    is_main = order == 0
-    n_main = jnp.sum(same & is_main[None, :], axis=1)
-    n_relabel = jnp.sum(same & ~is_main[None, :], axis=1)
+    order = jnp.arange(j, dtype=jnp.int32)
+    first_job = jnp.full((n_cells,), j, jnp.int32).at[goals].min(jnp.where(valid, order, j))
+    leader = valid & (first_job[goals] == order)
+    n_relabel = jnp.zeros((n_cells,), jnp.int32).at[r_goal].add(valid[1:].astype(jnp.int32))
     if unique:
         n_relabel = jnp.minimum(n_relabel, 1)
-    repeats = jnp.where(leader, n_main + n_relabel, 0).astype(jnp.int32)
-    return SweepLanes(goal=goals, t_end=jnp.maximum(t_end, 0), repeats=repeats)
+    n_main = ((goals == goal) & valid[0]).astype(jnp.int32)
+    repeats = jnp.where(leader, n_main + n_relabel[goals], 0).astype(jnp.int32)
+    return SweepLanes(goal=goals, t_end=jnp.clip(t_end, 0, tr.cell_t.shape[0] - 1), repeats=repeats)

@@ -63,7 +63,7 @@ class Trace(NamedTuple):
 class TrainState:
     """State of one run (one seed)."""
 
-    q: jax.Array  # (n_cells * n_dirs, n_cells, n_actions) float32
+    q: jax.Array  # (n_cells, n_cells * n_dirs, n_actions) float32, Q[g, s, a]
     counts: jax.Array  # (n_cells,) int32 visit counts (goal space = counts > 0)
     env_steps: jax.Array  # () int32, every env step so far
     episodes: jax.Array  # () int32, IMGEP episodes so far (initialisation excluded)
@@ -71,6 +71,9 @@ class TrainState:
     layout: Any  # envs.gridworld.Layout, the run's board
     eval_mask: jax.Array  # (n_cells,) bool, reachable cells except the start
     trace: Trace  # the most recent goal-reaching episode (the latest one until one reaches)
+    plan: tabular_q.SweepPlan  # Q-sweeps of the latest episode
+    sweep_i: jax.Array  # () int32, sweep iterations of ``plan`` done
+    pending: jax.Array  # () bool, ``plan`` not finished yet
     key: jax.Array  # PRNG key
 
 
@@ -118,18 +121,23 @@ def _where(pred: jax.Array, a: Any, b: Any) -> Any:
 
 
 class _RolloutCarry(NamedTuple):
-    env: Any  # GridState
+    pos: jax.Array  # (2,) int32 agent cell (x, y)
+    dir: jax.Array  # () int32 agent direction
+    step_count: jax.Array  # () int32
     phase: jax.Array  # () int32 phase of the next step
     go_len: jax.Array  # () int32 go steps taken
     pe_left: jax.Array  # () int32 post-exploration steps left
     counts: jax.Array  # (n_cells,) int32
-    key: jax.Array
 
 
 def _rollout(
     config: TabularConfig, q: jax.Array, counts: jax.Array, layout, goal: jax.Array, key
 ) -> tuple[Transitions, jax.Array, jax.Array]:
-    """One episode from the start: go (ε-greedy on ``Q[s, goal]``), then post-exploration.
+    """One episode from the start: go (ε-greedy on ``Q[goal, s]``), then post-exploration.
+
+    The episode's random numbers are drawn up front, ``u ~ U[0, 1)^(L_max, 3 + n_actions)``:
+    column 0 decides ε-exploration, 1 the exploratory action, 2 the post-exploration action,
+    the rest break greedy ties (:func:`pe_jax.agents.tabular_q.eps_greedy_u`).
 
     Returns:
       the transitions ``(L_max,)``, the positions after each step ``(L_max, 2)`` and the
@@ -142,16 +150,20 @@ def _rollout(
     counts = counts.at[start].add(jnp.int32(config.count_start))
     goal = jnp.asarray(goal, jnp.int32)
     q_goal = jnp.clip(goal, 0, task.n_cells - 1)
+    n_a = config.n_actions
+    u = jax.random.uniform(key, (config.rollout_len, 3 + n_a))
 
-    def step(c: _RolloutCarry, _):
-        key, k_act, k_pe = jax.random.split(c.key, 3)
-        s_tm1 = _state_index(config, task, c.env)
-        a_go = tabular_q.eps_greedy(k_act, q[s_tm1, q_goal], config.eps, config.tie_break)
-        a_pe = jax.random.randint(k_pe, (), 0, config.n_actions, jnp.int32)
+    def step(c: _RolloutCarry, u_t):
+        env_c = env0.replace(pos=c.pos, dir=c.dir, step_count=c.step_count)
+        s_tm1 = _state_index(config, task, env_c)
+        a_go = tabular_q.eps_greedy_u(
+            q[q_goal, s_tm1], config.eps, u_t[0], u_t[1], u_t[3:], config.tie_break
+        )
+        a_pe = jnp.minimum((u_t[2] * n_a).astype(jnp.int32), n_a - 1)
         in_go = c.phase == GO
         live = c.phase != PAD
         a = jnp.where(in_go, a_go, a_pe)
-        env = _env_step(config, task, c.env, a)
+        env = _env_step(config, task, env_c, a)
         cell = _cell(task, env.pos)
         reached = in_go & (cell == goal)
         terminal = env.terminated
@@ -169,25 +181,28 @@ def _rollout(
             terminal_t=terminal & live,
             phase=c.phase,
         )
+        pos = jnp.where(live, env.pos, c.pos)
         new = _RolloutCarry(
-            env=_where(live, env, c.env),
+            pos=pos,
+            dir=jnp.where(live, env.dir, c.dir),
+            step_count=jnp.where(live, env.step_count, c.step_count),
             phase=jnp.where(live, phase, PAD).astype(jnp.int32),
             go_len=go_len,
             pe_left=pe_left,
             counts=counts,
-            key=key,
         )
-        return new, (out, jnp.where(live, env.pos, c.env.pos))
+        return new, (out, pos)
 
     c0 = _RolloutCarry(
-        env=env0,
+        pos=env0.pos,
+        dir=env0.dir,
+        step_count=env0.step_count,
         phase=jnp.int32(GO),
         go_len=jnp.int32(0),
         pe_left=jnp.int32(0),
         counts=counts,
-        key=key,
     )
-    c, (tr, pos) = jax.lax.scan(step, c0, None, length=config.rollout_len)
+    c, (tr, pos) = jax.lax.scan(step, c0, u)
     return tr, pos, c.counts
 
 
@@ -202,7 +217,12 @@ def _trace(layout, pos: jax.Array, phase: jax.Array, goal_xy: jax.Array, reached
 
 
 def _episode(config: TabularConfig, state: TrainState, active: jax.Array) -> TrainState:
-    """One IMGEP episode (Algorithm 1's loop body); no change at all where ``active`` is false."""
+    """Start one IMGEP episode (Algorithm 1's loop body up to the update) where ``active``.
+
+    Samples the goal, rolls out go + post-exploration, updates the counts, draws the hindsight
+    goals and stores the episode's Q-sweeps as ``state.plan`` (``state.pending``); the sweeps
+    themselves run in :func:`_round`. Where ``active`` is false nothing changes.
+    """
     task = make_task(config.task)
     key, k_goal, k_roll, k_her = jax.random.split(state.key, 4)
     goal = gsp.sample_goal(k_goal, gsp.GoalSpace(state.counts), config.tau)
@@ -212,28 +232,70 @@ def _episode(config: TabularConfig, state: TrainState, active: jax.Array) -> Tra
     reached = jnp.any(in_go & (tr.cell_t == goal))
     n_steps = jnp.sum(tr.phase != PAD).astype(jnp.int32)
     idx, valid = her.select_relabel(k_her, tr.phase, config.her_fraction)
-    lanes = her.sweep_lanes(tr, goal, go_len, idx, valid, config.her_unique, active)
-    q = tabular_q.sweep(state.q, tr, lanes, config.alpha, config.gamma, config.sweep_width)
+    lanes = her.sweep_lanes(tr, goal, go_len, idx, valid, task.n_cells, config.her_unique)
+    plan = tabular_q.make_plan(tr, lanes, config.sweep_width)
     goal_xy = jnp.stack([goal % task.width, goal // task.width])
     new_trace = _trace(state.layout, pos, tr.phase, goal_xy, reached)
     keep_trace = state.trace.reached & ~reached
-    small_new = (counts, state.env_steps + n_steps, state.episodes + 1, key)
-    small_old = (state.counts, state.env_steps, state.episodes, state.key)
-    counts, env_steps, episodes, key = _where(active, small_new, small_old)
+    new = (counts, state.env_steps + n_steps, state.episodes + 1, key, plan, jnp.int32(0), True)
+    old = (
+        state.counts,
+        state.env_steps,
+        state.episodes,
+        state.key,
+        state.plan,
+        state.sweep_i,
+        state.pending,
+    )
+    counts, env_steps, episodes, key, plan, sweep_i, pending = _where(active, new, old)
     trace = _where(active & ~keep_trace, new_trace, state.trace)
     return state.replace(
-        q=q, counts=counts, env_steps=env_steps, episodes=episodes, key=key, trace=trace
+        counts=counts,
+        env_steps=env_steps,
+        episodes=episodes,
+        key=key,
+        plan=plan,
+        sweep_i=sweep_i,
+        pending=pending,
+        trace=trace,
     )
 
 
+def _round(
+    config: TabularConfig, state: TrainState, target: jax.Array, active: jax.Array
+) -> TrainState:
+    """One round: start an episode if none is pending and ``env_steps < target``, then run up
+    to ``config.sweep_chunk`` iterations of the pending Q-sweeps.
+
+    A run's sequence of operations (episode, all its sweeps, next episode, ...) does not depend
+    on how the sweeps are cut into rounds; under ``vmap`` a seed with a long sweep keeps
+    sweeping while the others start new episodes, so no seed waits for the slowest sweep.
+    """
+    start = active & ~state.pending & (state.env_steps < target)
+    state = _episode(config, state, start)
+    sweeping = active & state.pending
+    q, i = tabular_q.sweep_steps(
+        state.q,
+        state.plan,
+        state.sweep_i,
+        state.sweep_i + config.sweep_chunk,
+        sweeping,
+        config.alpha,
+        config.gamma,
+    )
+    done = i >= tabular_q.plan_iterations(state.plan)
+    return state.replace(q=q, sweep_i=i, pending=state.pending & ~done)
+
+
 def _train_until(config: TabularConfig, state: TrainState, target: jax.Array) -> TrainState:
-    """Run episodes while ``env_steps < target`` (the last episode may overshoot)."""
+    """Run episodes while ``env_steps < target`` (the last episode may overshoot), and finish
+    the last episode's sweeps."""
 
     def cond(cs, st):
-        return st.env_steps < cs[1]
+        return (st.env_steps < cs[1]) | st.pending
 
     def body(cs, st, active):
-        return _episode(cs[0], st, active)
+        return _round(cs[0], st, cs[1], active)
 
     return tabular_q.masked_while(cond, body, state, (config, target))
 
@@ -248,21 +310,30 @@ def evaluate(config: TabularConfig, state: TrainState, key: jax.Array) -> jax.Ar
     task = make_task(config.task)
     env0 = task.reset_to(state.layout)
     q = state.q
+    n = task.n_cells
+    goals = jnp.arange(n, dtype=jnp.int32)
+    u = jax.random.uniform(key, (config.go_limit, n, config.n_actions))
 
-    def one_goal(goal, k):
-        def step(c, k_t):
-            env, done, hit = c
-            a = tabular_q.greedy(k_t, q[_state_index(config, task, env), goal], config.tie_break)
-            env2 = _env_step(config, task, env, a)
-            now = ~done & (_cell(task, env2.pos) == goal)
-            return (env2, done | now | env2.terminated, hit | now), None
+    def step_one(pos, d, sc, goal, u_t):
+        env = env0.replace(pos=pos, dir=d, step_count=sc)
+        a = tabular_q.greedy_u(q[goal, _state_index(config, task, env)], u_t, config.tie_break)
+        env2 = _env_step(config, task, env, a)
+        return env2.pos, env2.dir, env2.step_count, env2.terminated
 
-        keys = jax.random.split(k, config.go_limit)
-        (_, _, hit), _ = jax.lax.scan(step, (env0, jnp.bool_(False), jnp.bool_(False)), keys)
-        return hit
+    def step(c, u_t):
+        pos, d, sc, done, hit = c  # (n, 2), (n,), (n,), (n,), (n,)
+        pos2, d2, sc2, term = jax.vmap(step_one)(pos, d, sc, goals, u_t)
+        now = ~done & (_cell(task, pos2) == goals)
+        return (pos2, d2, sc2, done | now | term, hit | now), None
 
-    goals = jnp.arange(task.n_cells, dtype=jnp.int32)
-    hits = jax.vmap(one_goal)(goals, jax.random.split(key, task.n_cells))
+    c0 = (
+        jnp.broadcast_to(env0.pos, (n, 2)),
+        jnp.broadcast_to(env0.dir, (n,)),
+        jnp.broadcast_to(env0.step_count, (n,)),
+        jnp.zeros((n,), bool),
+        jnp.zeros((n,), bool),
+    )
+    (_, _, _, _, hits), _ = jax.lax.scan(step, c0, u)
     m = state.eval_mask
     return jnp.sum(hits & m) / jnp.maximum(jnp.sum(m), 1)
 
@@ -297,8 +368,22 @@ def init(config: TabularConfig, key: jax.Array) -> TrainState:
         layout=layout,
         eval_mask=eval_mask,
         trace=_trace(layout, pos, tr.phase, jnp.full((2,), -1, jnp.int32), False),
+        plan=_empty_plan(config, tr),
+        sweep_i=jnp.int32(0),
+        pending=jnp.bool_(False),
         key=key,
     )
+
+
+def _empty_plan(config: TabularConfig, tr: Transitions) -> tabular_q.SweepPlan:
+    """A plan with no work, of the shapes the episodes produce."""
+    j = config.rollout_len + 1
+    lanes = tabular_q.SweepLanes(
+        goal=jnp.zeros((j,), jnp.int32),
+        t_end=jnp.zeros((j,), jnp.int32),
+        repeats=jnp.zeros((j,), jnp.int32),
+    )
+    return tabular_q.make_plan(tr, lanes, config.sweep_width)
 
 
 def _snapshot(config: TabularConfig, state: TrainState, success: jax.Array) -> dict:

@@ -1,6 +1,7 @@
 """Goal-conditioned tabular Q-learning: ``init / act / update`` as pure functions.
 
-The table is ``Q[s, g, a]`` with ``s`` the state index (``cell · n_dirs + dir``), ``g`` the goal
+The table is ``Q[g, s, a]`` (goal-major, so one goal's slice is contiguous and a sweep stays in
+cache) with ``s`` the state index (``cell · n_dirs + dir``), ``g`` the goal
 cell and ``a`` the action; float32, zeros at start (PROTOCOL §2).
 
 Update (paper, Eq. 1; PROTOCOL §2, RA), one chronological sweep over a trajectory prefix for a
@@ -47,8 +48,8 @@ class SweepLanes(NamedTuple):
 
 
 def init(n_states: int, n_goals: int, n_actions: int) -> jax.Array:
-    """The zero table ``Q[s, g, a]``, float32 ``(n_states, n_goals, n_actions)``."""
-    return jnp.zeros((n_states, n_goals, n_actions), jnp.float32)
+    """The zero table ``Q[g, s, a]``, float32 ``(n_goals, n_states, n_actions)``."""
+    return jnp.zeros((n_goals, n_states, n_actions), jnp.float32)
 
 
 def greedy(key: jax.Array, q_row: jax.Array, tie_break: str = "random") -> jax.Array:
@@ -69,6 +70,30 @@ def eps_greedy(
     a_rand = jax.random.randint(k_rand, (), 0, q_row.shape[-1], jnp.int32)
     explore = jax.random.uniform(k_explore) < eps
     return jnp.where(explore, a_rand, greedy(k_tie, q_row, tie_break))
+
+
+def greedy_u(q_row: jax.Array, u_tie: jax.Array, tie_break: str = "random") -> jax.Array:
+    """:func:`greedy` from given uniforms ``u_tie`` ``(n_actions,)``: the tied action with the
+    largest ``u_tie`` (uniform over the ties)."""
+    if tie_break == "first":
+        return jnp.argmax(q_row).astype(jnp.int32)
+    best = q_row == jnp.max(q_row)
+    return jnp.argmax(jnp.where(best, u_tie, -1.0)).astype(jnp.int32)
+
+
+def eps_greedy_u(
+    q_row: jax.Array,
+    eps: jax.Array,
+    u_explore: jax.Array,
+    u_action: jax.Array,
+    u_tie: jax.Array,
+    tie_break: str = "random",
+) -> jax.Array:
+    """:func:`eps_greedy` from given uniforms: explore if ``u_explore < ε``, then the action
+    ``floor(u_action · n_actions)``; else :func:`greedy_u`."""
+    n = q_row.shape[-1]
+    a_rand = jnp.minimum((u_action * n).astype(jnp.int32), n - 1)
+    return jnp.where(u_explore < eps, a_rand, greedy_u(q_row, u_tie, tie_break))
 
 
 def q_learning_target(r_t: jax.Array, discount_t: jax.Array, q_t: jax.Array) -> jax.Array:
@@ -124,7 +149,7 @@ def masked_while(
 
 class _SweepCarry(NamedTuple):
     i: jax.Array  # () int32 iteration
-    q: jax.Array  # (n_states, n_goals, n_actions) float32
+    q: jax.Array  # (n_goals, n_states, n_actions) float32
 
 
 class _Schedule(NamedTuple):
@@ -133,6 +158,16 @@ class _Schedule(NamedTuple):
     lane: jax.Array  # (width, M) int32 lane id (J = the empty dummy lane)
     start: jax.Array  # (width, M) int32 first iteration of each lane in its slot
     total: jax.Array  # (width,) int32 iterations of each slot
+
+
+class SweepPlan(NamedTuple):
+    """Everything a (possibly interrupted) sweep needs, packed for one gather per iteration."""
+
+    tr_p: jax.Array  # (L, 5) int32: s_tm1, a_tm1, s_t, cell_t, terminal_t
+    sched_ls: jax.Array  # (W, M, 2) int32: lane id, first iteration in the slot
+    later_starts: jax.Array  # (W, M - 1) int32: first iterations of the 2nd.. lanes
+    total: jax.Array  # (W,) int32 iterations of each slot
+    lane_gl: jax.Array  # (J + 1, 2) int32: goal, t_end + 1 (row J: empty dummy lane)
 
 
 def pack_lanes(lanes: SweepLanes, width: int) -> _Schedule:
@@ -157,6 +192,86 @@ def pack_lanes(lanes: SweepLanes, width: int) -> _Schedule:
     return _Schedule(lane=lane, start=start, total=jnp.sum(w, axis=1).astype(jnp.int32))
 
 
+def make_plan(tr: Transitions, lanes: SweepLanes, width: int = 16) -> SweepPlan:
+    """Pack ``tr`` and ``lanes`` into a :class:`SweepPlan` with ``width`` (static) slots."""
+    j = lanes.goal.shape[0]
+    width = max(1, min(width, j))
+    sched = pack_lanes(lanes, width)
+    lane_gl = jnp.stack(
+        [
+            jnp.concatenate([lanes.goal, jnp.zeros((1,), jnp.int32)]),
+            jnp.concatenate([lanes.t_end + 1, jnp.ones((1,), jnp.int32)]),
+        ],
+        axis=-1,
+    ).astype(jnp.int32)
+    tr_p = jnp.stack(
+        [tr.s_tm1, tr.a_tm1, tr.s_t, tr.cell_t, tr.terminal_t.astype(jnp.int32)], axis=-1
+    ).astype(jnp.int32)
+    return SweepPlan(
+        tr_p=tr_p,
+        sched_ls=jnp.stack([sched.lane, sched.start], axis=-1),
+        later_starts=sched.start[:, 1:],
+        total=sched.total,
+        lane_gl=lane_gl,
+    )
+
+
+def plan_iterations(plan: SweepPlan) -> jax.Array:
+    """Iterations the whole plan takes, ``max_slot total``."""
+    return jnp.max(plan.total)
+
+
+def sweep_steps(
+    q: jax.Array,
+    plan: SweepPlan,
+    i0: jax.Array,
+    stop: jax.Array,
+    active: jax.Array,
+    alpha: jax.Array,
+    gamma: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """Run iterations ``i0 .. min(stop, plan_iterations) - 1`` of ``plan`` (none if not
+    ``active``); returns ``(q, i)``. Splitting a plan over several calls gives the same table
+    as one call.
+
+    Iteration ``i`` of slot ``w``: its current lane ``k`` (the last whose first iteration is
+    ``<= i``) updates transition ``t = (i - start_k) mod (t_end_k + 1)`` for goal ``g_k`` (the
+    update of the module docstring), while ``i < total_w``.
+    """
+    consts = (
+        plan,
+        jnp.minimum(jnp.asarray(stop, jnp.int32), plan_iterations(plan)),
+        jnp.asarray(active, bool),
+        jnp.asarray(alpha, jnp.float32),
+        jnp.asarray(gamma, jnp.float32),
+    )
+
+    def cond(cs, c):
+        return cs[2] & (c.i < cs[1])
+
+    def body(cs, c, on_loop):
+        plan, _, _, alpha, gamma = cs
+        m = jnp.sum(plan.later_starts <= c.i, axis=1)  # (W,) current lane of each slot
+        ls = jnp.take_along_axis(plan.sched_ls, m[:, None, None], axis=1)[:, 0]  # (W, 2)
+        gl = plan.lane_gl[ls[:, 0]]  # (W, 2)
+        goal = gl[:, 0]
+        t = (c.i - ls[:, 1]) % gl[:, 1]  # (W,)
+        on = on_loop & (c.i < plan.total)  # (W,)
+        x = plan.tr_p[t]  # (W, 5)
+        s_tm1, a_tm1, s_t = x[:, 0], x[:, 1], x[:, 2]
+        hit = x[:, 3] == goal
+        r_t = hit.astype(jnp.float32)
+        discount_t = gamma * (1.0 - (hit | (x[:, 4] > 0)).astype(jnp.float32))
+        rows = c.q[goal[:, None], jnp.stack([s_tm1, s_t], axis=1)]  # (W, 2, n_actions)
+        q_tm1 = jnp.take_along_axis(rows[:, 0], a_tm1[:, None], axis=1)[:, 0]
+        delta = alpha * (q_learning_target(r_t, discount_t, rows[:, 1]) - q_tm1)
+        q_new = c.q.at[goal, s_tm1, a_tm1].add(jnp.where(on, delta, 0.0))
+        return _SweepCarry(i=c.i + on_loop.astype(jnp.int32), q=q_new)
+
+    out = masked_while(cond, body, _SweepCarry(i=jnp.asarray(i0, jnp.int32), q=q), consts)
+    return out.q, out.i
+
+
 def sweep(
     q: jax.Array,
     tr: Transitions,
@@ -165,7 +280,7 @@ def sweep(
     gamma: jax.Array,
     width: int = 16,
 ) -> jax.Array:
-    """Run the Q-learning sweeps of ``lanes`` over ``tr`` (see the module docstring).
+    """Run all Q-learning sweeps of ``lanes`` over ``tr`` (see the module docstring).
 
     The lanes are packed into ``width`` (static) parallel slots (:func:`pack_lanes`); a slot
     runs its lanes one after another, each lane its ``repeats`` sweeps over
@@ -176,52 +291,6 @@ def sweep(
     Returns:
       the updated table.
     """
-    j = lanes.goal.shape[0]
-    width = max(1, min(width, j))
-    sched = pack_lanes(lanes, width)
-    # Packed operands: one gather per iteration for each of schedule, lane, transition.
-    sched_ls = jnp.stack([sched.lane, sched.start], axis=-1)  # (W, M, 2)
-    lane_gl = jnp.stack(
-        [
-            jnp.concatenate([lanes.goal, jnp.zeros((1,), jnp.int32)]),
-            jnp.concatenate([lanes.t_end + 1, jnp.ones((1,), jnp.int32)]),
-        ],
-        axis=-1,
-    ).astype(jnp.int32)  # (J + 1, 2) goal, length
-    tr_p = jnp.stack(
-        [tr.s_tm1, tr.a_tm1, tr.s_t, tr.cell_t, tr.terminal_t.astype(jnp.int32)], axis=-1
-    ).astype(jnp.int32)  # (L, 5)
-    consts = (
-        tr_p,
-        sched_ls,
-        sched.start[:, 1:],
-        sched.total,
-        lane_gl,
-        jnp.asarray(alpha, jnp.float32),
-        jnp.asarray(gamma, jnp.float32),
-    )
-
-    def cond(cs, c):
-        return c.i < jnp.max(cs[3])
-
-    def body(cs, c, active):
-        tr_p, sched_ls, later_starts, total, lane_gl, alpha, gamma = cs
-        m = jnp.sum(later_starts <= c.i, axis=1)  # (W,) current lane of each slot
-        ls = jnp.take_along_axis(sched_ls, m[:, None, None], axis=1)[:, 0]  # (W, 2)
-        gl = lane_gl[ls[:, 0]]  # (W, 2)
-        goal = gl[:, 0]
-        t = (c.i - ls[:, 1]) % gl[:, 1]  # (W,)
-        on = active & (c.i < total)  # (W,)
-        x = tr_p[t]  # (W, 5)
-        s_tm1, a_tm1, s_t = x[:, 0], x[:, 1], x[:, 2]
-        r_t = (x[:, 3] == goal).astype(jnp.float32)
-        done = (x[:, 3] == goal) | (x[:, 4] > 0)
-        discount_t = gamma * (1.0 - done.astype(jnp.float32))
-        rows = c.q[jnp.stack([s_tm1, s_t], axis=1), goal[:, None]]  # (W, 2, n_actions)
-        q_tm1 = jnp.take_along_axis(rows[:, 0], a_tm1[:, None], axis=1)[:, 0]
-        delta = alpha * (q_learning_target(r_t, discount_t, rows[:, 1]) - q_tm1)
-        q_new = c.q.at[s_tm1, goal, a_tm1].add(jnp.where(on, delta, 0.0))
-        return _SweepCarry(i=c.i + active.astype(jnp.int32), q=q_new)
-
-    out = masked_while(cond, body, _SweepCarry(i=jnp.int32(0), q=q), consts)
-    return out.q
+    plan = make_plan(tr, lanes, width)
+    q, _ = sweep_steps(q, plan, 0, plan_iterations(plan), True, alpha, gamma)
+    return q
