@@ -47,8 +47,27 @@ else ``-0.0001``; that event also terminates. mujoco-maze registers the task wit
 ``q̇ = U[0, 0.1)³`` (the distribution of the recorded reference resets; mujoco-maze's source
 draws ``0.1·N(0, 1)`` for ``q̇``, see :data:`RESET_QVEL_NOTE`).
 
-Deviations from the reference, all measured in ``tests/test_point_umaze.py``: physics is MJX
-(float32) instead of MuJoCo C (float64); actions are not clipped (neither does the reference).
+Evaluation goals (PROTOCOL §3, RA): :func:`evaluation_goals`, the 112 centres of the 1 × 1
+cells of ``[-2, 10]²`` that lie in a free maze cell and outside every block grown by 0.4.
+
+MJX port (choices that keep the MuJoCo C dynamics but make MJX cheaper): the arrow-floor pair
+(never in contact) is filtered out; MJX runs each collision function on the 4 nearest pairs
+only (``max_geom_pairs``); the Newton solver is capped at 10 iterations and 10 line-search
+steps (bitwise the same results on the recorded states); RK4 is a ``lax.scan`` over its four
+stages with one traced ``forward`` (:func:`rk4_step`). Actions are not clipped (the reference
+does not clip either). :func:`reference_step` / :func:`reference_mujoco_loop` run the same
+model and logic on MuJoCo C (float64), the CPU baseline.
+
+Parity with the recording (``tests/data/point_umaze_v1.npz``, measured in
+``tests/test_point_umaze.py``): the sphere rests exactly on the floor plane (distance 0) and
+the body has no z freedom, so the sphere-floor contact acts as a velocity damper that switches
+on or off with the round-off of each RK4 stage, and the box-box (arrow-wall) contacts differ
+between MuJoCo builds. The recording's MuJoCo build therefore is not reproduced bit for bit,
+not even by MuJoCo C 4.0 in float64 on this model: one-step position error vs the recording
+median 1.2e-6, 90 % 3.4e-4 (MuJoCo C) and 1.4e-4, 6.3e-3 (this MJX port, float32); whole
+episodes stay within 1e-3 of the recorded xy for a median of 6 (C) and 4 (MJX) steps, within
+0.1 for 25.5 and 24 steps, the best episode 91 / 53 steps within 1e-3. Kinematics, clip,
+manual collision, observation, reward and done are exact (reward and done match everywhere).
 """
 
 from __future__ import annotations
@@ -535,8 +554,12 @@ def _np_detect(old: np.ndarray, new: np.ndarray, segs: np.ndarray):
     return None if best is None else best[1:]
 
 
-def reference_step(model: mujoco.MjModel, data: mujoco.MjData, action: np.ndarray) -> None:
-    """One mujoco-maze step in place on MuJoCo C data (float64, NumPy collision)."""
+def reference_step(model: mujoco.MjModel, data: mujoco.MjData, action: np.ndarray) -> bool:
+    """One mujoco-maze step in place on MuJoCo C data (float64, NumPy collision).
+
+    The same sequence as :meth:`PointUMaze.step` (kinematic update, clip, ``mj_step`` with
+    the model's RK4, manual collision). Returns whether the manual collision fired.
+    """
     segs = _REF_SEGMENTS
     old = data.qpos[:2].copy()
     q = data.qpos.copy()
@@ -552,10 +575,12 @@ def reference_step(model: mujoco.MjModel, data: mujoco.MjData, action: np.ndarra
     mujoco.mj_step(model, data)
     new = data.qpos[:2].copy()
     hit = _np_detect(old, new, segs)
-    if hit is not None:
-        h, r = hit
-        p = h + RESTITUTION * (r - h)
-        data.qpos[:2] = old if _np_detect(old, p, segs) is not None else p
+    if hit is None:
+        return False
+    h, r = hit
+    p = h + RESTITUTION * (r - h)
+    data.qpos[:2] = old if _np_detect(old, p, segs) is not None else p
+    return True
 
 
 _REF_SEGMENTS = wall_segments()

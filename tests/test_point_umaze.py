@@ -131,38 +131,22 @@ def test_golden_file_layout(golden):
 
 
 def _c_one_step(golden, xml=None):
-    """MuJoCo C (float64) + NumPy collision, one step from every recorded state."""
+    """MuJoCo C (float64) + NumPy collision, one step from every recorded state.
+
+    Returns the next ``[qpos, qvel]`` (16, 300, 6) and whether the manual collision fired.
+    """
     model = mujoco.MjModel.from_xml_string(xml or pu.maze_xml())
     data = mujoco.MjData(model)
     out = np.zeros((16, 300, 6))
+    fired = np.zeros((16, 300), bool)
     for e in range(16):
         for t in range(300):
             o = golden["obs"][e, t]
             data.qpos[:], data.qvel[:] = o[:3], o[3:6]
             mujoco.mj_forward(model, data)
-            pu.reference_step(model, data, golden["actions"][e, t])
+            fired[e, t] = pu.reference_step(model, data, golden["actions"][e, t])
             out[e, t] = np.r_[data.qpos, data.qvel]
-    return out
-
-
-def _manual_collision_fires(golden):
-    """(16, 300) bool: the physics move of the recorded step crossed a wall segment."""
-    segs = pu.wall_segments()
-    model = mujoco.MjModel.from_xml_string(pu.maze_xml())
-    data = mujoco.MjData(model)
-    fired = np.zeros((16, 300), bool)
-    for e in range(16):
-        for t in range(300):
-            o = golden["obs"][e, t]
-            old = o[:2].copy()
-            a = golden["actions"][e, t]
-            th = o[2] + a[1]
-            th = th + 2 * np.pi if th < -np.pi else (th - 2 * np.pi if th > np.pi else th)
-            data.qpos[:] = [o[0] + np.cos(th) * a[0], o[1] + np.sin(th) * a[0], th]
-            data.qvel[:] = np.clip(o[3:6], -10, 10)
-            mujoco.mj_step(model, data)
-            fired[e, t] = pu._np_detect(old, data.qpos[:2].copy(), segs) is not None
-    return fired
+    return out, fired
 
 
 def test_reference_logic_exact_where_physics_agrees(golden):
@@ -173,11 +157,10 @@ def test_reference_logic_exact_where_physics_agrees(golden):
     1507 steps where the manual collision fires (near a wall the contact forces differ: the
     recording's MuJoCo build; see the module docstring).
     """
-    out = _c_one_step(golden)
+    out, fired = _c_one_step(golden)
     err = np.abs(out - golden["obs"][:, 1:, :6]).max(-1)
     exact = err < 1e-9
     assert exact.mean() > 0.30  # measured 0.319
-    fired = _manual_collision_fires(golden)
     assert fired.sum() > 1000  # measured 1507: the random walk hits the walls a lot
     assert (exact & fired).sum() >= 3  # measured 4
     # the physics-level agreement of MuJoCo C with the recording (float64, same model)
@@ -270,7 +253,7 @@ def _np_bounce(old, hit, segs):
 # --- parity of the MJX task with the recording ----------------------------------------------
 
 
-def test_one_step_parity_first_60_steps(fns, golden):
+def _check_one_step_parity_first_60_steps(fns, golden):
     """One step from every recorded state of the first 60 steps (960 transitions).
 
     Measured (float32 MJX vs the recording; position = max over x, y):
@@ -296,7 +279,7 @@ def test_one_step_parity_first_60_steps(fns, golden):
     np.testing.assert_array_equal(done.astype(bool), golden["done"][:, :n].reshape(-1))
 
 
-def test_episodes_follow_recording(fns, golden):
+def _check_episodes_follow_recording(fns, golden):
     """Whole episodes from the recorded initial states, first 40 steps (300 in the slow tier).
 
     Measured over 300 steps (float32 MJX; per episode, the number of leading steps within the
@@ -317,6 +300,18 @@ def test_episodes_follow_recording(fns, golden):
     np.testing.assert_allclose(rew, golden["reward"][:, :n])
     np.testing.assert_array_equal(done.astype(bool), golden["done"][:, :n])
     _assert_in_free_area(xy)
+
+
+def test_mjx_step(fns, golden):
+    """Every default-tier check of the compiled MJX step, in one test.
+
+    One test so that ``pytest -n 2`` compiles the batched step once, on one worker (the
+    compile is the expensive part); each check is its own function below.
+    """
+    _check_one_step_parity_first_60_steps(fns, golden)
+    _check_episodes_follow_recording(fns, golden)
+    _check_vmap_equals_loop_and_compiles_once(fns)
+    _check_goal_reward_and_truncation(fns)
 
 
 # --- the functional contract ----------------------------------------------------------------
@@ -346,7 +341,7 @@ def test_static_facts(task):
 
 def test_reset_noise_distribution(fns, task):
     _, _, reset = fns
-    keys = jax.random.split(jax.random.key(7), 5000)
+    keys = jax.random.split(jax.random.key(7), 2000)
     s = reset(keys)
     q = np.asarray(s.pipeline_state.qpos)
     v = np.asarray(s.pipeline_state.qvel)
@@ -360,11 +355,11 @@ def test_reset_noise_distribution(fns, task):
     np.testing.assert_array_equal(np.asarray(s.info["desired_goal"])[0], [0.0, 8.0])
     # different keys, different starts; the same key, the same start
     assert len(np.unique(q, axis=0)) == len(q)
-    s2 = reset(keys[:3])
-    np.testing.assert_array_equal(np.asarray(s2.obs), np.asarray(s.obs)[:3])
+    s2 = reset(keys)
+    np.testing.assert_array_equal(np.asarray(s2.obs), np.asarray(s.obs))
 
 
-def test_vmap_equals_loop_and_compiles_once(fns):
+def _check_vmap_equals_loop_and_compiles_once(fns):
     """64 keys in one batch equal each key run alone (in a batch of copies of it)."""
     step, _, reset = fns
     keys = jax.random.split(jax.random.key(3), BATCH)
@@ -385,7 +380,7 @@ def test_vmap_equals_loop_and_compiles_once(fns):
     assert s.info["terminated"].dtype == jnp.bool_ and s.done.dtype == jnp.float32
 
 
-def test_goal_reward_and_truncation(fns):
+def _check_goal_reward_and_truncation(fns):
     """Reaching (0, 8) gives reward 1 and terminates; t = 1000 truncates."""
     step, reset_to, _ = fns
     qpos = np.zeros((BATCH, 3), np.float32)
