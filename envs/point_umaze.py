@@ -127,6 +127,7 @@ def maze_xml(
     max_geom_pairs: int = MAX_GEOM_PAIRS,
     solver: str = "Newton",
     floor_contact: bool = True,
+    floor_height: float = 0.0,
 ) -> str:
     """MJCF of the point robot in the maze (physics facts of ``point.xml`` + ``MazeEnv``).
 
@@ -142,6 +143,12 @@ def maze_xml(
     * ``max_geom_pairs`` (an MJX custom numeric; -1 = all): MJX runs each collision function
       only on the nearest pairs by bounding sphere. The robot can touch at most three blocks at
       once (a corner), so 4 loses nothing.
+
+    ``floor_contact=False`` drops the sphere-floor contact and ``floor_height`` moves the floor
+    plane (the reference: contact on, height 0); both are knobs for experiments only. Measured:
+    raising the floor by 2e-7 (a contact that is always on in float32) moves the MJX one-step
+    error against the recording from a median of 1.4e-4 to 1.4e-3, and dropping the floor
+    shortens the replays (within 1e-3: median 3 instead of 4.5 steps).
     """
     half = 0.5 * scaling
     hz = 0.5 * MAZE_HEIGHT * scaling
@@ -169,7 +176,7 @@ def maze_xml(
     <geom condim="3" conaffinity="0" margin="0" friction="1 0.5 0.5" density="100"/>
   </default>
   <worldbody>
-    <geom name="floor" type="plane" pos="0 0 0" size="40 40 40" {floor_bits}
+    <geom name="floor" type="plane" pos="0 0 {floor_height!r}" size="40 40 40" {floor_bits}
           condim="3"/>
     <body name="torso" pos="0 0 0">
       <geom name="pointbody" type="sphere" contype="3" size="0.5" pos="0 0 0.5"/>
