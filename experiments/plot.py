@@ -11,9 +11,10 @@ arms and colours) this reads the matching results files under ``--results`` (def
 
 Figure kinds:
 
-* ``curves``: one panel per task, the metric (``success``, ``entropy``, ...) against env steps,
-  one line per arm (PE on blue, PE off orange), the mean over runs with a band of ± one
-  standard error. FourRooms runs over ε are pooled, so the curve is the average over ε.
+* ``curves``: one panel per task (three per row), the metric (``success``, ``entropy``, ...)
+  against env steps, one line per arm (PE on blue, PE off orange), the mean over runs with a
+  band of ± one standard error. FourRooms runs over ε are pooled, so the curve is the average
+  over ε.
 * ``traces_heatmaps``: Fig. 4, a 2 × ``n_arms`` grid: on top one recorded episode per arm on the
   board (go phase solid, post-exploration dashed, the episode's goal a green square, the start
   a triangle), below the per-cell visit counts accumulated up to the evaluation point nearest
@@ -87,8 +88,12 @@ def draw_curves(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list[Path]:
         return []
     styles = _arm_styles(run_cfg)
     n = len(tasks)
-    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
-    for ax, t in zip(axes[0], tasks):
+    ncols = n if n <= 3 else 3
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.4 * nrows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    for ax, t in zip(axes.flat, tasks):
         smoke = False
         for arm in [a["name"] for a in run_cfg["arms"]]:
             r = res.get((t["task"], arm))

@@ -85,7 +85,10 @@ def task_table(
         for _, fn in _metrics_for(r.arrays):
             iv = _interval(fn(r.arrays), groups, n_resamples=n_resamples, seed=seed)
             cells.append(_fmt(iv) if iv is not None else "n/a (non-finite)")
-        cells.append(_fmt_wall(float(r.meta.get("wall_time_s", float("nan")))))
+        wall = _fmt_wall(float(r.meta.get("wall_time_s", float("nan"))))
+        if "cpu_time_s" in r.meta:
+            wall += f" (CPU {_fmt_wall(float(r.meta['cpu_time_s']))})"
+        cells.append(wall)
         cells.append(R.describe_device(r.meta.get("device", {})))
         rows.append(cells)
     return header, rows

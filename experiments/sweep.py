@@ -441,13 +441,14 @@ def run_one(
             bar.update(max(0, int(done) - bar.n))
 
     started = R.utc_now()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         metrics = runner(configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress)
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0  # CPU seconds of every thread of this process
     idx = _local_runs(arm.n_runs)  # this host's runs (all of them with one process)
     arrays, other = _per_run_arrays(dict(metrics), len(idx))
     for key in R.REQUIRED_CURVES:
@@ -475,10 +476,11 @@ def run_one(
         "configs": [R.to_jsonable(c) for c in configs],
         "runner_extra": other,
         "command": list(cli),
+        "cpu_time_s": cpu,
         **R.provenance(wall, started),
     }
     R.write(path, arrays, meta)
-    log(summary_line(arm, arrays, wall, meta["device"]))
+    log(summary_line(arm, arrays, wall, meta["device"]) + f" (CPU time {cpu:.1f} s)")
     return ArmOutcome(arm, "done", f"{wall:.1f} s")
 
 

@@ -404,3 +404,98 @@ def test_smoke_sweep_all(tmp_path, capsys):
     ):
         pytest.skip("some trainer is not available: " + log)
     _check_smoke(names, out, figs, log)
+
+
+def _sweep_proc(args, env_extra, cwd):
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env.pop("XLA_FLAGS", None)
+    env.update(JAX_PLATFORMS="cpu", **env_extra)
+    return subprocess.Popen(
+        [sys.executable, "-m", "experiments.sweep", *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=False,
+    reason="multi-host: runner.plan_arm rebuilds TabularConfig from global (non-addressable) "
+    "arrays and its __post_init__ validation calls np.asarray on them (reported to the lead)",
+)
+def test_two_host_sweep_writes_per_host_files_equal_to_single_host(tmp_path):
+    """Two processes joined by jax.distributed run the same sweep: each writes its own runs,
+    process 0 draws the figures, the merged results equal a one-process sweep bit for bit, and
+    a second two-host invocation skips every arm."""
+    import socket
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = json.loads((S.CONFIG_DIR / "fig3.json").read_text())
+    cfg["tasks"] = [t for t in cfg["tasks"] if t["task"] == "MiniGrid-LavaGapS7-v0"]
+    cfg["tasks"][0]["smoke"]["grid"] = {"layout_seed": [0, 1, 2]}
+    d = tmp_path / "configs"
+    d.mkdir()
+    (d / "fig3.json").write_text(json.dumps(cfg))
+
+    def args(out):
+        return [
+            "--smoke",
+            "--no-progress",
+            "--configs",
+            str(d),
+            "--out",
+            str(out),
+            "--figures",
+            str(out / "figs"),
+        ]
+
+    def two_hosts(out):
+        with socket.socket() as s:
+            s.bind(("localhost", 0))
+            port = s.getsockname()[1]
+        procs = [
+            _sweep_proc(
+                args(out),
+                {
+                    "JAX_COORDINATOR_ADDRESS": f"localhost:{port}",
+                    "JAX_NUM_PROCESSES": "2",
+                    "JAX_PROCESS_ID": str(p),
+                },
+                root,
+            )
+            for p in range(2)
+        ]
+        logs = []
+        try:
+            logs = [p.communicate(timeout=900)[0] for p in procs]
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+        assert all(p.returncode == 0 for p in procs), "\n".join(logs)
+        return logs
+
+    multi = tmp_path / "multi"
+    logs = two_hosts(multi)
+    single = tmp_path / "single"
+    p = _sweep_proc(args(single), {"PE_JAX_DISTRIBUTED": "0"}, root)
+    log = p.communicate(timeout=900)[0]
+    assert p.returncode == 0, log
+    names = sorted(f.name for f in (multi / "fig3").iterdir())
+    assert names == sorted(
+        f"MiniGrid-LavaGapS7-v0__{a}.host{h}of2.npz" for a in ("pe_on", "pe_off") for h in (0, 1)
+    )
+    assert (multi / "figs" / "fig3.png").exists() and (multi / "REPORT.md").exists()
+    merged, one = R.load_dir(multi), R.load_dir(single)
+    assert merged.keys() == one.keys() and len(one) == 2
+    for key, res in one.items():
+        for name, value in res.arrays.items():
+            np.testing.assert_array_equal(merged[key].arrays[name], value, err_msg=name)
+    logs = two_hosts(multi)
+    assert all("[sweep] 0 arms run, 2 already done" in line for line in logs)
