@@ -1,5 +1,17 @@
-"""Shared pytest setup: the tests run on the CPU, float32, with the x64 flag off."""
+"""Shared pytest setup: the tests run on the CPU (float32, x64 off).
+
+A persistent XLA compilation cache inside the checkout (``.jax_cache/``, git-ignored) lets
+the test workers share compiled programs within a run and across runs of one checkout; a
+fresh clone starts cold. It changes compile time only, never results.
+"""
 
 import os
+from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+
+_CACHE = Path(__file__).resolve().parents[1] / ".jax_cache"
+jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
