@@ -141,21 +141,25 @@ def nearest_eval(env_steps: np.ndarray, at_steps: float) -> int:
 
 
 def pick_trace(r: R.Results, runs: np.ndarray, k: int) -> int | None:
-    """The run whose episode at eval ``k`` is shown: the first selected run that reached its
-    goal (and, if the arm post-explored, one with post-exploration steps); else the first."""
+    """The run whose recorded episode at eval ``k`` is shown (a fixed, data-only rule).
+
+    With post-exploration steps in some selected run: the run whose post-exploration visited
+    the most distinct cells (the first on ties), which shows what post-exploration does.
+    Otherwise the first selected run whose episode reached its goal, else the first run.
+    """
     if "trace_pos" not in r.arrays or "trace_phase" not in r.arrays:
         return None
     phase = r.arrays["trace_phase"][:, k]  # (n_runs, L)
-    has_pe = (phase == 2).any(axis=-1)
-    for i in runs:
-        if has_pe[i]:
-            return int(i)
+    pos = r.arrays["trace_pos"][:, k]  # (n_runs, L, 2)
+    pe_cells = [len({tuple(c) for c in pos[i][phase[i] == 2]}) for i in runs]
+    if max(pe_cells) > 0:
+        return int(runs[int(np.argmax(pe_cells))])
     if "trace_reached" in r.arrays:
         for i in runs:
             if r.arrays["trace_reached"][i, k]:
                 return int(i)
     elif "trace_goal" in r.arrays:
-        pos, goal = r.arrays["trace_pos"][:, k], r.arrays["trace_goal"][:, k]
+        goal = r.arrays["trace_goal"][:, k]
         for i in runs:
             valid = phase[i] > 0
             if valid.any() and np.array_equal(pos[i][valid][-1], goal[i]):
@@ -227,8 +231,16 @@ def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list
                 ax.plot(seg[0, 0], seg[0, 1], "^", color="black", ms=7, label="start")
             if pe.size:
                 seg = pos[np.concatenate([go[-1:], pe]) if go.size else pe]
-                ax.plot(seg[:, 0], seg[:, 1], "--", color="tab:red", lw=1.8, label="post-explore")
-            ax.legend(fontsize=7, loc="lower left")
+                ax.plot(
+                    seg[:, 0],
+                    seg[:, 1],
+                    "--o",
+                    color="tab:red",
+                    lw=1.8,
+                    ms=3,
+                    label=f"post-explore ({pe.size} steps)",
+                )
+            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)
         ax.set_title(f"({letters[j]}) trace, {label} (≈{steps:,} steps)", fontsize=9)
         _style_board(ax, shape)
         # --- heat map ---
