@@ -112,8 +112,7 @@ def draw_curves(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list[Path]:
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
-    fig.suptitle(cfg.get("title", cfg["name"]), fontsize=10)
-    fig.tight_layout()
+    _title(fig, cfg, width_in=4.2 * ncols)
     return _save(fig, out, cfg["name"])
 
 
@@ -267,8 +266,7 @@ def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list
             fontsize=9,
         )
         _style_board(ax, shape)
-    fig.suptitle(cfg.get("title", cfg["name"]), fontsize=10)
-    fig.tight_layout()
+    _title(fig, cfg, width_in=3.6 * len(arms))
     return _save(fig, out, cfg["name"])
 
 
@@ -277,6 +275,15 @@ def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list
 # --------------------------------------------------------------------------------------------
 
 DRAWERS: dict[str, Callable] = {"curves": draw_curves, "traces_heatmaps": draw_traces_heatmaps}
+
+
+def _title(fig, cfg: dict, width_in: float) -> None:
+    """The config's title above the panels, wrapped to the figure width, then tight layout."""
+    import textwrap
+
+    text = textwrap.fill(cfg.get("title", cfg["name"]), width=max(30, int(width_in * 11)))
+    fig.suptitle(text, fontsize=10)
+    fig.tight_layout()  # accounts for the suptitle
 
 
 def _save(fig, out: Path, name: str) -> list[Path]:
