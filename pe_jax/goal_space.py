@@ -60,8 +60,20 @@ def goal_probs(gs: GoalSpace, tau: jax.Array) -> jax.Array:
 
 
 def sample_goal(key: jax.Array, gs: GoalSpace, tau: jax.Array) -> jax.Array:
-    """Draw a goal cell ``g ~ p(g)`` (int32 cell index). ``G`` must be non-empty."""
-    return jax.random.categorical(key, goal_logits(gs, tau)).astype(jnp.int32)
+    """Draw a goal cell ``g ~ p(g)`` (int32 cell index) by inverting the CDF of
+    ``w(g) = n(g)^(-τ)`` on ``G`` with one uniform. ``G`` must be non-empty."""
+    n = gs.counts.astype(jnp.float32)
+    w = jnp.where(
+        gs.counts > 0, jnp.exp(-jnp.asarray(tau, jnp.float32) * jnp.log(jnp.maximum(n, 1.0))), 0.0
+    )
+    cdf = jnp.cumsum(w)
+    u = jax.random.uniform(key) * cdf[-1]
+    g = jnp.sum(cdf <= u).astype(jnp.int32)
+    # guard the float edge u == cdf[-1]: the last visited cell
+    last = (w.shape[0] - 1 - jnp.argmax(w[::-1] > 0)).astype(jnp.int32)
+    return jnp.where(
+        g >= w.shape[0], last, jnp.where(w[jnp.minimum(g, w.shape[0] - 1)] > 0, g, last)
+    )
 
 
 def coverage(gs: GoalSpace) -> jax.Array:

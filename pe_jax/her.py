@@ -22,28 +22,39 @@ from pe_jax.post_explore import GO, PE
 def select_relabel(
     key: jax.Array, phase: jax.Array, her_fraction: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """Draw the relabelled step indices.
+    """Draw the relabelled steps.
 
-    Score ``2 + u`` for post-exploration steps, ``1 + u`` for go steps, ``-1`` for padding
-    (``u ~ U[0, 1)``); the ``K = round(her_fraction · L)`` highest scores are taken, in
-    decreasing score order.
+    Every real step gets a unique 32-bit key ``priority · 2^30 + r · 2^8 + index`` (priority 2
+    for post-exploration, 1 for go, 0 for padding; ``r`` 22 random bits); the
+    ``K = round(her_fraction · L)`` largest keys are taken (the ``K``-th largest found by
+    bisection on the key value). That is all post-exploration steps first (a uniform subset
+    if fewer than their number), then a uniform subset of the go steps (up to the 2^-22
+    resolution of ``r``, ties going to the later index).
 
     Args:
       key: PRNG key.
-      phase: ``(L_max,)`` int32 step phases.
+      phase: ``(L_max,)`` int32 step phases (``L_max <= 256``).
       her_fraction: relabelled fraction of the ``L`` real steps.
 
     Returns:
-      ``idx`` ``(L_max,)`` int32 step indices (in selection order) and ``valid`` ``(L_max,)``
-      bool (the first ``K`` are valid).
+      ``idx`` ``(L_max,)`` int32 step indices (``arange``: the jobs follow the steps) and
+      ``valid`` ``(L_max,)`` bool (the selected steps).
     """
+    n_max = phase.shape[0]
+    if n_max > 256:
+        raise ValueError(f"select_relabel: rollouts longer than 256 steps ({n_max})")
     n = jnp.sum(phase > 0)
     k = jnp.round(jnp.asarray(her_fraction, jnp.float32) * n.astype(jnp.float32)).astype(jnp.int32)
-    u = jax.random.uniform(key, phase.shape)
-    score = jnp.where(phase == PE, 2.0 + u, jnp.where(phase == GO, 1.0 + u, -1.0))
-    _, idx = jax.lax.top_k(score, phase.shape[0])
-    valid = jnp.arange(phase.shape[0]) < k
-    return idx.astype(jnp.int32), valid
+    r = jax.random.bits(key, phase.shape, jnp.uint32) >> 10
+    prio = jnp.where(phase == PE, 2, jnp.where(phase == GO, 1, 0)).astype(jnp.uint32)
+    keys = (prio << 30) | (r << 8) | jnp.arange(n_max, dtype=jnp.uint32)
+    # largest t with #{keys >= t} >= k (bit by bit, from the top): the k-th largest key
+    t = jnp.uint32(0)
+    for bit in range(31, -1, -1):
+        cand = t | jnp.uint32(1 << bit)
+        t = jnp.where(jnp.sum(keys >= cand) >= k, cand, t)
+    sel = (keys >= t) & (k > 0) & (phase > 0)
+    return jnp.arange(n_max, dtype=jnp.int32), sel
 
 
 def first_reach(tr: Transitions, goals: jax.Array, n_cells: int) -> jax.Array:

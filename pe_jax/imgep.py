@@ -70,6 +70,7 @@ class TrainState:
     n_evals: jax.Array  # () int32, evaluations done
     layout: Any  # envs.gridworld.Layout, the run's board
     eval_mask: jax.Array  # (n_cells,) bool, reachable cells except the start
+    trans: jax.Array  # (n_states, n_actions) int32 2·s' + terminal (transition_table)
     trace: Trace  # the most recent goal-reaching episode (the latest one until one reaches)
     plan: tabular_q.SweepPlan  # Q-sweeps of the latest episode
     sweep_i: jax.Array  # () int32, sweep iterations of ``plan`` done
@@ -120,10 +121,33 @@ def _where(pred: jax.Array, a: Any, b: Any) -> Any:
     return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
+def transition_table(config: TabularConfig, layout) -> jax.Array:
+    """The env's deterministic dynamics tabulated: ``(n_states, n_actions)`` int32
+    ``2 · s' + terminal`` for every Q-table state ``s`` and agent action.
+
+    Built with the task's own ``step`` / ``step_absolute`` from every ``(cell, dir)`` of
+    ``layout`` (MiniGrid's truncation is not part of it: the IMGEP ignores it, see
+    :class:`~pe_jax.config_tabular.TabularConfig`).
+    """
+    task = make_task(config.task)
+    env0 = task.reset_to(layout)
+    n_states = task.n_cells * config.n_dirs
+    st = jnp.arange(n_states, dtype=jnp.int32)
+    cell = st // config.n_dirs
+    d = st % config.n_dirs if config.n_dirs == 4 else jnp.zeros_like(st)
+
+    def one(c, dd, a):
+        pos = jnp.stack([c % task.width, c // task.width]).astype(jnp.int32)
+        env = _env_step(config, task, env0.replace(pos=pos, dir=dd), a)
+        return _state_index(config, task, env) * 2 + env.terminated.astype(jnp.int32)
+
+    acts = jnp.arange(config.n_actions, dtype=jnp.int32)
+    per_state = jax.vmap(lambda c, dd: jax.vmap(lambda a: one(c, dd, a))(acts))
+    return per_state(cell, d).astype(jnp.int32)
+
+
 class _RolloutCarry(NamedTuple):
-    pos: jax.Array  # (2,) int32 agent cell (x, y)
-    dir: jax.Array  # () int32 agent direction
-    step_count: jax.Array  # () int32
+    s: jax.Array  # () int32 Q-table state index
     phase: jax.Array  # () int32 phase of the next step
     go_len: jax.Array  # () int32 go steps taken
     pe_left: jax.Array  # () int32 post-exploration steps left
@@ -131,13 +155,20 @@ class _RolloutCarry(NamedTuple):
 
 
 def _rollout(
-    config: TabularConfig, q: jax.Array, counts: jax.Array, layout, goal: jax.Array, key
+    config: TabularConfig,
+    q: jax.Array,
+    counts: jax.Array,
+    layout,
+    trans: jax.Array,
+    goal: jax.Array,
+    key,
 ) -> tuple[Transitions, jax.Array, jax.Array]:
     """One episode from the start: go (ε-greedy on ``Q[goal, s]``), then post-exploration.
 
-    The episode's random numbers are drawn up front, ``u ~ U[0, 1)^(L_max, 3 + n_actions)``:
-    column 0 decides ε-exploration, 1 the exploratory action, 2 the post-exploration action,
-    the rest break greedy ties (:func:`pe_jax.agents.tabular_q.eps_greedy_u`).
+    The dynamics come from :func:`transition_table` (``trans``). The episode's random numbers
+    are drawn up front, ``u ~ U[0, 1)^(L_max, 3)``: column 0 decides ε-exploration, 1 the
+    random action (exploratory go step or post-exploration step), 2 breaks greedy ties
+    (:func:`pe_jax.agents.tabular_q.eps_greedy_u`).
 
     Returns:
       the transitions ``(L_max,)``, the positions after each step ``(L_max, 2)`` and the
@@ -146,63 +177,63 @@ def _rollout(
     """
     task = make_task(config.task)
     env0 = task.reset_to(layout)
-    start = _cell(task, env0.pos)
-    counts = counts.at[start].add(jnp.int32(config.count_start))
+    s0 = _state_index(config, task, env0)
+    nd = config.n_dirs
+    counts = counts.at[s0 // nd].add(jnp.int32(config.count_start))
     goal = jnp.asarray(goal, jnp.int32)
     q_goal = jnp.clip(goal, 0, task.n_cells - 1)
     n_a = config.n_actions
-    u = jax.random.uniform(key, (config.rollout_len, 3 + n_a))
+    u = jax.random.uniform(key, (config.rollout_len, 3))
+    blocked = layout.walls
 
     def step(c: _RolloutCarry, u_t):
-        env_c = env0.replace(pos=c.pos, dir=c.dir, step_count=c.step_count)
-        s_tm1 = _state_index(config, task, env_c)
         a_go = tabular_q.eps_greedy_u(
-            q[q_goal, s_tm1], config.eps, u_t[0], u_t[1], u_t[3:], config.tie_break
+            q[q_goal, c.s], config.eps, u_t[0], u_t[1], u_t[2], config.tie_break
         )
-        a_pe = jnp.minimum((u_t[2] * n_a).astype(jnp.int32), n_a - 1)
+        a_pe = jnp.minimum((u_t[1] * n_a).astype(jnp.int32), n_a - 1)
         in_go = c.phase == GO
         live = c.phase != PAD
         a = jnp.where(in_go, a_go, a_pe)
-        env = _env_step(config, task, env_c, a)
-        cell = _cell(task, env.pos)
+        x = trans[c.s, a]
+        s_t, terminal = x >> 1, (x & 1) > 0
+        cell = s_t // nd
         reached = in_go & (cell == goal)
-        terminal = env.terminated
         go_len = c.go_len + in_go.astype(jnp.int32)
         counts = c.counts.at[cell].add(live.astype(jnp.int32))
-        decision = decide(config, gsp.GoalSpace(counts, layout.walls), goal, go_len)
+        decision = decide(config, gsp.GoalSpace(counts, blocked), goal, go_len)
         phase, pe_left = next_phase(
             c.phase, go_len, c.pe_left, reached, terminal, config.go_limit, decision
         )
-        out = Transitions(
-            s_tm1=s_tm1,
-            a_tm1=a,
-            s_t=_state_index(config, task, env),
-            cell_t=cell,
-            terminal_t=terminal & live,
-            phase=c.phase,
-        )
-        pos = jnp.where(live, env.pos, c.pos)
+        s_new = jnp.where(live, s_t, c.s)
+        # one packed int32 per step: ((s_t · 8 + a) · 2 + terminal) · 4 + phase
+        code = ((s_new * 8 + a) * 2 + (terminal & live)) * 4 + c.phase
         new = _RolloutCarry(
-            pos=pos,
-            dir=jnp.where(live, env.dir, c.dir),
-            step_count=jnp.where(live, env.step_count, c.step_count),
+            s=s_new,
             phase=jnp.where(live, phase, PAD).astype(jnp.int32),
             go_len=go_len,
             pe_left=pe_left,
             counts=counts,
         )
-        return new, (out, pos)
+        return new, code
 
     c0 = _RolloutCarry(
-        pos=env0.pos,
-        dir=env0.dir,
-        step_count=env0.step_count,
+        s=s0,
         phase=jnp.int32(GO),
         go_len=jnp.int32(0),
         pe_left=jnp.int32(0),
         counts=counts,
     )
-    c, (tr, pos) = jax.lax.scan(step, c0, u)
+    c, code = jax.lax.scan(step, c0, u)
+    phase = code % 4
+    terminal_t = (code // 4) % 2 > 0
+    a_t = (code // 8) % 8
+    s_t = code // 64
+    s_tm1 = jnp.concatenate([s0[None], s_t[:-1]])
+    cell_t = s_t // nd
+    tr = Transitions(
+        s_tm1=s_tm1, a_tm1=a_t, s_t=s_t, cell_t=cell_t, terminal_t=terminal_t, phase=phase
+    )
+    pos = jnp.stack([cell_t % task.width, cell_t // task.width], axis=-1).astype(jnp.int32)
     return tr, pos, c.counts
 
 
@@ -226,7 +257,9 @@ def _episode(config: TabularConfig, state: TrainState, active: jax.Array) -> Tra
     task = make_task(config.task)
     key, k_goal, k_roll, k_her = jax.random.split(state.key, 4)
     goal = gsp.sample_goal(k_goal, gsp.GoalSpace(state.counts), config.tau)
-    tr, pos, counts = _rollout(config, state.q, state.counts, state.layout, goal, k_roll)
+    tr, pos, counts = _rollout(
+        config, state.q, state.counts, state.layout, state.trans, goal, k_roll
+    )
     in_go = tr.phase == GO
     go_len = jnp.sum(in_go).astype(jnp.int32)
     reached = jnp.any(in_go & (tr.cell_t == goal))
@@ -309,31 +342,23 @@ def evaluate(config: TabularConfig, state: TrainState, key: jax.Array) -> jax.Ar
     """
     task = make_task(config.task)
     env0 = task.reset_to(state.layout)
-    q = state.q
+    q, trans = state.q, state.trans
     n = task.n_cells
     goals = jnp.arange(n, dtype=jnp.int32)
-    u = jax.random.uniform(key, (config.go_limit, n, config.n_actions))
-
-    def step_one(pos, d, sc, goal, u_t):
-        env = env0.replace(pos=pos, dir=d, step_count=sc)
-        a = tabular_q.greedy_u(q[goal, _state_index(config, task, env)], u_t, config.tie_break)
-        env2 = _env_step(config, task, env, a)
-        return env2.pos, env2.dir, env2.step_count, env2.terminated
+    u = jax.random.uniform(key, (config.go_limit, n))
+    greedy = jax.vmap(lambda row, u_g: tabular_q.greedy_u(row, u_g, config.tie_break))
 
     def step(c, u_t):
-        pos, d, sc, done, hit = c  # (n, 2), (n,), (n,), (n,), (n,)
-        pos2, d2, sc2, term = jax.vmap(step_one)(pos, d, sc, goals, u_t)
-        now = ~done & (_cell(task, pos2) == goals)
-        return (pos2, d2, sc2, done | now | term, hit | now), None
+        s, done, hit = c  # (n,) each
+        a = greedy(q[goals, s], u_t)
+        x = trans[s, a]
+        s2, term = x >> 1, (x & 1) > 0
+        now = ~done & (s2 // config.n_dirs == goals)
+        return (s2, done | now | term, hit | now), None
 
-    c0 = (
-        jnp.broadcast_to(env0.pos, (n, 2)),
-        jnp.broadcast_to(env0.dir, (n,)),
-        jnp.broadcast_to(env0.step_count, (n,)),
-        jnp.zeros((n,), bool),
-        jnp.zeros((n,), bool),
-    )
-    (_, _, _, _, hits), _ = jax.lax.scan(step, c0, u)
+    s0 = jnp.broadcast_to(_state_index(config, task, env0), (n,))
+    c0 = (s0, jnp.zeros((n,), bool), jnp.zeros((n,), bool))
+    (_, _, hits), _ = jax.lax.scan(step, c0, u)
     m = state.eval_mask
     return jnp.sum(hits & m) / jnp.maximum(jnp.sum(m), 1)
 
@@ -352,8 +377,9 @@ def init(config: TabularConfig, key: jax.Array) -> TrainState:
     key, k_init = jax.random.split(key)
     counts = jnp.zeros((task.n_cells,), jnp.int32)
     rand_cfg = config.replace(eps=jnp.float32(1.0), post_explore=jnp.float32(0.0))
+    trans = transition_table(config, layout)
     tr, pos, counts = _rollout(
-        rand_cfg, jnp.zeros((1, 1, config.n_actions)), counts, layout, jnp.int32(-1), k_init
+        rand_cfg, jnp.zeros((1, 1, config.n_actions)), counts, layout, trans, jnp.int32(-1), k_init
     )
     start = _cell(task, jnp.asarray(layout.start_pos))
     reach = task.reachable(layout).reshape(-1)
@@ -367,6 +393,7 @@ def init(config: TabularConfig, key: jax.Array) -> TrainState:
         n_evals=jnp.int32(0),
         layout=layout,
         eval_mask=eval_mask,
+        trans=trans,
         trace=_trace(layout, pos, tr.phase, jnp.full((2,), -1, jnp.int32), False),
         plan=_empty_plan(config, tr),
         sweep_i=jnp.int32(0),

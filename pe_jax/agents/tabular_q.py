@@ -73,12 +73,14 @@ def eps_greedy(
 
 
 def greedy_u(q_row: jax.Array, u_tie: jax.Array, tie_break: str = "random") -> jax.Array:
-    """:func:`greedy` from given uniforms ``u_tie`` ``(n_actions,)``: the tied action with the
-    largest ``u_tie`` (uniform over the ties)."""
+    """:func:`greedy` from one given uniform ``u_tie``: among the ``m`` tied maximal actions
+    (in index order) the ``floor(u_tie · m)``-th, i.e. uniform over the ties."""
     if tie_break == "first":
         return jnp.argmax(q_row).astype(jnp.int32)
     best = q_row == jnp.max(q_row)
-    return jnp.argmax(jnp.where(best, u_tie, -1.0)).astype(jnp.int32)
+    m = jnp.sum(best)
+    k = jnp.minimum((u_tie * m).astype(jnp.int32), m - 1)
+    return jnp.argmax(best & (jnp.cumsum(best) == k + 1)).astype(jnp.int32)
 
 
 def eps_greedy_u(
@@ -90,7 +92,7 @@ def eps_greedy_u(
     tie_break: str = "random",
 ) -> jax.Array:
     """:func:`eps_greedy` from given uniforms: explore if ``u_explore < ε``, then the action
-    ``floor(u_action · n_actions)``; else :func:`greedy_u`."""
+    ``floor(u_action · n_actions)``; else :func:`greedy_u` with ``u_tie``."""
     n = q_row.shape[-1]
     a_rand = jnp.minimum((u_action * n).astype(jnp.int32), n - 1)
     return jnp.where(u_explore < eps, a_rand, greedy_u(q_row, u_tie, tie_break))
@@ -171,22 +173,32 @@ class SweepPlan(NamedTuple):
 
 
 def pack_lanes(lanes: SweepLanes, width: int) -> _Schedule:
-    """Pack the lanes into ``width`` slots (lanes with the most work first, snake order).
+    """Pack the lanes into ``width`` slots: the lane with the most work alone in slot 0, the
+    other used lanes dealt in order to slots ``1..width-1`` (all to slot 0 if ``width == 1``).
 
-    A lane's work is ``repeats · (t_end + 1)`` updates. Lanes are sorted by decreasing work and
-    dealt to the slots in snake order (0..W-1, W-1..0, ...), so within a slot the work is
-    non-increasing and the empty lanes come last.
+    A lane's work is ``repeats · (t_end + 1)`` updates; a slot runs its lanes one after
+    another, unused positions (the dummy lane ``J``, no work) at the end.
     """
     j = lanes.goal.shape[0]
-    m = -(-j // width)
     work = lanes.repeats * (lanes.t_end + 1)
-    order = jnp.argsort(-work, stable=True).astype(jnp.int32)
-    order = jnp.concatenate([order, jnp.full((m * width - j,), j, jnp.int32)])
+    used = work > 0
+    lane_id = jnp.arange(j, dtype=jnp.int32)
+    if width == 1:
+        m = j
+        rank = jnp.cumsum(used) - 1
+        slot = jnp.zeros((j,), jnp.int32)
+        pos = rank
+    else:
+        m = -(-j // (width - 1))
+        heavy = jnp.argmax(work)
+        rest = used & (lane_id != heavy)
+        rank = jnp.cumsum(rest) - 1
+        slot = jnp.where(lane_id == heavy, 0, 1 + rank % (width - 1))
+        pos = jnp.where(lane_id == heavy, 0, rank // (width - 1))
+    ok = used
+    slot = jnp.where(ok, slot, width)  # out of range: dropped
+    lane = jnp.full((width, m), j, jnp.int32).at[slot, pos].set(lane_id, mode="drop")
     work_pad = jnp.concatenate([work, jnp.zeros((1,), work.dtype)])
-    p = jnp.arange(m * width)
-    rnd, pos = p // width, p % width
-    slot = jnp.where(rnd % 2 == 0, pos, width - 1 - pos)
-    lane = jnp.zeros((width, m), jnp.int32).at[slot, rnd].set(order)
     w = work_pad[lane]
     start = (jnp.cumsum(w, axis=1) - w).astype(jnp.int32)
     return _Schedule(lane=lane, start=start, total=jnp.sum(w, axis=1).astype(jnp.int32))
