@@ -644,7 +644,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.no_figures and distributed.is_main():
         from experiments import plot, report
 
-        names = args.only or list(cfgs)
+        owners = {run_config_of(n, cfgs)["name"] for n in (args.only or cfgs)}
+        names = [n for n in cfgs if run_config_of(n, cfgs)["name"] in owners]
         plot.draw_figures(args.out, args.figures, names, cfgs, log=log_line)
         report.write_report(args.out, cfgs, log=log_line)
     return 0
