@@ -73,9 +73,11 @@ def _is_oom(e: BaseException) -> bool:
     return "RESOURCE_EXHAUSTED" in text or "Out of memory" in text or "out of memory" in text
 
 
-def time_arm(plan, repeats: int) -> tuple[float, float, int]:
-    """``(compile_s, median run_s, state bytes)`` of one arm: ``init``, then all evaluation
-    intervals; the bytes are those of the carried training state of all ``n_pad`` runs.
+def time_arm(plan, repeats: int) -> tuple[float, float, int, float]:
+    """``(compile_s, median run_s, state bytes, cores busy)`` of one arm: ``init``, then all
+    evaluation intervals; the bytes are those of the carried training state of all ``n_pad``
+    runs; cores busy = process CPU time / wall time over the timed runs (on a CPU backend, how
+    many cores the program kept busy).
 
     Compile time = lowering and compiling ``init`` and ``run_evals``; run time = executing the
     compiled ``run_evals`` from a fresh ``init`` state, ``block_until_ready``, median of
@@ -86,22 +88,24 @@ def time_arm(plan, repeats: int) -> tuple[float, float, int]:
     from experiments import runner
 
     t0 = time.perf_counter()
-    init_c = runner.jitted_init(plan.trainer, plan.mesh, plan.key_impl)
-    init_c = init_c.lower(plan.config, plan.key_data).compile()
-    state = jax.block_until_ready(init_c(plan.config, plan.key_data))
-    run_c = runner.jitted_run_evals(plan.trainer, plan.mesh, plan.num_evals)
-    run_c = run_c.lower(plan.config, state).compile()
+    cfg = plan.config_leaves
+    init_c = runner.jitted_init(plan.trainer, plan.mesh, plan.treedef, plan.key_impl)
+    init_c = init_c.lower(cfg, plan.key_data).compile()
+    state = jax.block_until_ready(init_c(cfg, plan.key_data))
+    run_c = runner.jitted_run_evals(plan.trainer, plan.mesh, plan.treedef, plan.num_evals)
+    run_c = run_c.lower(cfg, state).compile()
     compile_s = time.perf_counter() - t0
     state_bytes = sum(_nbytes(x) for x in jax.tree.leaves(state))
-    times = []
+    times, cpu = [], 0.0
     for r in range(repeats):
         if r:
-            state = jax.block_until_ready(init_c(plan.config, plan.key_data))
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(run_c(plan.config, state))
+            state = jax.block_until_ready(init_c(cfg, plan.key_data))
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = jax.block_until_ready(run_c(cfg, state))
         times.append(time.perf_counter() - t0)
+        cpu += time.process_time() - c0
         del out
-    return compile_s, statistics.median(times), state_bytes
+    return compile_s, statistics.median(times), state_bytes, cpu / sum(times)
 
 
 def _peak_gb(device) -> float | None:
@@ -154,7 +158,7 @@ def measure(
         row = dict(part="scaling", name=name, n_parallel=n, device=device, n_devices=n_dev)
         try:
             plan = runner.plan_arm(configs, keys, mesh=mesh, trainer=trainer)
-            compile_s, run_s, state_bytes = time_arm(plan, repeats)
+            compile_s, run_s, state_bytes, cores = time_arm(plan, repeats)
         except Exception as e:
             if not _is_oom(e):
                 raise
@@ -170,11 +174,12 @@ def measure(
                 steps_per_s=sps,
                 state_mb_per_seed=state_bytes / plan.n_pad / 2**20,
                 peak_device_gb=_peak_gb(first),
+                cores_busy=cores,
             )
         )
         print(
             f"[scaling] {device} seeds={n:6d} compile={compile_s:6.2f}s run={run_s:7.3f}s "
-            f"steps/s={sps:,.0f}",
+            f"steps/s={sps:,.0f} cores busy={cores:.2f}",
             flush=True,
         )
         if run_s > time_limit:

@@ -60,12 +60,15 @@ AXIS = "runs"
 class ArmPlan(NamedTuple):
     """An arm placed on a mesh, ready to run.
 
-    Every array leaf of ``config`` and ``key_data`` has the padded run axis first and is
-    sharded as ``NamedSharding(mesh, P("runs"))``.
+    Every array in ``config_leaves`` and ``key_data`` has the padded run axis first and is
+    sharded as ``NamedSharding(mesh, P("runs"))``. The config is kept as flat leaves plus its
+    treedef and rebuilt only inside the jitted functions: rebuilding it outside would run the
+    config's validation on global arrays, which a host cannot read when the mesh spans hosts.
     """
 
     trainer: Any  # module with init / run_evals / final_metrics
-    config: Any  # stacked config pytree, leaves (n_pad, ...)
+    config_leaves: tuple  # stacked config leaves, each (n_pad, ...)
+    treedef: Any  # jax.tree_util.PyTreeDef of the config (static fields in its aux data)
     key_data: jax.Array  # (n_pad, *key_shape) uint32, raw key data of each run
     key_impl: Any  # PRNG implementation of the keys (jax.random.key_impl)
     mesh: Mesh  # 1-D mesh, axis "runs"
@@ -157,12 +160,13 @@ def plan_arm(configs: Sequence[Any], keys, *, mesh: Mesh | None = None, trainer=
     n_dev = mesh.devices.size
     n_pad = math.ceil(n_runs / n_dev) * n_dev
     sharding = run_axis_sharding(mesh)
-    stacked = stack_configs(configs)
-    config = jax.tree.map(lambda x: _place(_pad_rows(x, n_pad), sharding), stacked)
+    leaves, treedef = jax.tree.flatten(stack_configs(configs))
+    config_leaves = tuple(_place(_pad_rows(x, n_pad), sharding) for x in leaves)
     key_data = _place(_pad_rows(key_data, n_pad), sharding)
     return ArmPlan(
         trainer=trainer,
-        config=config,
+        config_leaves=config_leaves,
+        treedef=treedef,
         key_data=key_data,
         key_impl=key_impl,
         mesh=mesh,
@@ -173,11 +177,12 @@ def plan_arm(configs: Sequence[Any], keys, *, mesh: Mesh | None = None, trainer=
 
 
 @functools.lru_cache(maxsize=64)
-def jitted_init(trainer, mesh: Mesh, key_impl):
-    """``jit(vmap(trainer.init))`` from raw key data, run axis sharded in and out."""
+def jitted_init(trainer, mesh: Mesh, treedef, key_impl):
+    """``jit(vmap(trainer.init))`` of (config leaves, raw key data), run axis sharded in and out."""
     sharding = run_axis_sharding(mesh)
 
-    def init(config, key_data):
+    def init(config_leaves, key_data):
+        config = jax.tree.unflatten(treedef, config_leaves)
         keys = jax.random.wrap_key_data(key_data, impl=key_impl)
         return jax.vmap(trainer.init)(config, keys)
 
@@ -185,11 +190,13 @@ def jitted_init(trainer, mesh: Mesh, key_impl):
 
 
 @functools.lru_cache(maxsize=64)
-def jitted_run_evals(trainer, mesh: Mesh, n: int):
-    """``jit(vmap(trainer.run_evals(., ., n)))``, state donated, run axis sharded in and out."""
+def jitted_run_evals(trainer, mesh: Mesh, treedef, n: int):
+    """``jit(vmap(trainer.run_evals(., ., n)))`` of (config leaves, state), state donated, run
+    axis sharded in and out."""
     sharding = run_axis_sharding(mesh)
 
-    def run_evals(config, state):
+    def run_evals(config_leaves, state):
+        config = jax.tree.unflatten(treedef, config_leaves)
         return jax.vmap(lambda c, s: trainer.run_evals(c, s, n))(config, state)
 
     return jax.jit(
@@ -201,19 +208,21 @@ def jitted_run_evals(trainer, mesh: Mesh, n: int):
 
 
 @functools.lru_cache(maxsize=64)
-def jitted_final(trainer, mesh: Mesh):
-    """``jit(vmap(trainer.final_metrics))``, run axis sharded in and out."""
+def jitted_final(trainer, mesh: Mesh, treedef):
+    """``jit(vmap(trainer.final_metrics))`` of (config leaves, state), run axis sharded."""
     sharding = run_axis_sharding(mesh)
-    return jax.jit(
-        jax.vmap(trainer.final_metrics),
-        in_shardings=(sharding, sharding),
-        out_shardings=sharding,
-    )
+
+    def final(config_leaves, state):
+        config = jax.tree.unflatten(treedef, config_leaves)
+        return jax.vmap(trainer.final_metrics)(config, state)
+
+    return jax.jit(final, in_shardings=(sharding, sharding), out_shardings=sharding)
 
 
 def init_arm(plan: ArmPlan):
     """Initial training state of every run, ``(n_pad, ...)`` leaves sharded over the mesh."""
-    return jitted_init(plan.trainer, plan.mesh, plan.key_impl)(plan.config, plan.key_data)
+    fn = jitted_init(plan.trainer, plan.mesh, plan.treedef, plan.key_impl)
+    return fn(plan.config_leaves, plan.key_data)
 
 
 def run_chunk(plan: ArmPlan, state, n: int):
@@ -221,12 +230,13 @@ def run_chunk(plan: ArmPlan, state, n: int):
 
     Metrics leaves are ``(n_pad, n, ...)``. ``state`` is donated (do not reuse it).
     """
-    return jitted_run_evals(plan.trainer, plan.mesh, int(n))(plan.config, state)
+    fn = jitted_run_evals(plan.trainer, plan.mesh, plan.treedef, int(n))
+    return fn(plan.config_leaves, state)
 
 
 def final_arm(plan: ArmPlan, state):
     """``trainer.final_metrics`` of every run, ``(n_pad, ...)`` leaves."""
-    return jitted_final(plan.trainer, plan.mesh)(plan.config, state)
+    return jitted_final(plan.trainer, plan.mesh, plan.treedef)(plan.config_leaves, state)
 
 
 def chunk_sizes(num_evals: int, chunk_evals: int | None) -> list[int]:

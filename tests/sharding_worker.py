@@ -83,7 +83,12 @@ def check_placement(trainer, configs, seed: int) -> None:
     block = plan.n_pad // N_DEVICES
     state = runner.init_arm(plan)
     state, metrics = runner.run_chunk(plan, state, 1)
-    trees = {"config": plan.config, "keys": plan.key_data, "state": state, "metrics": metrics}
+    trees = {
+        "config": plan.config_leaves,
+        "keys": plan.key_data,
+        "state": state,
+        "metrics": metrics,
+    }
     for what, tree in trees.items():
         for leaf in jax.tree.leaves(tree):
             sharding = leaf.sharding

@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 RADIUS = 5
@@ -32,6 +33,15 @@ class ToyConfig:
     layout_seed: jax.Array  # () int32, sets the start cell
     num_evals: int = struct.field(pytree_node=False, default=7)
     steps_per_eval: int = struct.field(pytree_node=False, default=13)
+
+    def __post_init__(self):
+        """Validate like the real configs: read concrete leaves with ``np.asarray`` (which fails
+        on a global array spanning hosts, so the runner must never rebuild a config from one)."""
+        if isinstance(self.drift, jax.Array | np.ndarray | float) and not isinstance(
+            self.drift, jax.core.Tracer
+        ):
+            if not np.all((np.asarray(self.drift) >= 0) & (np.asarray(self.drift) <= 1)):
+                raise ValueError(f"config field 'drift' must lie in [0, 1], got {self.drift}")
 
 
 class ToyState(NamedTuple):
