@@ -25,3 +25,12 @@ def test_readme_make_targets_exist():
         used |= set(re.findall(r"\bmake ([a-z][\w-]*)", block))
     assert used, "the README shows no make command"
     assert used <= targets, f"README uses unknown make targets: {sorted(used - targets)}"
+
+
+def test_readme_config_table_is_current():
+    """Every config field (each replication assumption) is in the README with its default."""
+    from experiments.config_table import markdown
+
+    assert markdown() in README.read_text(), (
+        "README's config table is stale: paste `python -m experiments.config_table`"
+    )
