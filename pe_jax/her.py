@@ -24,16 +24,16 @@ def select_relabel(
 ) -> tuple[jax.Array, jax.Array]:
     """Draw the relabelled steps.
 
-    Every real step gets a unique 32-bit key ``priority · 2^30 + r · 2^8 + index`` (priority 2
-    for post-exploration, 1 for go, 0 for padding; ``r`` 22 random bits); the
-    ``K = round(her_fraction · L)`` largest keys are taken (the ``K``-th largest found by
-    bisection on the key value). That is all post-exploration steps first (a uniform subset
-    if fewer than their number), then a uniform subset of the go steps (up to the 2^-22
-    resolution of ``r``, ties going to the later index).
+    Every real step gets a unique 32-bit key ``priority · 2^30 + r · 2^b + index`` (priority 2
+    for post-exploration, 1 for go, 0 for padding; ``b = ceil(log2 L_max)`` index bits, ``r``
+    ``30 - b`` random bits); the ``K = round(her_fraction · L)`` largest keys are taken (the
+    ``K``-th largest found by bisection on the key value). That is all post-exploration steps
+    first (a uniform subset if fewer than their number), then a uniform subset of the go
+    steps (up to the ``2^-(30-b)`` resolution of ``r``, ties going to the later index).
 
     Args:
       key: PRNG key.
-      phase: ``(L_max,)`` int32 step phases (``L_max <= 256``).
+      phase: ``(L_max,)`` int32 step phases (``L_max <= 2^16``).
       her_fraction: relabelled fraction of the ``L`` real steps.
 
     Returns:
@@ -41,13 +41,14 @@ def select_relabel(
       ``valid`` ``(L_max,)`` bool (the selected steps).
     """
     n_max = phase.shape[0]
-    if n_max > 256:
-        raise ValueError(f"select_relabel: rollouts longer than 256 steps ({n_max})")
+    b = max(1, (n_max - 1).bit_length())
+    if b > 16:
+        raise ValueError(f"select_relabel: rollouts longer than 2^16 steps ({n_max})")
     n = jnp.sum(phase > 0)
     k = jnp.round(jnp.asarray(her_fraction, jnp.float32) * n.astype(jnp.float32)).astype(jnp.int32)
-    r = jax.random.bits(key, phase.shape, jnp.uint32) >> 10
+    r = jax.random.bits(key, phase.shape, jnp.uint32) >> (b + 2)
     prio = jnp.where(phase == PE, 2, jnp.where(phase == GO, 1, 0)).astype(jnp.uint32)
-    keys = (prio << 30) | (r << 8) | jnp.arange(n_max, dtype=jnp.uint32)
+    keys = (prio << 30) | (r << b) | jnp.arange(n_max, dtype=jnp.uint32)
     # largest t with #{keys >= t} >= k (bit by bit, from the top): the k-th largest key
     t = jnp.uint32(0)
     for bit in range(31, -1, -1):
