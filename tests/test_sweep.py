@@ -399,10 +399,11 @@ def test_smoke_sweep_all(tmp_path, capsys):
     """The whole smoke sweep (`make sweep SMOKE=1`), deep figures included."""
     names = list(S.load_configs())
     out, figs, log = _smoke(tmp_path, ",".join(names), capsys)
-    if "unavailable" in log.split("[sweep]")[-1].split(";")[0].split(",")[-1] and (
-        "0 unavailable" not in log
-    ):
-        pytest.skip("some trainer is not available: " + log)
+    import re
+
+    n_unavailable = int(re.search(r"(\d+) unavailable", log).group(1))
+    if n_unavailable:
+        pytest.skip(f"{n_unavailable} arms have no trainer yet: " + log)
     _check_smoke(names, out, figs, log)
 
 
