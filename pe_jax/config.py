@@ -32,7 +32,8 @@ def task_kind(task_name: str) -> str:
 
     if task_name not in envs.registered():
         raise ValueError(
-            f"config field 'task': unknown task {task_name!r}; known: {', '.join(envs.registered())}"
+            f"config field 'task': unknown task {task_name!r}; "
+            f"known: {', '.join(envs.registered())}"
         )
     return "deep" if task_name in DEEP_TASKS else "tabular"
 
@@ -66,13 +67,16 @@ def check_fields(cls: type, overrides: dict[str, Any]) -> None:
 
 
 def _is_concrete(value: Any) -> bool:
-    """False for JAX tracers (validation is skipped inside transformations)."""
-    try:
-        import jax
+    """False for JAX tracers and for arrays spread over several hosts.
 
-        return not isinstance(value, jax.core.Tracer)
-    except Exception:  # pragma: no cover
-        return True
+    Validation is skipped inside transformations, and for global arrays that this process
+    cannot read whole (a multi-host sweep rebuilds configs from them).
+    """
+    import jax
+
+    if isinstance(value, jax.core.Tracer):
+        return False
+    return not (isinstance(value, jax.Array) and not value.is_fully_addressable)
 
 
 def check_range(
