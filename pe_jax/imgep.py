@@ -152,6 +152,8 @@ class _RolloutCarry(NamedTuple):
     go_len: jax.Array  # () int32 go steps taken
     pe_left: jax.Array  # () int32 post-exploration steps left
     counts: jax.Array  # (n_cells,) int32
+    t: jax.Array  # () int32 steps taken
+    code: jax.Array  # (L_max,) int32 packed steps
 
 
 def _rollout(
@@ -162,6 +164,7 @@ def _rollout(
     trans: jax.Array,
     goal: jax.Array,
     key,
+    active: jax.Array | bool = True,
 ) -> tuple[Transitions, jax.Array, jax.Array]:
     """One episode from the start: go (ε-greedy on ``Q[goal, s]``), then post-exploration.
 
@@ -169,6 +172,9 @@ def _rollout(
     are drawn up front, ``u ~ U[0, 1)^(L_max, 3)``: column 0 decides ε-exploration, 1 the
     random action (exploratory go step or post-exploration step), 2 breaks greedy ties
     (:func:`pe_jax.agents.tabular_q.eps_greedy_u`).
+
+    The steps run in a :func:`~pe_jax.agents.tabular_q.masked_while` until the episode is over
+    (under ``vmap``: until every episode of the batch is over); ``active=False`` takes no step.
 
     Returns:
       the transitions ``(L_max,)``, the positions after each step ``(L_max, 2)`` and the
@@ -184,46 +190,58 @@ def _rollout(
     q_goal = jnp.clip(goal, 0, task.n_cells - 1)
     n_a = config.n_actions
     u = jax.random.uniform(key, (config.rollout_len, 3))
-    blocked = layout.walls
+    n_max = config.rollout_len
 
-    def step(c: _RolloutCarry, u_t):
+    def cond(cs, c):
+        return (c.phase != PAD) & (c.t < n_max)
+
+    def body(cs, c, on):
+        cfg, q, trans, u, goal, q_goal, blocked = cs
+        u_t = u[jnp.minimum(c.t, n_max - 1)]
         a_go = tabular_q.eps_greedy_u(
-            q[q_goal, c.s], config.eps, u_t[0], u_t[1], u_t[2], config.tie_break
+            q[q_goal, c.s], cfg.eps, u_t[0], u_t[1], u_t[2], cfg.tie_break
         )
         a_pe = jnp.minimum((u_t[1] * n_a).astype(jnp.int32), n_a - 1)
         in_go = c.phase == GO
-        live = c.phase != PAD
+        live = on & (c.phase != PAD)
         a = jnp.where(in_go, a_go, a_pe)
         x = trans[c.s, a]
         s_t, terminal = x >> 1, (x & 1) > 0
         cell = s_t // nd
         reached = in_go & (cell == goal)
-        go_len = c.go_len + in_go.astype(jnp.int32)
+        go_len = c.go_len + (in_go & live).astype(jnp.int32)
         counts = c.counts.at[cell].add(live.astype(jnp.int32))
-        decision = decide(config, gsp.GoalSpace(counts, blocked), goal, go_len)
+        decision = decide(cfg, gsp.GoalSpace(counts, blocked), goal, go_len)
         phase, pe_left = next_phase(
-            c.phase, go_len, c.pe_left, reached, terminal, config.go_limit, decision
+            c.phase, go_len, c.pe_left, reached, terminal, cfg.go_limit, decision
         )
         s_new = jnp.where(live, s_t, c.s)
         # one packed int32 per step: ((s_t · 8 + a) · 2 + terminal) · 4 + phase
-        code = ((s_new * 8 + a) * 2 + (terminal & live)) * 4 + c.phase
-        new = _RolloutCarry(
+        code = ((s_new * 8 + a) * 2 + terminal.astype(jnp.int32)) * 4 + c.phase
+        t_w = jnp.where(live, c.t, n_max)  # out of range: dropped
+        return _RolloutCarry(
             s=s_new,
-            phase=jnp.where(live, phase, PAD).astype(jnp.int32),
+            phase=jnp.where(live, phase, c.phase).astype(jnp.int32),
             go_len=go_len,
-            pe_left=pe_left,
+            pe_left=jnp.where(live, pe_left, c.pe_left),
             counts=counts,
+            t=c.t + live.astype(jnp.int32),
+            code=c.code.at[t_w].set(code, mode="drop"),
         )
-        return new, code
 
     c0 = _RolloutCarry(
         s=s0,
-        phase=jnp.int32(GO),
+        phase=jnp.where(active, GO, PAD).astype(jnp.int32),
         go_len=jnp.int32(0),
         pe_left=jnp.int32(0),
         counts=counts,
+        t=jnp.int32(0),
+        code=jnp.zeros((n_max,), jnp.int32),
     )
-    c, code = jax.lax.scan(step, c0, u)
+    consts = (config, q, trans, u, goal, q_goal, layout.walls)
+    c = tabular_q.masked_while(cond, body, c0, consts)
+    # padding steps: the final state, phase PAD
+    code = jnp.where(jnp.arange(n_max) < c.t, c.code, c.s * 64)
     phase = code % 4
     terminal_t = (code // 4) % 2 > 0
     a_t = (code // 8) % 8
@@ -258,7 +276,7 @@ def _episode(config: TabularConfig, state: TrainState, active: jax.Array) -> Tra
     key, k_goal, k_roll, k_her = jax.random.split(state.key, 4)
     goal = gsp.sample_goal(k_goal, gsp.GoalSpace(state.counts), config.tau)
     tr, pos, counts = _rollout(
-        config, state.q, state.counts, state.layout, state.trans, goal, k_roll
+        config, state.q, state.counts, state.layout, state.trans, goal, k_roll, active
     )
     in_go = tr.phase == GO
     go_len = jnp.sum(in_go).astype(jnp.int32)
