@@ -1,6 +1,7 @@
 """Slow tier: the paper's FourRooms result and the statistical cross-check with the Python
 baseline on the real MiniGrid env (``make test-all``)."""
 
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
 import jax
@@ -59,7 +60,8 @@ def test_jax_curves_agree_with_minigrid_baseline():
     cfg = pe_jax.config("MiniGrid-FourRooms-v0", **overrides)
     m = _jax_runs(cfg, 8, seed=1)
     jobs = [(dict(overrides, post_explore=p), s) for p in (0.0, 1.0) for s in range(3)]
-    with ProcessPoolExecutor(max_workers=2) as ex:
+    spawn = multiprocessing.get_context("spawn")  # no fork of a multithreaded JAX process
+    with ProcessPoolExecutor(max_workers=2, mp_context=spawn) as ex:
         base = list(ex.map(_baseline, jobs))
     for arm in (0, 1):
         b = base[3 * arm : 3 * arm + 3]
