@@ -258,29 +258,35 @@ def test_config_rule_names_and_lengths():
 # Exact reduction of whole runs (tiny FourRooms budget, one compile per rule)
 # ------------------------------------------------------------------------------------------
 
-KEY_SEED = 5  # a key whose short run reaches goals where each rule decides differently
+N_KEYS = 6  # short runs reach few goals: several keys so that every rule's decisions matter
 
 
 @pytest.fixture(scope="module")
 def runs():
-    """Metrics of short FourRooms runs, all from the same key, one compiled program per rule,
-    vmapped over the rule's parameter: ``{(rule, value): metrics}``."""
-    key = jax.random.key(KEY_SEED)
+    """Metrics of short FourRooms runs from the same ``N_KEYS`` keys, one compiled program per
+    rule, vmapped over the rule's parameter and the keys: ``{(rule, value): metrics}``, each
+    metric with a leading axis of keys."""
+    keys = jax.vmap(jax.random.key)(jnp.arange(N_KEYS))
     out = {}
 
     def batch(name, rule, field, values, **kw):
         cfg = _cfg(pe_rule=rule, max_pe_len=50, **kw)
-        f = jax.jit(jax.vmap(lambda v: pe_jax.train(cfg.replace(**{field: v}), key)[1]))
+
+        def per_value(v):
+            return jax.vmap(lambda k: pe_jax.train(cfg.replace(**{field: v}), k)[1])(keys)
+
+        f = jax.jit(jax.vmap(per_value))
         m = jax.tree.map(np.asarray, f(jnp.asarray(values, jnp.float32)))
         for i, v in enumerate(values):
             out[(name, v)] = jax.tree.map(lambda a: a[i], m)  # noqa: B023
 
     batch("fixed", "fixed", "post_explore", [0.0, 1.0])
-    batch("none", "none", "post_explore", [1.0])
+    # Every batch has at least two values (a batch of one gave other floats than a batch of two).
+    batch("none", "none", "post_explore", [0.0, 1.0])
     batch("quantile", "quantile", "pe_quantile", [0.0, 0.8, 1.0])
     batch("frontier", "frontier", "pe_frontier", [0.0, 1.0, 5.0])
     batch("novelty", "novelty", "pe_beta", [0.0, 1.0])
-    batch("novelty_cap", "novelty", "pe_scale_cap", [0.0], pe_beta=1.0)
+    batch("novelty_cap", "novelty", "pe_scale_cap", [0.0, 0.5], pe_beta=1.0)
     return out
 
 
@@ -293,6 +299,7 @@ def _same(a: dict, b: dict) -> bool:
     ("arm", "reference"),
     [
         (("none", 1.0), ("fixed", 0.0)),
+        (("none", 0.0), ("fixed", 0.0)),
         (("quantile", 1.0), ("fixed", 1.0)),
         (("quantile", 0.0), ("fixed", 0.0)),
         (("frontier", 0.0), ("fixed", 1.0)),
