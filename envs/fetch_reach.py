@@ -171,8 +171,8 @@ def mjx_model_spec(
       ``"none"``: contacts disabled.
       ``"all"``: every reference contact. MJX refuses non-zero margins on meshes; MuJoCo
       activates a contact below ``margin`` and acts on ``dist - margin``, so the meshes' 0.001
-      margin against the floor is moved into the floor (raised by 0.001) and the mesh margins
-      set to 0; mesh–mesh and mesh–box pairs lose their margin.
+      margin against the floor is moved into the floor (raised by 0.001) and every geom margin
+      set to 0 (mesh–mesh, mesh–box and finger–table pairs lose their margin).
     """
     if contacts not in CONTACT_CHOICES:
         raise ValueError(f"contacts must be one of {CONTACT_CHOICES}, got {contacts!r}")
@@ -215,6 +215,8 @@ def mjx_model_spec(
             )
     else:
         floor.pos = floor.pos + np.array([0.0, 0.0, base.margin - floor.margin])
+        for geom in spec.geoms:  # MJX refuses any margin in a pair with a mesh
+            geom.margin = 0.0
     for geom in spec.geoms:
         if geom.type == mujoco.mjtGeom.mjGEOM_MESH:
             geom.margin = 0.0

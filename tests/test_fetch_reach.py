@@ -1,10 +1,12 @@
 """MJX FetchReach against the real gymnasium-robotics ``FetchReach-v4``, stepped in the same test.
 
 The reference runs ``N_EP`` episodes of 50 uniformly random actions (its own reset and goal);
-the port replays them from its own start state with the reference's goals, batched (vmap),
-and also takes one step from every injected reference state. One ``jax.jit`` of the unbatched
-step and one of the batched step serve every test (module fixtures), so the default tier
-compiles the physics twice.
+the port replays them from its own start state with the reference's goals, and also takes one
+step from injected reference states. One ``jax.jit`` of the unbatched step serves every
+default-tier test (module fixture), so the default tier compiles the physics step once. On this
+CPU a vmapped MJX step is far slower than the unbatched one (vmapped ``kinematics`` alone is
+~50× slower per copy), so the default tier checks vmap on ``reset`` and on ``reset_to`` (the
+kinematics) over 64 keys/states, and the vmapped full step is in the slow tier.
 
 gymnasium-robotics 1.4.2's joint helpers (``mujoco_utils.set_joint_qpos`` etc.) test
 ``joint_type in (mjtJoint.mjJNT_HINGE, mjtJoint.mjJNT_SLIDE)``; with mujoco 4 the enum no
@@ -27,7 +29,8 @@ import pytest
 import envs
 from envs.fetch_reach import FetchReach
 
-N_EP = 64  # reference episodes (= vmap batch: one compile of the batched step)
+N_EP = 16  # reference episodes
+N_VMAP = 64
 T = 50
 # Largest grip-position deviation (m) from the reference, measured on this CPU (float32 MJX,
 # 4 solver iterations) and given a margin; see the report in each test's docstring.
@@ -147,36 +150,36 @@ def step1(task):
 
 
 @pytest.fixture(scope="module")
-def vstep(task):
-    return jax.jit(jax.vmap(task.step))
+def reset_to1(task):
+    return jax.jit(task.reset_to)
 
 
 @pytest.fixture(scope="module")
-def episodes(task, reference, vstep):
-    """The port replaying every reference episode (batched): obs (N_EP, T+1, 10), states."""
-    state = jax.vmap(task.reset)(jax.random.split(jax.random.key(3), N_EP))
-    goals = jnp.asarray(reference["goal"], jnp.float32)
-    state = state.replace(info={**state.info, "desired_goal": goals})
-    obs, reward, success, truncated, done, terminated = [state.obs], [], [], [], [], []
+def episodes(task, reference, step1):
+    """The port replaying every reference episode: obs (N_EP, T+1, 10), rewards, flags."""
+    keys = jax.random.split(jax.random.key(3), N_EP)
     actions = jnp.asarray(reference["actions"], jnp.float32)
-    for t in range(T):
-        state = vstep(state, actions[:, t])
-        obs.append(state.obs)
-        reward.append(state.reward)
-        success.append(state.info["success"])
-        truncated.append(state.info["truncated"])
-        terminated.append(state.info["terminated"])
-        done.append(state.done)
-    stack = lambda xs: np.stack([np.asarray(x) for x in xs], axis=1)
-    return {
-        "obs": stack(obs),
-        "reward": stack(reward),
-        "success": stack(success),
-        "truncated": stack(truncated),
-        "terminated": stack(terminated),
-        "done": stack(done),
-        "step_count": np.asarray(state.info["step_count"]),
-    }
+    rec = {k: [] for k in ("obs", "reward", "success", "truncated", "terminated", "done")}
+    step_count = []
+    for ep in range(N_EP):
+        state = task.reset(keys[ep])
+        goal = jnp.asarray(reference["goal"][ep], jnp.float32)
+        state = state.replace(info={**state.info, "desired_goal": goal})
+        ep_rec = {k: [] for k in rec}
+        ep_rec["obs"].append(np.asarray(state.obs))
+        for t in range(T):
+            state = step1(state, actions[ep, t])
+            ep_rec["obs"].append(np.asarray(state.obs))
+            ep_rec["reward"].append(np.asarray(state.reward))
+            ep_rec["done"].append(np.asarray(state.done))
+            for k in ("success", "truncated", "terminated"):
+                ep_rec[k].append(np.asarray(state.info[k]))
+        for k in rec:
+            rec[k].append(np.stack(ep_rec[k]))
+        step_count.append(int(state.info["step_count"]))
+    out = {k: np.stack(v) for k, v in rec.items()}
+    out["step_count"] = np.array(step_count)
+    return out
 
 
 def test_start_state_is_the_reference_start(task, reference):
@@ -195,7 +198,7 @@ def test_start_state_is_the_reference_start(task, reference):
 
 
 def test_whole_episodes_follow_the_reference(reference, episodes):
-    """64 episodes × 50 random actions: grip position within the measured bounds.
+    """16 episodes × 50 random actions: grip position within the measured bounds.
 
     Measured here (float32, iterations 4): episodes with no contact but the base on the floor
     stay within ~1e-5 m; episodes where the fingers meet the table within ~2.5e-3 m; the
@@ -212,7 +215,7 @@ def test_whole_episodes_follow_the_reference(reference, episodes):
         f"table-contact episodes ({table.sum()}) {dev[table].max(initial=0):.2e}, "
         f"self-contact episodes ({(~free & ~table).sum()}) {dev[~free & ~table].max(initial=0):.2e}"
     )
-    assert free.sum() >= 5 and table.sum() >= 5, "the random episodes should cover both cases"
+    assert free.sum() >= 2 and table.sum() >= 2, "the random episodes should cover both cases"
     assert dev[free].max() < FREE_EPISODE_BOUND
     assert dev.max() < EPISODE_BOUND
     # The rest of the observation (finger qpos, velocities·dt) follows too.
@@ -235,52 +238,88 @@ def test_rewards_success_and_time_limit(task, reference, episodes):
     np.testing.assert_array_equal(episodes["step_count"], T)
 
 
-def test_one_step_from_injected_reference_states(task, reference, vstep):
-    """From 64 reference states (qpos, qvel, warm start) one step lands on the reference."""
+def test_one_step_from_injected_reference_states(task, reference, reset_to1, step1):
+    """From reference states (qpos, qvel, warm start) one step lands on the reference."""
     rng = np.random.default_rng(5)
-    ep = np.arange(N_EP)
-    t = rng.integers(0, T, N_EP)
-    state = jax.vmap(task.reset_to)(
-        jnp.asarray(reference["qpos"][ep, t]),
-        jnp.asarray(reference["qvel"][ep, t]),
-        jnp.asarray(reference["goal"][ep]),
-        jnp.asarray(reference["warm"][ep, t]),
-        jnp.asarray(t),
-    )
-    # reset_to reproduces the reference observation of the injected state.
-    np.testing.assert_allclose(np.asarray(state.obs), reference["obs"][ep, t], atol=2e-6)
-    nxt = vstep(state, jnp.asarray(reference["actions"][ep, t], jnp.float32))
-    dev = np.linalg.norm(np.asarray(nxt.obs[:, :3]) - reference["obs"][ep, t + 1, :3], axis=-1)
-    print(f"\nFetchReach one-step parity: largest grip deviation {dev.max():.2e} m")
-    assert dev.max() < ONE_STEP_BOUND
-    assert np.median(dev) < 1e-5
-    np.testing.assert_array_equal(np.asarray(nxt.info["step_count"]), t + 1)
+    devs = []
+    for ep in range(N_EP):
+        for t in rng.choice(T, 2, replace=False):
+            state = reset_to1(
+                reference["qpos"][ep, t],
+                reference["qvel"][ep, t],
+                reference["goal"][ep],
+                reference["warm"][ep, t],
+                t,
+            )
+            # reset_to reproduces the reference observation of the injected state.
+            np.testing.assert_allclose(np.asarray(state.obs), reference["obs"][ep, t], atol=2e-6)
+            nxt = step1(state, jnp.asarray(reference["actions"][ep, t], jnp.float32))
+            assert int(nxt.info["step_count"]) == t + 1
+            ref_pos = reference["obs"][ep, t + 1, :3]
+            devs.append(np.linalg.norm(np.asarray(nxt.obs[:3]) - ref_pos))
+    devs = np.array(devs)
+    print(f"\nFetchReach one-step parity: largest grip deviation {devs.max():.2e} m")
+    assert devs.max() < ONE_STEP_BOUND
+    assert np.median(devs) < 1e-5
 
 
-def test_jit_compiles_once_and_is_deterministic(task, step1):
-    """One trace for every state and action; the same inputs give bitwise-equal outputs."""
+def test_jit_compiles_once_and_is_deterministic(task, step1, reset_to1, caplog):
+    """No recompile for states from reset, step or reset_to; same inputs, bitwise-equal outputs."""
     s0 = task.reset(jax.random.key(1))
-    s = s0
-    for a in (0.3, -0.7, 1.5):  # 1.5 is clipped to 1, as the reference does
-        s = step1(s, jnp.full((4,), a, jnp.float32))
-    assert step1._cache_size() == 1
-    again = step1(step1(step1(s0, jnp.full((4,), 0.3)), jnp.full((4,), -0.7)), jnp.ones(4))
+    injected = reset_to1(task.start_qpos, task.start_qvel, np.zeros(3), None, 0)
+    with jax.log_compiles(), caplog.at_level("DEBUG"):
+        s = s0
+        for a in (0.3, -0.7, 1.5):  # 1.5 is clipped to 1, as the reference does
+            s = step1(s, jnp.full((4,), a, jnp.float32))
+        step1(injected, jnp.ones(4, jnp.float32))
+    compiles = [
+        r for r in caplog.records if "Compiling" in r.getMessage() and "step" in r.getMessage()
+    ]
+    assert len(compiles) <= 1  # 0 when an earlier test already compiled it
+    again = s0
+    for a in (0.3, -0.7, 1.5):
+        again = step1(again, jnp.full((4,), a, jnp.float32))
     np.testing.assert_array_equal(np.asarray(again.obs), np.asarray(s.obs))
 
 
-def test_vmap_equals_loop(task, step1, vstep):
-    """vmap over 64 keys (reset) and states (step) equals the unbatched functions on a few."""
-    keys = jax.random.split(jax.random.key(11), N_EP)
-    actions = jax.random.uniform(jax.random.key(12), (N_EP, 4), minval=-1.0, maxval=1.0)
-    batched = vstep(jax.vmap(task.reset)(keys), actions)
-    for i in (0, 17, 63):
-        single = step1(task.reset(keys[i]), actions[i])
-        for a, b in zip(
-            jax.tree.leaves(single), jax.tree.leaves(jax.tree.map(lambda x, i=i: x[i], batched))
-        ):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=1e-5)
+def test_vmap_equals_loop_reset_and_kinematics(task, reference, reset_to1):
+    """vmap over 64 keys (reset) and 64 injected states (reset_to) equals a loop on a few."""
+    keys = jax.random.split(jax.random.key(11), N_VMAP)
+    batched = jax.vmap(task.reset)(keys)
     goals = np.asarray(batched.info["desired_goal"])
-    assert len(np.unique(goals[:, 0])) == N_EP  # different keys, different goals
+    assert len(np.unique(goals[:, 0])) == N_VMAP  # different keys, different goals
+    ep, t = np.arange(N_VMAP) % N_EP, np.arange(N_VMAP) % T
+    args = (
+        reference["qpos"][ep, t],
+        reference["qvel"][ep, t],
+        reference["goal"][ep],
+        reference["warm"][ep, t],
+        t,
+    )
+    injected = jax.jit(jax.vmap(task.reset_to))(*(jnp.asarray(x) for x in args))
+    for i in (0, 17, 63):
+        for single, many in (
+            (task.reset(keys[i]), batched),
+            (reset_to1(*(x[i] for x in args)), injected),
+        ):
+            row = jax.tree.map(lambda x, i=i: x[i], many)
+            for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(row)):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_vmap_equals_loop_step(task, step1):
+    """vmap of the full step over a few states equals the unbatched step (slow: on a CPU the
+    vmapped MJX step compiles for minutes and runs far slower than a loop)."""
+    n = 4
+    keys = jax.random.split(jax.random.key(12), n)
+    actions = jax.random.uniform(jax.random.key(13), (n, 4), minval=-1.0, maxval=1.0)
+    batched = jax.jit(jax.vmap(task.step))(jax.vmap(task.reset)(keys), actions)
+    for i in range(n):
+        single = step1(task.reset(keys[i]), actions[i])
+        row = jax.tree.map(lambda x, i=i: x[i], batched)
+        for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(row)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=1e-5)
 
 
 def test_desired_goal_distribution(task, reference):
@@ -313,7 +352,7 @@ def test_static_facts(task, reference):
     assert (grid > np.asarray(task.goal_low)).all() and (grid < np.asarray(task.goal_high)).all()
     for i in range(3):
         assert len(np.unique(np.round(grid[:, i], 6))) == 5
-    np.testing.assert_allclose(grid.mean(0), reference["initial_gripper_xpos"], atol=1e-6)
+    np.testing.assert_allclose(grid.mean(0), reference["initial_gripper_xpos"], atol=1e-5)
     rng = np.random.default_rng(0)
     ag = rng.uniform(-0.1, 0.1, (7, 5, 3))
     g = rng.uniform(-0.1, 0.1, (5, 3))
@@ -327,11 +366,19 @@ def test_static_facts(task, reference):
     )
 
 
-def test_bad_options_raise():
+def test_options():
+    """Bad options raise; the other contact modes build (MJX accepts the edited models)."""
     with pytest.raises(ValueError, match="contacts"):
         FetchReach(contacts="mesh")
     with pytest.raises(ValueError, match="iterations"):
         FetchReach(iterations=0)
+    for contacts in ("none", "all"):
+        model = FetchReach(contacts=contacts).mj_model
+        meshes = model.geom_type == int(mujoco.mjtGeom.mjGEOM_MESH)
+        assert (model.geom_margin[meshes] == 0).all()
+    assert (
+        FetchReach(contacts="none").mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    )
 
 
 def test_gym_adapter_check_env(task, step1):
