@@ -34,9 +34,9 @@ N_VMAP = 64
 T = 50
 # Largest grip-position deviation (m) from the reference, measured on this CPU (float32 MJX,
 # 4 solver iterations) and given a margin; see the report in each test's docstring.
-EPISODE_BOUND = 0.02  # any episode, incl. arm/head self-contact (dropped) and table contact
-FREE_EPISODE_BOUND = 5e-4  # episodes whose only contacts are base–floor (kept) and none else
-ONE_STEP_BOUND = 2e-3  # one step from an injected reference state
+EPISODE_BOUND = 0.02  # any episode (measured 2.1e-3 here; up to 9e-3 seen with arm–head contact)
+FREE_EPISODE_BOUND = 1e-4  # episodes whose only contact is base–floor (measured 1.6e-5)
+ONE_STEP_BOUND = 1e-4  # one step from an injected reference state (measured 3.6e-6)
 
 
 class _IntJointTypes:
@@ -219,7 +219,8 @@ def test_whole_episodes_follow_the_reference(reference, episodes):
     assert dev[free].max() < FREE_EPISODE_BOUND
     assert dev.max() < EPISODE_BOUND
     # The rest of the observation (finger qpos, velocities·dt) follows too.
-    assert np.abs(episodes["obs"][free] - reference["obs"][free]).max() < FREE_EPISODE_BOUND
+    # (measured 1.0e-4: the velocity·dt entries, differentiated by the solver's 4 iterations)
+    assert np.abs(episodes["obs"][free] - reference["obs"][free]).max() < 5e-4
 
 
 def test_rewards_success_and_time_limit(task, reference, episodes):
