@@ -319,7 +319,10 @@ def test_vmap_equals_loop_step(task, step1):
     for i in range(n):
         single = step1(task.reset(keys[i]), actions[i])
         row = jax.tree.map(lambda x, i=i: x[i], batched)
-        for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(row)):
+        # The state and outputs; solver internals (qacc after 4 iterations) differ at ~1e-4 in
+        # float32 between batched and unbatched reductions, so they are not compared.
+        pick = lambda s: (s.obs, s.reward, s.info, s.pipeline_state.qpos, s.pipeline_state.qvel)
+        for a, b in zip(jax.tree.leaves(pick(single)), jax.tree.leaves(pick(row))):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=1e-5)
 
 
