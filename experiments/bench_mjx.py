@@ -38,6 +38,7 @@ import mujoco
 import numpy as np
 
 import envs
+from experiments.bench_tasks import time_rollout
 
 TASKS = ("FetchReach-v4", "PointUMaze-v1")
 N_CPU = (1, 16, 64)
@@ -65,25 +66,7 @@ def mjx_rollout(task, n: int, n_steps: int):
 
 def time_mjx(task, n: int, n_steps: int, repeats: int, seed: int = 0) -> dict:
     """Compile time, median run time and env steps/s of :func:`mjx_rollout`."""
-    k_reset, k_run = jax.random.split(jax.random.key(seed))
-    if n == 1:
-        states = jax.jit(task.reset)(k_reset)
-    else:
-        states = jax.jit(jax.vmap(task.reset))(jax.random.split(k_reset, n))
-    jax.block_until_ready(states)
-    fn = mjx_rollout(task, n, n_steps)
-    t0 = time.perf_counter()
-    compiled = fn.lower(states, k_run).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(states, k_run))  # warm-up
-    times = []
-    for r in range(repeats):
-        key = jax.random.fold_in(k_run, r)
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(states, key))
-        times.append(time.perf_counter() - t0)
-    run_s = statistics.median(times)
-    return {"compile_s": compile_s, "run_s": run_s, "steps_per_s": n * n_steps / run_s}
+    return time_rollout(task, mjx_rollout, n, n_steps, repeats, seed)
 
 
 @contextlib.contextmanager

@@ -20,9 +20,7 @@ import argparse
 import statistics
 import time
 
-import gymnasium as gym
 import jax
-import minigrid  # noqa: F401  (registers the MiniGrid ids)
 import numpy as np
 
 import envs
@@ -49,15 +47,21 @@ def jax_rollout(task, n: int, n_steps: int):
     return jax.jit(rollout)
 
 
-def time_jax(task, n: int, n_steps: int, repeats: int, seed: int = 0) -> dict:
-    """Compile time, median run time and steps/s of :func:`jax_rollout`."""
+def time_rollout(task, build, n: int, n_steps: int, repeats: int, seed: int = 0) -> dict:
+    """Compile time, median run time and steps/s of the rollout ``build(task, n, n_steps)``.
+
+    ``build`` returns a jitted ``rollout(states, key) -> states`` over ``n`` copies (``n = 1``:
+    unbatched); states come from ``task.reset``. Compilation is timed apart (``lower`` +
+    ``compile``), then one warm-up call, then the median of ``repeats`` timed calls, each
+    ended by ``block_until_ready``.
+    """
     k_reset, k_run = jax.random.split(jax.random.key(seed))
     if n == 1:
         states = jax.jit(task.reset)(k_reset)
     else:
         states = jax.jit(jax.vmap(task.reset))(jax.random.split(k_reset, n))
     jax.block_until_ready(states)
-    fn = jax_rollout(task, n, n_steps)
+    fn = build(task, n, n_steps)
     t0 = time.perf_counter()
     compiled = fn.lower(states, k_run).compile()
     compile_s = time.perf_counter() - t0
@@ -72,8 +76,16 @@ def time_jax(task, n: int, n_steps: int, repeats: int, seed: int = 0) -> dict:
     return {"compile_s": compile_s, "run_s": run_s, "steps_per_s": n * n_steps / run_s}
 
 
+def time_jax(task, n: int, n_steps: int, repeats: int, seed: int = 0) -> dict:
+    """Compile time, median run time and steps/s of :func:`jax_rollout`."""
+    return time_rollout(task, jax_rollout, n, n_steps, repeats, seed)
+
+
 def time_minigrid(name: str, n_steps: int, repeats: int, seed: int = 0) -> float:
     """Median steps/s of MiniGrid's ``env.step`` loop with uniformly random actions."""
+    import gymnasium as gym
+    import minigrid  # noqa: F401  (registers the MiniGrid ids)
+
     env = gym.make(name).unwrapped
     rng = np.random.default_rng(seed)
     rates = []
