@@ -128,16 +128,9 @@ def main() -> None:
         cores = sorted(os.sched_getaffinity(0))[: args.threads]
         os.sched_setaffinity(0, set(cores))
     rows = run(quick=args.quick, seeds=args.seeds)
-    cols = [
-        "name",
-        "n_parallel",
-        "device",
-        "compile_s",
-        "run_s",
-        "steps_per_s",
-        "baseline_steps_per_s",
-        "ratio",
-    ]
+    from experiments.bench import FIELDS
+
+    cols = FIELDS[1:]  # every row field but "part"
     print(" | ".join(cols))
     for r in rows:
         print(" | ".join(str(r[c]) for c in cols))

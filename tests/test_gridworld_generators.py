@@ -253,18 +253,7 @@ def compare(name: str, ref, got) -> dict[str, float]:
 # Tests
 # ---------------------------------------------------------------------------------------
 
-PAPER_TASKS = ["MiniGrid-FourRooms-v0", "MiniGrid-LavaGapS7-v0", "MiniGrid-LavaCrossingS9N1-v0"]
-OTHER_TASKS = [
-    "MiniGrid-LavaGapS5-v0",
-    "MiniGrid-LavaGapS6-v0",
-    "MiniGrid-LavaCrossingS9N2-v0",
-    "MiniGrid-LavaCrossingS9N3-v0",
-    "MiniGrid-LavaCrossingS11N5-v0",
-    "MiniGrid-SimpleCrossingS9N1-v0",
-    "MiniGrid-SimpleCrossingS9N2-v0",
-    "MiniGrid-SimpleCrossingS9N3-v0",
-    "MiniGrid-SimpleCrossingS11N5-v0",
-]
+from tests.test_gridworld import OTHER_TASKS, PAPER_TASKS  # noqa: E402
 
 
 @pytest.mark.parametrize("name", PAPER_TASKS)
