@@ -14,6 +14,10 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from envs import xla_flags
+
+xla_flags.apply()
+
 # name -> (module, factory attribute, fixed keyword options)
 _REGISTRY: dict[str, tuple[str, str, dict[str, Any]]] = {}
 

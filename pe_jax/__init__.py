@@ -11,6 +11,7 @@ seeds in one compiled call.
 
 from __future__ import annotations
 
+import envs  # noqa: F401  (applies envs.xla_flags before JAX starts a backend)
 from pe_jax.config import config, task_kind
 
 __version__ = "0.1.0"

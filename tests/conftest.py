@@ -10,6 +10,10 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+from envs import xla_flags  # noqa: E402
+
+xla_flags.apply()  # before the first JAX computation (see envs/xla_flags.py)
+
 import jax  # noqa: E402
 
 _CACHE = Path(__file__).resolve().parents[1] / ".jax_cache"

@@ -1,0 +1,39 @@
+"""XLA flags the project needs on the CPU, applied before JAX starts its CPU backend.
+
+XLA's CPU "fusion emitters" (the default since 2025) compile MJX's kinematic chain (a
+``concatenate`` of quaternion products per tree level) into loop fusions that recompute their
+operands for every output element: ``mjx.kinematics`` of ``FetchReach-v4`` takes 9 ms for one
+copy and 450 ms for 16 vmapped copies, against 0.7 ms with the older emitters
+(``--xla_cpu_use_fusion_emitters=false``). The flag leaves GPU and TPU backends alone and does
+not change the gridworld or tabular throughput measurably.
+
+:func:`apply` appends the flag to ``XLA_FLAGS`` unless the user already set
+``xla_cpu_use_fusion_emitters`` there or set ``PE_JAX_KEEP_XLA_FLAGS=1``. XLA reads
+``XLA_FLAGS`` once, when the first backend starts, so the flag takes effect only if
+``envs`` or ``pe_jax`` is imported before the first JAX computation; :func:`active` says
+whether it did.
+"""
+
+from __future__ import annotations
+
+import os
+
+CPU_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
+
+
+def apply() -> None:
+    """Append :data:`CPU_FLAGS` to ``XLA_FLAGS`` (idempotent; see the module docstring)."""
+    if os.environ.get("PE_JAX_KEEP_XLA_FLAGS", "") not in ("", "0"):
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    for flag in CPU_FLAGS:
+        name = flag.split("=", 1)[0]
+        if name not in flags:
+            flags = f"{flags} {flag}".strip()
+    os.environ["XLA_FLAGS"] = flags
+
+
+def active() -> bool:
+    """Whether every flag of :data:`CPU_FLAGS` is in ``XLA_FLAGS`` of this process."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    return all(flag in flags for flag in CPU_FLAGS)
