@@ -3,10 +3,11 @@
 The reference runs ``N_EP`` episodes of 50 uniformly random actions (its own reset and goal);
 the port replays them from its own start state with the reference's goals, and also takes one
 step from injected reference states. One ``jax.jit`` of the unbatched step serves every
-default-tier test (module fixture), so the default tier compiles the physics step once. On this
-CPU a vmapped MJX step is far slower than the unbatched one (vmapped ``kinematics`` alone is
-~50× slower per copy), so the default tier checks vmap on ``reset`` and on ``reset_to`` (the
-kinematics) over 64 keys/states, and the vmapped full step is in the slow tier.
+default-tier test (module fixture), so the default tier compiles the physics step once. The
+default tier checks vmap on ``reset`` and on ``reset_to`` (the kinematics) over 64 keys/states;
+the vmapped full step, a second ~30 s compile of the physics, is in the slow tier. (Without
+:mod:`envs.xla_flags` a vmapped step on the CPU is ~150x slower than with it: XLA's CPU fusion
+emitters recompute MJX's kinematic chain per output element.)
 
 gymnasium-robotics 1.4.2's joint helpers (``mujoco_utils.set_joint_qpos`` etc.) test
 ``joint_type in (mjtJoint.mjJNT_HINGE, mjtJoint.mjJNT_SLIDE)``; with mujoco 4 the enum no
@@ -310,8 +311,8 @@ def test_vmap_equals_loop_reset_and_kinematics(task, reference, reset_to1):
 
 @pytest.mark.slow
 def test_vmap_equals_loop_step(task, step1):
-    """vmap of the full step over a few states equals the unbatched step (slow: on a CPU the
-    vmapped MJX step compiles for minutes and runs far slower than a loop)."""
+    """vmap of the full step over a few states equals the unbatched step (slow: a second
+    compile of the physics step)."""
     n = 4
     keys = jax.random.split(jax.random.key(12), n)
     actions = jax.random.uniform(jax.random.key(13), (n, 4), minval=-1.0, maxval=1.0)
