@@ -34,6 +34,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+import envs  # noqa: F401  (applies envs.xla_flags: JAX starts no backend on import)
 from experiments import distributed
 
 __all__ = [

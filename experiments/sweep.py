@@ -45,6 +45,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+# ``import envs`` applies envs.xla_flags. XLA reads XLA_FLAGS when its first backend starts, and
+# distributed.initialize / host_suffix query JAX before any trainer is imported; without the
+# flags vmapped MJX programs run ~100x slower on the CPU (envs/xla_flags.py).
+import envs  # noqa: F401
 from experiments import results as R
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
