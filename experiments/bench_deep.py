@@ -3,6 +3,12 @@
 Usage::
 
     python -m experiments.bench_deep [--quick] [--seeds N [N ...]] [--epochs E] [--repeats R]
+                                     [--breakdown] [--json PATH]
+
+``--seeds 100`` on a GPU gives the issue's 100-seed row; ``--breakdown`` adds rows timing
+the pieces of one cycle separately (the vmapped rollout of the cycle's episodes, the cycle's
+gradient steps, one evaluation), to show where the time goes; ``--json`` writes the rows
+(fields of :data:`experiments.bench.FIELDS`) to a file.
 
 Plain DDPG + HER (``imgep=False``) on ``FetchReach-v4``: epochs of 1000 env steps, each
 10 cycles × (2 episodes of 50 steps, 40 updates of batch 256, one soft target update), then
@@ -24,9 +30,11 @@ seeds on one GPU in ≤ 58 s.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 TASK = "FetchReach-v4"
 EPOCH_STEPS = 1000
@@ -50,14 +58,94 @@ def bench_config(epochs: int):
 
 
 def _device() -> str:
+    from experiments.bench import device_name
+
+    return device_name()
+
+
+def _time_compiled(f, args: tuple, repeats: int) -> tuple[float, float, object]:
+    """``(compile_s, median run_s, last output)`` of ``jax.jit(f)`` on ``args``."""
     import jax
 
-    d = jax.devices()[0]
-    if d.platform == "cpu":
-        from experiments.bench import _cpu_name
+    t0 = time.perf_counter()
+    compiled = jax.jit(f).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))  # warm-up
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return compile_s, statistics.median(times), out
 
-        return f"cpu ({_cpu_name()})"
-    return f"{d.platform} ({d.device_kind})"
+
+def time_pieces(n_seeds: int, repeats: int = 3) -> list[dict]:
+    """Rows timing one cycle's pieces for ``n_seeds`` vmapped seeds: the rollout of the
+    cycle's episodes, its ``n_batches`` gradient steps (replay sampling included), one whole
+    cycle (rollout, storage, normaliser, updates), and one evaluation (``n_test_rollouts``
+    episodes). ``steps_per_s`` counts env steps (gradient steps for the update row); no
+    baseline (the reference is not split)."""
+    import jax
+    import jax.numpy as jnp
+
+    from pe_jax import imgep_deep
+
+    cfg = bench_config(1)
+    st = imgep_deep._static(cfg)
+    keys = jax.random.split(jax.random.key(0), n_seeds)
+    state = jax.vmap(lambda k: imgep_deep.init(cfg, k))(keys)
+    n_roll = cfg.n_rollouts_per_cycle
+    # a buffer with some full episodes, so that replay sampling has data
+    length = state.buffer.data.length.at[:, : 4 * n_roll].set(cfg.slot_len)
+    state = state._replace(
+        buffer=state.buffer._replace(data=state.buffer.data._replace(length=length))
+    )
+
+    def carry(s):
+        z = jnp.zeros((), jnp.float32)
+        return imgep_deep._IntervalCarry(s, z, z, jnp.zeros((), jnp.int32))
+
+    def rollout(s):
+        ks = jax.random.split(s.key, n_roll)
+        goals = jnp.zeros((n_roll, st.spec.goal_dim), jnp.float32)
+        off = jnp.zeros((n_roll,), bool)
+        return jax.vmap(lambda k, g, r, a: imgep_deep._rollout(cfg, st, s.agent, k, g, r, a))(
+            ks, goals, off, ~off
+        )
+
+    def cycle(s):
+        return imgep_deep._cycle(cfg, st, carry(s)).state
+
+    def learn(s):
+        return imgep_deep._learn(cfg, st, s.agent, s.buffer.data, s.key)
+
+    def evaluate(s):
+        return imgep_deep._evaluate(cfg, st, s.agent, s.key)
+
+    pieces = (
+        ("rollout", rollout, n_roll * cfg.slot_len),
+        ("updates", learn, cfg.n_batches),
+        ("cycle", cycle, n_roll * cfg.slot_len),
+        ("evaluation", evaluate, cfg.n_test_rollouts * cfg.go_limit),
+    )
+    rows = []
+    for name, fn, steps in pieces:
+        compile_s, run_s, _ = _time_compiled(jax.vmap(fn), (state,), repeats)
+        rows.append(
+            {
+                "part": "deep",
+                "name": f"FetchReach piece: {name} ({steps} env steps per seed)",
+                "n_parallel": n_seeds,
+                "device": _device(),
+                "compile_s": round(compile_s, 2),
+                "run_s": round(run_s, 4),
+                "steps_per_s": round(n_seeds * steps / run_s, 1),
+                "baseline_steps_per_s": None,
+                "ratio": None,
+                "note": f"{cfg.n_batches} updates of batch {cfg.batch_size} per cycle",
+            }
+        )
+    return rows
 
 
 def time_seeds(n_seeds: int, epochs: int, repeats: int) -> dict:
@@ -107,34 +195,50 @@ def run(
     seeds: Sequence[int] | None = None,
     epochs: int | None = None,
     repeats: int | None = None,
+    breakdown: bool = False,
 ) -> list[dict]:
-    """Benchmark rows for ``seeds`` (default 1 and 10; quick: 1 and 2 seeds, 2 epochs)."""
+    """Benchmark rows for ``seeds`` (default 1 and 10; quick: 1 and 2 seeds, 2 epochs); with
+    ``breakdown`` also the rows of :func:`time_pieces` for each seed count."""
     seeds = list(seeds) if seeds else ([1, 2] if quick else [1, 10])
     epochs = epochs or (2 if quick else 10)
     repeats = repeats or 1
-    return [time_seeds(n, epochs, repeats) for n in seeds]
+    rows = []
+    for n in seeds:
+        if breakdown:
+            rows += time_pieces(n)
+        rows.append(time_seeds(n, epochs, repeats))
+    return rows
 
 
 def _table(rows: list[dict]) -> str:
-    cols = ("n_parallel", "device", "compile_s", "run_s", "steps_per_s", "baseline_steps_per_s")
-    lines = ["| " + " | ".join(cols + ("ratio",)) + " |", "|" + "---|" * (len(cols) + 1)]
+    from experiments.bench import FIELDS
+
+    cols = FIELDS[1:]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        lines.append("| " + " | ".join(str(r[c]) for c in cols + ("ratio",)) + " |")
+        lines.append("| " + " | ".join(str(r.get(c)) for c in cols) + " |")
     return "\n".join(lines + [BASELINE_NOTE])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: run the benchmark and print a table."""
+    """Command line: run the benchmark, print a table (and the rows as JSON lines)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--seeds", type=int, nargs="+", default=None)
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--breakdown", action="store_true", help="also time one cycle's pieces")
+    p.add_argument("--json", default=None, help="write the rows to this JSON file")
     a = p.parse_args(argv)
-    rows = run(a.quick, a.seeds, a.epochs, a.repeats)
+    import envs  # noqa: F401  (XLA flags before the first JAX computation)
+
+    rows = run(a.quick, a.seeds, a.epochs, a.repeats, a.breakdown)
     print(_table(rows))
     for r in rows:
-        print(r["note"])
+        print(json.dumps(r))
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0
 
 

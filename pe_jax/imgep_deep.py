@@ -236,6 +236,38 @@ class _IntervalCarry(NamedTuple):
     n_updates: jax.Array  # () int32
 
 
+def _learn(
+    config: DeepConfig,
+    st: _Static,
+    agent: ddpg.DDPGState,
+    data: replay.Episodes,
+    key: jax.Array,
+) -> tuple[ddpg.DDPGState, jax.Array, jax.Array]:
+    """``n_batches`` gradient steps on relabelled batches from ``data``, then one soft target
+    update (the reference's cycle). Returns ``(agent, actor_losses, critic_losses)``, the
+    losses of shape ``(n_batches,)``."""
+
+    def learn(agent: ddpg.DDPGState, k: jax.Array):
+        tr = replay.sample_her_transitions(
+            k, data, config.batch_size, config.future_p, st.task.success
+        )
+        batch = ddpg.make_batch(st.spec, agent, tr)
+        agent, l_a, l_c = ddpg.update(
+            st.spec,
+            agent,
+            batch,
+            gamma=config.gamma,
+            action_l2=config.action_l2,
+            lr_actor=config.lr_actor,
+            lr_critic=config.lr_critic,
+            box=st.box,
+        )
+        return agent, (l_a, l_c)
+
+    agent, (l_a, l_c) = jax.lax.scan(learn, agent, jax.random.split(key, config.n_batches))
+    return ddpg.soft_update_targets(agent, config.polyak), l_a, l_c
+
+
 def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry:
     """Collect ``n_rollouts_per_cycle`` episodes, learn ``n_batches`` steps, soft update.
 
@@ -267,28 +299,7 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
         lambda k, g, r, a: _rollout(config, st, state.agent, k, g, r, a, counts=state.counts)
     )(jax.random.split(k_roll, n), goals, random_ep, active)
     state = _add_episodes(config, st, state._replace(key=key), eps, k_norm)
-
-    def learn(agent: ddpg.DDPGState, k: jax.Array):
-        tr = replay.sample_her_transitions(
-            k, state.buffer.data, config.batch_size, config.future_p, st.task.success
-        )
-        batch = ddpg.make_batch(st.spec, agent, tr)
-        agent, l_a, l_c = ddpg.update(
-            st.spec,
-            agent,
-            batch,
-            gamma=config.gamma,
-            action_l2=config.action_l2,
-            lr_actor=config.lr_actor,
-            lr_critic=config.lr_critic,
-            box=st.box,
-        )
-        return agent, (l_a, l_c)
-
-    agent, (l_a, l_c) = jax.lax.scan(
-        learn, state.agent, jax.random.split(k_learn, config.n_batches)
-    )
-    agent = ddpg.soft_update_targets(agent, config.polyak)
+    agent, l_a, l_c = _learn(config, st, state.agent, state.buffer.data, k_learn)
     finite = ddpg.params_finite(agent) & jnp.all(jnp.isfinite(l_a)) & jnp.all(jnp.isfinite(l_c))
     state = state._replace(agent=agent, nonfinite=state.nonfinite | ~finite)
     return _IntervalCarry(

@@ -39,6 +39,10 @@ def test_normaliser_matches_reference():
     rng = np.random.default_rng(0)
     ref = NpNormalizer(4)
     norm = ddpg.normaliser_init(4)
+    x0 = rng.normal(size=(20, 4)).astype(np.float32) * 20
+    np.testing.assert_allclose(
+        np.asarray(ddpg.normalise(norm, jnp.asarray(x0), 0.01, 5.0)), ref.normalize(x0)
+    )  # initial statistics: mean 0, std 1
     for i in range(5):
         v = rng.normal(size=(30, 4)) * [1.0, 0.001, 10.0, 3.0] + [i, 0.0, -i, 2 * i]
         v = v.astype(np.float32)

@@ -18,7 +18,8 @@ the actor, then the critic, with the actor's loss computed before the critic ste
 ``theta' <- polyak theta' + (1 - polyak) theta``, once per cycle.
 
 Normaliser (reference ``normalizer``): running sums over every input seen, count starting at
-1; ``mean = sum/count``, ``std = sqrt(max(eps^2, sumsq/count - mean^2))``, inputs clipped to
+1; ``mean = sum/count``, ``std = sqrt(max(eps^2, sumsq/count - mean^2))`` (``0, 1`` before the
+first update), inputs clipped to
 ``±clip_obs`` before and ``±clip_range`` after ``(v - mean)/std``.
 """
 
@@ -123,10 +124,11 @@ def normaliser_update(
 
 
 def normaliser_stats(norm: Normaliser, eps: float) -> tuple[jax.Array, jax.Array]:
-    """``mean = sum/count``, ``std = sqrt(max(eps^2, sumsq/count - mean^2))``."""
+    """``mean = sum/count``, ``std = sqrt(max(eps^2, sumsq/count - mean^2))``; before the
+    first update (``count = 1``) ``mean = 0, std = 1``, the reference's initial statistics."""
     mean = norm.sum / norm.count
     std = jnp.sqrt(jnp.maximum(eps**2, norm.sumsq / norm.count - mean**2))
-    return mean, std
+    return mean, jnp.where(norm.count > 1.0, std, 1.0)
 
 
 def normalise(norm: Normaliser, v: jax.Array, eps: float, clip_range: float) -> jax.Array:
