@@ -11,12 +11,14 @@ not change the gridworld or tabular throughput measurably.
 ``xla_cpu_use_fusion_emitters`` there or set ``PE_JAX_KEEP_XLA_FLAGS=1``. XLA reads
 ``XLA_FLAGS`` once, when the first backend starts, so the flag takes effect only if
 ``envs`` or ``pe_jax`` is imported before the first JAX computation; :func:`active` says
-whether it did.
+whether it is set, and :func:`apply` warns when the CPU backend had already started without it.
 """
 
 from __future__ import annotations
 
 import os
+import sys
+import warnings
 
 CPU_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
 
@@ -26,11 +28,31 @@ def apply() -> None:
     if os.environ.get("PE_JAX_KEEP_XLA_FLAGS", "") not in ("", "0"):
         return
     flags = os.environ.get("XLA_FLAGS", "")
-    for flag in CPU_FLAGS:
-        name = flag.split("=", 1)[0]
-        if name not in flags:
-            flags = f"{flags} {flag}".strip()
-    os.environ["XLA_FLAGS"] = flags
+    missing = [flag for flag in CPU_FLAGS if flag.split("=", 1)[0] not in flags]
+    if not missing:
+        return
+    os.environ["XLA_FLAGS"] = " ".join([flags, *missing]).strip()
+    if _backends_started():
+        warnings.warn(
+            "JAX started its backends before `envs`/`pe_jax` was imported, so XLA_FLAGS "
+            f"{' '.join(missing)} has no effect in this process: vmapped MJX steps on the CPU "
+            "run ~100x slower. Import envs or pe_jax before the first JAX computation, or set "
+            "XLA_FLAGS yourself.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+
+
+def _backends_started() -> bool:
+    """Whether JAX has already started its backends (then ``XLA_FLAGS`` is read already)."""
+    if "jax" not in sys.modules:
+        return False
+    try:
+        from jax._src import xla_bridge
+    except ImportError:  # pragma: no cover - private module moved
+        return False
+    started = getattr(xla_bridge, "backends_are_initialized", None)
+    return bool(started()) if started is not None else False
 
 
 def active() -> bool:

@@ -1,6 +1,14 @@
 """envs.xla_flags: the CPU flag is added once, never overrides the user's choice."""
 
+import pytest
+
 from envs import xla_flags
+
+
+@pytest.fixture(autouse=True)
+def _backend_not_started(request, monkeypatch):
+    if request.node.name != "test_warns_when_backend_already_started":
+        monkeypatch.setattr(xla_flags, "_backends_started", lambda: False)
 
 
 def test_apply_appends_once(monkeypatch):
@@ -31,3 +39,13 @@ def test_opt_out(monkeypatch):
 def test_test_process_has_the_flag():
     # conftest applies it before JAX starts, as every entry point of the project does.
     assert xla_flags.active()
+
+
+def test_warns_when_backend_already_started(monkeypatch):
+    import jax.numpy as jnp
+
+    jnp.zeros(1).block_until_ready()  # the backend has started in this process
+    monkeypatch.setenv("XLA_FLAGS", "")
+    monkeypatch.delenv("PE_JAX_KEEP_XLA_FLAGS", raising=False)
+    with pytest.warns(RuntimeWarning, match="no effect"):
+        xla_flags.apply()
