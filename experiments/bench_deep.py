@@ -10,7 +10,8 @@ the pieces of one cycle separately (the vmapped rollout of the cycle's episodes,
 gradient steps, one evaluation), to show where the time goes; ``--json`` writes the rows
 (fields of :data:`experiments.bench.FIELDS`) to a file.
 
-Plain DDPG + HER (``imgep=False``) on ``FetchReach-v4``: epochs of 1000 env steps, each
+Plain DDPG + HER (``imgep=False``) on ``FetchReach-v4`` with the reference's settings (batch
+256, random_eps 0.3, noise_eps 0.2): epochs of 1000 env steps, each
 10 cycles × (2 episodes of 50 steps, 40 updates of batch 256, one soft target update), then
 the reference's per-epoch evaluation (10 test episodes on the task's own goals; the 125-goal
 evaluation set is off, as the reference has none). Seeds are vmapped in one compiled call
@@ -44,7 +45,8 @@ BASELINE_NOTE = "baseline: reference PyTorch, 5.8 s/epoch/seed on one core (issu
 
 
 def bench_config(epochs: int):
-    """The reference schedule: ``epochs`` × 1000 steps, batch 256, evaluation set off."""
+    """The reference's FetchReach recipe: ``epochs`` × 1000 steps, batch 256, exploration
+    ``random_eps = 0.3``, ``noise_eps = 0.2`` (the reference's defaults), evaluation set off."""
     import pe_jax
 
     return pe_jax.config(
@@ -53,6 +55,8 @@ def bench_config(epochs: int):
         total_steps=epochs * EPOCH_STEPS,
         eval_every=EPOCH_STEPS,
         batch_size=256,
+        random_eps=0.3,
+        noise_eps=0.2,
         eval_goal_set=False,
     )
 

@@ -29,21 +29,28 @@ def test_fetch_reach_imgep_smoke():
 
 
 def test_plain_ddpg_her_fetch_reach_learns():
-    """Reference check: plain DDPG + HER (imgep=False), the reference's batch of 256 and
-    schedule, reaches >= 0.9 task success within 5k env steps and >= 0.95 by 10k, averaged
-    over 3 seeds (the reference reaches 0.9 after its first 1000-step epoch)."""
+    """Reference check: plain DDPG + HER (imgep=False) with the reference's own settings
+    (batch 256, exploration random_eps 0.3 and noise_eps 0.2, schedule 10 cycles x 2
+    episodes x 40 updates per 1000-step epoch) reaches >= 0.9 task success within 5k env
+    steps and >= 0.95 by 10k, averaged over 3 seeds (the reference reaches 0.9 after its
+    first 1000-step epoch with these settings). The paper's Table 5 exploration (0.01/0.01)
+    is meant for the IMGEP arms; plain DDPG with it explores less and learns later (measured:
+    mean 0.87 at 4k, 0.98 at 6k)."""
     cfg = pe_jax.config(
         "FetchReach-v4",
         imgep=False,
         total_steps=10_000,
         eval_every=1_000,
         batch_size=256,
+        random_eps=0.3,
+        noise_eps=0.2,
         eval_goal_set=False,
         n_test_rollouts=20,
     )
     keys = jax.random.split(jax.random.key(0), 3)
     _, m = jax.jit(jax.vmap(pe_jax.train, in_axes=(None, 0)))(cfg, keys)
     ts = np.asarray(m["task_success"]).mean(0)  # (10,) mean over seeds per epoch
+    print("task success per epoch, mean of 3 seeds:", np.round(ts, 3))
     assert not np.any(np.asarray(m["nonfinite"]))
     assert ts[:5].max() >= 0.9, ts
     assert ts[-1] >= 0.95, ts
