@@ -8,7 +8,8 @@ copy and 450 ms for 16 vmapped copies, against 0.7 ms with the older emitters
 not change the gridworld or tabular throughput measurably.
 
 :func:`apply` appends the flag to ``XLA_FLAGS`` unless the user already set
-``xla_cpu_use_fusion_emitters`` there or set ``PE_JAX_KEEP_XLA_FLAGS=1``. XLA reads
+``xla_cpu_use_fusion_emitters`` there, set ``PE_JAX_KEEP_XLA_FLAGS=1``, or runs a jaxlib that
+no longer knows the flag (:func:`supported`; XLA would abort on it). XLA reads
 ``XLA_FLAGS`` once, when the first backend starts, so the flag takes effect only if
 ``envs`` or ``pe_jax`` is imported before the first JAX computation; :func:`active` says
 whether it is set, and :func:`apply` warns when the CPU backend had already started without it.
@@ -21,11 +22,28 @@ import sys
 import warnings
 
 CPU_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
+# XLA aborts the process on a flag it does not know, and jaxlib 0.11 dropped this one (seen on
+# jaxlib 0.11.2: "Unknown flag in XLA_FLAGS"), so it is applied only to the jaxlib releases
+# known to have it: the project's pin (0.10.x).
+SUPPORTED_JAXLIB = ((0, 10),)
+
+
+def supported(version: str | None = None) -> bool:
+    """Whether the installed (or the given) jaxlib version takes :data:`CPU_FLAGS`."""
+    if version is None:
+        try:
+            from importlib.metadata import version as dist_version
+
+            version = dist_version("jaxlib")
+        except Exception:  # not installed: nothing to configure
+            return False
+    parts = tuple(int(p) for p in version.split(".")[:2] if p.isdigit())
+    return parts in SUPPORTED_JAXLIB
 
 
 def apply() -> None:
     """Append :data:`CPU_FLAGS` to ``XLA_FLAGS`` (idempotent; see the module docstring)."""
-    if os.environ.get("PE_JAX_KEEP_XLA_FLAGS", "") not in ("", "0"):
+    if os.environ.get("PE_JAX_KEEP_XLA_FLAGS", "") not in ("", "0") or not supported():
         return
     flags = os.environ.get("XLA_FLAGS", "")
     missing = [flag for flag in CPU_FLAGS if flag.split("=", 1)[0] not in flags]

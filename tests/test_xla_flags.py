@@ -38,7 +38,8 @@ def test_opt_out(monkeypatch):
 
 def test_test_process_has_the_flag():
     # conftest applies it before JAX starts, as every entry point of the project does.
-    assert xla_flags.active()
+    assert xla_flags.active() == xla_flags.supported()
+    assert xla_flags.supported()  # the pinned jaxlib (pyproject.toml) has the flag
 
 
 def test_warns_when_backend_already_started(monkeypatch):
@@ -49,3 +50,16 @@ def test_warns_when_backend_already_started(monkeypatch):
     monkeypatch.delenv("PE_JAX_KEEP_XLA_FLAGS", raising=False)
     with pytest.warns(RuntimeWarning, match="no effect"):
         xla_flags.apply()
+
+
+def test_only_jaxlib_releases_that_know_the_flag():
+    assert xla_flags.supported("0.10.2")
+    assert not xla_flags.supported("0.11.2")  # XLA aborts on the unknown flag there
+    assert not xla_flags.supported("0.9.0")
+
+
+def test_not_applied_on_a_jaxlib_without_the_flag(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "")
+    monkeypatch.setattr(xla_flags, "supported", lambda version=None: False)
+    xla_flags.apply()
+    assert xla_flags.os.environ["XLA_FLAGS"] == ""
