@@ -86,8 +86,13 @@ def task_table(
             iv = _interval(fn(r.arrays), groups, n_resamples=n_resamples, seed=seed)
             cells.append(_fmt(iv) if iv is not None else "n/a (non-finite)")
         wall = _fmt_wall(float(r.meta.get("wall_time_s", float("nan"))))
+        extra = []
         if "cpu_time_s" in r.meta:
-            wall += f" (CPU {_fmt_wall(float(r.meta['cpu_time_s']))})"
+            extra.append(f"CPU {_fmt_wall(float(r.meta['cpu_time_s']))}")
+        if "compile_s" in r.meta:
+            extra.append(f"compile {_fmt_wall(float(r.meta['compile_s']))}")
+        if extra:
+            wall += f" ({', '.join(extra)})"
         cells.append(wall)
         cells.append(R.describe_device(r.meta.get("device", {})))
         rows.append(cells)

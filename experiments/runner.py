@@ -52,6 +52,7 @@ __all__ = [
     "jitted_run_evals",
     "jitted_final",
     "fetch_local",
+    "compile_seconds",
     "run_arm",
 ]
 
@@ -283,6 +284,32 @@ def _flatten(tree, prefix: str = "") -> dict[str, Any]:
             out.update(_flatten(v, f"{prefix}{k}/"))
         return out
     return {prefix[:-1] if prefix else "value": tree}
+
+
+#: JAX's duration events of building a program (tracing, lowering to MLIR, XLA compilation).
+COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+_compile_seconds = [0.0]  # running total of COMPILE_EVENTS in this process
+_listening = [False]
+
+
+def _on_duration(event: str, duration: float, **kwargs: Any) -> None:
+    if event in COMPILE_EVENTS:
+        _compile_seconds[0] += float(duration)
+
+
+def compile_seconds() -> float:
+    """Seconds this process has spent tracing, lowering and compiling JAX programs since the
+    first call of this function (a :mod:`jax.monitoring` listener, registered once)."""
+    if not _listening[0]:
+        from jax import monitoring
+
+        monitoring.register_event_duration_secs_listener(_on_duration)
+        _listening[0] = True
+    return _compile_seconds[0]
 
 
 def run_arm(

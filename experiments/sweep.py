@@ -438,13 +438,17 @@ def run_one(
             disable=None,
         )
 
+    chunk_ends: list[float] = []  # perf_counter at the end of each chunk
+
     def _progress(done: int, total: int) -> None:
+        chunk_ends.append(time.perf_counter())
         if bar is not None:
             if bar.total != total:
                 bar.total = total
             bar.update(max(0, int(done) - bar.n))
 
     started = R.utc_now()
+    compiled0 = _compile_seconds()
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         metrics = runner(configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress)
@@ -453,6 +457,8 @@ def run_one(
             bar.close()
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0  # CPU seconds of every thread of this process
+    compile_s = _compile_seconds() - compiled0
+    chunk_wall = np.diff([t0, *chunk_ends]).tolist()  # first chunk includes compilation
     idx = _local_runs(arm.n_runs)  # this host's runs (all of them with one process)
     arrays, other = _per_run_arrays(dict(metrics), len(idx))
     for key in R.REQUIRED_CURVES:
@@ -481,11 +487,26 @@ def run_one(
         "runner_extra": other,
         "command": list(cli),
         "cpu_time_s": cpu,
+        "compile_s": compile_s,
+        "chunk_wall_s": chunk_wall,
         **R.provenance(wall, started),
     }
     R.write(path, arrays, meta)
-    log(summary_line(arm, arrays, wall, meta["device"]) + f" (CPU time {cpu:.1f} s)")
+    log(
+        summary_line(arm, arrays, wall, meta["device"])
+        + f" (CPU time {cpu:.1f} s, compilation {compile_s:.1f} s)"
+    )
     return ArmOutcome(arm, "done", f"{wall:.1f} s")
+
+
+def _compile_seconds() -> float:
+    """Seconds this process has spent tracing and compiling JAX programs (0 without the
+    runner): :func:`experiments.runner.compile_seconds`."""
+    try:
+        from experiments.runner import compile_seconds
+    except ImportError:
+        return 0.0
+    return compile_seconds()
 
 
 def _all_hosts(flag: bool) -> bool:

@@ -1,8 +1,9 @@
 """The sweep: arm expansion, keys, resume / skip / redo / force, --list, and the smoke sweep.
 
 Most tests drive the sweep with a *synthetic* runner (``fake_run_arm``: test data of the shape
-``experiments.runner.run_arm`` returns, no training) so they are fast; ``test_smoke_sweep``
-runs the real trainers with the configs' smoke budgets.
+``experiments.runner.run_arm`` returns, no training) so they are fast;
+``test_smoke_sweep_paper_figures`` runs the real trainers (tabular and deep) with the configs'
+smoke budgets for Figs. 3-6.
 """
 
 from __future__ import annotations
@@ -10,11 +11,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from experiments import plot as P
 from experiments import results as R
 from experiments import sweep as S
 
@@ -351,59 +354,94 @@ def _smoke(tmp_path, only, capsys):
     return out, figs, capsys.readouterr().out
 
 
-def _check_smoke(names, out, figs, log):
-    from experiments import plot as P
+def _smoke_budget(cfg: dict, task: str) -> tuple[int, int]:
+    """(total_steps, eval_every) of a task's smoke block, read from the config file itself."""
+    t = next(t for t in cfg["tasks"] if t["task"] == task)
+    ov = {**t.get("overrides", {}), **t["smoke"].get("overrides", {})}
+    return int(ov["total_steps"]), int(ov["eval_every"])
 
+
+def _report_rows(report: str, task_label: str) -> list[str]:
+    """The table rows of a task's section of REPORT.md."""
+    m = re.search(rf"^### {re.escape(task_label)} \(.*?(?=^##|\Z)", report, flags=re.M | re.S)
+    assert m, f"REPORT.md has no section for {task_label}"
+    return [line for line in m.group(0).splitlines() if line.startswith("| ")]
+
+
+def _check_smoke(names, out, figs, log):
     cfgs = S.load_configs()
     arms = S.expand(cfgs, names, smoke=True)
+    report = (out / "REPORT.md").read_text()
+    assert "Smoke budgets" in report
     for arm in arms:
         path = arm.path(out)
         assert R.check(path, R.spec_hash(arm.spec())) == (True, "done"), path
-        meta = R.load(path).meta
+        res = R.load(path)
+        meta = res.meta
         assert meta["spec"]["smoke"] is True and len(meta["configs"]) == arm.n_runs
         assert meta["configs"][0]["task"] == arm.task
         assert meta["versions"]["jax"] != "missing" and meta["device"]["backend"] == "cpu"
         assert meta["git"]["commit"] and meta["wall_time_s"] > 0
         assert f"[done] {arm.name}:" in log
+        # curves: one value per evaluation of the smoke budget, every run, finite
+        total, every = _smoke_budget(cfgs[arm.config], arm.task)
+        for key in ("env_steps", "success", "coverage", "entropy"):
+            assert res.arrays[key].shape == (arm.n_runs, total // every), (arm.name, key)
+            assert np.all(np.isfinite(res.arrays[key])), (arm.name, key)
+        steps = res.arrays["env_steps"]
+        assert np.all(np.diff(steps, axis=1) > 0) and np.all(steps[:, -1] >= total), arm.name
+        assert np.all((res.arrays["success"] >= 0) & (res.arrays["success"] <= 1)), arm.name
+        # the report has a row for the arm (its run count) and the PE on − off difference
+        rows = _report_rows(report, arm.task_label)
+        assert any(r.startswith(f"| {arm.arm_label} | {arm.n_runs} |") for r in rows), arm.name
+        assert any(r.startswith("| PE on − PE off |") for r in rows), arm.task_label
     for p in P.figure_paths(names, figs):
         assert p.stat().st_size > 1000, p
-    report = (out / "REPORT.md").read_text()
-    assert "Smoke budgets" in report and "PE on − PE off" in report
     return arms
 
 
-def test_smoke_sweep_tabular(tmp_path, capsys):
-    """Real tabular trainers (Fig. 3 and 4 at smoke budgets): results, figures, report; a second
-    invocation does no work; a truncated results file is detected and recomputed."""
-    names = ["fig3", "fig4"]
+PAPER_FIGURES = ["fig3", "fig4", "fig5", "fig6"]
+
+
+def test_smoke_sweep_paper_figures(tmp_path, capsys):
+    """The smoke sweep of the paper's Figures 3-6 with the real trainers (tabular and deep):
+    results files, every figure and the report; a second invocation does no work; a results
+    file truncated mid-write is detected and only its arm recomputed."""
+    names = PAPER_FIGURES
     out, figs, log = _smoke(tmp_path, ",".join(names), capsys)
+    assert " 0 unavailable" in log, log
     arms = _check_smoke(names, out, figs, log)
-    assert len(arms) == 6
+    n = len(arms)
+    assert {a.config for a in arms} == {"fig3", "fig5"} and n == 10
+    assert {a.task for a in arms if a.config == "fig5"} == {"FetchReach-v4", "PointUMaze-v1"}
     files = sorted(out.rglob("*.npz")) + sorted(figs.iterdir()) + [out / "REPORT.md"]
+    assert len(files) == n + 2 * len(names) + 1
     mtimes = {p: p.stat().st_mtime_ns for p in files}
     # second invocation: every arm skipped, nothing rewritten
     _, _, log2 = _smoke(tmp_path, ",".join(names), capsys)
-    assert "[sweep] 0 arms run, 6 already done" in log2 and "[done]" not in log2
+    assert f"[sweep] 0 arms run, {n} already done" in log2 and "[done]" not in log2
     assert {p: p.stat().st_mtime_ns for p in files} == mtimes
-    # an interrupted write (truncated file) is detected and only that arm is redone
-    victim = arms[-1].path(out)
+    # an interrupted write (truncated file) of a deep arm is detected and only it is redone;
+    # only the figures drawn from it (Fig. 5, 6) and the report are redrawn
+    victim_arm = next(a for a in arms if a.task == "PointUMaze-v1")
+    victim = victim_arm.path(out)
     victim.write_bytes(victim.read_bytes()[:1000])
     _, _, log3 = _smoke(tmp_path, ",".join(names), capsys)
-    assert f"[redo] {arms[-1].name}: unreadable" in log3
-    assert "[sweep] 1 arms run, 5 already done" in log3
-    assert R.check(victim)[0]
+    assert f"[redo] {victim_arm.name}: unreadable" in log3
+    assert f"[sweep] 1 arms run, {n - 1} already done" in log3
+    assert R.check(victim, R.spec_hash(victim_arm.spec())) == (True, "done")
+    redrawn = {p for p in files if p.stat().st_mtime_ns != mtimes[p]}
+    expected = {victim, out / "REPORT.md", *P.figure_paths(["fig5", "fig6"], figs)}
+    assert redrawn == expected, sorted(map(str, redrawn))
 
 
 @pytest.mark.slow
 def test_smoke_sweep_all(tmp_path, capsys):
-    """The whole smoke sweep (`make sweep SMOKE=1`), deep figures included."""
+    """The whole smoke sweep (`make sweep SMOKE=1`), the adaptive figure (one program per rule
+    and task, so many compilations) included."""
     names = list(S.load_configs())
     out, figs, log = _smoke(tmp_path, ",".join(names), capsys)
-    import re
-
-    n_unavailable = int(re.search(r"(\d+) unavailable", log).group(1))
-    if n_unavailable:
-        pytest.skip(f"{n_unavailable} arms have no trainer yet: " + log)
+    assert " 0 unavailable" in log, log
     _check_smoke(names, out, figs, log)
 
 
