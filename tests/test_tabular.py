@@ -84,8 +84,8 @@ def random_trajectory(rng, n_cells=12, n_dirs=4, n_actions=3, length=40, go_len=
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-@pytest.mark.parametrize("width", [1, 3])
-def test_sweep_equals_numpy_reference(seed, width):
+@pytest.mark.parametrize("width, max_block", [(1, 1), (3, 1), (3, 4)])
+def test_sweep_equals_numpy_reference(seed, width, max_block):
     rng = np.random.default_rng(seed)
     tr, goal, n_states, n_actions, n_cells = random_trajectory(rng)
     q0 = rng.random((n_cells, n_states, n_actions)).astype(np.float32)
@@ -102,15 +102,16 @@ def test_sweep_equals_numpy_reference(seed, width):
             n_cells,
             unique,
         )
-        q_jax = jax.jit(tabular_q.sweep, static_argnums=5)(
-            jnp.asarray(q0), tr, lanes, 0.1, 0.99, width
+        q_jax = jax.jit(tabular_q.sweep, static_argnums=(5, 6))(
+            jnp.asarray(q0), tr, lanes, 0.1, 0.99, width, max_block
         )
         q_ref = np_episode_update(q0.copy(), tr, goal, sel, 0.1, 0.99, unique)
         np.testing.assert_allclose(np.asarray(q_jax), q_ref, rtol=0, atol=1e-6)
         assert np.abs(q_ref - q0).max() > 0  # something was learnt
 
 
-def test_sweep_in_chunks_equals_one_sweep():
+@pytest.mark.parametrize("max_block", [1, 4])
+def test_sweep_in_chunks_equals_one_sweep(max_block):
     rng = np.random.default_rng(5)
     tr, goal, n_states, n_actions, n_cells = random_trajectory(rng)
     sel = (rng.random(tr.phase.shape[0]) < 0.5) & (np.asarray(tr.phase) > 0)
@@ -119,7 +120,7 @@ def test_sweep_in_chunks_equals_one_sweep():
         tr, goal, go_len, jnp.arange(tr.phase.shape[0]), jnp.asarray(sel), n_cells
     )
     q0 = jnp.asarray(rng.random((n_cells, n_states, n_actions)), jnp.float32)
-    plan = tabular_q.make_plan(tr, lanes, 4)
+    plan = tabular_q.make_plan(tr, lanes, 4, max_block)
     steps = jax.jit(tabular_q.sweep_steps)
     full, i_full = steps(q0, plan, 0, 10**6, True, 0.1, 0.99)
     q, i = q0, jnp.int32(0)
@@ -130,6 +131,40 @@ def test_sweep_in_chunks_equals_one_sweep():
     q_off, i_off = steps(q0, plan, 0, 10**6, False, 0.1, 0.99)
     assert int(i_off) == 0
     np.testing.assert_array_equal(np.asarray(q_off), np.asarray(q0))
+
+
+def np_blocks(tr, max_block):
+    """Greedy sweep blocks: a new block at the first update that reads or writes an entry an
+    earlier update of the block wrote, or after ``max_block`` updates."""
+    p, a, s2 = (np.asarray(x) for x in (tr.s_tm1, tr.a_tm1, tr.s_t))
+    new, start = np.zeros(len(p), bool), 0
+    for t in range(len(p)):
+        clash = any(p[u] == s2[t] or (p[u], a[u]) == (p[t], a[t]) for u in range(start, t))
+        if t == 0 or clash or t - start >= max_block:
+            new[t], start = True, t
+    return new
+
+
+@pytest.mark.parametrize("max_block", [1, 3, 8])
+def test_sweep_blocks_reference_and_block_sweep_is_bitwise_sequential(max_block):
+    """The block cut equals the NumPy greedy cut; sweeping a block at a time gives bitwise
+    the table of one update per iteration (blocks hold independent updates only)."""
+    rng = np.random.default_rng(7)
+    tr, goal, n_states, n_actions, n_cells = random_trajectory(rng)
+    new = np.asarray(tabular_q.sweep_blocks(tr, max_block))
+    np.testing.assert_array_equal(new, np_blocks(tr, max_block))
+    if max_block > 1:
+        assert new.sum() < len(new)  # some blocks hold several updates
+    sel = (rng.random(tr.phase.shape[0]) < 0.5) & (np.asarray(tr.phase) > 0)
+    go_len = int((np.asarray(tr.phase) == GO).sum())
+    lanes = her.sweep_lanes(
+        tr, goal, go_len, jnp.arange(tr.phase.shape[0]), jnp.asarray(sel), n_cells
+    )
+    q0 = jnp.asarray(rng.random((n_cells, n_states, n_actions)), jnp.float32)
+    sweep = jax.jit(tabular_q.sweep, static_argnums=(5, 6))
+    ref = sweep(q0, tr, lanes, 0.1, 0.99, 1, 1)
+    got = sweep(q0, tr, lanes, 0.1, 0.99, 3, max_block)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))
 
 
 @pytest.mark.parametrize("seed", range(4))

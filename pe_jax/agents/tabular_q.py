@@ -14,6 +14,16 @@ the goal or a terminal tile), for ``t = 0 .. t_end``. A sweep for goal ``g`` rea
 only the slice ``Q[:, g, :]``, so sweeps for *different* goals commute: :func:`sweep` runs one
 lane per distinct goal in parallel (vectorised) and repeats within a lane sequentially, which
 equals running the sweeps one after another (the NumPy reference in the tests does that).
+
+Within one sweep, consecutive updates that do not depend on each other run together
+(:func:`sweep_blocks`): update ``t`` reads ``Q(s_{t-1}, g, a_{t-1})`` and the row
+``Q(s_t, g, ·)`` and writes ``Q(s_{t-1}, g, a_{t-1})``. A *block* is a run of consecutive
+updates ``t_0 .. t_1`` in which no update writes what a later one of the block reads
+(``s_{u-1} ≠ s_t`` and ``(s_{u-1}, a_{u-1}) ≠ (s_{t-1}, a_{t-1})`` for ``u < t`` in the
+block); all updates of a block read their values before any writes them, which is what the
+chronological order gives them, so running a block at once gives *bitwise* the sequential
+result. Blocks are cut greedily (a new block starts at the first conflict, or after
+``max_block`` updates), so a sweep of ``n`` updates takes as many iterations as it has blocks.
 """
 
 from __future__ import annotations
@@ -36,6 +46,7 @@ class Transitions(NamedTuple):
     cell_t: jax.Array  # (L,) int32 cell after the step
     terminal_t: jax.Array  # (L,) bool, the step entered a terminal tile
     phase: jax.Array  # (L,) int32, 0 pad / 1 go / 2 post-exploration
+    new_block: jax.Array | None = None  # (L,) bool sweep blocks (:func:`sweep_blocks`), or None
 
 
 class SweepLanes(NamedTuple):
@@ -149,9 +160,133 @@ def masked_while(
     return loop(consts, init_val)
 
 
-class _SweepCarry(NamedTuple):
-    i: jax.Array  # () int32 iteration
-    q: jax.Array  # (n_goals, n_states, n_actions) float32
+def _fold_batch(axis_size: int, x: jax.Array, idx: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``x`` ``(B, N, ...)`` → ``(B·N, ...)`` and ``idx`` ``(B, ...)`` → ``idx + b·N`` (indices
+    outside ``[0, N)`` → ``B·N``, out of range)."""
+    n = x.shape[1]
+    off = (jnp.arange(axis_size, dtype=idx.dtype) * n).reshape((axis_size,) + (1,) * (idx.ndim - 1))
+    flat_idx = jnp.where((idx >= 0) & (idx < n), idx + off, axis_size * n)
+    return x.reshape((axis_size * n,) + x.shape[2:]), flat_idx
+
+
+def _bcast(axis_size: int, x: jax.Array, batched: bool) -> jax.Array:
+    return x if batched else jnp.broadcast_to(x, (axis_size,) + x.shape)
+
+
+@custom_vmap
+def take(x: jax.Array, idx: jax.Array) -> jax.Array:
+    """``x[idx]`` along axis 0 (``idx`` int32 of any shape, which must be in range),
+    vmap-friendly.
+
+    Under ``vmap`` a gather from a batched table becomes a gather with one more index column,
+    which XLA's CPU backend runs element by element with a multi-dimensional index; here the
+    batch is folded into the index instead (``x`` ``(B, N, ...)`` → ``(B·N, ...)``,
+    ``idx + b·N``), so every level of ``vmap`` stays a one-index gather.
+    """
+    return x.at[idx].get(mode="promise_in_bounds")
+
+
+@take.def_vmap
+def _take_vmap(axis_size, in_batched, x, idx):
+    x_b, idx_b = in_batched
+    if not x_b:
+        return take(x, idx), idx_b
+    idx = _bcast(axis_size, idx, idx_b)
+    n = x.shape[1]
+    off = (jnp.arange(axis_size, dtype=idx.dtype) * n).reshape((axis_size,) + (1,) * (idx.ndim - 1))
+    return take(x.reshape((axis_size * n,) + x.shape[2:]), idx + off), True
+
+
+def _scatter_op(op: str):
+    def plain(x, idx, vals):
+        ref = x.at[idx]
+        return getattr(ref, op)(vals, mode="drop")
+
+    f = custom_vmap(plain)
+
+    @f.def_vmap
+    def _rule(axis_size, in_batched, x, idx, vals):
+        x = _bcast(axis_size, x, in_batched[0])
+        idx = _bcast(axis_size, idx, in_batched[1])
+        vals = _bcast(axis_size, vals, in_batched[2])
+        flat, flat_idx = _fold_batch(axis_size, x, idx)
+        return f(flat, flat_idx, vals).reshape(x.shape), True
+
+    return f
+
+
+_add_at = _scatter_op("add")
+_set_at = _scatter_op("set")
+_min_at = _scatter_op("min")
+
+
+def add_at(x: jax.Array, idx: jax.Array, vals: jax.Array) -> jax.Array:
+    """``x.at[idx].add(vals)`` along axis 0; indices outside ``[0, N)`` are dropped.
+    Vmap-friendly like :func:`take` (the batch is folded into the index)."""
+    return _add_at(x, idx, vals)
+
+
+def set_at(x: jax.Array, idx: jax.Array, vals: jax.Array) -> jax.Array:
+    """``x.at[idx].set(vals)`` along axis 0, out-of-range indices dropped (see :func:`add_at`;
+    with duplicate indices, which value wins is unspecified)."""
+    return _set_at(x, idx, vals)
+
+
+def min_at(x: jax.Array, idx: jax.Array, vals: jax.Array) -> jax.Array:
+    """``x.at[idx].min(vals)`` along axis 0, out-of-range indices dropped (see :func:`add_at`)."""
+    return _min_at(x, idx, vals)
+
+
+#: Default longest block of a sweep (:func:`sweep_blocks`); speed only, never the result.
+#: 1 (one update per slot and iteration) is the fastest on the CPU: longer blocks cut the
+#: iterations of a sweep about threefold but cost more per iteration there.
+MAX_BLOCK = 1
+
+
+def block_step(
+    hist: jax.Array, start: jax.Array, t: jax.Array, pa_t: jax.Array, s_t: jax.Array, max_block: int
+) -> tuple[jax.Array, jax.Array]:
+    """One step of the greedy block cut of :func:`sweep_blocks`: does update ``t`` start a new
+    block, and the first update of its block.
+
+    Args:
+      hist: ``(L,)`` int32 ``8 · s_{u-1} + a_{u-1}`` of the updates ``u`` so far (``u < t``).
+      start: first update of the current block.
+      t: this update.
+      pa_t: ``8 · s_{t-1} + a_{t-1}``.
+      s_t: the state after the step (its row is read).
+      max_block: longest block (static).
+
+    Returns:
+      ``(new, start')``: ``new`` (bool) whether ``t`` starts a block, ``start'`` its block's
+      first update.
+    """
+    if max_block <= 1:
+        return jnp.bool_(True), jnp.asarray(t, jnp.int32)
+    u = jnp.arange(hist.shape[0], dtype=jnp.int32)
+    in_block = (u >= start) & (u < t)
+    conflict = jnp.any(in_block & (((hist >> 3) == s_t) | (hist == pa_t)))
+    new = (t == 0) | conflict | (t - start >= max_block)
+    return new, jnp.where(new, t, start).astype(jnp.int32)
+
+
+def sweep_blocks(tr: Transitions, max_block: int = MAX_BLOCK) -> jax.Array:
+    """``(L,)`` bool: update ``t`` of a chronological sweep over ``tr`` starts a new block.
+
+    A block is cut before the first update ``t`` that reads or writes an entry written by an
+    earlier update ``u`` of the block (``s_{u-1} = s_t`` or ``(s_{u-1}, a_{u-1}) = (s_{t-1},
+    a_{t-1})``), or that would make it longer than ``max_block``. The cut depends only on the
+    states and actions, so the blocks of a prefix of ``tr`` are the prefix of its blocks.
+    """
+    hist = (tr.s_tm1 * 8 + tr.a_tm1).astype(jnp.int32)
+    n = hist.shape[0]
+
+    def step(start, t):
+        new, start = block_step(hist, start, t, hist[t], tr.s_t[t], max_block)
+        return start, new
+
+    _, new = lax.scan(step, jnp.int32(0), jnp.arange(n, dtype=jnp.int32))
+    return new
 
 
 class _Schedule(NamedTuple):
@@ -163,24 +298,31 @@ class _Schedule(NamedTuple):
 
 
 class SweepPlan(NamedTuple):
-    """Everything a (possibly interrupted) sweep needs, packed for one gather per iteration."""
+    """Everything a (possibly interrupted) sweep needs.
 
-    tr_p: jax.Array  # (L, 5) int32: s_tm1, a_tm1, s_t, cell_t, terminal_t
-    sched_ls: jax.Array  # (W, M, 2) int32: lane id, first iteration in the slot
-    later_starts: jax.Array  # (W, M - 1) int32: first iterations of the 2nd.. lanes
+    Slot ``w`` runs its lanes ``m = 0, 1, ..`` one after another: lane ``m`` sweeps goal
+    ``goal`` over the blocks of ``t = 0 .. t_end``, ``n_blocks`` iterations per sweep, during
+    iterations ``start <= i < end`` of the slot (``end - start = repeats · n_blocks``); unused
+    positions are empty lanes at the end, then one sentinel lane.
+    """
+
+    tr_p: jax.Array  # (L + max_block, 6) int32: s_tm1, a_tm1, s_t, cell_t, terminal_t, block
+    block_start: jax.Array  # (L + 1,) int32 first update of each block (L past the last)
+    slot_lanes: jax.Array  # (W, M + 1, 5) int32: goal, n_blocks, t_end, start, end
     total: jax.Array  # (W,) int32 iterations of each slot
-    lane_gl: jax.Array  # (J + 1, 2) int32: goal, t_end + 1 (row J: empty dummy lane)
 
 
-def pack_lanes(lanes: SweepLanes, width: int) -> _Schedule:
+def pack_lanes(lanes: SweepLanes, width: int, work: jax.Array | None = None) -> _Schedule:
     """Pack the lanes into ``width`` slots: the lane with the most work alone in slot 0, the
     other used lanes dealt in order to slots ``1..width-1`` (all to slot 0 if ``width == 1``).
 
-    A lane's work is ``repeats · (t_end + 1)`` updates; a slot runs its lanes one after
-    another, unused positions (the dummy lane ``J``, no work) at the end.
+    A lane's work (iterations) is ``work`` (default ``repeats · (t_end + 1)``); a slot runs its
+    lanes one after another, unused positions (the dummy lane ``J``, no work) at the end.
     """
     j = lanes.goal.shape[0]
-    work = lanes.repeats * (lanes.t_end + 1)
+    if work is None:
+        work = lanes.repeats * (lanes.t_end + 1)
+    work = jnp.where(lanes.repeats > 0, work, 0).astype(jnp.int32)
     used = work > 0
     lane_id = jnp.arange(j, dtype=jnp.int32)
     if width == 1:
@@ -195,42 +337,112 @@ def pack_lanes(lanes: SweepLanes, width: int) -> _Schedule:
         rank = jnp.cumsum(rest) - 1
         slot = jnp.where(lane_id == heavy, 0, 1 + rank % (width - 1))
         pos = jnp.where(lane_id == heavy, 0, rank // (width - 1))
-    ok = used
-    slot = jnp.where(ok, slot, width)  # out of range: dropped
-    lane = jnp.full((width, m), j, jnp.int32).at[slot, pos].set(lane_id, mode="drop")
+    flat = jnp.where(used, slot * m + pos, width * m)  # unused: out of range, dropped
+    lane = set_at(jnp.full((width * m,), j, jnp.int32), flat, lane_id).reshape(width, m)
     work_pad = jnp.concatenate([work, jnp.zeros((1,), work.dtype)])
     w = work_pad[lane]
     start = (jnp.cumsum(w, axis=1) - w).astype(jnp.int32)
     return _Schedule(lane=lane, start=start, total=jnp.sum(w, axis=1).astype(jnp.int32))
 
 
-def make_plan(tr: Transitions, lanes: SweepLanes, width: int = 16) -> SweepPlan:
-    """Pack ``tr`` and ``lanes`` into a :class:`SweepPlan` with ``width`` (static) slots."""
+def make_plan(
+    tr: Transitions, lanes: SweepLanes, width: int = 16, max_block: int = MAX_BLOCK
+) -> SweepPlan:
+    """Pack ``tr`` and ``lanes`` into a :class:`SweepPlan` with ``width`` (static) slots.
+
+    The blocks come from ``tr.new_block`` if given, else from :func:`sweep_blocks`
+    (``max_block``); a lane sweeping ``t = 0 .. t_end`` takes ``block(t_end) + 1`` iterations
+    per sweep.
+    """
     j = lanes.goal.shape[0]
+    n = tr.s_t.shape[0]
     width = max(1, min(width, j))
-    sched = pack_lanes(lanes, width)
-    lane_gl = jnp.stack(
-        [
-            jnp.concatenate([lanes.goal, jnp.zeros((1,), jnp.int32)]),
-            jnp.concatenate([lanes.t_end + 1, jnp.ones((1,), jnp.int32)]),
-        ],
-        axis=-1,
+    if max_block <= 1:
+        new_block = jnp.ones(tr.s_t.shape, bool)
+    elif tr.new_block is not None:
+        new_block = tr.new_block
+    else:
+        new_block = sweep_blocks(tr, max_block)
+    new_block = new_block.at[0].set(True)
+    block = (jnp.cumsum(new_block) - 1).astype(jnp.int32)  # (L,) block of each update
+    steps = jnp.arange(n, dtype=jnp.int32)
+    block_start = set_at(
+        jnp.full((n + 1,), n, jnp.int32), jnp.where(new_block, block, n + 1), steps
+    )
+    t_end = jnp.clip(lanes.t_end, 0, n - 1)
+    n_blocks = block[t_end] + 1  # (J,)
+    sched = pack_lanes(lanes, width, lanes.repeats * n_blocks)
+    pad1 = lambda x, v: jnp.concatenate([x, jnp.full((1,), v, jnp.int32)])  # noqa: E731
+    lane_tab = jnp.stack([pad1(lanes.goal, 0), pad1(n_blocks, 1), pad1(t_end, 0)], axis=-1).astype(
+        jnp.int32
+    )[sched.lane]  # (W, M, 3)
+    work = jnp.concatenate([lanes.repeats * n_blocks, jnp.zeros((1,), jnp.int32)])
+    work = jnp.where(jnp.concatenate([lanes.repeats > 0, jnp.zeros((1,), bool)]), work, 0)
+    end = sched.start + work[sched.lane]
+    big = jnp.iinfo(jnp.int32).max
+    slot_lanes = jnp.concatenate(
+        [lane_tab, sched.start[..., None], end[..., None]], axis=-1
     ).astype(jnp.int32)
+    sentinel = jnp.broadcast_to(jnp.array([0, 1, 0, big, big], jnp.int32), (width, 1, 5))
+    slot_lanes = jnp.concatenate([slot_lanes, sentinel], axis=1)
     tr_p = jnp.stack(
-        [tr.s_tm1, tr.a_tm1, tr.s_t, tr.cell_t, tr.terminal_t.astype(jnp.int32)], axis=-1
+        [tr.s_tm1, tr.a_tm1, tr.s_t, tr.cell_t, tr.terminal_t.astype(jnp.int32), block], axis=-1
     ).astype(jnp.int32)
+    pad_rows = jnp.broadcast_to(jnp.array([0, 0, 0, -1, 0, -1], jnp.int32), (max_block, 6))
     return SweepPlan(
-        tr_p=tr_p,
-        sched_ls=jnp.stack([sched.lane, sched.start], axis=-1),
-        later_starts=sched.start[:, 1:],
+        tr_p=jnp.concatenate([tr_p, pad_rows]),
+        block_start=block_start,
+        slot_lanes=slot_lanes,
         total=sched.total,
-        lane_gl=lane_gl,
     )
 
 
 def plan_iterations(plan: SweepPlan) -> jax.Array:
     """Iterations the whole plan takes, ``max_slot total``."""
     return jnp.max(plan.total)
+
+
+def _row_max(rows: jax.Array) -> jax.Array:
+    """``max`` over the last (small, static) axis as a chain of ``maximum`` (same value as
+    ``jnp.max``; XLA's CPU backend fuses it into its consumer)."""
+    out = rows[..., 0]
+    for k in range(1, rows.shape[-1]):
+        out = jnp.maximum(out, rows[..., k])
+    return out
+
+
+def _pick(rows: jax.Array, a: jax.Array) -> jax.Array:
+    """``rows[..., a]`` for a small static last axis, as a chain of selects."""
+    out = rows[..., 0]
+    for k in range(1, rows.shape[-1]):
+        out = jnp.where(a == k, rows[..., k], out)
+    return out
+
+
+class _Cursor(NamedTuple):
+    """Where each slot of a running sweep is (all ``(W,)`` int32)."""
+
+    m: jax.Array  # lane position in the slot
+    t: jax.Array  # first update of the current block
+    goal: jax.Array  # goal cell of the lane
+    t_end: jax.Array  # last update of the lane's sweep
+    end: jax.Array  # first iteration after the lane
+
+
+class _SweepCarry(NamedTuple):
+    i: jax.Array  # () int32 iteration
+    cur: _Cursor  # per-slot position
+    q: jax.Array  # (n_goals · n_states · n_actions,) float32, the table flattened
+
+
+def _cursor_at(plan: SweepPlan, i: jax.Array) -> _Cursor:
+    """The cursor of every slot at iteration ``i``: its current lane ``m`` (the first whose
+    ``end > i``) and the block ``(i - start_m) mod n_blocks_m`` of its sweep."""
+    sl = plan.slot_lanes
+    m = jnp.sum(sl[:, :, 4] <= i, axis=1).astype(jnp.int32)  # (W,)
+    lane = jnp.take_along_axis(sl, m[:, None, None], axis=1)[:, 0]  # (W, 5)
+    b = jnp.maximum(i - lane[:, 3], 0) % lane[:, 1]
+    return _Cursor(m=m, t=plan.block_start[b], goal=lane[:, 0], t_end=lane[:, 2], end=lane[:, 4])
 
 
 def sweep_steps(
@@ -246,10 +458,15 @@ def sweep_steps(
     ``active``); returns ``(q, i)``. Splitting a plan over several calls gives the same table
     as one call.
 
-    Iteration ``i`` of slot ``w``: its current lane ``k`` (the last whose first iteration is
-    ``<= i``) updates transition ``t = (i - start_k) mod (t_end_k + 1)`` for goal ``g_k`` (the
-    update of the module docstring), while ``i < total_w``.
+    Iteration ``i`` of slot ``w`` (while ``i < total_w``): its current lane (goal ``g``) runs
+    one block of its sweep, all updates of the block at once (the update of the module
+    docstring: gather, then scatter-add). The slots keep a cursor (:func:`_cursor_at` once per
+    call, then advanced by one block per iteration); the table is handled flattened, so each
+    iteration is one gather from it and one scatter into it.
     """
+    n_goals, n_states, n_actions = q.shape
+    max_block = plan.tr_p.shape[0] - plan.block_start.shape[0] + 1
+    i0 = jnp.asarray(i0, jnp.int32)
     consts = (
         plan,
         jnp.minimum(jnp.asarray(stop, jnp.int32), plan_iterations(plan)),
@@ -257,31 +474,54 @@ def sweep_steps(
         jnp.asarray(alpha, jnp.float32),
         jnp.asarray(gamma, jnp.float32),
     )
+    jb = jnp.arange(max_block, dtype=jnp.int32)
 
     def cond(cs, c):
         return cs[2] & (c.i < cs[1])
 
     def body(cs, c, on_loop):
         plan, _, _, alpha, gamma = cs
-        m = jnp.sum(plan.later_starts <= c.i, axis=1)  # (W,) current lane of each slot
-        ls = jnp.take_along_axis(plan.sched_ls, m[:, None, None], axis=1)[:, 0]  # (W, 2)
-        gl = plan.lane_gl[ls[:, 0]]  # (W, 2)
-        goal = gl[:, 0]
-        t = (c.i - ls[:, 1]) % gl[:, 1]  # (W,)
+        cur = c.cur
+        width, n_pos = plan.slot_lanes.shape[:2]
         on = on_loop & (c.i < plan.total)  # (W,)
-        x = plan.tr_p[t]  # (W, 5)
-        s_tm1, a_tm1, s_t = x[:, 0], x[:, 1], x[:, 2]
-        hit = x[:, 3] == goal
+        t = cur.t[:, None] + jb  # (W, B)
+        x = take(plan.tr_p, t)  # (W, B, 6)
+        valid = (x[..., 5] == x[:, :1, 5]) & (t <= cur.t_end[:, None])  # the block, <= t_end
+        # past the block, read the block's first entries again (cached) instead of random ones
+        x = jnp.where(valid[..., None], x, x[:, :1])
+        s_tm1, a_tm1, s_t, cell_t = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        goal = cur.goal[:, None]
+        base = goal * (n_states * n_actions)
+        i_sa = base + s_tm1 * n_actions + a_tm1  # (W, B)
+        acts = jnp.arange(n_actions, dtype=jnp.int32)
+        vals = take(
+            c.q, jnp.concatenate([i_sa[..., None], (base + s_t * n_actions)[..., None] + acts], -1)
+        )
+        hit = cell_t == goal
         r_t = hit.astype(jnp.float32)
-        discount_t = gamma * (1.0 - (hit | (x[:, 4] > 0)).astype(jnp.float32))
-        rows = c.q[goal[:, None], jnp.stack([s_tm1, s_t], axis=1)]  # (W, 2, n_actions)
-        q_tm1 = jnp.take_along_axis(rows[:, 0], a_tm1[:, None], axis=1)[:, 0]
-        delta = alpha * (q_learning_target(r_t, discount_t, rows[:, 1]) - q_tm1)
-        q_new = c.q.at[goal, s_tm1, a_tm1].add(jnp.where(on, delta, 0.0))
-        return _SweepCarry(i=c.i + on_loop.astype(jnp.int32), q=q_new)
+        discount_t = gamma * (1.0 - (hit | (x[..., 4] > 0)).astype(jnp.float32))
+        delta = alpha * (r_t + discount_t * _row_max(vals[..., 1:]) - vals[..., 0])
+        write = valid & on[:, None]
+        q_new = add_at(c.q, jnp.where(write, i_sa, c.q.shape[0]).reshape(-1), delta.reshape(-1))
+        # advance the cursors: next block, wrapping to t = 0 after t_end; next lane at its end
+        t_next = cur.t + jnp.sum(valid, axis=1).astype(jnp.int32)
+        t_next = jnp.where(t_next > cur.t_end, 0, t_next)
+        nxt = c.i + 1 >= cur.end
+        m1 = cur.m + nxt.astype(jnp.int32)
+        lane = take(plan.slot_lanes.reshape(-1, 5), jnp.arange(width, dtype=jnp.int32) * n_pos + m1)
+        new = on_loop & nxt
+        new_cur = _Cursor(
+            m=jnp.where(on_loop, m1, cur.m),
+            t=jnp.where(on_loop, jnp.where(nxt, 0, t_next), cur.t),
+            goal=jnp.where(new, lane[:, 0], cur.goal),
+            t_end=jnp.where(new, lane[:, 2], cur.t_end),
+            end=jnp.where(new, lane[:, 4], cur.end),
+        )
+        return _SweepCarry(i=c.i + on_loop.astype(jnp.int32), cur=new_cur, q=q_new)
 
-    out = masked_while(cond, body, _SweepCarry(i=jnp.asarray(i0, jnp.int32), q=q), consts)
-    return out.q, out.i
+    c0 = _SweepCarry(i=i0, cur=_cursor_at(plan, i0), q=q.reshape(-1))
+    out = masked_while(cond, body, c0, consts)
+    return out.q.reshape(q.shape), out.i
 
 
 def sweep(
@@ -291,18 +531,19 @@ def sweep(
     alpha: jax.Array,
     gamma: jax.Array,
     width: int = 16,
+    max_block: int = MAX_BLOCK,
 ) -> jax.Array:
     """Run all Q-learning sweeps of ``lanes`` over ``tr`` (see the module docstring).
 
     The lanes are packed into ``width`` (static) parallel slots (:func:`pack_lanes`); a slot
-    runs its lanes one after another, each lane its ``repeats`` sweeps over
-    ``t = 0..t_end``. Slots hold distinct goals, so the result equals running all sweeps
-    sequentially; the loop takes ``max_slot Σ repeats (t_end + 1)`` iterations. ``width``
-    changes the speed only.
+    runs its lanes one after another, each lane its ``repeats`` sweeps over ``t = 0..t_end``,
+    one block (:func:`sweep_blocks`, at most ``max_block`` updates) per iteration. Slots hold
+    distinct goals and blocks hold independent updates, so the result equals running all
+    sweeps sequentially, bitwise; ``width`` and ``max_block`` change the speed only.
 
     Returns:
       the updated table.
     """
-    plan = make_plan(tr, lanes, width)
+    plan = make_plan(tr, lanes, width, max_block)
     q, _ = sweep_steps(q, plan, 0, plan_iterations(plan), True, alpha, gamma)
     return q
