@@ -154,7 +154,7 @@ class TabularConfig:
     count_start: bool = struct.field(pytree_node=False, default=True)
     her_unique: bool = struct.field(pytree_node=False, default=False)
     evaluate: bool = struct.field(pytree_node=False, default=True)
-    sweep_width: int = struct.field(pytree_node=False, default=8)
+    sweep_width: int = struct.field(pytree_node=False, default=4)
     sweep_chunk: int = struct.field(pytree_node=False, default=200)
     eps: Any = 0.1
     alpha: Any = 0.1
