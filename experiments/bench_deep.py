@@ -34,7 +34,7 @@ import argparse
 import json
 import statistics
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 TASK = "FetchReach-v4"
@@ -200,17 +200,21 @@ def run(
     epochs: int | None = None,
     repeats: int | None = None,
     breakdown: bool = False,
+    on_row: Callable[[dict], None] | None = None,
 ) -> list[dict]:
     """Benchmark rows for ``seeds`` (default 1 and 10; quick: 1 and 2 seeds, 2 epochs); with
-    ``breakdown`` also the rows of :func:`time_pieces` for each seed count."""
+    ``breakdown`` also the rows of :func:`time_pieces` for each seed count. ``on_row`` is
+    called with each row as soon as it is measured."""
     seeds = list(seeds) if seeds else ([1, 2] if quick else [1, 10])
     epochs = epochs or (2 if quick else 10)
     repeats = repeats or 1
     rows = []
     for n in seeds:
-        if breakdown:
-            rows += time_pieces(n)
-        rows.append(time_seeds(n, epochs, repeats))
+        new = (time_pieces(n) if breakdown else []) + [time_seeds(n, epochs, repeats)]
+        for r in new:
+            if on_row is not None:
+                on_row(r)
+        rows += new
     return rows
 
 
@@ -225,7 +229,7 @@ def _table(rows: list[dict]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: run the benchmark, print a table (and the rows as JSON lines)."""
+    """Command line: run the benchmark, print each row as a JSON line, then a table."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--seeds", type=int, nargs="+", default=None)
@@ -236,10 +240,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = p.parse_args(argv)
     import envs  # noqa: F401  (XLA flags before the first JAX computation)
 
-    rows = run(a.quick, a.seeds, a.epochs, a.repeats, a.breakdown)
+    rows = run(
+        a.quick,
+        a.seeds,
+        a.epochs,
+        a.repeats,
+        a.breakdown,
+        lambda r: print(json.dumps(r), flush=True),
+    )
     print(_table(rows))
-    for r in rows:
-        print(json.dumps(r))
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")
