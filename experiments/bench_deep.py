@@ -127,18 +127,18 @@ def time_pieces(n_seeds: int, repeats: int = 3) -> list[dict]:
         return imgep_deep._evaluate(cfg, st, s.agent, s.key)
 
     pieces = (
-        ("rollout", rollout, n_roll * cfg.slot_len),
-        ("updates", learn, cfg.n_batches),
-        ("cycle", cycle, n_roll * cfg.slot_len),
-        ("evaluation", evaluate, cfg.n_test_rollouts * cfg.go_limit),
+        ("rollout", rollout, n_roll * cfg.slot_len, "env steps"),
+        ("updates", learn, cfg.n_batches, "gradient steps"),
+        ("cycle", cycle, n_roll * cfg.slot_len, "env steps"),
+        ("evaluation", evaluate, cfg.n_test_rollouts * cfg.go_limit, "env steps"),
     )
     rows = []
-    for name, fn, steps in pieces:
+    for name, fn, steps, unit in pieces:
         compile_s, run_s, _ = _time_compiled(jax.vmap(fn), (state,), repeats)
         rows.append(
             {
                 "part": "deep",
-                "name": f"FetchReach piece: {name} ({steps} env steps per seed)",
+                "name": f"FetchReach piece: {name} ({steps} {unit} per seed)",
                 "n_parallel": n_seeds,
                 "device": _device(),
                 "compile_s": round(compile_s, 2),
