@@ -13,6 +13,14 @@ Usage::
     python -m experiments.bench_tabular --quick
     python -m experiments.bench_tabular --seeds 1000 4096   # e.g. on a GPU
     python -m experiments.bench_tabular --threads 1         # pin to one CPU core first
+    python -m experiments.bench_tabular --while-kernels     # see WHILE_KERNELS_FLAG
+
+The XLA flags of the process are in each row's ``note``. On the CPU, XLA runs every while-loop
+iteration as a sequence of thunks unless the loop is hoisted into one kernel, which it does
+only for loops with less than 1 kB of state; the IMGEP's loops carry the Q-table, so
+:data:`WHILE_KERNELS_FLAG` (raising that limit) compiles them into single kernels: slower to
+compile, faster to run. It must be set before JAX starts, so ``--while-kernels`` works only
+when this module is the program (``python -m experiments.bench_tabular``).
 """
 
 from __future__ import annotations
@@ -24,6 +32,11 @@ import time
 from typing import Any
 
 TASK = "MiniGrid-FourRooms-v0"
+
+#: XLA flag that compiles the IMGEP's while loops (Q-table in the carry) into single kernels.
+WHILE_KERNELS_FLAG = (
+    "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000000"
+)
 
 
 def _device() -> str:
@@ -101,6 +114,7 @@ def run(quick: bool = False, seeds: list[int] | None = None) -> list[dict[str, A
     rows = []
     for n in seeds:
         m = measure_jax(n, jax_steps, repeats)
+        flags = os.environ.get("XLA_FLAGS", "")  # as JAX read them (pe_jax appends its own)
         rows.append(
             {
                 "part": "tabular",
@@ -112,6 +126,7 @@ def run(quick: bool = False, seeds: list[int] | None = None) -> list[dict[str, A
                 "steps_per_s": round(m["steps_per_s"]),
                 "baseline_steps_per_s": round(base),
                 "ratio": round(m["steps_per_s"] / base, 1),
+                "note": f"XLA_FLAGS={flags!r}" if flags else "XLA_FLAGS unset",
             }
         )
     return rows
@@ -123,14 +138,19 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--seeds", type=int, nargs="+", default=None)
     ap.add_argument("--threads", type=int, default=None, help="pin to this many CPU cores")
+    ap.add_argument(
+        "--while-kernels", action="store_true", help="set WHILE_KERNELS_FLAG (see the docstring)"
+    )
     args = ap.parse_args()
+    if args.while_kernels:
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {WHILE_KERNELS_FLAG}".strip()
     if args.threads and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))[: args.threads]
         os.sched_setaffinity(0, set(cores))
     rows = run(quick=args.quick, seeds=args.seeds)
     from experiments.bench import FIELDS
 
-    cols = FIELDS[1:]  # every row field but "part"
+    cols = FIELDS[1:] + ("note",)  # every row field but "part"
     print(" | ".join(cols))
     for r in rows:
         print(" | ".join(str(r[c]) for c in cols))
