@@ -167,6 +167,38 @@ def test_sweep_blocks_reference_and_block_sweep_is_bitwise_sequential(max_block)
     np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))
 
 
+def test_folded_gather_and_scatters_under_nested_vmap():
+    """take / add_at / set_at / min_at equal plain indexing, unbatched, under vmap and under
+    nested vmap (the batch folded into the index); indices >= N are dropped by the scatters."""
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.integers(0, 100, (2, 3, 10)), jnp.int32)
+    idx = jnp.asarray(rng.integers(0, 12, (2, 3, 6)), jnp.int32)  # 10, 11: out of range
+    vals = jnp.asarray(rng.integers(-50, 50, (2, 3, 6)), jnp.int32)
+    ok = jnp.minimum(idx, 9)
+    nested = lambda f: jax.jit(jax.vmap(jax.vmap(f)))  # noqa: E731
+    np.testing.assert_array_equal(
+        nested(tabular_q.take)(x, ok), jax.vmap(jax.vmap(lambda a, i: a[i]))(x, ok)
+    )
+    np.testing.assert_array_equal(
+        jax.vmap(tabular_q.take, in_axes=(None, 0))(x[0, 0], ok[0]), x[0, 0][ok[0]]
+    )
+    for name in ("add", "set", "min"):
+        f = getattr(tabular_q, f"{name}_at")
+
+        def ref(a, i, v, name=name):
+            return getattr(a.at[i], name)(v, mode="drop")
+
+        want = jax.vmap(jax.vmap(ref))(x, idx, vals)
+        if name != "set":  # (set with duplicate indices: any of the values may win)
+            np.testing.assert_array_equal(nested(f)(x, idx, vals), want, err_msg=name)
+            np.testing.assert_array_equal(f(x[1, 2], idx[1, 2], vals[1, 2]), want[1, 2])
+    uniq = jnp.asarray(np.stack([rng.permutation(12)[:6] for _ in range(6)]).reshape(2, 3, 6))
+    np.testing.assert_array_equal(
+        nested(tabular_q.set_at)(x, uniq, vals),
+        jax.vmap(jax.vmap(lambda a, i, v: a.at[i].set(v, mode="drop")))(x, uniq, vals),
+    )
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_select_relabel_reference(seed):
     """K = round(f·L) steps; all post-exploration steps first, then go steps; uniform."""

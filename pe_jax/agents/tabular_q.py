@@ -221,19 +221,19 @@ _min_at = _scatter_op("min")
 
 
 def add_at(x: jax.Array, idx: jax.Array, vals: jax.Array) -> jax.Array:
-    """``x.at[idx].add(vals)`` along axis 0; indices outside ``[0, N)`` are dropped.
-    Vmap-friendly like :func:`take` (the batch is folded into the index)."""
+    """``x.at[idx].add(vals)`` along axis 0; indices ``>= N`` are dropped (negative ones are not
+    allowed). Vmap-friendly like :func:`take` (the batch is folded into the index)."""
     return _add_at(x, idx, vals)
 
 
 def set_at(x: jax.Array, idx: jax.Array, vals: jax.Array) -> jax.Array:
-    """``x.at[idx].set(vals)`` along axis 0, out-of-range indices dropped (see :func:`add_at`;
+    """``x.at[idx].set(vals)`` along axis 0, indices ``>= N`` dropped (see :func:`add_at`;
     with duplicate indices, which value wins is unspecified)."""
     return _set_at(x, idx, vals)
 
 
 def min_at(x: jax.Array, idx: jax.Array, vals: jax.Array) -> jax.Array:
-    """``x.at[idx].min(vals)`` along axis 0, out-of-range indices dropped (see :func:`add_at`)."""
+    """``x.at[idx].min(vals)`` along axis 0, indices ``>= N`` dropped (see :func:`add_at`)."""
     return _min_at(x, idx, vals)
 
 
