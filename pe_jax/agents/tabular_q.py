@@ -88,10 +88,24 @@ def greedy_u(q_row: jax.Array, u_tie: jax.Array, tie_break: str = "random") -> j
     (in index order) the ``floor(u_tie · m)``-th, i.e. uniform over the ties."""
     if tie_break == "first":
         return jnp.argmax(q_row).astype(jnp.int32)
-    best = q_row == jnp.max(q_row)
-    m = jnp.sum(best)
+    n = q_row.shape[-1]
+    if n > 8:
+        best = q_row == jnp.max(q_row)
+        m = jnp.sum(best)
+        k = jnp.minimum((u_tie * m).astype(jnp.int32), m - 1)
+        return jnp.argmax(best & (jnp.cumsum(best) == k + 1)).astype(jnp.int32)
+    # few actions: the same selection unrolled (no cumsum / argmax kernels in the rollout loop)
+    top = q_row[..., 0]
+    for j in range(1, n):
+        top = jnp.maximum(top, q_row[..., j])
+    best = [q_row[..., j] == top for j in range(n)]
+    m = sum(b.astype(jnp.int32) for b in best)
     k = jnp.minimum((u_tie * m).astype(jnp.int32), m - 1)
-    return jnp.argmax(best & (jnp.cumsum(best) == k + 1)).astype(jnp.int32)
+    a, seen = jnp.int32(0), jnp.int32(0)
+    for j in range(n):
+        seen = seen + best[j].astype(jnp.int32)
+        a = jnp.where(best[j] & (seen == k + 1), jnp.int32(j), a)
+    return a
 
 
 def eps_greedy_u(
