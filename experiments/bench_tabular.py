@@ -50,8 +50,11 @@ def _device() -> str:
     return f"{d.platform} ({kind})"
 
 
-def measure_jax(n_seeds: int, steps_per_seed: int, repeats: int) -> dict[str, float]:
-    """Compile and run ``jit(vmap(run_evals))`` over ``n_seeds``; median wall time of repeats.
+def measure_jax(
+    n_seeds: int, steps_per_seed: int, repeats: int, batch: str = "vmap"
+) -> dict[str, float]:
+    """Compile and run ``jit(vmap(run_evals))`` over ``n_seeds`` (``batch="map"``:
+    ``jit(lax.map(run_evals))``, the seeds one after another); median wall time of repeats.
 
     The state is initialised outside the timed call (its random goal-space episode is part of
     the budget but not of the timing); the timed call trains every seed for
@@ -66,7 +69,8 @@ def measure_jax(n_seeds: int, steps_per_seed: int, repeats: int) -> dict[str, fl
     every = max(steps_per_seed // 2, 1)
     cfg = pe_jax.config(TASK, total_steps=2 * every, eval_every=every, evaluate=False)
     init = jax.jit(jax.vmap(lambda k: imgep.init(cfg, k)))
-    run = jax.jit(jax.vmap(lambda s: imgep.run_evals(cfg, s, cfg.num_evals)))
+    one = lambda s: imgep.run_evals(cfg, s, cfg.num_evals)  # noqa: E731
+    run = jax.jit(jax.vmap(one) if batch == "vmap" else lambda s: jax.lax.map(one, s))
 
     def fresh(seed):
         st = init(jax.random.split(jax.random.key(seed), n_seeds))
@@ -102,9 +106,12 @@ def measure_baseline(steps: int) -> float:
     return res["train_steps"] / res["train_s"]
 
 
-def run(quick: bool = False, seeds: list[int] | None = None) -> list[dict[str, Any]]:
+def run(
+    quick: bool = False, seeds: list[int] | None = None, batch: str = "vmap"
+) -> list[dict[str, Any]]:
     """Rows ``{"part": "tabular", "name", "n_parallel", "device", "compile_s", "run_s",
-    "steps_per_s", "baseline_steps_per_s", "ratio"}`` for each seed count (default 1 and 30).
+    "steps_per_s", "baseline_steps_per_s", "ratio", "note"}`` for each seed count (default 1
+    and 30), seeds vmapped (``batch="map"``: ``lax.map``, one after another).
     """
     seeds = seeds or [1, 30]
     jax_steps = 4_000 if quick else 20_000
@@ -113,12 +120,13 @@ def run(quick: bool = False, seeds: list[int] | None = None) -> list[dict[str, A
     base = measure_baseline(base_steps)
     rows = []
     for n in seeds:
-        m = measure_jax(n, jax_steps, repeats)
+        m = measure_jax(n, jax_steps, repeats, batch)
         flags = os.environ.get("XLA_FLAGS", "")  # as JAX read them (pe_jax appends its own)
         rows.append(
             {
                 "part": "tabular",
-                "name": f"FourRooms IMGEP+PE train, {n} seed(s) vmapped",
+                "name": f"FourRooms IMGEP+PE train, {n} seed(s) "
+                + ("vmapped" if batch == "vmap" else "lax.map"),
                 "n_parallel": n,
                 "device": _device(),
                 "compile_s": round(m["compile_s"], 2),
@@ -141,13 +149,16 @@ def main() -> None:
     ap.add_argument(
         "--while-kernels", action="store_true", help="set WHILE_KERNELS_FLAG (see the docstring)"
     )
+    ap.add_argument(
+        "--map", action="store_true", help="seeds one after another (lax.map), not vmapped"
+    )
     args = ap.parse_args()
     if args.while_kernels:
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {WHILE_KERNELS_FLAG}".strip()
     if args.threads and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))[: args.threads]
         os.sched_setaffinity(0, set(cores))
-    rows = run(quick=args.quick, seeds=args.seeds)
+    rows = run(quick=args.quick, seeds=args.seeds, batch="map" if args.map else "vmap")
     from experiments.bench import FIELDS
 
     cols = FIELDS[1:] + ("note",)  # every row field but "part"
