@@ -46,7 +46,7 @@ def _device() -> str:
     kind = getattr(d, "device_kind", d.platform)
     if d.platform == "cpu":
         n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        return f"cpu ({kind}, {n} cores visible)"
+        return f"cpu ({kind}, {n} cores visible, {jax.local_device_count()} devices)"
     return f"{d.platform} ({kind})"
 
 
@@ -70,15 +70,30 @@ def measure_jax(
     cfg = pe_jax.config(TASK, total_steps=2 * every, eval_every=every, evaluate=False)
     init = jax.jit(jax.vmap(lambda k: imgep.init(cfg, k)))
     one = lambda s: imgep.run_evals(cfg, s, cfg.num_evals)  # noqa: E731
-    run = jax.jit(jax.vmap(one) if batch == "vmap" else lambda s: jax.lax.map(one, s))
+    many = jax.vmap(one) if batch == "vmap" else lambda s: jax.lax.map(one, s)
+    n_dev = jax.local_device_count()
+    if n_dev > 1 and n_seeds % n_dev == 0:  # seeds split over the devices (CPU cores)
+        split = (
+            lambda st: jax.tree.map(  # noqa: E731
+                lambda x: x.reshape((n_dev, n_seeds // n_dev) + x.shape[1:]), st
+            )
+        )
+        run = jax.pmap(many)
+    else:
+        split = lambda st: st  # noqa: E731
+        run = jax.jit(many)
 
     def fresh(seed):
         st = init(jax.random.split(jax.random.key(seed), n_seeds))
-        return jax.block_until_ready(st)
+        return jax.block_until_ready(split(st))
 
     st = fresh(0)
     t0 = time.perf_counter()
-    compiled = run.lower(st).compile()
+    if isinstance(run, type(jax.jit(lambda x: x))):
+        compiled = run.lower(st).compile()
+    else:  # pmap: compiled on the first call
+        jax.block_until_ready(run(st))
+        compiled = run
     compile_s = time.perf_counter() - t0
     times, steps = [], []
     for r in range(repeats):
@@ -152,7 +167,13 @@ def main() -> None:
     ap.add_argument(
         "--map", action="store_true", help="seeds one after another (lax.map), not vmapped"
     )
+    ap.add_argument(
+        "--cpu-devices", type=int, default=None, help="split the seeds over this many CPU devices"
+    )
     args = ap.parse_args()
+    if args.cpu_devices:
+        flag = f"--xla_force_host_platform_device_count={args.cpu_devices}"
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
     if args.while_kernels:
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {WHILE_KERNELS_FLAG}".strip()
     if args.threads and hasattr(os, "sched_setaffinity"):
