@@ -72,7 +72,8 @@ def measure_jax(
     one = lambda s: imgep.run_evals(cfg, s, cfg.num_evals)  # noqa: E731
     many = jax.vmap(one) if batch == "vmap" else lambda s: jax.lax.map(one, s)
     n_dev = jax.local_device_count()
-    if n_dev > 1 and n_seeds % n_dev == 0:  # seeds split over the devices (CPU cores)
+    sharded = n_dev > 1 and n_seeds % n_dev == 0  # seeds split over the devices (CPU cores)
+    if sharded:
         split = (
             lambda st: jax.tree.map(  # noqa: E731
                 lambda x: x.reshape((n_dev, n_seeds // n_dev) + x.shape[1:]), st
@@ -89,11 +90,11 @@ def measure_jax(
 
     st = fresh(0)
     t0 = time.perf_counter()
-    if isinstance(run, type(jax.jit(lambda x: x))):
-        compiled = run.lower(st).compile()
-    else:  # pmap: compiled on the first call
+    if sharded:  # pmap: compiled on the first call
         jax.block_until_ready(run(st))
         compiled = run
+    else:
+        compiled = run.lower(st).compile()
     compile_s = time.perf_counter() - t0
     times, steps = [], []
     for r in range(repeats):
