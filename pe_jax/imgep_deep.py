@@ -7,7 +7,7 @@ Outline (Algorithm 1 line -> function):
       g ~ p(g)                                 _cycle -> goal_bins.sample_goal
       s = Env.reset(); go until g reached      _rollout (go phase: actor + exploration noise)
       post-explore n_pe random steps if
-        g was reached                          _rollout (phase mask, same fixed-length scan)
+        g was reached                          _rollout (phase mask, same while loop)
       update G, n                              _cycle -> goal_bins.add_visits
       store T (+ T_r) in M                     _cycle -> replay.store_episodes
       sample a batch, relabel ('future'),      _cycle -> replay.sample_her_transitions,
@@ -36,6 +36,11 @@ import jax.numpy as jnp
 from pe_jax import adaptive, goal_bins, replay
 from pe_jax.agents import ddpg
 from pe_jax.config_deep import DeepConfig
+
+# Private switch, read at trace time: ``False`` traces the reference fixed-length rollout and
+# evaluation scans (every slot step computed, the tail discarded) instead of the early-stopping
+# while loops. Same results (the tests compare the two); kept for the tests and benchmarks.
+_EARLY_STOP = True
 
 # --- task access ------------------------------------------------------------------------
 
@@ -105,6 +110,16 @@ class _StepCarry(NamedTuple):
     key: jax.Array
 
 
+class _RolloutCarry(NamedTuple):
+    """Carry of the early-stopping rollout: the step carry and the slot being written."""
+
+    step: _StepCarry
+    t: jax.Array  # () int32, steps taken (= valid steps so far)
+    obs: jax.Array  # (slot_len + 1, obs_dim) float32, rows t > steps taken are 0
+    ag: jax.Array  # (slot_len + 1, goal_dim) float32, idem
+    actions: jax.Array  # (slot_len, action_dim) float32, idem
+
+
 class _StepOut(NamedTuple):
     obs: jax.Array  # (obs_dim,) observation before the step
     ag: jax.Array  # (goal_dim,) achieved goal before the step
@@ -138,9 +153,19 @@ def _rollout(
            counts before the episode) and the achieved goal (0 when the rule says no).
     ``reached`` turns on when a go step ends within the success threshold of ``goal`` (imgep
     only); ``alive`` starts as ``active`` and turns off after the first step that is in
-    neither phase or that terminates the task. Steps after the episode are computed and
-    discarded. ``random_policy`` (traced bool): the goal-space initialisation episode
-    (uniform random go actions, never reaches, labelled with its last achieved goal).
+    neither phase or that terminates the task. ``random_policy`` (traced bool): the
+    goal-space initialisation episode (uniform random go actions, never reaches, labelled
+    with its last achieved goal).
+
+    The valid steps form a prefix, so the rollout is a ``while_loop`` that stops before the
+    first step in neither phase (at most ``slot_len`` steps); each step splits its key and
+    writes its row into the preallocated slot (``obs[t + 1]``, ``ag[t + 1]``,
+    ``actions[t]``; ``obs[0]``, ``ag[0]`` the start state), so the valid prefix is the
+    reference scan's bit for bit; rows past ``length`` stay zero (the scan filled them with
+    discarded steps). Nothing reads them: bins count states ``t <= length`` only, replay and
+    'future' indices stay within ``[0, length]`` and the normaliser sees replayed
+    transitions only. Under ``vmap`` the loop runs until the longest episode of the batch
+    ends, the finished lanes frozen.
 
     With ``config.imgep = False`` the goal is the task's own desired goal from ``reset``.
     """
@@ -188,16 +213,50 @@ def _rollout(
         alive=jnp.asarray(active, bool),
         key=k_steps,
     )
-    _, out = jax.lax.scan(step, carry0, jnp.arange(config.slot_len))
-    length = jnp.sum(out.valid).astype(jnp.int32)
-    # RA: the random episode is labelled with its last achieved goal
-    goal = jnp.where(random_policy, out.ag_next[jnp.maximum(length - 1, 0)], goal)
+    if not _EARLY_STOP:  # reference: every slot step computed, the tail discarded
+        _, out = jax.lax.scan(step, carry0, jnp.arange(config.slot_len))
+        length = jnp.sum(out.valid).astype(jnp.int32)
+        # RA: the random episode is labelled with its last achieved goal
+        goal = jnp.where(random_policy, out.ag_next[jnp.maximum(length - 1, 0)], goal)
+        return replay.Episodes(
+            obs=jnp.concatenate([out.obs, out.obs_next[-1:]], 0).astype(jnp.float32),
+            ag=jnp.concatenate([out.ag, out.ag_next[-1:]], 0).astype(jnp.float32),
+            g=goal.astype(jnp.float32),
+            actions=out.action.astype(jnp.float32),
+            length=length,
+        )
+
+    def valid_next(c: _StepCarry, t: jax.Array) -> jax.Array:
+        # the step at t is in the go or pe phase (the ``valid`` of ``step``)
+        go = ~c.reached & (t < config.go_limit)
+        pe = c.reached & (c.pe_steps < c.pe_len) & pe_on
+        return c.alive & (t < config.slot_len) & (go | pe)
+
+    def body(c: _RolloutCarry) -> _RolloutCarry:
+        step_c, out = step(c.step, c.t)
+        return _RolloutCarry(
+            step=step_c,
+            t=c.t + 1,
+            obs=c.obs.at[c.t + 1].set(out.obs_next.astype(jnp.float32)),
+            ag=c.ag.at[c.t + 1].set(out.ag_next.astype(jnp.float32)),
+            actions=c.actions.at[c.t].set(out.action.astype(jnp.float32)),
+        )
+
+    T = config.slot_len
+    spec = st.spec
+    c0 = _RolloutCarry(
+        step=carry0,
+        t=jnp.zeros((), jnp.int32),
+        obs=jnp.zeros((T + 1, spec.obs_dim), jnp.float32).at[0].set(s0.obs),
+        ag=jnp.zeros((T + 1, spec.goal_dim), jnp.float32).at[0].set(s0.info["achieved_goal"]),
+        actions=jnp.zeros((T, spec.action_dim), jnp.float32),
+    )
+    c = jax.lax.while_loop(lambda c: valid_next(c.step, c.t), body, c0)
+    length = c.t  # the steps taken are the valid prefix
+    # RA: the random episode is labelled with its last achieved goal (ag[L] = ag_next[L - 1])
+    goal = jnp.where(random_policy, c.ag[length], goal)
     return replay.Episodes(
-        obs=jnp.concatenate([out.obs, out.obs_next[-1:]], 0).astype(jnp.float32),
-        ag=jnp.concatenate([out.ag, out.ag_next[-1:]], 0).astype(jnp.float32),
-        g=goal.astype(jnp.float32),
-        actions=out.action.astype(jnp.float32),
-        length=length,
+        obs=c.obs, ag=c.ag, g=goal.astype(jnp.float32), actions=c.actions, length=length
     )
 
 
@@ -313,6 +372,12 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
 # --- evaluation -------------------------------------------------------------------------
 
 
+class _EvalCarry(NamedTuple):
+    env_state: Any  # brax State of one evaluation episode
+    t: jax.Array  # () int32, steps taken
+    hit: jax.Array  # () bool, the goal was reached at some step
+
+
 def _eval_episode(
     config: DeepConfig,
     st: _Static,
@@ -325,7 +390,9 @@ def _eval_episode(
     the task's own desired goal from ``reset``).
 
     Success: within the threshold at the last step (``eval_success="last"``) or at any step
-    (``"any"``).
+    (``"any"``). With ``"any"`` the episode is a ``while_loop`` that stops at the first hit
+    (the later steps cannot change the result; under ``vmap`` the batch runs until every
+    episode has succeeded or ``go_limit`` steps are taken); ``"last"`` needs every step.
     """
     s0 = st.task.reset(key)
     g = jnp.where(own_goal, s0.info["desired_goal"].astype(jnp.float32), goal)
@@ -335,6 +402,15 @@ def _eval_episode(
         nxt = st.task.step(s, a)
         return nxt, st.task.success(nxt.info["achieved_goal"], g)
 
+    if config.eval_success == "any" and _EARLY_STOP:
+
+        def body(c: _EvalCarry) -> _EvalCarry:
+            nxt, hit = step(c.env_state, None)
+            return _EvalCarry(nxt, c.t + 1, c.hit | hit)
+
+        c0 = _EvalCarry(s0, jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+        c = jax.lax.while_loop(lambda c: ~c.hit & (c.t < config.go_limit), body, c0)
+        return c.hit
     _, hits = jax.lax.scan(step, s0, None, length=config.go_limit)
     return hits[-1] if config.eval_success == "last" else jnp.any(hits)
 

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from pe_jax import replay
 from pe_jax.agents import ddpg
+from tests.test_ddpg_toy import toy_config
 
 
 class NpNormalizer:
@@ -206,3 +210,107 @@ def test_one_step_goal_bandit_learns_known_value():
 
     q = np.asarray(jax.jit(train)(jax.random.key(0)))
     np.testing.assert_allclose(q, [0.0, -1.0 / (1.0 - gamma)], atol=0.1)
+
+
+# --- early-stopping rollout / evaluation against the reference fixed-length scans ---------
+
+
+@contextlib.contextmanager
+def _reference_loops():
+    """Trace the reference fixed-length scans of ``imgep_deep`` (``_EARLY_STOP = False``)."""
+    from pe_jax import imgep_deep
+
+    old = imgep_deep._EARLY_STOP
+    imgep_deep._EARLY_STOP = False
+    try:
+        yield
+    finally:
+        imgep_deep._EARLY_STOP = old
+
+
+def _stack_configs(cfgs):
+    """One config whose array leaves are stacked over ``cfgs`` (static fields equal)."""
+    return jax.tree.map(lambda *v: jnp.stack([jnp.asarray(x) for x in v]), *cfgs)
+
+
+def _train_lanes(cfgs, keys):
+    """``pe_jax.train`` vmapped over (config, key) lanes, freshly traced."""
+    import pe_jax
+
+    cfg = _stack_configs(cfgs)
+    return jax.jit(jax.vmap(lambda c, k: pe_jax.train(c, k)))(cfg, keys)
+
+
+def assert_same_training(cfgs, keys):
+    """Early-stopping loops vs the reference scans, vmapped over ``len(keys)`` lanes: metrics
+    and final state bitwise equal; the replay slots equal on their valid part (states ``t <=
+    length``, actions ``t < length``) and zero after it (the reference keeps discarded steps
+    there, which nothing reads). Returns the stored lengths ``(lanes, E)`` and the metrics."""
+    new_state, new_m = _train_lanes(cfgs, keys)
+    with _reference_loops():
+        ref_state, ref_m = _train_lanes(cfgs, keys)
+    assert new_m.keys() == ref_m.keys()
+    for k in ref_m:
+        np.testing.assert_array_equal(np.asarray(new_m[k]), np.asarray(ref_m[k]), err_msg=k)
+    nd, rd = new_state.buffer.data, ref_state.buffer.data
+    rest_new = new_state._replace(
+        buffer=new_state.buffer._replace(data=nd._replace(obs=None, ag=None, actions=None))
+    )
+    rest_ref = ref_state._replace(
+        buffer=ref_state.buffer._replace(data=rd._replace(obs=None, ag=None, actions=None))
+    )
+    leaves_new, tree_new = jax.tree.flatten(rest_new)
+    leaves_ref, tree_ref = jax.tree.flatten(rest_ref)
+    assert tree_new == tree_ref
+    for a, b in zip(leaves_new, leaves_ref, strict=True):
+        if jnp.issubdtype(a.dtype, jax.dtypes.prng_key):
+            a, b = jax.random.key_data(a), jax.random.key_data(b)
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    length = np.asarray(nd.length)  # (lanes, E)
+    T = nd.actions.shape[2]
+    state_ok = np.arange(T + 1)[None, None, :] <= length[..., None]
+    act_ok = np.arange(T)[None, None, :] < length[..., None]
+    for name, ok in (("obs", state_ok), ("ag", state_ok), ("actions", act_ok)):
+        a, b = np.asarray(getattr(nd, name)), np.asarray(getattr(rd, name))
+        np.testing.assert_array_equal(a[ok], b[ok], err_msg=name)
+        assert not np.any(a[~ok]), name  # the unwritten tail stays zero
+    return length, new_m
+
+
+def _pe_lanes(make_cfg, seed=0):
+    """Configs and keys of 4 lanes: (PE on, PE off) x 2 seeds."""
+    cfgs = [make_cfg(post_explore=pe) for pe in (1.0, 0.0) for _ in range(2)]
+    keys = jax.random.split(jax.random.key(seed), 2)
+    return cfgs, jnp.concatenate([keys, keys])
+
+
+def test_early_stop_matches_reference_toy_imgep():
+    """IMGEP, PE on and off, 2 seeds each, on the toy task (episodes end at the goal)."""
+    cfgs, keys = _pe_lanes(toy_config)
+    length, _ = assert_same_training(cfgs, keys)
+    cfg = cfgs[0]
+    real = length[:, 2:][length[:, 2:] > 0]
+    assert real.min() < cfg.go_limit  # some episodes ended early: the test is not vacuous
+    assert np.any(length[:2] > cfg.go_limit) and np.all(length[2:] <= cfg.go_limit)
+
+
+def test_early_stop_matches_reference_toy_variants():
+    """Terminating task, an adaptive PE rule and the 'any' evaluation rule (whose loop stops
+    at the first hit), PE on and off, 2 seeds each."""
+    cfgs, keys = _pe_lanes(
+        lambda **kw: toy_config(
+            task="ToyReachTerm-v0", eval_success="any", pe_rule="quantile", **kw
+        ),
+        seed=1,
+    )
+    _, m = assert_same_training(cfgs, keys)
+    assert np.any(np.asarray(m["success"]) > 0)  # some evaluation episodes stopped early
+
+
+@pytest.mark.slow
+def test_early_stop_matches_reference_toy_plain():
+    """Plain DDPG + HER (full-length episodes unless the task terminates)."""
+    cfgs, keys = _pe_lanes(
+        lambda **kw: toy_config(task="ToyReachTerm-v0", imgep=False, **kw), seed=3
+    )
+    assert_same_training(cfgs, keys)

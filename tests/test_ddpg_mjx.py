@@ -72,3 +72,29 @@ def test_point_umaze_imgep_smoke():
     assert int(np.asarray(m["visit_counts"]).sum()) == int(np.asarray(m["env_steps"])[-1]) + int(
         (np.asarray(state.buffer.data.length) > 0).sum()
     )
+
+
+@pytest.mark.parametrize(
+    "task, overrides",
+    [
+        ("FetchReach-v4", dict(total_steps=600, eval_every=300)),
+        ("PointUMaze-v1", dict(total_steps=1_000, eval_every=500)),
+    ],
+)
+def test_early_stop_matches_reference_mjx(task, overrides):
+    """The early-stopping rollout and evaluation loops give bitwise the reference scans'
+    metrics and final state (replay slots on their valid part), PE on and off x 2 seeds
+    vmapped, with the task's defaults (small networks and few updates)."""
+    from tests.test_ddpg import _pe_lanes, assert_same_training
+
+    def make(**kw):
+        return pe_jax.config(
+            task, hidden=(32, 32), n_batches=4, n_test_rollouts=4, **overrides, **kw
+        )
+
+    cfgs, keys = _pe_lanes(make)
+    length, m = assert_same_training(cfgs, keys)
+    cfg = cfgs[0]
+    print(task, "stored lengths", np.bincount(length[:, 2:].ravel(), minlength=cfg.slot_len + 1))
+    real = length[:, 2:][length[:, 2:] > 0]
+    assert real.min() < cfg.go_limit  # some episodes ended early

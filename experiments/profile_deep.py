@@ -1,0 +1,194 @@
+"""Where the time of the deep IMGEP loop goes, and how much of it is discarded work.
+
+Usage::
+
+    python -m experiments.profile_deep [--tasks FetchReach-v4 PointUMaze-v1] [--seeds 2]
+                                       [--total-steps 3000] [--eval-every 1000]
+                                       [--reference] [--json PATH]
+
+For each task (full task defaults of ``pe_jax.config(task)``, only ``total_steps`` and
+``eval_every`` changed) and PE on / off (``post_explore`` 1 / 0, the same compiled program),
+``--seeds`` vmapped seeds run ``total_steps // eval_every`` intervals. Reported:
+
+* episode statistics from the final replay buffer: valid lengths of the goal-directed
+  episodes against ``slot_len``, the per-cycle longest episode (what a rollout that stops
+  once its episodes are over must still step, per seed) and over all seeds (what the vmapped
+  rollout steps), and cycles per interval;
+* wall times of separately jitted pieces at the trained state: one cycle's rollout, one
+  cycle's ``n_batches`` gradient steps, one evaluation, one whole interval.
+
+``--reference`` traces the reference fixed-length rollout / evaluation
+(``imgep_deep._EARLY_STOP = False``) instead of the early-stopping one. Timings are wall
+times on whatever the machine is doing (say the load from ``uptime``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def _timed(f, args: tuple, repeats: int) -> tuple[float, float, object]:
+    """``(compile_s, median run_s, output)`` of ``jax.jit(f)(*args)``."""
+    import jax
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(f).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    out = jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return compile_s, statistics.median(times), out
+
+
+def episode_stats(cfg, state) -> dict:
+    """Length statistics of the stored episodes of a vmapped final ``state``.
+
+    Episodes are stored in cycle order (the buffer has not wrapped at these budgets); slot 0/1
+    hold the goal-space initialisation cycle and are skipped."""
+    import numpy as np
+
+    n = cfg.n_rollouts_per_cycle
+    size = int(np.asarray(state.buffer.size).min())
+    lengths = np.asarray(state.buffer.data.length)[:, :size]  # (seeds, episodes)
+    if size <= 2 * n:
+        return {}
+    lengths = lengths[:, n : size - size % n]  # goal-directed cycles only
+    per_cycle = lengths.reshape(lengths.shape[0], -1, n)  # (seeds, cycles, n)
+    live_seed = per_cycle.max(-1)  # longest episode of a cycle, per seed
+    live_all = live_seed.max(0)  # ... over all seeds (cycle c of every seed)
+    # cycles per interval: from cumulative env steps (the first cycle adds go_limit)
+    steps = np.cumsum(
+        np.concatenate([np.full((lengths.shape[0], 1), cfg.go_limit), per_cycle.sum(-1)], 1), 1
+    )
+    n_int = cfg.num_evals
+    cyc = []
+    for s in steps:
+        prev = 0
+        for i in range(n_int):
+            k = int(np.searchsorted(s, (i + 1) * cfg.eval_every, side="left")) + 1
+            cyc.append(k - prev)
+            prev = k
+    q = [0.1, 0.25, 0.5, 0.75, 0.9]
+    return {
+        "slot_len": cfg.slot_len,
+        "episodes": int(lengths.size),
+        "len_mean": round(float(lengths.mean()), 2),
+        "len_quantiles": dict(zip(map(str, q), np.quantile(lengths, q).round(1).tolist())),
+        "len_hist_10": np.histogram(lengths, bins=10, range=(0, cfg.slot_len))[0].tolist(),
+        "valid_share_of_slot": round(float(lengths.mean() / cfg.slot_len), 3),
+        "live_per_seed_mean": round(float(live_seed.mean()), 2),
+        "live_all_seeds_mean": round(float(live_all.mean()), 2),
+        "stepped_share_vmapped": round(float(live_all.mean() / cfg.slot_len), 3),
+        "cycles_per_interval": cyc,
+    }
+
+
+def profile_task(task: str, n_seeds: int, total_steps: int, eval_every: int, repeats: int):
+    """Rows (dicts) for ``task``: PE on and off, statistics and piece timings."""
+    import jax
+    import jax.numpy as jnp
+
+    import pe_jax
+    from pe_jax import goal_bins, imgep_deep
+
+    cfg = pe_jax.config(task, total_steps=total_steps, eval_every=eval_every)
+    st = imgep_deep._static(cfg)
+    n_roll = cfg.n_rollouts_per_cycle
+
+    def train(c, keys):
+        return jax.vmap(lambda k: imgep_deep.run_evals(c, imgep_deep.init(c, k), c.num_evals))(keys)
+
+    def rollout(c, s):
+        def one(s):
+            k_goal, k_roll = jax.random.split(s.key)
+            goals = jax.vmap(
+                lambda k: goal_bins.sample_goal(
+                    k, s.counts, c.tau, st.goal_low, st.goal_high, c.n_bins
+                )
+            )(jax.random.split(k_goal, n_roll))
+            off = jnp.zeros((n_roll,), bool)
+            return jax.vmap(
+                lambda k, g, r, a: imgep_deep._rollout(c, st, s.agent, k, g, r, a, s.counts)
+            )(jax.random.split(k_roll, n_roll), goals, off, ~off)
+
+        return jax.vmap(one)(s)
+
+    def learn(c, s):
+        return jax.vmap(lambda s: imgep_deep._learn(c, st, s.agent, s.buffer.data, s.key))(s)
+
+    def evaluate(c, s):
+        return jax.vmap(lambda s: imgep_deep._evaluate(c, st, s.agent, s.key))(s)
+
+    keys = jax.random.split(jax.random.key(0), n_seeds)
+    rows = []
+    compiled = {}
+    for pe in (1.0, 0.0):
+        c = cfg.replace(post_explore=pe)
+        t0 = time.perf_counter()
+        if "train" not in compiled:
+            compiled["train"] = jax.jit(train).lower(c, keys).compile()
+            rows.append({"task": task, "piece": "compile train", "s": time.perf_counter() - t0})
+        t0 = time.perf_counter()
+        state, metrics = jax.block_until_ready(compiled["train"](c, keys))
+        train_s = time.perf_counter() - t0
+        stats = episode_stats(c, state)
+        row = {
+            "task": task,
+            "post_explore": pe,
+            "seeds": n_seeds,
+            "total_steps": total_steps,
+            "eval_every": eval_every,
+            "train_s": round(train_s, 2),
+            "env_steps": jnp.asarray(metrics["env_steps"])[:, -1].tolist(),
+            **stats,
+        }
+        for name, f, reps in (
+            ("rollout (one cycle)", rollout, repeats),
+            ("updates (one cycle)", learn, repeats),
+            ("evaluation", evaluate, repeats),
+        ):
+            comp_s, run_s, _ = _timed(f, (c, state), reps)
+            row[f"{name} s"] = round(run_s, 3)
+            row[f"{name} compile s"] = round(comp_s, 1)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: profile the tasks, print one JSON line per row."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4", "PointUMaze-v1"])
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--total-steps", type=int, default=3000)
+    p.add_argument("--eval-every", type=int, default=1000)
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--reference", action="store_true", help="fixed-length reference rollouts")
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    import envs  # noqa: F401  (XLA flags before the first JAX computation)
+    from pe_jax import imgep_deep
+
+    if a.reference:
+        imgep_deep._EARLY_STOP = False
+    print(json.dumps({"uptime": os.getloadavg(), "reference": a.reference}), flush=True)
+    rows = []
+    for task in a.tasks:
+        rows += profile_task(task, a.seeds, a.total_steps, a.eval_every, a.repeats)
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
