@@ -19,6 +19,9 @@ in memory through :class:`mujoco.MjSpec` where MJX needs it:
   acceleration of weld rows; MJX's JAX implementation does not, which alone moves the gripper
   ~1.4 cm from the reference in an episode. The physics step adds the term back
   (:func:`weld_jdotv`); with it, float64 MJX matches plain MuJoCo to ~1e-15.
+* **Cholesky without LAPACK** on the CPU (:mod:`envs.mjx_linalg`): MJX's mass-matrix and
+  Newton-Hessian factorisations are traced with plain JAX ops, because jaxlib 0.10's batched
+  LAPACK ``potrf`` can deadlock XLA's CPU thread pool (10 vmapped training seeds hung).
 
 Dynamics of one environment step (the reference's ``MujocoFetchEnv.step``):
 
@@ -54,6 +57,8 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src.support import jac_dot
+
+from envs.mjx_linalg import plain_cholesky
 
 # --- reference constants (gymnasium_robotics/envs/fetch/reach.py, fetch_env.py) ----------
 N_SUBSTEPS = 20
@@ -520,17 +525,18 @@ class FetchReach(Env):
         m = self.mjx_model
         if self.impl != "jax":
             return mjx.step(m, d)
-        d = mjx.fwd_position(m, d)
-        d = mjx.fwd_velocity(m, d)
-        jdv = weld_jdotv(
-            m, d, self._weld_body1, self._weld_body2, self._weld_relquat, self._weld_torquescale
-        )
-        aref = d._impl.efc_aref.at[self._weld_rows].add(-jdv)
-        d = d.replace(_impl=d._impl.replace(efc_aref=aref))
-        d = mjx.fwd_actuation(m, d)
-        d = mjx.fwd_acceleration(m, d)
-        d = mjx.solve(m, d)
-        return mjx.euler(m, d)
+        with plain_cholesky():  # no LAPACK potrf on the CPU: see envs.mjx_linalg
+            d = mjx.fwd_position(m, d)
+            d = mjx.fwd_velocity(m, d)
+            jdv = weld_jdotv(
+                m, d, self._weld_body1, self._weld_body2, self._weld_relquat, self._weld_torquescale
+            )
+            aref = d._impl.efc_aref.at[self._weld_rows].add(-jdv)
+            d = d.replace(_impl=d._impl.replace(efc_aref=aref))
+            d = mjx.fwd_actuation(m, d)
+            d = mjx.fwd_acceleration(m, d)
+            d = mjx.solve(m, d)
+            return mjx.euler(m, d)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One FetchReach step: mocap update, 20 substeps, finger reset, observation."""

@@ -54,9 +54,11 @@ MJX port (choices that keep the MuJoCo C dynamics but make MJX cheaper): the arr
 (never in contact) is filtered out; MJX runs each collision function on the 4 nearest pairs
 only (``max_geom_pairs``); the Newton solver is capped at 10 iterations and 10 line-search
 steps (bitwise the same results on the recorded states); RK4 is a ``lax.scan`` over its four
-stages with one traced ``forward`` (:func:`rk4_step`). Actions are not clipped (the reference
-does not clip either). :func:`reference_step` / :func:`reference_mujoco_loop` run the same
-model and logic on MuJoCo C (float64), the CPU baseline.
+stages with one traced ``forward`` (:func:`rk4_step`); on the CPU its Cholesky factorisations
+are plain JAX ops (:mod:`envs.mjx_linalg`: jaxlib 0.10's LAPACK kernel can deadlock XLA's
+thread pool). Actions are not clipped (the reference does not clip either).
+:func:`reference_step` / :func:`reference_mujoco_loop` run the same model and logic on MuJoCo
+C (float64), the CPU baseline.
 
 Parity with the recording (``tests/data/point_umaze_v1.npz``, measured in
 ``tests/test_point_umaze.py``): the sphere rests exactly on the floor plane (distance 0) and
@@ -81,6 +83,8 @@ import mujoco
 import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
+
+from envs.mjx_linalg import plain_cholesky
 
 #: The U maze of mujoco-maze's ``GoalRewardUMaze.create_maze`` (rows are y, columns x).
 U_LAYOUT: tuple[str, ...] = ("BBBBB", "BREEB", "BBBEB", "BEEEB", "BBBBB")
@@ -373,7 +377,8 @@ def rk4_step(model: mjx.Model, data: mjx.Data) -> mjx.Data:
     def stage(carry, ab):
         sum_v, sum_a, k_v, k_a, _ = carry
         a, b = ab[0], ab[1]
-        d = mjx.forward(model, data.replace(qpos=q0 + a * h * k_v, qvel=v0 + a * h * k_a))
+        with plain_cholesky():  # no LAPACK potrf on the CPU: see envs.mjx_linalg
+            d = mjx.forward(model, data.replace(qpos=q0 + a * h * k_v, qvel=v0 + a * h * k_a))
         return (sum_v + b * d.qvel, sum_a + b * d.qacc, d.qvel, d.qacc, d.qacc), None
 
     zero = jnp.zeros_like(v0)
