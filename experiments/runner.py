@@ -19,12 +19,21 @@ the same configs and keys.
 Compilation: ``init`` once, ``run_evals`` once per distinct chunk length (at most two: the chunk
 and a shorter last chunk), ``final_metrics`` once; the jitted functions are cached per
 ``(trainer, mesh, chunk length)``, so arms with equal static config fields reuse them.
+
+Checkpoints (:mod:`experiments.checkpoint`): with ``run_arm(..., checkpoint=ArmCheckpoint(path))``
+the carried state and the metrics gathered so far are saved after a chunk once
+``checkpoint.every_s`` seconds have passed since the last save, and a later call with the same
+configs, keys, chunk plan and machine resumes from the saved chunk, with results bit for bit
+those of an uninterrupted run. Each host saves and restores only the rows of its own devices.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
+import os
+import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
@@ -35,7 +44,9 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 import envs  # noqa: F401  (applies envs.xla_flags: JAX starts no backend on import)
+from experiments import checkpoint as C
 from experiments import distributed
+from experiments import results as R
 
 __all__ = [
     "AXIS",
@@ -53,6 +64,9 @@ __all__ = [
     "jitted_final",
     "fetch_local",
     "compile_seconds",
+    "checkpoint_identity",
+    "save_checkpoint",
+    "restore_checkpoint",
     "run_arm",
 ]
 
@@ -77,6 +91,7 @@ class ArmPlan(NamedTuple):
     n_runs: int  # runs requested
     n_pad: int  # runs computed (multiple of the device count)
     num_evals: int  # evaluation intervals of every run
+    fingerprint: str = ""  # hash of the trainer, every run's config (static fields too) and key
 
 
 def default_mesh() -> Mesh:
@@ -132,6 +147,18 @@ def _place(x: np.ndarray, sharding: NamedSharding) -> jax.Array:
     return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
 
 
+def _fingerprint(trainer, treedef, leaves: Sequence[np.ndarray], key_data, key_impl) -> str:
+    """SHA-256 (16 hex digits) of the trainer's name, the config treedef (static fields), every
+    stacked config leaf and the raw keys: equal exactly when an arm computes the same runs."""
+    h = hashlib.sha256()
+    h.update(f"{getattr(trainer, '__name__', repr(trainer))}|{treedef}|{key_impl}".encode())
+    for x in (*leaves, key_data):
+        x = np.ascontiguousarray(x)
+        h.update(f"|{x.dtype.str}{x.shape}|".encode())
+        h.update(x.tobytes())
+    return h.hexdigest()[:16]
+
+
 def plan_arm(configs: Sequence[Any], keys, *, mesh: Mesh | None = None, trainer=None) -> ArmPlan:
     """Stack, pad and shard the configs and keys of one arm over ``mesh``.
 
@@ -163,6 +190,7 @@ def plan_arm(configs: Sequence[Any], keys, *, mesh: Mesh | None = None, trainer=
     n_pad = math.ceil(n_runs / n_dev) * n_dev
     sharding = run_axis_sharding(mesh)
     leaves, treedef = jax.tree.flatten(stack_configs(configs))
+    fingerprint = _fingerprint(trainer, treedef, leaves, key_data, key_impl)
     config_leaves = tuple(_place(_pad_rows(x, n_pad), sharding) for x in leaves)
     key_data = _place(_pad_rows(key_data, n_pad), sharding)
     return ArmPlan(
@@ -175,6 +203,7 @@ def plan_arm(configs: Sequence[Any], keys, *, mesh: Mesh | None = None, trainer=
         n_runs=n_runs,
         n_pad=n_pad,
         num_evals=int(configs[0].num_evals),
+        fingerprint=fingerprint,
     )
 
 
@@ -274,6 +303,21 @@ def fetch_local(x: jax.Array, n_runs: int) -> np.ndarray:
     return np.concatenate([blocks[s] for s in sorted(blocks)])
 
 
+def _host_rows(x: jax.Array) -> np.ndarray:
+    """This host's rows of the padded run axis of ``x`` (all of them with one host), ascending.
+
+    With one addressable block (one device) no copy is made: on the CPU the result is a
+    read-only view of the device buffer, to be dropped before ``x`` is donated.
+    """
+    shards = {}
+    for shard in x.addressable_shards:
+        start = shard.index[0].indices(x.shape[0])[0]
+        shards.setdefault(start, shard)
+    if len(shards) == 1:
+        return np.asarray(next(iter(shards.values())).data)
+    return np.concatenate([np.asarray(shards[s].data) for s in sorted(shards)])
+
+
 def _flatten(tree, prefix: str = "") -> dict[str, Any]:
     """Flatten nested dicts / NamedTuples of arrays into ``{"a/b": leaf}``."""
     if hasattr(tree, "_asdict"):
@@ -312,6 +356,244 @@ def compile_seconds() -> float:
     return _compile_seconds[0]
 
 
+# --------------------------------------------------------------------------------------------
+# Checkpoints
+# --------------------------------------------------------------------------------------------
+
+
+def _is_key(x) -> bool:
+    return jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _local_rows(plan: ArmPlan) -> np.ndarray:
+    """Global indices (padded axis) of the rows on this host's devices, ascending."""
+    if distributed.process_count() == 1:
+        return np.arange(plan.n_pad)
+    return distributed.local_runs(plan.n_pad, plan.mesh)
+
+
+def checkpoint_identity(plan: ArmPlan, chunks: Sequence[int], extra: dict | None = None) -> dict:
+    """What a checkpoint of ``plan`` run in ``chunks`` must match to be resumed: ``extra`` (the
+    caller's, e.g. the sweep's spec hash) and ``runner``: the plan's fingerprint (trainer,
+    configs, keys), run counts, chunk plan, the mesh's devices, this host's index and count,
+    package versions, x64 and ``XLA_FLAGS`` (which change the compiled programs)."""
+    devices = [f"{d.platform}:{getattr(d, 'device_kind', '?')}" for d in plan.mesh.devices.flat]
+    runner = {
+        "fingerprint": plan.fingerprint,
+        "trainer": getattr(plan.trainer, "__name__", repr(plan.trainer)),
+        "n_runs": plan.n_runs,
+        "n_pad": plan.n_pad,
+        "num_evals": plan.num_evals,
+        "chunks": [int(n) for n in chunks],
+        "devices": devices,
+        "process": [distributed.process_index(), distributed.process_count()],
+        "versions": R.package_versions(),
+        "x64": bool(jax.config.jax_enable_x64),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+    return {**(extra or {}), "runner": runner}
+
+
+def save_checkpoint(
+    ckpt: C.ArmCheckpoint,
+    plan: ArmPlan,
+    identity: dict,
+    state,
+    metrics: Mapping[str, np.ndarray],
+    done: int,
+) -> None:
+    """Write ``ckpt.path`` atomically: ``state`` (this host's rows of every leaf, one leaf on
+    the host at a time), ``metrics`` (flat name -> ``(n_local_runs, done, ...)``), ``done``,
+    ``identity`` and ``ckpt.extra()``. ``state`` stays valid (nothing is donated)."""
+    leaves = jax.tree.leaves(state)
+    info = [
+        {
+            "dtype": str(leaf.dtype),
+            "key_impl": str(jax.random.key_impl(leaf)) if _is_key(leaf) else None,
+        }
+        for leaf in leaves
+    ]
+    names = sorted(metrics)
+
+    def get_leaf(leaf):
+        return _host_rows(jax.random.key_data(leaf) if _is_key(leaf) else leaf)
+
+    members = [(f"state_{i}", functools.partial(get_leaf, leaf)) for i, leaf in enumerate(leaves)]
+    members += [(f"metric_{j}", functools.partial(metrics.get, n)) for j, n in enumerate(names)]
+    extra = ckpt.extra() if ckpt.extra is not None else {}
+
+    def meta(described):
+        for i, d in enumerate(info):  # as stored (typed keys as raw uint32 key data)
+            d["stored_shape"] = described[f"state_{i}"]["shape"]
+            d["stored_dtype"] = described[f"state_{i}"]["dtype"]
+        return {
+            "format": C.FORMAT,
+            "identity": identity,
+            "done": int(done),
+            "num_evals": plan.num_evals,
+            "state": info,
+            "metrics": names,
+            "extra": extra,
+            "written_utc": R.utc_now(),
+            "git": R.git_info(),
+        }
+
+    C.write(ckpt.path, members, meta)
+
+
+@functools.lru_cache(maxsize=16)
+def _jitted_wrap_keys(mesh: Mesh, impl: str):
+    return jax.jit(
+        lambda d: jax.random.wrap_key_data(d, impl=impl), out_shardings=run_axis_sharding(mesh)
+    )
+
+
+@functools.lru_cache(maxsize=4)
+def _jitted_weak(mesh: Mesh):
+    from jax._src.lax import lax as lax_internal  # no public way to make a weak-typed array
+
+    return jax.jit(
+        lambda x: lax_internal._convert_element_type(x, x.dtype, weak_type=True),
+        out_shardings=run_axis_sharding(mesh),
+    )
+
+
+def _place_rows(arr: np.ndarray, shape, sharding, rows: np.ndarray) -> jax.Array:
+    """A global array of ``shape`` whose rows ``rows`` (this host's) are ``arr``."""
+
+    def block(index):
+        start, stop, _ = index[0].indices(shape[0])
+        off = int(np.searchsorted(rows, start))
+        return arr[(slice(off, off + stop - start), *index[1:])]
+
+    return jax.make_array_from_callback(tuple(shape), sharding, block)
+
+
+def _restore_leaf(ck, i: int, info: dict, tmpl, plan: ArmPlan, rows: np.ndarray) -> jax.Array:
+    """State leaf ``i`` read from the open checkpoint ``ck``, placed like ``tmpl``."""
+    key = _is_key(tmpl)
+    raw = jax.eval_shape(jax.random.key_data, tmpl) if key else tmpl
+    want = (len(rows), *raw.shape[1:])
+    if info.get("dtype") != str(tmpl.dtype) or (info.get("key_impl") is None) == key:
+        raise C.Invalid(f"state leaf {i} is {info.get('dtype')}, expected {tmpl.dtype}")
+    arr = ck.get(f"state_{i}")
+    if arr.shape != want or arr.dtype != np.dtype(raw.dtype):
+        raise C.Invalid(f"state leaf {i} has {arr.dtype}{arr.shape}, expected {raw.dtype}{want}")
+    x = _place_rows(arr, raw.shape, run_axis_sharding(plan.mesh), rows)
+    del arr
+    if key:
+        x = _jitted_wrap_keys(plan.mesh, info["key_impl"])(x)
+        if str(x.dtype) != str(tmpl.dtype):
+            raise C.Invalid(f"state leaf {i}: keys of {x.dtype}, expected {tmpl.dtype}")
+    if getattr(tmpl, "weak_type", False):
+        x = _jitted_weak(plan.mesh)(x)
+    return x
+
+
+def restore_checkpoint(
+    ckpt: C.ArmCheckpoint, plan: ArmPlan, identity: dict, chunks: Sequence[int]
+) -> tuple[Any, dict[str, np.ndarray], int, dict]:
+    """Read a checkpoint of ``plan``: ``(state, metrics, done, extra)``.
+
+    ``state`` is placed on ``plan.mesh`` exactly as ``init_arm`` places it (same tree, shapes,
+    dtypes, weak types, ``P("runs")`` sharding); ``metrics`` are the flat per-evaluation metrics
+    of the first ``done`` evaluations (this host's runs).
+
+    Raises:
+      experiments.checkpoint.Invalid: the file is missing, unreadable, truncated or corrupt, or
+        was written for other runs / chunks / machine / versions (``identity`` differs), or
+        its state or metrics do not have the structure this trainer produces now.
+    """
+    bounds = np.cumsum(chunks).tolist()
+    with C.open_checkpoint(ckpt.path) as ck:
+        meta = ck.meta
+        why = C.diff_identity(meta.get("identity", {}), identity)
+        if why is not None:
+            raise C.Invalid(f"written for other runs ({why})")
+        done = int(meta.get("done", -1))
+        if done not in bounds[:-1]:
+            raise C.Invalid(f"done = {done} is not a chunk boundary of {list(chunks)}")
+        init = jitted_init(plan.trainer, plan.mesh, plan.treedef, plan.key_impl)
+        template = init.eval_shape(plan.config_leaves, plan.key_data)
+        t_leaves, t_def = jax.tree.flatten(template)
+        info = meta.get("state", [])
+        if len(info) != len(t_leaves):
+            raise C.Invalid(f"state has {len(info)} leaves, the trainer has {len(t_leaves)}")
+        # metrics: names, dtypes and trailing shapes of what the next chunk will produce
+        n_next = chunks[bounds.index(done) + 1]
+        run = jitted_run_evals(plan.trainer, plan.mesh, plan.treedef, n_next)
+        expect = _flatten(run.eval_shape(plan.config_leaves, template)[1])
+        names = list(meta.get("metrics", []))
+        if sorted(names) != sorted(expect):
+            raise C.Invalid(f"metrics {sorted(names)} differ from the trainer's {sorted(expect)}")
+        n_local = len(_local_runs_of(plan))
+        metrics = {}
+        for j, name in enumerate(names):
+            arr = ck.get(f"metric_{j}")
+            e = expect[name]
+            want = (n_local, done, *e.shape[2:])
+            if arr.shape != want or arr.dtype != np.dtype(e.dtype):
+                raise C.Invalid(
+                    f"metric {name!r} has {arr.dtype}{arr.shape}, expected {e.dtype}{want}"
+                )
+            metrics[name] = arr
+        rows = _local_rows(plan)
+        leaves = [_restore_leaf(ck, i, info[i], t, plan, rows) for i, t in enumerate(t_leaves)]
+        return jax.tree.unflatten(t_def, leaves), metrics, done, dict(meta.get("extra", {}))
+
+
+def _local_runs_of(plan: ArmPlan) -> np.ndarray:
+    """Global indices of this host's real (unpadded) runs."""
+    if distributed.process_count() == 1:
+        return np.arange(plan.n_runs)
+    return distributed.local_runs(plan.n_runs, plan.mesh)
+
+
+def _same_on_all_hosts(value: int) -> tuple[bool, int]:
+    """``(all hosts passed the same value, host 0's value)``; ``(True, value)`` on one host."""
+    if distributed.process_count() == 1:
+        return True, int(value)
+    from jax.experimental import multihost_utils
+
+    got = np.asarray(multihost_utils.process_allgather(np.asarray([int(value)], np.int64)))
+    got = got.reshape(-1)
+    return bool(np.all(got == got[0])), int(got[0])
+
+
+def _try_resume(ckpt: C.ArmCheckpoint, plan: ArmPlan, identity: dict, chunks: Sequence[int]):
+    """``restore_checkpoint`` when the file exists (and every host resumes from the same
+    evaluation), else ``None``; a rejected checkpoint is reported through ``ckpt.log``."""
+    found = None
+    if ckpt.path.exists():
+        try:
+            found = restore_checkpoint(ckpt, plan, identity, chunks)
+        except C.Invalid as e:
+            ckpt.say(f"checkpoint {ckpt.path} ignored: {e}; starting from 0")
+    same, _ = _same_on_all_hosts(found[2] if found is not None else -1)
+    if not same:
+        if found is not None:
+            ckpt.say(f"checkpoint {ckpt.path} ignored: other hosts have none at the same chunk")
+        return None
+    return found
+
+
+def _merge_chunks(chunks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Flat per-chunk metrics concatenated along the evaluation axis (axis 1)."""
+    if len(chunks) == 1:
+        return dict(chunks[0])
+    names = set(chunks[0])
+    for c in chunks[1:]:
+        if set(c) != names:
+            raise RuntimeError(f"chunks with different metrics: {sorted(names)} vs {sorted(c)}")
+    return {n: np.concatenate([c[n] for c in chunks], axis=1) for n in chunks[-1]}
+
+
+def _save_due(ckpt: C.ArmCheckpoint, since: float) -> bool:
+    """Whether to save now (host 0 decides for every host)."""
+    due = ckpt.every_s <= 0 or time.monotonic() - since >= ckpt.every_s
+    return bool(_same_on_all_hosts(int(due))[1])
+
+
 def run_arm(
     configs: list,
     keys,
@@ -320,6 +602,7 @@ def run_arm(
     progress: Callable[[int, int], Any] | None = None,
     mesh: Mesh | None = None,
     trainer=None,
+    checkpoint: C.ArmCheckpoint | None = None,
 ) -> dict[str, np.ndarray]:
     """Train every run of one arm, sharded over the devices; return its metrics as NumPy.
 
@@ -329,31 +612,61 @@ def run_arm(
       keys: ``(n_runs,)`` typed key array, one per run (``jax.random.split``).
       chunk_evals: evaluation intervals per compiled call (``None``: all in one call). Results
         do not depend on it.
-      progress: called as ``progress(done_evals, total_evals)`` after each chunk has finished.
+      progress: called as ``progress(done_evals, total_evals)`` after each chunk has finished
+        (and once with the evaluations already done when resuming from a checkpoint).
       mesh: 1-D mesh with axis ``"runs"`` (default: every device, :func:`default_mesh`).
       trainer: trainer module (default ``pe_jax.trainer(configs[0])``).
+      checkpoint: save the state after a chunk whenever ``checkpoint.every_s`` seconds have
+        passed since the last save (never after the last chunk), and resume from
+        ``checkpoint.path`` when it holds a checkpoint of these runs
+        (:mod:`experiments.checkpoint`; a non-matching one is reported and ignored). The
+        caller deletes the file once it has stored the results.
 
     Returns:
       ``{name: array}`` with the run axis first: per-evaluation metrics ``(n_runs, num_evals,
       ...)`` under their own names, then the final metrics ``(n_runs, ...)`` (a final metric
       whose name is already taken is stored as ``"final_<name>"``). With several hosts only this
       host's runs are returned, in the order of :func:`experiments.distributed.local_runs`.
+      Equal bit for bit whether or not the arm was resumed.
     """
     plan = plan_arm(configs, keys, mesh=mesh, trainer=trainer)
-    state = init_arm(plan)
-    chunks = []
+    sizes = chunk_sizes(plan.num_evals, chunk_evals)
+    chunks: list[dict[str, np.ndarray]] = []
     done = 0
-    for n in chunk_sizes(plan.num_evals, chunk_evals):
+    state = None
+    if checkpoint is not None:
+        checkpoint.resumed_from, checkpoint.restored_extra, checkpoint.saves = 0, {}, 0
+        identity = checkpoint_identity(plan, sizes, checkpoint.identity)
+        found = _try_resume(checkpoint, plan, identity, sizes)
+        if found is not None:
+            state, metrics, done, checkpoint.restored_extra = found
+            chunks.append(metrics)
+            checkpoint.resumed_from = done
+            checkpoint.say(f"resumed at {done}/{plan.num_evals} evaluations ({checkpoint.path})")
+            if progress is not None:
+                progress(done, plan.num_evals)
+    if state is None:
+        state = init_arm(plan)
+    last_save = time.monotonic()
+    start = int(np.searchsorted(np.cumsum([0, *sizes]), done))
+    for n in sizes[start:]:
         state, metrics = run_chunk(plan, state, n)
         metrics = jax.block_until_ready(metrics)
-        chunks.append(jax.tree.map(lambda x: fetch_local(x, plan.n_runs), metrics))
+        chunks.append(_flatten(jax.tree.map(lambda x: fetch_local(x, plan.n_runs), metrics)))
+        del metrics
         done += n
         if progress is not None:
             progress(done, plan.num_evals)
+        if checkpoint is not None and done < plan.num_evals and _save_due(checkpoint, last_save):
+            chunks = [_merge_chunks(chunks)]
+            save_checkpoint(checkpoint, plan, identity, state, chunks[0], done)
+            checkpoint.saves += 1
+            last_save = time.monotonic()
+            if checkpoint.on_save is not None:
+                checkpoint.on_save(done)
     final = final_arm(plan, state)
     final = jax.tree.map(lambda x: fetch_local(x, plan.n_runs), final)
-    per_eval = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *chunks)
-    out = _flatten(per_eval)
+    out = _merge_chunks(chunks)
     for name, value in _flatten(final).items():
         out[f"final_{name}" if name in out else name] = value
     return out

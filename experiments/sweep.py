@@ -4,6 +4,7 @@ Usage::
 
     python -m experiments.sweep [--only fig3,fig4,...] [--smoke] [--seeds N] [--out DIR]
                                 [--figures DIR] [--force] [--device cpu|gpu] [--list]
+                                [--checkpoint-every S] [--no-checkpoint]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -22,7 +23,17 @@ same in every arm, so arms are compared on the same seeds and layouts.
 
 Each arm writes ``<out>/<config>/<task>__<arm>.npz`` atomically (:mod:`experiments.results`).
 A re-run skips finished files whose spec is unchanged, recomputes missing, truncated,
-incomplete or stale ones, and ``--force`` recomputes everything selected. Afterwards the
+incomplete or stale ones, and ``--force`` recomputes everything selected.
+
+While an arm runs, its state is checkpointed to ``<task>__<arm>.npz.ckpt`` after a chunk
+whenever ``--checkpoint-every`` seconds (default 120; 0 = every chunk) have passed since the
+last save (:mod:`experiments.checkpoint`). An interrupted arm (Ctrl-C, killed, session over)
+resumes from its last checkpoint when the sweep is run again, with results bit for bit those of
+an uninterrupted run; a checkpoint of another spec, machine or package versions, or a damaged
+one, is reported and ignored. The checkpoint is deleted once the results file is written;
+``--force`` deletes it first. The results file records ``resumed_from`` (evaluations done at
+the resume) and the wall time summed over the parts (``wall_time_parts_s``); ``--list`` shows
+a partly done arm as ``partial 12/50``. Afterwards the
 figures (``<figures>/<config>.png`` and ``.pdf``) and ``<out>/REPORT.md`` are redrawn from the
 results files whenever they are older than the results they show.
 
@@ -49,6 +60,7 @@ import numpy as np
 # distributed.initialize / host_suffix query JAX before any trainer is imported; without the
 # flags vmapped MJX programs run ~100x slower on the CPU (envs/xla_flags.py).
 import envs  # noqa: F401
+from experiments import checkpoint as C
 from experiments import results as R
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -395,20 +407,32 @@ def run_one(
     progress: bool = True,
     log: Callable[[str], None] = log_line,
     cli: Sequence[str] = (),
+    checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
 ) -> ArmOutcome:
     """Run one arm unless a finished, valid results file for the same spec exists.
 
     Returns the outcome; the results file is written atomically with provenance. In a
     multi-host JAX cluster every host writes its own runs to ``<task>__<arm>.host{p}of{P}.npz``
     (with their global ``run_index``); an arm is skipped only when every host has its file.
+
+    Checkpoints: the runner saves the arm's state to ``<results file>.ckpt`` after a chunk
+    whenever ``checkpoint_every_s`` seconds have passed since the last save (0: every chunk;
+    ``None``: no checkpoints) and resumes from a matching one; the results record
+    ``resumed_from`` and the wall time summed over the parts. ``force`` deletes the checkpoint;
+    it is deleted once the results file is written.
     """
     from experiments import distributed
 
     path = arm.path(out, distributed.host_suffix())
+    ckpt_path = C.path_for(path)
     h = R.spec_hash(arm.spec())
-    if not force:
+    if force:
+        if C.remove(ckpt_path):
+            log(f"[force] {arm.name}: checkpoint deleted ({ckpt_path})")
+    else:
         ok, reason = R.check(path, h)
         if _all_hosts(ok):
+            C.remove(ckpt_path)  # left behind if the process died between the two steps
             log(f"[skip] {arm.name}: done ({path})")
             return ArmOutcome(arm, "skipped", "done")
         if ok:
@@ -416,7 +440,7 @@ def run_one(
         if reason != "missing":
             log(f"[redo] {arm.name}: {reason}")
     for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a write that was killed
-        stale.unlink(missing_ok=True)
+        stale.unlink(missing_ok=True)  # (results and checkpoint temporaries alike)
     try:
         configs = [make_config(arm.task, **ov) for ov in arm.overrides]
         runner = run_arm if run_arm is not None else default_run_arm()
@@ -438,27 +462,60 @@ def run_one(
             disable=None,
         )
 
-    chunk_ends: list[float] = []  # perf_counter at the end of each chunk
+    chunk_ends: list[float] = []  # perf_counter at the end of each chunk (this part)
+    ckpt = C.ArmCheckpoint(
+        path=ckpt_path,
+        every_s=checkpoint_every_s if checkpoint_every_s is not None else 0.0,
+        identity={"spec_hash": h},
+        log=lambda line: log(f"[ckpt] {arm.name}: {line}"),
+    )
 
     def _progress(done: int, total: int) -> None:
-        chunk_ends.append(time.perf_counter())
+        resumed = ckpt.resumed_from > 0 and done == ckpt.resumed_from and not chunk_ends
+        if not resumed:
+            chunk_ends.append(time.perf_counter())
         if bar is not None:
             if bar.total != total:
                 bar.total = total
-            bar.update(max(0, int(done) - bar.n))
+            if resumed:  # start the bar (and its rate) at the evaluations already done
+                bar.n = bar.last_print_n = bar.initial = int(done)
+                bar.refresh()
+            else:
+                bar.update(max(0, int(done) - bar.n))
 
     started = R.utc_now()
     compiled0 = _compile_seconds()
     t0, c0 = time.perf_counter(), time.process_time()
+
+    def _timing() -> dict[str, Any]:
+        """Times of every part of this arm so far (earlier parts from the checkpoint)."""
+        prior = ckpt.restored_extra
+        return {
+            "parts_wall_s": [*prior.get("parts_wall_s", []), time.perf_counter() - t0],
+            "cpu_time_s": prior.get("cpu_time_s", 0.0) + time.process_time() - c0,
+            "compile_s": prior.get("compile_s", 0.0) + _compile_seconds() - compiled0,
+            # first chunk of each part includes compilation (and restoring the checkpoint)
+            "chunk_wall_s": [
+                *prior.get("chunk_wall_s", []),
+                *np.diff([t0, *chunk_ends]).tolist(),
+            ],
+            "started_utc": prior.get("started_utc", started),
+        }
+
+    ckpt.extra = _timing
+    kwargs = {"checkpoint": ckpt} if checkpoint_every_s is not None else {}
     try:
-        metrics = runner(configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress)
+        metrics = runner(
+            configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress, **kwargs
+        )
     finally:
         if bar is not None:
             bar.close()
-    wall = time.perf_counter() - t0
-    cpu = time.process_time() - c0  # CPU seconds of every thread of this process
-    compile_s = _compile_seconds() - compiled0
-    chunk_wall = np.diff([t0, *chunk_ends]).tolist()  # first chunk includes compilation
+    timing = _timing()
+    wall = float(sum(timing["parts_wall_s"]))  # summed over the parts of a resumed arm
+    cpu = timing["cpu_time_s"]  # CPU seconds of every thread of this process
+    compile_s = timing["compile_s"]
+    chunk_wall = timing["chunk_wall_s"]
     idx = _local_runs(arm.n_runs)  # this host's runs (all of them with one process)
     arrays, other = _per_run_arrays(dict(metrics), len(idx))
     for key in R.REQUIRED_CURVES:
@@ -489,12 +546,16 @@ def run_one(
         "cpu_time_s": cpu,
         "compile_s": compile_s,
         "chunk_wall_s": chunk_wall,
-        **R.provenance(wall, started),
+        "resumed_from": int(ckpt.resumed_from),
+        "wall_time_parts_s": timing["parts_wall_s"],
+        **R.provenance(wall, timing["started_utc"]),
     }
     R.write(path, arrays, meta)
+    C.remove(ckpt_path)
+    resumed = f", resumed at {ckpt.resumed_from}/{num_evals}" if ckpt.resumed_from else ""
     log(
         summary_line(arm, arrays, wall, meta["device"])
-        + f" (CPU time {cpu:.1f} s, compilation {compile_s:.1f} s)"
+        + f" (CPU time {cpu:.1f} s, compilation {compile_s:.1f} s{resumed})"
     )
     return ArmOutcome(arm, "done", f"{wall:.1f} s")
 
@@ -573,8 +634,12 @@ def list_arms(
         try:
             cfg = make_config(arm.task, **arm.overrides[0])
             steps, every, evals = int(cfg.total_steps), int(cfg.eval_every), int(cfg.num_evals)
-            ok, reason = R.check(arm.path(out), R.spec_hash(arm.spec()))
+            h = R.spec_hash(arm.spec())
+            ok, reason = R.check(arm.path(out), h)
             status = "done" if ok else reason
+            part = None if ok else C.peek(C.path_for(arm.path(out)), h)
+            if part is not None:
+                status = f"partial {part[0]}/{part[1]}"
         except Unavailable as e:
             ov = arm.overrides[0]
             steps = int(ov.get("total_steps", 0))
@@ -599,8 +664,9 @@ def run_sweep(
     progress: bool = True,
     log: Callable[[str], None] = log_line,
     cli: Sequence[str] = (),
+    checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
 ) -> list[ArmOutcome]:
-    """Run (or skip) every arm in order; returns the outcomes."""
+    """Run (or skip) every arm in order; returns the outcomes (see :func:`run_one`)."""
     outcomes = []
     t0 = time.perf_counter()
     for arm in arms:
@@ -614,6 +680,7 @@ def run_sweep(
                 progress=progress,
                 log=log,
                 cli=cli,
+                checkpoint_every_s=checkpoint_every_s,
             )
         )
     n = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "unavailable")}
@@ -633,6 +700,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
     p.add_argument("--figures", type=Path, default=None, help="figures folder (default figures/)")
     p.add_argument("--force", action="store_true", help="recompute finished arms")
+    p.add_argument(
+        "--checkpoint-every",
+        type=float,
+        default=C.DEFAULT_EVERY_S,
+        metavar="S",
+        help="checkpoint a running arm after a chunk once S seconds have passed since the last "
+        f"save (default {C.DEFAULT_EVERY_S:g}; 0 = after every chunk)",
+    )
+    p.add_argument("--no-checkpoint", action="store_true", help="never checkpoint running arms")
     p.add_argument("--device", choices=("cpu", "gpu"), default=None, help="JAX platform")
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -641,6 +717,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.seeds is not None and args.seeds < 1:
         p.error("--seeds must be >= 1")
+    if args.checkpoint_every < 0:
+        p.error("--checkpoint-every must be >= 0")
     sub = SMOKE_SUBDIR if args.smoke else ""
     args.out = args.out if args.out is not None else DEFAULT_OUT / sub
     args.figures = args.figures if args.figures is not None else DEFAULT_FIGURES / sub
@@ -663,7 +741,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         list_arms(arms, args.out)
         return 0
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
-    run_sweep(arms, args.out, force=args.force, progress=not args.no_progress, cli=cli)
+    run_sweep(
+        arms,
+        args.out,
+        force=args.force,
+        progress=not args.no_progress,
+        cli=cli,
+        checkpoint_every_s=None if args.no_checkpoint else args.checkpoint_every,
+    )
     from experiments import distributed
 
     if not args.no_figures and distributed.is_main():

@@ -48,7 +48,7 @@ def fake_make_config(task, **overrides):
 CALLS: list[int] = []
 
 
-def fake_run_arm(configs, keys, *, chunk_evals=None, progress=None, mesh=None):
+def fake_run_arm(configs, keys, *, chunk_evals=None, progress=None, mesh=None, checkpoint=None):
     """Test data: metrics of the runner's shapes; PE on succeeds faster (synthetic effect)."""
     import jax
 

@@ -1,0 +1,267 @@
+"""Checkpoints of a running sweep arm: resume an interrupted arm from its last saved chunk.
+
+:func:`experiments.runner.run_arm` runs an arm chunk by chunk (a chunk = some evaluation
+intervals of every run). Given an :class:`ArmCheckpoint`, it saves after a chunk whenever at
+least ``every_s`` seconds have passed since the last save (``0``: after every chunk but the
+last), and on start resumes from a checkpoint that belongs to the same arm. The resumed results
+are bit for bit those of an uninterrupted run: the carried training state is saved whole (every
+leaf, typed PRNG keys as their raw key data) and the compiled programs are the same.
+
+File format: an uncompressed ``.npz`` (zip, ``ZIP_STORED``) named ``<results file>.ckpt``
+(:func:`path_for`; not ``*.npz``, so results globs never pick it up), written to a temporary
+name in the same folder, ``fsync``-ed and moved into place with :func:`os.replace`. Members:
+
+* ``state_{i}``: leaf ``i`` of the carried state (``jax.tree.leaves`` order), this host's rows
+  of the padded run axis (all ``n_pad`` rows with one host); typed keys as
+  ``jax.random.key_data``;
+* ``metric_{j}``: the per-evaluation metrics gathered so far, this host's runs (padding
+  dropped), ``(n_local_runs, done, ...)``;
+* ``__meta__``: JSON: ``format``, ``identity`` (see below), ``done``, ``num_evals``, the state
+  leaves' shapes / dtypes / key implementations, the metric names, the caller's ``extra``
+  (e.g. wall time so far), ``written_utc``, ``git``.
+
+Identity: a checkpoint is used only when its ``identity`` equals the current one: the caller's
+entries (the sweep gives the spec hash of its results file) and the runner's (a hash of every
+run's config leaves, static fields and key; ``n_runs``, ``n_pad``, ``num_evals``, the chunk
+plan, the mesh's devices, the host index and count, package versions, x64 and ``XLA_FLAGS``).
+A checkpoint that does not match, or is truncated or corrupt (zip CRC), is ignored with a
+one-line message and the arm starts from zero; it is never mixed with a fresh run.
+
+Memory: each leaf is fetched to the host, written and released before the next, so saving holds
+at most one leaf's extra host copy (none on one CPU device, where the host view aliases the
+device buffer); restoring reads and places one leaf at a time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments import results as R
+
+__all__ = [
+    "FORMAT",
+    "SUFFIX",
+    "DEFAULT_EVERY_S",
+    "ArmCheckpoint",
+    "Invalid",
+    "path_for",
+    "write",
+    "open_checkpoint",
+    "read_meta",
+    "peek",
+    "remove",
+    "diff_identity",
+]
+
+FORMAT = 1
+SUFFIX = ".ckpt"
+#: Default seconds between two checkpoints of an arm.
+DEFAULT_EVERY_S = 120.0
+META = "__meta__"
+Invalid = R.Invalid
+
+
+@dataclasses.dataclass
+class ArmCheckpoint:
+    """Where and how often :func:`experiments.runner.run_arm` checkpoints one arm.
+
+    The runner fills in ``resumed_from`` (evaluations already done when it resumed; 0 for a
+    fresh start), ``restored_extra`` (the ``extra`` dict saved with the resumed checkpoint; ``{}``
+    for a fresh start) and ``saves`` (checkpoints written in this call).
+    """
+
+    path: Path  # the checkpoint file (see path_for)
+    every_s: float = DEFAULT_EVERY_S  # seconds between saves; 0 = after every chunk
+    identity: dict = dataclasses.field(default_factory=dict)  # caller's identity, JSON-able
+    extra: Callable[[], dict] | None = None  # JSON-able data saved with each checkpoint
+    log: Callable[[str], None] | None = None  # one-line messages (resume / ignored)
+    on_save: Callable[[int], Any] | None = None  # called with the done count after each save
+    resumed_from: int = 0
+    restored_extra: dict = dataclasses.field(default_factory=dict)
+    saves: int = 0
+
+    def __post_init__(self):
+        self.path = Path(self.path)
+
+    def say(self, line: str) -> None:
+        """Send ``line`` to ``log`` (if any)."""
+        if self.log is not None:
+            self.log(line)
+
+
+def path_for(results_path: str | os.PathLike) -> Path:
+    """The checkpoint of the arm whose results file is ``results_path``: ``<results>.ckpt``."""
+    p = Path(results_path)
+    return p.with_name(p.name + SUFFIX)
+
+
+def _jsonable(x: Any) -> Any:
+    """``x`` through a JSON round trip (tuples become lists), so identities compare equal."""
+    return json.loads(json.dumps(R.to_jsonable(x), sort_keys=True))
+
+
+def diff_identity(saved: dict, current: dict) -> str | None:
+    """The first entry in which two identities differ, as ``"name: saved != current"``, or
+    ``None`` when they are equal."""
+    saved, current = _jsonable(saved), _jsonable(current)
+    for name in sorted(set(saved) | set(current)):
+        a, b = saved.get(name, "<absent>"), current.get(name, "<absent>")
+        if a != b:
+            if isinstance(a, dict) and isinstance(b, dict):
+                sub = diff_identity(a, b)
+                return f"{name}.{sub}"
+            a_s, b_s = json.dumps(a), json.dumps(b)
+            if len(a_s) > 40 or len(b_s) > 40:
+                return f"{name} differs"
+            return f"{name}: {a_s} != {b_s}"
+    return None
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        dfd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        pass
+
+
+def write(
+    path: str | os.PathLike,
+    members: Iterable[tuple[str, Callable[[], Any]]],
+    meta: Callable[[dict[str, dict]], dict],
+) -> Path:
+    """Write an uncompressed ``.npz`` atomically, fetching one member at a time.
+
+    Args:
+      path: final file name.
+      members: ``(name, get)`` pairs; ``get()`` returns the array (NumPy or anything
+        ``np.asarray`` takes), called only when that member is written and released after.
+      meta: called after every member is written with ``{name: {"shape", "dtype"}}``; returns
+        the JSON document stored as ``__meta__``.
+
+    Returns the final path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            described: dict[str, dict] = {}
+            with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+                for name, get in members:
+                    arr = np.asarray(get())
+                    described[name] = {"shape": list(arr.shape), "dtype": arr.dtype.str}
+                    with zf.open(f"{name}.npy", "w", force_zip64=True) as fid:
+                        np.lib.format.write_array(fid, arr, allow_pickle=False)
+                    del arr
+                doc = np.array(json.dumps(_jsonable(meta(described)), sort_keys=True))
+                with zf.open(f"{META}.npy", "w", force_zip64=True) as fid:
+                    np.lib.format.write_array(fid, doc, allow_pickle=False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+class _Open:
+    """An open checkpoint: ``meta`` (its JSON document) and ``get(name)`` (one member, read in
+    full, zip CRC checked). Use as a context manager."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            self._z = np.load(path, allow_pickle=False)
+        except Exception as e:  # BadZipFile, OSError, ValueError, EOFError ...
+            raise Invalid(f"unreadable ({type(e).__name__}: {e})") from None
+        try:
+            if not isinstance(self._z, np.lib.npyio.NpzFile) or META not in self._z.files:
+                raise Invalid("no metadata")
+            self.meta = json.loads(str(self.get(META)[()]))
+            if not isinstance(self.meta, dict) or self.meta.get("format") != FORMAT:
+                raise Invalid(f"format {self.meta.get('format')!r}, expected {FORMAT}")
+        except BaseException:
+            self.close()
+            raise
+
+    def get(self, name: str) -> np.ndarray:
+        """Member ``name`` as an array; :class:`Invalid` if it is absent or corrupt."""
+        try:
+            return self._z[name]
+        except Exception as e:  # KeyError, BadZipFile (CRC), ValueError, zlib.error ...
+            raise Invalid(f"member {name!r} unreadable ({type(e).__name__}: {e})") from None
+
+    def close(self) -> None:
+        """Close the file."""
+        z = getattr(self, "_z", None)
+        if z is not None and hasattr(z, "close"):
+            z.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def open_checkpoint(path: str | os.PathLike) -> _Open:
+    """Open a checkpoint (context manager with ``.meta`` and ``.get(name)``).
+
+    Raises:
+      Invalid: missing, not a zip / npz, no metadata, or another format version.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise Invalid("missing")
+    return _Open(path)
+
+
+def read_meta(path: str | os.PathLike) -> dict:
+    """The ``__meta__`` document of a checkpoint (reads nothing else); :class:`Invalid` if it
+    cannot be read."""
+    with open_checkpoint(path) as ck:
+        return ck.meta
+
+
+def peek(path: str | os.PathLike, spec_hash: str | None = None) -> tuple[int, int] | None:
+    """``(done, num_evals)`` of a checkpoint whose identity has ``spec_hash`` (any, if
+    ``None``), or ``None`` when there is none or it cannot be read. For ``--list``."""
+    try:
+        meta = read_meta(path)
+    except Invalid:
+        return None
+    if spec_hash is not None and meta.get("identity", {}).get("spec_hash") != spec_hash:
+        return None
+    try:
+        return int(meta["done"]), int(meta["num_evals"])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def remove(path: str | os.PathLike) -> bool:
+    """Delete a checkpoint and any temporary file of an interrupted save; True if one existed."""
+    path = Path(path)
+    existed = path.exists()
+    path.unlink(missing_ok=True)
+    if path.parent.is_dir():
+        for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+            tmp.unlink(missing_ok=True)
+    return existed
