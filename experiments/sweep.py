@@ -508,6 +508,14 @@ def run_one(
         metrics = runner(
             configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress, **kwargs
         )
+    except BaseException:
+        part = C.peek(ckpt_path, h) if kwargs else None
+        if part is not None:
+            log(
+                f"[interrupted] {arm.name}: checkpoint at {part[0]}/{part[1]} evaluations kept "
+                f"({ckpt_path}); run the sweep again to resume"
+            )
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -15,7 +15,6 @@ import dataclasses
 import json
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import jax
@@ -309,55 +308,63 @@ def test_state_structure_change_is_ignored(tmp_path):
         runner.restore_checkpoint(ck, plan, ident, runner.chunk_sizes(4, 1))
 
 
-def test_four_cpu_devices_resume_and_refuse_other_mesh(tmp_path):
-    """A checkpoint written by an arm sharded over 4 devices (6 runs padded to 8) resumes onto
-    the same mesh bit for bit, and is refused on a 1-device mesh (another device list)."""
-    script = textwrap.dedent(
-        f"""
-        import os
-        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
-        import envs  # applies envs.xla_flags
-        import jax, numpy as np
-        from jax.sharding import Mesh
-        from experiments import checkpoint as C, runner
-        from tests import toy_trainer as toy
-        assert len(jax.devices()) == 4
-        configs = toy.make_configs(6, num_evals=5, steps_per_eval=4)
-        keys = jax.random.split(jax.random.key(9), 6)
-        ref = runner.run_arm(configs, keys, trainer=toy, chunk_evals=2)
-        path = {str(tmp_path / "four.ckpt")!r}
-        def stop(done):
-            raise KeyboardInterrupt
-        ck = C.ArmCheckpoint(path, every_s=0, on_save=stop)
-        try:
-            runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck)
-        except KeyboardInterrupt:
-            pass
-        assert C.peek(path) == (2, 5)
-        logs = []
-        one = Mesh(jax.devices()[:1], ("runs",))
-        ck = C.ArmCheckpoint(path, every_s=1e9, log=logs.append)
-        runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck, mesh=one)
-        assert ck.resumed_from == 0 and "runner.devices" in logs[0], logs
-        ck = C.ArmCheckpoint(path, every_s=1e9)
-        out = runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck)
-        assert ck.resumed_from == 2
-        assert sorted(out) == sorted(ref)
-        for k in ref:
-            assert np.array_equal(out[k], ref[k]), k
-        print("ok four")
-        """
-    )
+_FOUR_DEVICES = """
+import os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+import envs  # applies envs.xla_flags
+import jax, numpy as np
+from jax.sharding import Mesh
+from experiments import checkpoint as C, runner
+from tests import toy_trainer as toy
+assert len(jax.devices()) == 4
+mode, folder = sys.argv[1], sys.argv[2]
+path, ref_path = os.path.join(folder, "four.ckpt"), os.path.join(folder, "ref.npz")
+configs = toy.make_configs(6, num_evals=5, steps_per_eval=4)
+keys = jax.random.split(jax.random.key(9), 6)
+if mode == "interrupt":
+    np.savez(ref_path, **runner.run_arm(configs, keys, trainer=toy, chunk_evals=2))
+    def stop(done):
+        raise KeyboardInterrupt
+    ck = C.ArmCheckpoint(path, every_s=0, on_save=stop)
+    try:
+        runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck)
+    except KeyboardInterrupt:
+        pass
+    assert C.peek(path) == (2, 5)
+    print("ok interrupted")
+else:
+    logs = []
+    one = Mesh(jax.devices()[:1], ("runs",))
+    ck = C.ArmCheckpoint(path, every_s=1e9, log=logs.append)
+    runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck, mesh=one)
+    assert ck.resumed_from == 0 and "runner.devices" in logs[0], logs
+    ck = C.ArmCheckpoint(path, every_s=1e9)
+    out = runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck)
+    assert ck.resumed_from == 2
+    with np.load(ref_path) as ref:
+        assert sorted(out) == sorted(ref.files)
+        for k in ref.files:
+            assert np.array_equal(out[k], ref[k]) and out[k].dtype == ref[k].dtype, k
+    print("ok resumed")
+"""
+
+
+def test_four_cpu_devices_resume_in_a_new_process_and_refuse_other_mesh(tmp_path):
+    """An arm sharded over 4 devices (6 runs padded to 8) is interrupted in one process and
+    resumed in another, onto the same mesh, bit for bit equal to the uninterrupted run (fresh
+    compilations); the checkpoint is refused on a 1-device mesh (another device list)."""
     env = {"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run(
-        [sys.executable, "-c", script],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0 and "ok four" in proc.stdout, proc.stdout + proc.stderr
+    for mode in ("interrupt", "resume"):
+        proc = subprocess.run(
+            [sys.executable, "-c", _FOUR_DEVICES, mode, str(tmp_path)],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert ("ok interrupted" if mode == "interrupt" else "ok resumed") in proc.stdout
 
 
 # --------------------------------------------------------------------------------------------
@@ -473,8 +480,12 @@ def test_sweep_resumes_bitwise_with_summed_wall_time(tmp_path, walk_arm):
     ref = R.load(arm.path(ref_out))
     assert ref.meta["resumed_from"] == 0 and len(ref.meta["wall_time_parts_s"]) == 1
 
-    _run_one(arm, out, stop_at=4)
+    _, logs = _run_one(arm, out, stop_at=4)
     ckpt = C.path_for(arm.path(out))
+    assert logs[-1] == (
+        f"[interrupted] {arm.name}: checkpoint at 4/10 evaluations kept ({ckpt}); "
+        "run the sweep again to resume"
+    )
     assert ckpt.exists() and not arm.path(out).exists()
     saved = C.read_meta(ckpt)
     assert saved["identity"]["spec_hash"] == R.spec_hash(arm.spec())
