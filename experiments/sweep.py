@@ -749,14 +749,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         list_arms(arms, args.out)
         return 0
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
-    run_sweep(
-        arms,
-        args.out,
-        force=args.force,
-        progress=not args.no_progress,
-        cli=cli,
-        checkpoint_every_s=None if args.no_checkpoint else args.checkpoint_every,
-    )
+    try:
+        run_sweep(
+            arms,
+            args.out,
+            force=args.force,
+            progress=not args.no_progress,
+            cli=cli,
+            checkpoint_every_s=None if args.no_checkpoint else args.checkpoint_every,
+        )
+    except KeyboardInterrupt:
+        log_line("[sweep] interrupted; finished arms and checkpoints are kept: rerun to resume")
+        return 130
     from experiments import distributed
 
     if not args.no_figures and distributed.is_main():

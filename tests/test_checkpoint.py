@@ -367,6 +367,90 @@ def test_four_cpu_devices_resume_in_a_new_process_and_refuse_other_mesh(tmp_path
         assert ("ok interrupted" if mode == "interrupt" else "ok resumed") in proc.stdout
 
 
+_TWO_HOSTS = """
+import os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+from experiments import distributed
+assert distributed.initialize(), "cluster variables not picked up"
+import jax, numpy as np
+from experiments import checkpoint as C, runner
+from tests import toy_trainer as toy
+mode, folder = sys.argv[1], sys.argv[2]
+path = os.path.join(folder, f"arm{distributed.host_suffix()}.npz.ckpt")
+configs = toy.make_configs(7, num_evals=5, steps_per_eval=4)
+keys = jax.random.split(jax.random.key(13), 7)
+if mode == "interrupt":
+    def stop(done):
+        raise KeyboardInterrupt
+    ck = C.ArmCheckpoint(path, every_s=0, on_save=stop)
+    try:
+        runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck)
+    except KeyboardInterrupt:
+        pass
+    meta = C.read_meta(path)
+    assert meta["done"] == 2 and meta["state"][1]["stored_shape"][0] == 4, meta["state"][1]
+else:
+    ck = C.ArmCheckpoint(path, every_s=1e9, log=print)
+    out = runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck)
+    assert ck.resumed_from == 2
+    out["run_index"] = distributed.local_runs(len(configs))
+    np.savez(os.path.join(folder, f"out{distributed.process_index()}.npz"), **out)
+print("ok", mode, distributed.process_index())
+"""
+
+
+def test_two_hosts_each_checkpoint_their_own_runs_and_resume(tmp_path):
+    """Two processes × 2 CPU devices (jax.distributed): each host checkpoints only its rows to
+    its own ``.host{p}of2`` file; fresh processes resume both, and the merged results equal a
+    one-process uninterrupted run bit for bit."""
+    import socket
+
+    from experiments import distributed
+
+    for mode in ("interrupt", "resume"):
+        with socket.socket() as sock:
+            sock.bind(("localhost", 0))
+            port = sock.getsockname()[1]
+        procs = []
+        for pid in range(2):
+            env = {
+                "PATH": "/usr/bin:/bin",
+                "JAX_PLATFORMS": "cpu",
+                "PYTHONPATH": str(ROOT),
+                "JAX_COORDINATOR_ADDRESS": f"localhost:{port}",
+                "JAX_NUM_PROCESSES": "2",
+                "JAX_PROCESS_ID": str(pid),
+            }
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-c", _TWO_HOSTS, mode, str(tmp_path)],
+                    cwd=ROOT,
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT,
+                    text=True,
+                )
+            )
+        logs = []
+        try:
+            logs = [p.communicate(timeout=180)[0] for p in procs]
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+        assert all(p.returncode == 0 for p in procs), "\n".join(logs)
+        if mode == "interrupt":
+            names = sorted(f.name for f in tmp_path.iterdir())
+            assert names == ["arm.host0of2.npz.ckpt", "arm.host1of2.npz.ckpt"], names
+    parts = [dict(np.load(tmp_path / f"out{p}.npz")) for p in range(2)]
+    np.testing.assert_array_equal(parts[0]["run_index"], [0, 1, 2, 3])
+    merged = distributed.merge_host_results(parts)
+    configs = toy.make_configs(7, num_evals=5, steps_per_eval=4)
+    single = runner.run_arm(configs, jax.random.split(jax.random.key(13), 7), trainer=toy)
+    merged.pop("run_index")
+    _assert_same(merged, single)
+
+
 # --------------------------------------------------------------------------------------------
 # The sweep: resume, provenance, --list, --force, clean-up
 # --------------------------------------------------------------------------------------------
