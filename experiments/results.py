@@ -10,8 +10,8 @@ second axis of length ``num_evals``) and one JSON document under the key ``__met
   ``git``: commit and whether the tracked tree was dirty; ``wall_time_s``, start/finish (UTC).
 * ``complete``: ``True``; written only after every array is in place.
 * written by the sweep: ``resumed_from`` (evaluations already done when the arm was resumed
-  from a checkpoint, 0 if it ran in one go) and ``wall_time_parts_s`` (the wall time of each
-  part; ``wall_time_s`` is their sum).
+  from a checkpoint, 0 if it ran in one go), ``wall_time_parts_s`` (the wall time of each
+  part; ``wall_time_s`` is their sum) and ``git_parts`` (``git`` of each part).
 
 The file is written to a temporary name in the same folder, flushed and ``fsync``-ed, and then
 moved over the final name with :func:`os.replace`, so a reader sees either the old file, the

@@ -484,6 +484,7 @@ def run_one(
                 bar.update(max(0, int(done) - bar.n))
 
     started = R.utc_now()
+    git = R.git_info()
     compiled0 = _compile_seconds()
     t0, c0 = time.perf_counter(), time.process_time()
 
@@ -500,6 +501,7 @@ def run_one(
                 *np.diff([t0, *chunk_ends]).tolist(),
             ],
             "started_utc": prior.get("started_utc", started),
+            "git_parts": [*prior.get("git_parts", []), git],
         }
 
     ckpt.extra = _timing
@@ -556,10 +558,14 @@ def run_one(
         "chunk_wall_s": chunk_wall,
         "resumed_from": int(ckpt.resumed_from),
         "wall_time_parts_s": timing["parts_wall_s"],
+        "git_parts": timing["git_parts"],
         **R.provenance(wall, timing["started_utc"]),
     }
     R.write(path, arrays, meta)
     C.remove(ckpt_path)
+    commits = {g.get("commit") for g in timing["git_parts"]}
+    if len(commits) > 1:
+        log(f"[ckpt] {arm.name}: note: its parts ran at different commits {sorted(commits)}")
     resumed = f", resumed at {ckpt.resumed_from}/{num_evals}" if ckpt.resumed_from else ""
     log(
         summary_line(arm, arrays, wall, meta["device"])

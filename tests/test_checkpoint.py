@@ -589,6 +589,7 @@ def test_sweep_resumes_bitwise_with_summed_wall_time(tmp_path, walk_arm):
     assert meta["wall_time_s"] == pytest.approx(sum(meta["wall_time_parts_s"]))
     assert len(meta["chunk_wall_s"]) == 10  # 4 chunks before the interruption, 6 after
     assert meta["started_utc"] == saved["extra"]["started_utc"]  # the first part's start
+    assert len(meta["git_parts"]) == 2 and all("commit" in g for g in meta["git_parts"])
     assert R.check(arm.path(out), R.spec_hash(arm.spec())) == (True, "done")
     listed = []
     S.list_arms([arm], out, make_config=walk_config, log=listed.append)
