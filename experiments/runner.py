@@ -303,10 +303,22 @@ def fetch_local(x: jax.Array, n_runs: int) -> np.ndarray:
     return np.concatenate([blocks[s] for s in sorted(blocks)])
 
 
+def _to_host(a: jax.Array) -> np.ndarray:
+    """A single-device array as NumPy, not cached on ``a``.
+
+    ``np.asarray`` of an accelerator array keeps its host copy on the array for the array's
+    lifetime; going through a CPU ``jax.Array`` makes a copy that dies with its NumPy view. On
+    the CPU the view aliases the device buffer (no copy, nothing cached).
+    """
+    if next(iter(a.devices())).platform != "cpu":
+        a = jax.device_put(a, jax.local_devices(backend="cpu")[0])
+    return np.asarray(a)
+
+
 def _host_rows(x: jax.Array) -> np.ndarray:
     """This host's rows of the padded run axis of ``x`` (all of them with one host), ascending.
 
-    With one addressable block (one device) no copy is made: on the CPU the result is a
+    With one addressable block (one device) on the CPU no copy is made: the result is a
     read-only view of the device buffer, to be dropped before ``x`` is donated.
     """
     shards = {}
@@ -314,8 +326,8 @@ def _host_rows(x: jax.Array) -> np.ndarray:
         start = shard.index[0].indices(x.shape[0])[0]
         shards.setdefault(start, shard)
     if len(shards) == 1:
-        return np.asarray(next(iter(shards.values())).data)
-    return np.concatenate([np.asarray(shards[s].data) for s in sorted(shards)])
+        return _to_host(next(iter(shards.values())).data)
+    return np.concatenate([_to_host(shards[s].data) for s in sorted(shards)])
 
 
 def _flatten(tree, prefix: str = "") -> dict[str, Any]:
