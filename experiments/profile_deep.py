@@ -5,9 +5,12 @@ Usage::
     python -m experiments.profile_deep [--tasks FetchReach-v4 PointUMaze-v1] [--seeds 2]
                                        [--total-steps 3000] [--eval-every 1000]
                                        [--reference] [--json PATH]
+    python -m experiments.profile_deep --bench [--tasks ...] [--bench-seeds 2 10]
+                                       [--eval-every 1000] [--pe 1 0]
 
 For each task (full task defaults of ``pe_jax.config(task)``, only ``total_steps`` and
-``eval_every`` changed) and PE on / off (``post_explore`` 1 / 0, the same compiled program),
+``eval_every`` changed, and a replay buffer of ``total_steps`` episode slots so that it never
+wraps) and PE on / off (``post_explore`` 1 / 0, the same compiled program),
 ``--seeds`` vmapped seeds run ``total_steps // eval_every`` intervals. Reported:
 
 * episode statistics from the final replay buffer: valid lengths of the goal-directed
@@ -17,7 +20,8 @@ For each task (full task defaults of ``pe_jax.config(task)``, only ``total_steps
 * wall times of separately jitted pieces at the trained state: one cycle's rollout, one
   cycle's ``n_batches`` gradient steps, one evaluation, one whole interval.
 
-``--reference`` traces the reference fixed-length rollout / evaluation
+``--bench`` instead times one whole interval (:func:`bench_interval`), reference loops
+against early-stopping loops. ``--reference`` traces the reference fixed-length rollout / evaluation
 (``imgep_deep._EARLY_STOP = False``) instead of the early-stopping one. Timings are wall
 times on whatever the machine is doing (say the load from ``uptime``).
 """
@@ -101,6 +105,8 @@ def profile_task(task: str, n_seeds: int, total_steps: int, eval_every: int, rep
     from pe_jax import goal_bins, imgep_deep
 
     cfg = pe_jax.config(task, total_steps=total_steps, eval_every=eval_every)
+    # a buffer that never wraps (every episode has >= 1 step), so that it holds every episode
+    cfg = cfg.replace(buffer_size=total_steps * cfg.slot_len, buffer_slack=1.0)
     st = imgep_deep._static(cfg)
     n_roll = cfg.n_rollouts_per_cycle
 
@@ -164,6 +170,75 @@ def profile_task(task: str, n_seeds: int, total_steps: int, eval_every: int, rep
     return rows
 
 
+def bench_interval(
+    task: str,
+    n_seeds: int,
+    eval_every: int,
+    pe_values: Sequence[float],
+    warm: int = 0,
+    impls: Sequence[str] = ("reference", "early-stop", "early-stop+masked"),
+) -> list[dict]:
+    """Wall time of one evaluation interval (``run_evals(., ., 1)``, training cycles and the
+    evaluation) for ``n_seeds`` vmapped seeds: the reference loops, the early-stopping
+    rollout / evaluation loops, and those with the masked cycles of ``_train_until``.
+
+    The task's full defaults (``total_steps`` too, so the replay buffer has its real size)
+    with ``eval_every`` replaced; ``warm`` intervals are run first (untimed, same compiled
+    program), then one interval is timed, for each ``post_explore`` in ``pe_values``. The two
+    implementations' metrics of the timed interval are compared (``same``)."""
+    import jax
+    import numpy as np
+
+    import pe_jax
+    from pe_jax import imgep_deep
+
+    cfg = pe_jax.config(task, eval_every=eval_every)
+    keys = jax.random.split(jax.random.key(0), n_seeds)
+    out = {}
+    rows = []
+    for impl in impls:
+        early = impl != "reference"
+        imgep_deep._EARLY_STOP = early
+        imgep_deep._MASKED_CYCLES = impl == "early-stop+masked"
+        init = jax.jit(lambda c, k: jax.vmap(lambda k: imgep_deep.init(c, k))(k))
+        step = jax.jit(lambda c, s: jax.vmap(lambda s: imgep_deep.run_evals(c, s, 1))(s))
+        t0 = time.perf_counter()
+        compiled = step.lower(cfg, init(cfg, keys)).compile()
+        compile_s = time.perf_counter() - t0
+        for pe in pe_values:
+            c = cfg.replace(post_explore=pe)
+            state = init(c, keys)
+            for _ in range(warm):
+                state, _ = jax.block_until_ready(compiled(c, state))
+            t0 = time.perf_counter()
+            state, m = jax.block_until_ready(compiled(c, state))
+            run_s = time.perf_counter() - t0
+            out[impl, pe] = m
+            row = {
+                "task": task,
+                "impl": impl,
+                "seeds": n_seeds,
+                "post_explore": pe,
+                "eval_every": eval_every,
+                "interval": warm + 1,
+                "compile_s": round(compile_s, 1),
+                "interval_s": round(run_s, 2),
+                "env_steps_end": np.asarray(m["env_steps"])[:, 0].tolist(),
+                "load": [round(x, 2) for x in os.getloadavg()],
+            }
+            if early:
+                ref = out["reference", pe]
+                row["same_metrics"] = {
+                    k: bool(np.array_equal(np.asarray(m[k]), np.asarray(ref[k]))) for k in m
+                }
+                base = next(r for r in rows if r["impl"] == "reference" and r["post_explore"] == pe)
+                row["speedup"] = round(base["interval_s"] / run_s, 2)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    imgep_deep._EARLY_STOP = imgep_deep._MASKED_CYCLES = True
+    return rows
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: profile the tasks, print one JSON line per row."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -174,6 +249,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--reference", action="store_true", help="fixed-length reference rollouts")
     p.add_argument("--json", default=None)
+    p.add_argument("--bench", action="store_true", help="interval wall time, before/after")
+    p.add_argument("--bench-seeds", type=int, nargs="+", default=[2, 10])
+    p.add_argument("--pe", type=float, nargs="+", default=[1.0, 0.0])
+    p.add_argument("--warm", type=int, default=0, help="untimed intervals first")
+    p.add_argument("--impls", nargs="+", default=["reference", "early-stop", "early-stop+masked"])
     a = p.parse_args(argv)
     import envs  # noqa: F401  (XLA flags before the first JAX computation)
     from pe_jax import imgep_deep
@@ -183,7 +263,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(json.dumps({"uptime": os.getloadavg(), "reference": a.reference}), flush=True)
     rows = []
     for task in a.tasks:
-        rows += profile_task(task, a.seeds, a.total_steps, a.eval_every, a.repeats)
+        if a.bench:
+            for n in a.bench_seeds:
+                rows += bench_interval(task, n, a.eval_every, a.pe, a.warm, a.impls)
+        else:
+            rows += profile_task(task, a.seeds, a.total_steps, a.eval_every, a.repeats)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")
