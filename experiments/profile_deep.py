@@ -176,11 +176,11 @@ def bench_interval(
     eval_every: int,
     pe_values: Sequence[float],
     warm: int = 0,
-    impls: Sequence[str] = ("reference", "early-stop", "early-stop+masked"),
+    impls: Sequence[str] = ("reference", "early-stop"),
 ) -> list[dict]:
     """Wall time of one evaluation interval (``run_evals(., ., 1)``, training cycles and the
-    evaluation) for ``n_seeds`` vmapped seeds: the reference loops, the early-stopping
-    rollout / evaluation loops, and those with the masked cycles of ``_train_until``.
+    evaluation) for ``n_seeds`` vmapped seeds: the reference loops and the early-stopping
+    rollout / evaluation loops.
 
     The task's full defaults (``total_steps`` too, so the replay buffer has its real size)
     with ``eval_every`` replaced; ``warm`` intervals are run first (untimed, same compiled
@@ -199,7 +199,6 @@ def bench_interval(
     for impl in impls:
         early = impl != "reference"
         imgep_deep._EARLY_STOP = early
-        imgep_deep._MASKED_CYCLES = impl == "early-stop+masked"
         init = jax.jit(lambda c, k: jax.vmap(lambda k: imgep_deep.init(c, k))(k))
         step = jax.jit(lambda c, s: jax.vmap(lambda s: imgep_deep.run_evals(c, s, 1))(s))
         t0 = time.perf_counter()
@@ -235,7 +234,7 @@ def bench_interval(
                 row["speedup"] = round(base["interval_s"] / run_s, 2)
             rows.append(row)
             print(json.dumps(row), flush=True)
-    imgep_deep._EARLY_STOP = imgep_deep._MASKED_CYCLES = True
+    imgep_deep._EARLY_STOP = True  # the default
     return rows
 
 
@@ -253,7 +252,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--bench-seeds", type=int, nargs="+", default=[2, 10])
     p.add_argument("--pe", type=float, nargs="+", default=[1.0, 0.0])
     p.add_argument("--warm", type=int, default=0, help="untimed intervals first")
-    p.add_argument("--impls", nargs="+", default=["reference", "early-stop", "early-stop+masked"])
+    p.add_argument("--impls", nargs="+", default=["reference", "early-stop"])
     a = p.parse_args(argv)
     import envs  # noqa: F401  (XLA flags before the first JAX computation)
     from pe_jax import imgep_deep

@@ -3,8 +3,7 @@
 Outline (Algorithm 1 line -> function):
 
     Initialise G, n (one random episode)       first _cycle -> _rollout(random_policy=True)
-    while budget left:                         run_evals -> _interval -> _train_until
-                                                 (while_loop of cycles)
+    while budget left:                         run_evals -> _interval (while_loop of cycles)
       g ~ p(g)                                 _cycle -> goal_bins.sample_goal
       s = Env.reset(); go until g reached      _rollout (go phase: actor + exploration noise)
       post-explore n_pe random steps if
@@ -23,15 +22,14 @@ takes ``n_batches`` gradient steps and one soft target update (the reference's c
 full-length episodes (the reference algorithm).
 
 Only real steps are computed: a rollout stops once its episode is over (goal-directed
-episodes are often much shorter than their ``slot_len`` slot), an ``eval_success="any"``
-evaluation episode once it has succeeded, and under ``vmap`` the cycles of lanes that have
-reached their evaluation point are masked no-ops instead of a select of the whole carry
-(replay buffer included) per cycle. It is the computation of the fixed-length reference
-loops (private switches ``_EARLY_STOP``, ``_MASKED_CYCLES``) with the discarded work left
-out: bitwise the same results where XLA compiles the task's step to the same floats in both
-loop structures (the pure-JAX toy task of the tests). An MJX step is rounded differently
-(~1 ulp) in another loop structure, as it already is at another ``vmap`` width, and the
-trajectories then drift apart: on the MJX tasks runs agree in distribution, not bitwise.
+episodes are often much shorter than their ``slot_len`` slot) and an
+``eval_success="any"`` evaluation episode once it has succeeded. This is the computation of
+the fixed-length reference scans (private switch ``_EARLY_STOP``) with the discarded steps
+left out: bitwise the same results where XLA compiles the task's step to the same floats in
+both loop structures (the pure-JAX toy task of the tests; PointUMaze, measured). The
+FetchReach MJX step is rounded differently (~1 ulp) inside a ``while_loop`` than inside the
+reference's ``scan``, as it already is at another ``vmap`` width, and the trajectories then
+drift apart: there runs agree in distribution, not bitwise.
 
 Chunked interface (see :func:`pe_jax.trainer`): ``init``, ``run_evals``, ``final_metrics``;
 ``train_deep = init + run_evals(num_evals) + final_metrics``.
@@ -53,9 +51,6 @@ from pe_jax.config_deep import DeepConfig
 # evaluation scans (every slot step computed, the tail discarded) instead of the early-stopping
 # while loops. Same results (the tests compare the two); kept for the tests and benchmarks.
 _EARLY_STOP = True
-# Private switch, read at trace time: run the interval's cycles through the custom batching
-# rule of :func:`_train_until` (masked cycles, no whole-carry select under ``vmap``).
-_MASKED_CYCLES = True
 
 # --- task access ------------------------------------------------------------------------
 
@@ -277,18 +272,12 @@ def _rollout(
 
 
 def _add_episodes(
-    config: DeepConfig,
-    st: _Static,
-    state: TrainState,
-    eps: replay.Episodes,
-    key: jax.Array,
-    lane_active: jax.Array | None = None,
+    config: DeepConfig, st: _Static, state: TrainState, eps: replay.Episodes, key: jax.Array
 ) -> TrainState:
     """Count visited states in their bins, store the episodes, update the normalisers.
 
     The normalisers see ``slot_len`` 'future'-relabelled transitions drawn from the new
     episodes (the reference's ``_update_normalizer``): observations and relabelled goals.
-    ``lane_active`` false: the episodes are not stored (see :func:`_cycle`).
     """
     states_valid = (jnp.arange(config.slot_len + 1)[None, :] <= eps.length[:, None]) & (
         eps.length[:, None] > 0
@@ -296,7 +285,7 @@ def _add_episodes(
     counts = goal_bins.add_visits(
         state.counts, eps.ag, states_valid, st.goal_low, st.goal_high, config.n_bins
     )
-    buffer = replay.store_episodes(state.buffer, eps, lane_active)
+    buffer = replay.store_episodes(state.buffer, eps)
     tr = replay.sample_her_transitions(key, eps, config.slot_len, config.future_p, st.task.success)
     agent = ddpg.update_normalisers(st.spec, state.agent, tr.obs, tr.g)
     return state._replace(
@@ -349,23 +338,12 @@ def _learn(
     return ddpg.soft_update_targets(agent, config.polyak), l_a, l_c
 
 
-def _select(on: jax.Array, new: Any, old: Any) -> Any:
-    """``new`` where ``on`` (a scalar bool), else ``old``, leaf by leaf (PRNG keys too)."""
-    return jax.tree.map(lambda n, o: jax.lax.select(jnp.broadcast_to(on, n.shape), n, o), new, old)
-
-
-def _cycle(
-    config: DeepConfig, st: _Static, c: _IntervalCarry, lane_active: jax.Array | None = None
-) -> _IntervalCarry:
+def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry:
     """Collect ``n_rollouts_per_cycle`` episodes, learn ``n_batches`` steps, soft update.
 
     With ``imgep``, the first cycle (``env_steps == 0``) collects the goal-space
     initialisation episode instead (uniform random policy, ``go_limit`` steps; the other
     slots of that cycle stay empty), so the task's step appears once in the training program.
-
-    ``lane_active`` (traced scalar bool, see :func:`_train_until`): where false the cycle is
-    a no-op, ``c`` is returned unchanged (its episodes take no step, its buffer slots are
-    rewritten with their own contents, the agent and counters are kept).
     """
     state = c.state
     key, k_goal, k_roll, k_norm, k_learn = jax.random.split(state.key, 5)
@@ -387,84 +365,19 @@ def _cycle(
     else:
         random_ep = jnp.zeros((n,), bool)
         active = jnp.ones((n,), bool)
-    if lane_active is not None:
-        active = active & lane_active
     eps = jax.vmap(
         lambda k, g, r, a: _rollout(config, st, state.agent, k, g, r, a, counts=state.counts)
     )(jax.random.split(k_roll, n), goals, random_ep, active)
-    state = _add_episodes(config, st, state._replace(key=key), eps, k_norm, lane_active)
+    state = _add_episodes(config, st, state._replace(key=key), eps, k_norm)
     agent, l_a, l_c = _learn(config, st, state.agent, state.buffer.data, k_learn)
     finite = ddpg.params_finite(agent) & jnp.all(jnp.isfinite(l_a)) & jnp.all(jnp.isfinite(l_c))
     state = state._replace(agent=agent, nonfinite=state.nonfinite | ~finite)
-    out = _IntervalCarry(
+    return _IntervalCarry(
         state=state,
         actor_loss_sum=c.actor_loss_sum + jnp.sum(l_a),
         critic_loss_sum=c.critic_loss_sum + jnp.sum(l_c),
         n_updates=c.n_updates + config.n_batches,
     )
-    if lane_active is None:
-        return out
-    # buffer and counts are already unchanged for an inactive lane: select the rest only
-    small = _select(
-        lane_active,
-        out._replace(state=out.state._replace(buffer=None, counts=None)),
-        c._replace(state=c.state._replace(buffer=None, counts=None)),
-    )
-    return small._replace(
-        state=small.state._replace(buffer=out.state.buffer, counts=out.state.counts)
-    )
-
-
-def _cycles_until_plain(config: DeepConfig, c0: _IntervalCarry, target: jax.Array):
-    """``while env_steps < target: c = _cycle(c)``."""
-    st = _static(config)
-    return jax.lax.while_loop(
-        lambda c: c.state.env_steps < target, lambda c: _cycle(config, st, c), c0
-    )
-
-
-def _train_until(config: DeepConfig, c0: _IntervalCarry, target: jax.Array) -> _IntervalCarry:
-    """Whole cycles from ``c0`` until ``env_steps >= target`` (a ``while_loop``).
-
-    Under ``vmap`` (seeds, configs) a custom batching rule runs one loop over the batch until
-    every lane has reached its target, the finished lanes' cycles being no-ops
-    (``_cycle(lane_active=False)``). That is what ``vmap`` of the plain loop computes, but the
-    plain loop's batched predicate makes XLA select the whole carry every cycle
-    (``select(pred, new, old)`` on the replay buffer: tens to hundreds of MB per cycle);
-    here only the written rows and the small state are selected.
-    """
-    leaves, treedef = jax.tree.flatten(config)
-    return _train_until_fn(treedef)(leaves, c0, target)
-
-
-@functools.cache
-def _train_until_fn(treedef):
-    """:func:`_cycles_until_plain` as a ``custom_vmap`` function of the config's leaves (the
-    rule gets its batched flags as a pytree, which a config of bools could not hold)."""
-
-    @jax.custom_batching.custom_vmap
-    def until(leaves, c0, target):
-        return _cycles_until_plain(jax.tree.unflatten(treedef, leaves), c0, target)
-
-    @until.def_vmap
-    def until_vmap(axis_size: int, in_batched, leaves, c0, target):
-        # unbatched predicate any(env_steps < target); body vmap(_cycle) with
-        # lane_active = env_steps < target per lane
-        def batch(x, b):
-            return x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
-
-        leaves, c0, target = jax.tree.map(batch, (leaves, c0, target), tuple(in_batched))
-        config = jax.tree.unflatten(treedef, leaves)
-        st = _static(config)
-
-        def body(c: _IntervalCarry) -> _IntervalCarry:
-            on = c.state.env_steps < target
-            return jax.vmap(lambda cf, cc, a: _cycle(cf, st, cc, a))(config, c, on)
-
-        c = jax.lax.while_loop(lambda c: jnp.any(c.state.env_steps < target), body, c0)
-        return c, jax.tree.map(lambda _: True, c)
-
-    return until
 
 
 # --- evaluation -------------------------------------------------------------------------
@@ -571,10 +484,9 @@ def _interval(config: DeepConfig, st: _Static, state: TrainState) -> tuple[Train
         critic_loss_sum=jnp.zeros((), jnp.float32),
         n_updates=jnp.zeros((), jnp.int32),
     )
-    if _EARLY_STOP and _MASKED_CYCLES:
-        c = _train_until(config, c0, target)
-    else:  # reference: vmap of the plain loop
-        c = _cycles_until_plain(config, c0, target)
+    c = jax.lax.while_loop(
+        lambda c: c.state.env_steps < target, lambda c: _cycle(config, st, c), c0
+    )
     state = c.state
     key, k_eval = jax.random.split(state.key)
     success, task_success = _evaluate(config, st, state.agent, k_eval)

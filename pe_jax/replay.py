@@ -82,29 +82,17 @@ def init_buffer(
     return ReplayBuffer(data=data, ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
-def store_episodes(
-    buffer: ReplayBuffer, episodes: Episodes, active: jax.Array | None = None
-) -> ReplayBuffer:
-    """Write ``n`` episodes into slots ``ptr, ptr + 1, ...`` (mod ``E``); oldest overwritten.
-
-    ``active`` (optional traced scalar bool): where false, the buffer is returned unchanged
-    (the slots are rewritten with their own contents: a masked write of ``n`` slots, cheap
-    under ``vmap``, unlike a select of the whole buffer).
-    """
+def store_episodes(buffer: ReplayBuffer, episodes: Episodes) -> ReplayBuffer:
+    """Write ``n`` episodes into slots ``ptr, ptr + 1, ...`` (mod ``E``); oldest overwritten."""
     cap = buffer.data.length.shape[0]
     n = episodes.length.shape[0]
     idx = (buffer.ptr + jnp.arange(n, dtype=jnp.int32)) % cap
-    if active is None:
-        rows = jax.tree.map(lambda s, x: x.astype(s.dtype), buffer.data, episodes)
-        ptr, size = (buffer.ptr + n) % cap, jnp.minimum(buffer.size + n, cap)
-    else:
-        rows = jax.tree.map(
-            lambda s, x: jnp.where(active, x.astype(s.dtype), s[idx]), buffer.data, episodes
-        )
-        ptr = jnp.where(active, (buffer.ptr + n) % cap, buffer.ptr)
-        size = jnp.where(active, jnp.minimum(buffer.size + n, cap), buffer.size)
-    data = jax.tree.map(lambda s, x: s.at[idx].set(x), buffer.data, rows)
-    return ReplayBuffer(data=data, ptr=ptr, size=size)
+    data = jax.tree.map(lambda s, x: s.at[idx].set(x.astype(s.dtype)), buffer.data, episodes)
+    return ReplayBuffer(
+        data=data,
+        ptr=(buffer.ptr + n) % cap,
+        size=jnp.minimum(buffer.size + n, cap),
+    )
 
 
 def future_index(t: jax.Array, length: jax.Array, u: jax.Array) -> jax.Array:

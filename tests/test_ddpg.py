@@ -216,22 +216,17 @@ def test_one_step_goal_bandit_learns_known_value():
 
 
 @contextlib.contextmanager
-def _loops(early_stop: bool = False, masked: bool = False):
-    """Trace ``imgep_deep`` with its private switches set: by default the reference
-    fixed-length scans and the plain cycle loop."""
+def _loops(early_stop: bool = False):
+    """Trace ``imgep_deep`` with its private switch set: by default the reference
+    fixed-length scans."""
     from pe_jax import imgep_deep
 
-    old = imgep_deep._EARLY_STOP, imgep_deep._MASKED_CYCLES
-    imgep_deep._EARLY_STOP, imgep_deep._MASKED_CYCLES = early_stop, masked
+    old = imgep_deep._EARLY_STOP
+    imgep_deep._EARLY_STOP = early_stop
     try:
         yield
     finally:
-        imgep_deep._EARLY_STOP, imgep_deep._MASKED_CYCLES = old
-
-
-# Loss metrics are means of reductions whose last bit XLA's code generation may change with
-# the surrounding program (as between vmap widths); everything else must match bitwise.
-LOSS_METRICS = ("actor_loss", "critic_loss")
+        imgep_deep._EARLY_STOP = old
 
 
 def _stack_configs(cfgs):
@@ -247,24 +242,18 @@ def _train_lanes(cfgs, keys):
     return jax.jit(jax.vmap(lambda c, k: pe_jax.train(c, k)))(cfg, keys)
 
 
-def assert_same_training(cfgs, keys, masked: bool = True, loss_rtol: float = 0.0):
-    """Early-stopping loops (with the masked cycles of ``_train_until`` if ``masked``) vs the
-    reference scans, vmapped over ``len(keys)`` lanes: metrics and final state bitwise equal
-    (the loss metrics to ``loss_rtol``); the replay slots equal on their valid part (states
-    ``t <= length``, actions ``t < length``) and zero after it (the reference keeps discarded
-    steps there, which nothing reads). Returns the stored lengths ``(lanes, E)`` and the
-    metrics."""
-    with _loops(early_stop=True, masked=masked):
+def assert_same_training(cfgs, keys):
+    """Early-stopping loops vs the reference scans, vmapped over ``len(keys)`` lanes: metrics
+    and final state bitwise equal; the replay slots equal on their valid part (states ``t <=
+    length``, actions ``t < length``) and zero after it (the reference keeps discarded steps
+    there, which nothing reads). Returns the stored lengths ``(lanes, E)`` and the metrics."""
+    with _loops(early_stop=True):
         new_state, new_m = _train_lanes(cfgs, keys)
     with _loops():
         ref_state, ref_m = _train_lanes(cfgs, keys)
     assert new_m.keys() == ref_m.keys()
     for k in ref_m:
-        a, b = np.asarray(new_m[k]), np.asarray(ref_m[k])
-        if k in LOSS_METRICS and loss_rtol:
-            np.testing.assert_allclose(a, b, rtol=loss_rtol, atol=0, err_msg=k)
-        else:
-            np.testing.assert_array_equal(a, b, err_msg=k)
+        np.testing.assert_array_equal(np.asarray(new_m[k]), np.asarray(ref_m[k]), err_msg=k)
     nd, rd = new_state.buffer.data, ref_state.buffer.data
     rest_new = new_state._replace(
         buffer=new_state.buffer._replace(data=nd._replace(obs=None, ag=None, actions=None))
@@ -298,10 +287,9 @@ def _pe_lanes(make_cfg, seed=0):
 
 
 def test_early_stop_matches_reference_toy_imgep():
-    """IMGEP, PE on and off, 2 seeds each, on the toy task (episodes end at the goal): the
-    early-stopping rollout and evaluation alone give bitwise every metric and the state."""
+    """IMGEP, PE on and off, 2 seeds each, on the toy task (episodes end at the goal)."""
     cfgs, keys = _pe_lanes(toy_config)
-    length, _ = assert_same_training(cfgs, keys, masked=False)
+    length, _ = assert_same_training(cfgs, keys)
     cfg = cfgs[0]
     real = length[:, 2:][length[:, 2:] > 0]
     assert real.min() < cfg.go_limit  # some episodes ended early: the test is not vacuous
@@ -310,24 +298,21 @@ def test_early_stop_matches_reference_toy_imgep():
 
 def test_early_stop_matches_reference_toy_variants():
     """Terminating task, an adaptive PE rule and the 'any' evaluation rule (whose loop stops
-    at the first hit), PE on and off, 2 seeds each, with the masked cycles of
-    ``_train_until`` (state bitwise, loss metrics to a few ulp)."""
+    at the first hit), PE on and off, 2 seeds each."""
     cfgs, keys = _pe_lanes(
         lambda **kw: toy_config(
             task="ToyReachTerm-v0", eval_success="any", pe_rule="quantile", **kw
         ),
         seed=1,
     )
-    _, m = assert_same_training(cfgs, keys, loss_rtol=1e-6)
+    _, m = assert_same_training(cfgs, keys)
     assert np.any(np.asarray(m["success"]) > 0)  # some evaluation episodes stopped early
 
 
 @pytest.mark.slow
 def test_early_stop_matches_reference_toy_plain():
-    """Plain DDPG + HER (full-length episodes unless the task terminates), with and without
-    the masked cycles."""
+    """Plain DDPG + HER (full-length episodes unless the task terminates)."""
     cfgs, keys = _pe_lanes(
         lambda **kw: toy_config(task="ToyReachTerm-v0", imgep=False, **kw), seed=3
     )
-    assert_same_training(cfgs, keys, masked=False)
-    assert_same_training(cfgs, keys, loss_rtol=1e-6)
+    assert_same_training(cfgs, keys)

@@ -124,3 +124,28 @@ def test_early_stop_rollout_mjx(task, spread):
     )
     assert diff[ok].max() <= max(10 * drift, 1e-5)
     assert not np.any(np.asarray(new.obs)[~ok])
+
+
+def test_early_stop_matches_reference_point_umaze():
+    """On PointUMaze XLA computes the MJX step to the same floats in both loop structures, so
+    the early-stopping rollout and evaluation give bitwise the reference's metrics and final
+    state (replay slots on their valid part), PE on and off x 2 seeds vmapped, task defaults
+    with small networks and few updates."""
+    from tests.test_ddpg import _pe_lanes, assert_same_training
+
+    def make(**kw):
+        return pe_jax.config(
+            "PointUMaze-v1",
+            total_steps=1_000,
+            eval_every=500,
+            hidden=(32, 32),
+            n_batches=4,
+            n_test_rollouts=4,
+            **kw,
+        )
+
+    cfgs, keys = _pe_lanes(make)
+    length, m = assert_same_training(cfgs, keys)
+    real = length[:, 2:][length[:, 2:] > 0]
+    print("PointUMaze stored lengths", np.bincount(real, minlength=cfgs[0].slot_len + 1))
+    assert real.min() < cfgs[0].go_limit  # some episodes ended early
