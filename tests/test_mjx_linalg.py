@@ -126,7 +126,7 @@ def test_mode_from_environment(monkeypatch):
 
 @pytest.mark.parametrize("task", ["FetchReach-v4", "PointUMaze-v1"])
 def test_task_step_has_no_lapack_cholesky_on_cpu(task, monkeypatch):
-    """The traced physics step calls no LAPACK potrf (auto mode, CPU); with
+    """The traced physics step has no Cholesky primitive, so no LAPACK potrf (auto mode, CPU); with
     ``PE_JAX_MJX_CHOLESKY=native`` it does (checked on PointUMaze, so the check can see one)."""
     env = envs.make(task)
     state = jax.eval_shape(env.reset, jax.random.key(0))
@@ -135,13 +135,13 @@ def test_task_step_has_no_lapack_cholesky_on_cpu(task, monkeypatch):
     act = jax.ShapeDtypeStruct((4, *action.shape), action.dtype)
     monkeypatch.delenv(ML.ENV_VAR, raising=False)
 
-    def lowered():  # a fresh function each time, so no trace is reused
-        return jax.jit(jax.vmap(lambda s, a: env.step(s, a))).lower(batch, act).as_text()
+    def primitives() -> str:  # a fresh function each time, so no trace is reused
+        return str(jax.make_jaxpr(jax.vmap(lambda s, a: env.step(s, a)))(batch, act))
 
-    assert "potrf" not in lowered()
-    if task == "PointUMaze-v1":  # the cheaper one to trace shows the check can see a potrf
+    assert "cholesky" not in primitives()  # lax.linalg.cholesky lowers to LAPACK potrf
+    if task == "PointUMaze-v1":  # the cheaper one to trace shows the check can see one
         monkeypatch.setenv(ML.ENV_VAR, "native")
-        assert "potrf" in lowered()
+        assert "cholesky" in primitives()
 
 
 @pytest.mark.slow
