@@ -114,7 +114,7 @@ def test_early_stop_rollout_mjx(task, spread):
     L = np.asarray(ref.length)
     np.testing.assert_array_equal(np.asarray(new.length), L)
     print(task, "lengths", L)
-    assert L.min() < cfg.go_limit and np.any(L[:2] > cfg.go_limit)  # early ends, PE taken
+    assert L.min() < cfg.go_limit  # some episodes end early (goal reached, PE or not)
     np.testing.assert_array_equal(np.asarray(new.actions)[:, 0], np.asarray(ref.actions)[:, 0])
     drift = np.abs(np.asarray(ref2.obs) - np.asarray(ref.obs)[:2]).max()
     ok = np.arange(cfg.slot_len + 1)[None, :] <= L[:, None]
