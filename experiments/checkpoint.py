@@ -9,7 +9,8 @@ leaf, typed PRNG keys as their raw key data) and the compiled programs are the s
 
 File format: an uncompressed ``.npz`` (zip, ``ZIP_STORED``) named ``<results file>.ckpt``
 (:func:`path_for`; not ``*.npz``, so results globs never pick it up), written to a temporary
-name in the same folder, ``fsync``-ed and moved into place with :func:`os.replace`. Members:
+name in the same folder, ``fsync``-ed and moved into place with :func:`os.replace`
+(:func:`experiments.results.atomic_file`, as the results files). Members:
 
 * ``state_{i}``: leaf ``i`` of the carried state (``jax.tree.leaves`` order), this host's rows
   of the padded run axis (all ``n_pad`` rows with one host); typed keys as
@@ -37,7 +38,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import zipfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -126,17 +126,6 @@ def diff_identity(saved: dict, current: dict) -> str | None:
     return None
 
 
-def _fsync_dir(folder: Path) -> None:
-    try:
-        dfd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        pass
-
-
 def write(
     path: str | os.PathLike,
     members: Iterable[tuple[str, Callable[[], Any]]],
@@ -154,31 +143,18 @@ def write(
     Returns the final path.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            described: dict[str, dict] = {}
-            with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-                for name, get in members:
-                    arr = np.asarray(get())
-                    described[name] = {"shape": list(arr.shape), "dtype": arr.dtype.str}
-                    with zf.open(f"{name}.npy", "w", force_zip64=True) as fid:
-                        np.lib.format.write_array(fid, arr, allow_pickle=False)
-                    del arr
-                doc = np.array(json.dumps(_jsonable(meta(described)), sort_keys=True))
-                with zf.open(f"{META}.npy", "w", force_zip64=True) as fid:
-                    np.lib.format.write_array(fid, doc, allow_pickle=False)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    _fsync_dir(path.parent)
+    with R.atomic_file(path) as f:
+        described: dict[str, dict] = {}
+        with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+            for name, get in members:
+                arr = np.asarray(get())
+                described[name] = {"shape": list(arr.shape), "dtype": arr.dtype.str}
+                with zf.open(f"{name}.npy", "w", force_zip64=True) as fid:
+                    np.lib.format.write_array(fid, arr, allow_pickle=False)
+                del arr
+            doc = np.array(json.dumps(_jsonable(meta(described)), sort_keys=True))
+            with zf.open(f"{META}.npy", "w", force_zip64=True) as fid:
+                np.lib.format.write_array(fid, doc, allow_pickle=False)
     return path
 
 

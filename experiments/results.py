@@ -21,6 +21,7 @@ inconsistent in shape, or written for another spec.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
 import hashlib
@@ -32,6 +33,7 @@ import re
 import subprocess
 import tempfile
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -226,21 +228,21 @@ def _as_saveable(arrays: dict[str, Any]) -> dict[str, np.ndarray]:
     return out
 
 
-def write(path: str | os.PathLike, arrays: dict[str, Any], meta: dict[str, Any]) -> Path:
-    """Write ``arrays`` and ``meta`` to ``path`` atomically (temp file, fsync, ``os.replace``).
+@contextlib.contextmanager
+def atomic_file(path: str | os.PathLike) -> Iterator[Any]:
+    """Open a binary file that appears at ``path`` whole or not at all.
 
-    ``meta`` gets ``complete: True`` and ``format_version``; the folder is created if needed.
-    Returns the final path.
+    Yields a file object on a temporary name in the same folder (created if needed); when the
+    block ends, the data are ``fsync``-ed, the file is moved onto ``path`` with
+    :func:`os.replace` and the folder is ``fsync``-ed so the rename is durable. If the block
+    raises, the temporary file is removed and ``path`` is left as it was.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = _as_saveable(arrays)
-    meta = {**to_jsonable(meta), "format_version": FORMAT_VERSION, "complete": True}
-    payload[META_KEY] = np.array(json.dumps(meta, sort_keys=True))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **payload)
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -258,6 +260,20 @@ def write(path: str | os.PathLike, arrays: dict[str, Any], meta: dict[str, Any])
             os.close(dfd)
     except OSError:  # pragma: no cover - e.g. platforms without directory fds
         pass
+
+
+def write(path: str | os.PathLike, arrays: dict[str, Any], meta: dict[str, Any]) -> Path:
+    """Write ``arrays`` and ``meta`` to ``path`` atomically (:func:`atomic_file`).
+
+    ``meta`` gets ``complete: True`` and ``format_version``; the folder is created if needed.
+    Returns the final path.
+    """
+    path = Path(path)
+    payload = _as_saveable(arrays)
+    meta = {**to_jsonable(meta), "format_version": FORMAT_VERSION, "complete": True}
+    payload[META_KEY] = np.array(json.dumps(meta, sort_keys=True))
+    with atomic_file(path) as f:
+        np.savez_compressed(f, **payload)
     return path
 
 
