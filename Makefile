@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -m "not slow" -n $(WORKERS) -q
+	$(PY) -m pytest -m "not slow" -n $(WORKERS) -q --durations=15
 
 test-all: $(STAMP)
 	$(PY) -m pytest -n $(WORKERS) -q
