@@ -19,10 +19,10 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -m "not slow" -n $(WORKERS) -q --durations=15
+	$(PY) -m pytest -m "not slow" -n $(WORKERS) --dist loadgroup -q --durations=15
 
 test-all: $(STAMP)
-	$(PY) -m pytest -n $(WORKERS) -q
+	$(PY) -m pytest -n $(WORKERS) --dist loadgroup -q
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -295,6 +295,9 @@ def _same(a: dict, b: dict) -> bool:
     return all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
 
 
+# The tests using the ``runs`` fixture share one xdist worker (``--dist loadgroup`` in the
+# Makefile), so its ~1 min of compiling and training happens once, not once per worker.
+@pytest.mark.xdist_group("adaptive_runs")
 @pytest.mark.parametrize(
     ("arm", "reference"),
     [
@@ -312,6 +315,7 @@ def test_limits_reduce_exactly(runs, arm, reference):
     assert _same(runs[arm], runs[reference])
 
 
+@pytest.mark.xdist_group("adaptive_runs")
 def test_adaptive_rules_change_the_run(runs):
     """Away from the limits the rules really differ from both fixed and none."""
     on, off = runs[("fixed", 1.0)], runs[("fixed", 0.0)]

@@ -30,6 +30,10 @@ import pytest
 import envs
 from envs.fetch_reach import FetchReach
 
+# One xdist worker runs this module (``--dist loadgroup``): its module fixtures (the reference
+# episodes, the jitted steps) are built once, not once per worker.
+pytestmark = pytest.mark.xdist_group("fetch_reach")
+
 N_EP = 16  # reference episodes
 N_VMAP = 64
 T = 50
