@@ -377,11 +377,12 @@ def _is_key(x) -> bool:
     return jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
-def _local_rows(plan: ArmPlan) -> np.ndarray:
-    """Global indices (padded axis) of the rows on this host's devices, ascending."""
+def _host_indices(plan: ArmPlan, n: int) -> np.ndarray:
+    """Global indices of this host's rows among the first ``n`` of the padded run axis,
+    ascending: ``n = plan.n_pad`` gives every local row, ``n = plan.n_runs`` the real runs."""
     if distributed.process_count() == 1:
-        return np.arange(plan.n_pad)
-    return distributed.local_runs(plan.n_pad, plan.mesh)
+        return np.arange(n)
+    return distributed.local_runs(n, plan.mesh)
 
 
 def checkpoint_identity(plan: ArmPlan, chunks: Sequence[int], extra: dict | None = None) -> dict:
@@ -538,7 +539,7 @@ def restore_checkpoint(
         names = list(meta.get("metrics", []))
         if sorted(names) != sorted(expect):
             raise C.Invalid(f"metrics {sorted(names)} differ from the trainer's {sorted(expect)}")
-        n_local = len(_local_runs_of(plan))
+        n_local = len(_host_indices(plan, plan.n_runs))
         metrics = {}
         for j, name in enumerate(names):
             arr = ck.get(f"metric_{j}")
@@ -549,16 +550,9 @@ def restore_checkpoint(
                     f"metric {name!r} has {arr.dtype}{arr.shape}, expected {e.dtype}{want}"
                 )
             metrics[name] = arr
-        rows = _local_rows(plan)
+        rows = _host_indices(plan, plan.n_pad)
         leaves = [_restore_leaf(ck, i, info[i], t, plan, rows) for i, t in enumerate(t_leaves)]
         return jax.tree.unflatten(t_def, leaves), metrics, done, dict(meta.get("extra", {}))
-
-
-def _local_runs_of(plan: ArmPlan) -> np.ndarray:
-    """Global indices of this host's real (unpadded) runs."""
-    if distributed.process_count() == 1:
-        return np.arange(plan.n_runs)
-    return distributed.local_runs(plan.n_runs, plan.mesh)
 
 
 def _same_on_all_hosts(value: int) -> tuple[bool, int]:
