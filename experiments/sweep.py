@@ -709,6 +709,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The command line of ``python -m experiments.sweep``."""
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description="Run the sweep.")
     p.add_argument("--only", default="", help="comma-separated figures, e.g. fig3,fig4")
+    p.add_argument(
+        "--tasks", default="", help="comma-separated task ids to keep, e.g. FetchReach-v4"
+    )
+    p.add_argument("--arms", default="", help="comma-separated arm names to keep, e.g. pe_on")
     p.add_argument("--smoke", action="store_true", help="tiny budgets (CI); own output folders")
     p.add_argument("--seeds", type=int, default=None, help="repetitions per grid point")
     p.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
@@ -737,7 +741,28 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.out = args.out if args.out is not None else DEFAULT_OUT / sub
     args.figures = args.figures if args.figures is not None else DEFAULT_FIGURES / sub
     args.only = [s for s in args.only.split(",") if s]
+    args.tasks = [s for s in args.tasks.split(",") if s]
+    args.arms = [s for s in args.arms.split(",") if s]
     return args
+
+
+def select(arms: Sequence[ArmSpec], tasks: Sequence[str], names: Sequence[str]) -> list[ArmSpec]:
+    """The arms whose task is in ``tasks`` and whose name is in ``names`` (empty = all).
+
+    Raises:
+      ValueError: a task or arm name that none of ``arms`` has (a typo would otherwise
+        silently run nothing).
+    """
+    for wanted, have, what in (
+        (tasks, {a.task for a in arms}, "task"),
+        (names, {a.arm for a in arms}, "arm"),
+    ):
+        unknown = sorted(set(wanted) - have)
+        if unknown:
+            raise ValueError(
+                f"unknown {what}(s) {unknown} for these figures; known: {sorted(have)}"
+            )
+    return [a for a in arms if (not tasks or a.task in tasks) and (not names or a.arm in names)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -746,11 +771,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.device is not None:
         os.environ["JAX_PLATFORMS"] = "cuda" if args.device == "gpu" else "cpu"
     cfgs = load_configs(args.configs)
+    arms = expand(cfgs, args.only or None, smoke=args.smoke, seeds=args.seeds)
+    try:
+        arms = select(arms, args.tasks, args.arms)
+    except ValueError as e:
+        log_line(f"[sweep] error: {e}")
+        return 2
     if not args.list:
         from experiments import distributed
 
         distributed.initialize()  # joins a multi-host JAX cluster when one is configured
-    arms = expand(cfgs, args.only or None, smoke=args.smoke, seeds=args.seeds)
     if args.list:
         list_arms(arms, args.out)
         return 0

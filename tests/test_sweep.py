@@ -336,6 +336,28 @@ def test_real_configs_expand():
     assert all(a.config == "fig3" for a in fig4)
 
 
+def test_select_tasks_and_arms():
+    arms = S.expand(S.load_configs(), ["fig5"])
+    fetch = S.select(arms, ["FetchReach-v4"], [])
+    assert [(a.task, a.arm) for a in fetch] == [
+        ("FetchReach-v4", "pe_on"),
+        ("FetchReach-v4", "pe_off"),
+    ]
+    off = S.select(arms, [], ["pe_off"])
+    assert {a.task for a in off} == {"FetchReach-v4", "PointUMaze-v1"}
+    assert all(a.arm == "pe_off" for a in off)
+    assert S.select(arms, [], []) == arms
+    with pytest.raises(ValueError, match="unknown task.*Fetch'"):
+        S.select(arms, ["Fetch"], [])
+    with pytest.raises(ValueError, match="unknown arm.*pe_maybe"):
+        S.select(arms, [], ["pe_maybe"])
+
+
+def test_cli_unknown_task_fails_before_running(capsys):
+    assert S.main(["--only", "fig5", "--tasks", "NoSuchTask-v0", "--out", os.devnull + "-x"]) == 2
+    assert "unknown task(s) ['NoSuchTask-v0']" in capsys.readouterr().out
+
+
 def test_cli_list_full_budgets(capsys):
     assert S.main(["--list", "--out", os.devnull + "-nonexistent"]) == 0
     out = capsys.readouterr().out
