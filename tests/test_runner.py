@@ -172,3 +172,26 @@ def test_scaling_saturation_and_baseline():
     assert [x["ratio"] for x in r] == [1.0, 2.0, 4.0]
     assert bs._seed_counts({"max_seeds": 20}, 2) == [2, 4, 8, 16]
     assert bs._seed_counts({"max_seeds": 20, "seeds": "1,64"}, 2) == [1, 64]
+
+
+def test_to_host_without_a_cpu_backend(monkeypatch):
+    """With JAX_PLATFORMS=cuda there is no CPU backend: accelerator arrays still come to host."""
+
+    class FakeAccelArray:  # what _to_host reads of a jax.Array on a GPU
+        def __init__(self, data):
+            self.data = data
+
+        def devices(self):
+            return {type("Dev", (), {"platform": "cuda"})()}
+
+        def __array__(self, dtype=None, copy=None):
+            return np.asarray(self.data, dtype=dtype)
+
+    def no_cpu(backend=None):
+        raise RuntimeError("Unknown backend cpu. Available backends are ['cuda']")
+
+    monkeypatch.setattr(runner.jax, "local_devices", no_cpu)
+    data = np.arange(6.0).reshape(2, 3)
+    out = runner._to_host(FakeAccelArray(data))
+    np.testing.assert_array_equal(out, data)
+    assert isinstance(out, np.ndarray)
