@@ -443,9 +443,11 @@ def test_smoke_sweep_paper_figures(tmp_path, capsys):
     _, _, log2 = _smoke(tmp_path, ",".join(names), capsys)
     assert f"[sweep] 0 arms run, {n} already done" in log2 and "[done]" not in log2
     assert {p: p.stat().st_mtime_ns for p in files} == mtimes
-    # an interrupted write (truncated file) of a deep arm is detected and only it is redone;
-    # only the figures drawn from it (Fig. 5, 6) and the report are redrawn
-    victim_arm = next(a for a in arms if a.task == "PointUMaze-v1")
+    # an interrupted write (truncated file) is detected and only its arm is redone; only the
+    # figure drawn from it (Fig. 3: Fig. 4 shows FourRooms alone) and the report are redrawn.
+    # The victim is the cheapest arm (a deep arm would be recompiled: ~1 min more of CI for
+    # the same code path, results files are written and checked the same way for every arm).
+    victim_arm = next(a for a in arms if a.task == "MiniGrid-LavaGapS7-v0")
     victim = victim_arm.path(out)
     victim.write_bytes(victim.read_bytes()[:1000])
     _, _, log3 = _smoke(tmp_path, ",".join(names), capsys)
@@ -453,7 +455,7 @@ def test_smoke_sweep_paper_figures(tmp_path, capsys):
     assert f"[sweep] 1 arms run, {n - 1} already done" in log3
     assert R.check(victim, R.spec_hash(victim_arm.spec())) == (True, "done")
     redrawn = {p for p in files if p.stat().st_mtime_ns != mtimes[p]}
-    expected = {victim, out / "REPORT.md", *P.figure_paths(["fig5", "fig6"], figs)}
+    expected = {victim, out / "REPORT.md", *P.figure_paths(["fig3"], figs)}
     assert redrawn == expected, sorted(map(str, redrawn))
 
 
