@@ -358,6 +358,35 @@ def test_cli_unknown_task_fails_before_running(capsys):
     assert "unknown task(s) ['NoSuchTask-v0']" in capsys.readouterr().out
 
 
+def test_cpu_devices_option_errors():
+    with pytest.raises(SystemExit):
+        S.parse_args(["--cpu-devices", "0"])
+    with pytest.raises(SystemExit):
+        S.parse_args(["--cpu-devices", "2", "--device", "gpu"])
+    assert S.parse_args(["--cpu-devices", "2"]).cpu_devices == 2
+
+
+def test_cpu_devices_shards_an_arm_over_forced_cpu_devices(tmp_path):
+    """``--cpu-devices 2`` (a fresh process) runs the arm on 2 CPU devices, says so in the
+    results file, and a tabular arm gives the same numbers as on one device."""
+    root = Path(__file__).resolve().parents[1]
+    pick = ["--only", "fig3", "--tasks", "MiniGrid-LavaGapS7-v0", "--arms", "pe_on"]
+    common = ["--smoke", "--no-progress", "--no-figures", *pick]
+    two, one = tmp_path / "two", tmp_path / "one"
+    p = _sweep_proc([*common, "--out", str(two), "--cpu-devices", "2"], {}, root)
+    log = p.communicate(timeout=600)[0]
+    assert p.returncode == 0, log
+    p = _sweep_proc([*common, "--out", str(one)], {}, root)
+    log1 = p.communicate(timeout=600)[0]
+    assert p.returncode == 0, log1
+    (r2,) = R.load_dir(two).values()
+    (r1,) = R.load_dir(one).values()
+    assert r2.meta["device"]["device_count"] == 2 and r1.meta["device"]["device_count"] == 1
+    assert r1.arrays.keys() == r2.arrays.keys()
+    for name, value in r1.arrays.items():
+        np.testing.assert_array_equal(r2.arrays[name], value, err_msg=name)
+
+
 def test_cli_list_full_budgets(capsys):
     assert S.main(["--list", "--out", os.devnull + "-nonexistent"]) == 0
     out = capsys.readouterr().out
