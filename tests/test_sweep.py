@@ -516,11 +516,6 @@ def _sweep_proc(args, env_extra, cwd):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,
-    reason="multi-host: runner.plan_arm rebuilds TabularConfig from global (non-addressable) "
-    "arrays and its __post_init__ validation calls np.asarray on them (reported to the lead)",
-)
 def test_two_host_sweep_writes_per_host_files_equal_to_single_host(tmp_path):
     """Two processes joined by jax.distributed run the same sweep: each writes its own runs,
     process 0 draws the figures, the merged results equal a one-process sweep bit for bit, and
