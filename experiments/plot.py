@@ -2,12 +2,18 @@
 
 Usage::
 
-    python -m experiments.plot [--results DIR] [--out DIR] [--only fig3,...]
+    python -m experiments.plot [--results DIR] [--out DIR] [--only fig3,...] [--partial]
 
 For every figure config in ``experiments/configs/`` (the figure's definition: panels, metric,
 arms and colours) this reads the matching results files under ``--results`` (default
 ``results/``) and writes ``<out>/<figure>.png`` and ``<out>/<figure>.pdf`` (default
 ``figures/``). Nothing is recomputed and no JAX code runs.
+
+``--partial`` previews a sweep that is still running: the curves figures also show the arms
+that have only a checkpoint so far (``<config>/<task>__<arm>.npz.ckpt``, see
+:mod:`experiments.checkpoint`), up to their last checkpointed evaluation and labelled
+``k/n evals``; they are written to ``figures/partial/`` by default, never over the figures of
+finished results.
 
 Figure kinds:
 
@@ -25,11 +31,13 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from experiments import checkpoint as C
 from experiments import results as R
 from experiments.stats import mean_and_se
 
@@ -74,6 +82,50 @@ def _results_for(name: str, cfgs: dict, loaded: dict) -> dict[tuple[str, str], R
     return {(t, a): res for (c, t, a), res in loaded.items() if c == owner}
 
 
+def load_partial(results_dir: str | os.PathLike) -> dict[tuple[str, str, str], R.Results]:
+    """The metrics so far of every checkpointed (unfinished) arm under ``results_dir``.
+
+    Returns ``{(config, task, arm): Results}`` with ``arrays`` the per-evaluation metrics of
+    the checkpoint, ``(n_runs, done, ...)``, and ``meta`` ``{"spec": {config, task, arm},
+    "partial": [done, num_evals], "n_runs": n_runs}``; config, task and arm come from the
+    sweep's file naming, ``<config>/<task>__<arm>.npz.ckpt``. Unreadable checkpoints and the
+    per-host checkpoints of a multi-host sweep are skipped.
+    """
+    out = {}
+    for p in sorted(Path(results_dir).glob(f"*/*__*.npz{C.SUFFIX}")):
+        stem = p.name[: -len(".npz" + C.SUFFIX)]
+        if _HOST_PART.search(stem):
+            continue
+        task, arm = stem.split("__", 1)
+        try:
+            with C.open_checkpoint(p) as ck:
+                done, total = int(ck.meta["done"]), int(ck.meta["num_evals"])
+                names = list(ck.meta["metrics"])
+                arrays = {n: np.asarray(ck.get(f"metric_{j}")) for j, n in enumerate(names)}
+        except (C.Invalid, KeyError, TypeError, ValueError):
+            continue
+        if "env_steps" not in arrays or done < 1:
+            continue
+        n_runs = int(arrays["env_steps"].shape[0])
+        meta = {
+            "spec": {"config": p.parent.name, "task": task, "arm": arm},
+            "partial": [done, total],
+            "n_runs": n_runs,
+        }
+        out[(p.parent.name, task, arm)] = R.Results(arrays=arrays, meta=meta, path=p)
+    return out
+
+
+_HOST_PART = re.compile(r"\.host\d+of\d+$")
+
+
+def _curve_label(style: dict, r: R.Results, n: int) -> str:
+    """Legend entry of one arm: ``PE on (n=10)``, ``PE on (n=10, 15/50 evals)`` if partial."""
+    part = r.meta.get("partial")
+    extra = f", {part[0]}/{part[1]} evals" if part else ""
+    return f"{style['label']} (n={n}{extra})"
+
+
 # --------------------------------------------------------------------------------------------
 # Curves (Fig. 3, 5, 6 and the adaptive figure)
 # --------------------------------------------------------------------------------------------
@@ -104,7 +156,7 @@ def draw_curves(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list[Path]:
             x = np.asarray(r.arrays["env_steps"], np.float64).mean(axis=0)
             m, se = mean_and_se(y)
             st = styles[arm]
-            ax.plot(x, m, color=st["color"], label=f"{st['label']} (n={y.shape[0]})", lw=1.6)
+            ax.plot(x, m, color=st["color"], label=_curve_label(st, r, y.shape[0]), lw=1.6)
             ax.fill_between(x, m - se, m + se, color=st["color"], alpha=0.25, lw=0)
         ax.set_title(t.get("label", t["task"]) + (" [smoke]" if smoke else ""))
         ax.set_xlabel("env steps")
@@ -313,21 +365,30 @@ def draw_figures(
     cfgs: dict,
     *,
     force: bool = False,
+    partial: bool = False,
     log: Callable[[str], None] = print,
 ) -> dict[str, list[Path]]:
     """Draw figures ``names`` from the results under ``results_dir`` into ``out``.
 
     A figure is redrawn only when one of its files is missing or older than a results file it
     shows (or with ``force``). Figures without any results are skipped with a message.
-    Returns ``{name: written paths}`` (empty list when skipped or up to date).
+    With ``partial``, the curves figures also show checkpointed arms that have no results file
+    yet (:func:`load_partial`; always redrawn). Returns ``{name: written paths}`` (empty list
+    when skipped or up to date).
     """
     results_dir, out = Path(results_dir), Path(out)
     loaded = R.load_dir(results_dir)
+    partials = {}
+    if partial:
+        partials = {k: v for k, v in load_partial(results_dir).items() if k not in loaded}
+        force = True
     written: dict[str, list[Path]] = {}
     for name in names:
         cfg = cfgs[name]
         run_cfg = _run_config(name, cfgs)
         res = _results_for(name, cfgs, loaded)
+        if cfg["plot"]["kind"] == "curves":
+            res.update(_results_for(name, cfgs, partials))
         if cfg["plot"]["kind"] == "traces_heatmaps":
             res = {k: v for k, v in res.items() if k[0] == cfg["plot"]["task"]}
         if not res:
@@ -351,13 +412,26 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m experiments.plot", description="Draw the figures.")
     p.add_argument("--results", type=Path, default=Path("results"), help="results folder")
-    p.add_argument("--out", type=Path, default=Path("figures"), help="figures folder")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="figures folder (figures/, --partial: figures/partial/)",
+    )
     p.add_argument("--only", default="", help="comma-separated figures")
+    p.add_argument(
+        "--partial",
+        action="store_true",
+        help="also show the checkpointed arms of a running sweep, up to their last checkpoint",
+    )
     p.add_argument("--configs", type=Path, default=CONFIG_DIR, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    out = (
+        args.out if args.out is not None else Path("figures") / ("partial" if args.partial else "")
+    )
     cfgs = load_configs(args.configs)
     names = [s for s in args.only.split(",") if s] or list(cfgs)
-    draw_figures(args.results, args.out, names, cfgs, force=True)
+    draw_figures(args.results, out, names, cfgs, force=True, partial=args.partial)
     return 0
 
 
