@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -160,8 +161,18 @@ def time_seeds(n_seeds: int, epochs: int, repeats: int) -> dict:
     import pe_jax
 
     cfg = bench_config(epochs)
+    n_dev = jax.device_count()
+    if n_seeds % n_dev:
+        raise ValueError(f"{n_seeds} seeds cannot be split evenly over {n_dev} devices")
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("runs",))
+    seeds_split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
     keys = jax.random.split(jax.random.key(0), n_seeds)
-    f = jax.jit(jax.vmap(pe_jax.train, in_axes=(None, 0)))
+    # seeds split over every device (one with the default flags; --cpu-devices forces more)
+    f = jax.jit(
+        jax.vmap(pe_jax.train, in_axes=(None, 0)),
+        in_shardings=(None, seeds_split),
+        out_shardings=seeds_split,
+    )
     t0 = time.perf_counter()
     compiled = f.lower(cfg, keys).compile()
     compile_s = time.perf_counter() - t0
@@ -237,8 +248,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=None)
     p.add_argument("--breakdown", action="store_true", help="also time one cycle's pieces")
     p.add_argument("--json", default=None, help="write the rows to this JSON file")
+    p.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run on the CPU split into N XLA devices, the seeds sharded over them",
+    )
     a = p.parse_args(argv)
+    if a.cpu_devices is not None and a.cpu_devices < 1:
+        p.error("--cpu-devices must be >= 1")
     import envs  # noqa: F401  (XLA flags before the first JAX computation)
+
+    if a.cpu_devices is not None:
+        from experiments.sweep import force_cpu_devices
+
+        os.environ["JAX_PLATFORMS"] = "cpu"
+        force_cpu_devices(a.cpu_devices)
 
     rows = run(
         a.quick,
