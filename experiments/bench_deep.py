@@ -261,10 +261,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     import envs  # noqa: F401  (XLA flags before the first JAX computation)
 
     if a.cpu_devices is not None:
-        from experiments.sweep import force_cpu_devices
+        from experiments import distributed
 
         os.environ["JAX_PLATFORMS"] = "cpu"
-        force_cpu_devices(a.cpu_devices)
+        distributed.force_cpu_devices(a.cpu_devices)
 
     rows = run(
         a.quick,

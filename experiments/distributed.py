@@ -117,6 +117,28 @@ def is_main() -> bool:
     return process_index() == 0
 
 
+def force_cpu_devices(n: int) -> None:
+    """Make XLA's CPU backend ``n`` devices (``--xla_force_host_platform_device_count``).
+
+    XLA reads ``XLA_FLAGS`` once, when its first backend starts, so this must run before any
+    JAX computation in the process.
+
+    Raises:
+      RuntimeError: JAX's CPU backend already started with another device count.
+    """
+    flag = "--xla_force_host_platform_device_count"
+    kept = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(flag + "=")]
+    os.environ["XLA_FLAGS"] = " ".join([*kept, f"{flag}={n}"])
+    import jax
+
+    got = len(jax.devices("cpu"))
+    if got != n:
+        raise RuntimeError(
+            f"--cpu-devices {n}: JAX's CPU backend had already started with {got} device(s) in "
+            "this process; pass the option to a fresh process"
+        )
+
+
 def global_devices() -> list:
     """Every device of the cluster, sorted by ``(process_index, id)``.
 

@@ -705,28 +705,6 @@ def run_sweep(
     return outcomes
 
 
-def force_cpu_devices(n: int) -> None:
-    """Make XLA's CPU backend ``n`` devices (``--xla_force_host_platform_device_count``).
-
-    XLA reads ``XLA_FLAGS`` once, when its first backend starts, so this must run before any
-    JAX computation in the process.
-
-    Raises:
-      RuntimeError: JAX's CPU backend already started with another device count.
-    """
-    flag = "--xla_force_host_platform_device_count"
-    kept = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(flag + "=")]
-    os.environ["XLA_FLAGS"] = " ".join([*kept, f"{flag}={n}"])
-    import jax
-
-    got = len(jax.devices("cpu"))
-    if got != n:
-        raise RuntimeError(
-            f"--cpu-devices {n}: JAX's CPU backend had already started with {got} device(s) in "
-            "this process; pass the option to a fresh process"
-        )
-
-
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The command line of ``python -m experiments.sweep``."""
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description="Run the sweep.")
@@ -756,7 +734,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         default=None,
         metavar="N",
         help="run on the CPU split into N XLA devices, each arm's runs sharded over them (one "
-        "per core is faster for the MuJoCo arms: about 1.4x with 2 on 2 cores); results "
+        "per core is faster for the MuJoCo arms: 1.4-1.9x with 2 on 2 cores); results "
         "differ from a 1-device run by float round-off",
     )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
@@ -807,8 +785,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.device is not None:
         os.environ["JAX_PLATFORMS"] = "cuda" if args.device == "gpu" else "cpu"
     if args.cpu_devices is not None and not args.list:
+        from experiments import distributed
+
         os.environ["JAX_PLATFORMS"] = "cpu"  # the arms run on the CPU devices, not a GPU
-        force_cpu_devices(args.cpu_devices)
+        distributed.force_cpu_devices(args.cpu_devices)
     cfgs = load_configs(args.configs)
     arms = expand(cfgs, args.only or None, smoke=args.smoke, seeds=args.seeds)
     try:
