@@ -159,13 +159,13 @@ def time_seeds(n_seeds: int, epochs: int, repeats: int) -> dict:
     import numpy as np
 
     import pe_jax
+    from experiments import runner
 
     cfg = bench_config(epochs)
     n_dev = jax.device_count()
     if n_seeds % n_dev:
         raise ValueError(f"{n_seeds} seeds cannot be split evenly over {n_dev} devices")
-    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("runs",))
-    seeds_split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+    seeds_split = runner.run_axis_sharding(runner.default_mesh())
     keys = jax.random.split(jax.random.key(0), n_seeds)
     # seeds split over every device (one with the default flags; --cpu-devices forces more)
     f = jax.jit(

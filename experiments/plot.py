@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -94,7 +93,7 @@ def load_partial(results_dir: str | os.PathLike) -> dict[tuple[str, str, str], R
     out = {}
     for p in sorted(Path(results_dir).glob(f"*/*__*.npz{C.SUFFIX}")):
         stem = p.name[: -len(".npz" + C.SUFFIX)]
-        if _HOST_PART.search(stem):
+        if R._HOST_RE.match(stem):  # a host's part of a multi-host arm
             continue
         task, arm = stem.split("__", 1)
         try:
@@ -114,9 +113,6 @@ def load_partial(results_dir: str | os.PathLike) -> dict[tuple[str, str, str], R
         }
         out[(p.parent.name, task, arm)] = R.Results(arrays=arrays, meta=meta, path=p)
     return out
-
-
-_HOST_PART = re.compile(r"\.host\d+of\d+$")
 
 
 def _curve_label(style: dict, r: R.Results, n: int) -> str:
