@@ -119,3 +119,9 @@ def check_choice(field: str, value: Any, choices: Iterable[Any]) -> None:
     choices = tuple(choices)
     if value not in choices:
         raise ValueError(f"config field {field!r} must be one of {choices}, got {value!r}")
+
+
+def check_bool(field: str, value: Any) -> None:
+    """Check that ``value`` is a bool (Python or NumPy; ``0``/``1`` and strings are refused)."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"config field {field!r} must be a bool, got {value!r}")

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-from pe_jax.config import check_choice, check_int, check_range
+from pe_jax.config import check_bool, check_choice, check_int, check_range
 
 PE_RULES = ("fixed", "none", "quantile", "frontier", "novelty")  # see pe_jax.adaptive
 EVAL_SUCCESS = ("last", "any")
@@ -229,10 +229,8 @@ class DeepConfig:
             check_int("buffer_size", self.buffer_size, 1)
         if self.buffer_slack is not None:
             check_range("buffer_slack", self.buffer_slack, 0.0, lo_open=True)
-        if not isinstance(self.imgep, bool):
-            raise ValueError(f"config field 'imgep' must be a bool, got {self.imgep!r}")
-        if not isinstance(self.eval_goal_set, bool):
-            raise ValueError(f"config field 'eval_goal_set' must be a bool, got {self.imgep!r}")
+        check_bool("imgep", self.imgep)
+        check_bool("eval_goal_set", self.eval_goal_set)
         if not isinstance(self.task_options, tuple) or not all(
             isinstance(o, tuple) and len(o) == 2 and isinstance(o[0], str)
             for o in self.task_options

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-from pe_jax.config import check_choice, check_int, check_range
+from pe_jax.config import check_bool, check_choice, check_int, check_range
 
 #: Paper / PROTOCOL §2 settings per task: (go limit T, budget, evaluation interval, layout).
 PAPER_TASKS: dict[str, tuple[int, int, int, str]] = {
@@ -192,7 +192,7 @@ class TabularConfig:
             )
         check_choice("tie_break", self.tie_break, TIE_BREAKS)
         for name in ("count_start", "her_unique", "evaluate"):
-            check_choice(name, getattr(self, name), (True, False))
+            check_bool(name, getattr(self, name))
         for name, lo, hi in (
             ("eps", 0.0, 1.0),
             ("alpha", 0.0, 1.0),

@@ -73,6 +73,14 @@ def test_bad_values_name_the_field(overrides, field):
         pe_jax.config("MiniGrid-FourRooms-v0", **overrides)
 
 
+@pytest.mark.parametrize("field", ["count_start", "her_unique", "evaluate"])
+def test_bool_fields_refuse_non_bools(field):
+    for bad in (1, 0, "no"):
+        with pytest.raises(ValueError, match=rf"'{field}' must be a bool, got {bad!r}"):
+            pe_jax.config("MiniGrid-FourRooms-v0", **{field: bad})
+    assert getattr(pe_jax.config("MiniGrid-FourRooms-v0", **{field: False}), field) is False
+
+
 def test_unknown_field_and_task():
     with pytest.raises(ValueError, match="epsilon"):
         pe_jax.config("MiniGrid-FourRooms-v0", epsilon=0.1)

@@ -120,6 +120,15 @@ def test_config_validation():
     assert cfg.num_evals == 2 and cfg.slot_len == 30
 
 
+@pytest.mark.parametrize("field", ["imgep", "eval_goal_set"])
+@pytest.mark.parametrize("bad", [1, "yes", None])
+def test_bool_fields_refuse_non_bools(field, bad):
+    # the message names the field and shows the value that was given for it
+    with pytest.raises(ValueError, match=rf"'{field}' must be a bool, got {bad!r}"):
+        toy_config(**{field: bad})
+    assert getattr(toy_config(**{field: False}), field) is False
+
+
 def test_train_metrics_and_budget():
     cfg = toy_config()
     state, m = _run(cfg, jax.random.key(1))
