@@ -58,6 +58,7 @@ class MLP(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
+        """``x`` ``(..., d_in)`` to ``(..., out)``; ReLU after every hidden layer."""
         for h in self.hidden:
             x = nn.relu(
                 nn.Dense(
