@@ -708,11 +708,11 @@ def run_sweep(
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The command line of ``python -m experiments.sweep``."""
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description="Run the sweep.")
-    p.add_argument("--only", default="", help="comma-separated figures, e.g. fig3,fig4")
+    p.add_argument("--only", default=None, help="comma-separated figures, e.g. fig3,fig4")
     p.add_argument(
-        "--tasks", default="", help="comma-separated task ids to keep, e.g. FetchReach-v4"
+        "--tasks", default=None, help="comma-separated task ids to keep, e.g. FetchReach-v4"
     )
-    p.add_argument("--arms", default="", help="comma-separated arm names to keep, e.g. pe_on")
+    p.add_argument("--arms", default=None, help="comma-separated arm names to keep, e.g. pe_on")
     p.add_argument("--smoke", action="store_true", help="tiny budgets (CI); own output folders")
     p.add_argument("--seeds", type=int, default=None, help="repetitions per grid point")
     p.add_argument("--out", type=Path, default=None, help="results folder (default results/)")
@@ -754,9 +754,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     sub = SMOKE_SUBDIR if args.smoke else ""
     args.out = args.out if args.out is not None else DEFAULT_OUT / sub
     args.figures = args.figures if args.figures is not None else DEFAULT_FIGURES / sub
-    args.only = [s for s in args.only.split(",") if s]
-    args.tasks = [s for s in args.tasks.split(",") if s]
-    args.arms = [s for s in args.arms.split(",") if s]
+    for opt in ("only", "tasks", "arms"):  # comma-separated names; absent = all
+        value = getattr(args, opt)
+        names = [] if value is None else [s.strip() for s in value.split(",") if s.strip()]
+        if value is not None and not names:
+            p.error(f"--{opt} {value!r} names nothing (leave the option out to select all)")
+        setattr(args, opt, names)
     return args
 
 
@@ -790,7 +793,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.environ["JAX_PLATFORMS"] = "cpu"  # the arms run on the CPU devices, not a GPU
         distributed.force_cpu_devices(args.cpu_devices)
     cfgs = load_configs(args.configs)
-    arms = expand(cfgs, args.only or None, smoke=args.smoke, seeds=args.seeds)
+    try:
+        arms = expand(cfgs, args.only or None, smoke=args.smoke, seeds=args.seeds)
+    except ValueError as e:
+        log_line(f"[sweep] error: --only: {e}")
+        return 2
     try:
         arms = select(arms, args.tasks, args.arms)
     except ValueError as e:

@@ -1,0 +1,59 @@
+"""Review of the experiment suite: CLI input handling, results integrity and report statistics.
+
+Each test shows a defect found in review (it failed before its fix) or pins a behaviour that was
+checked against an independent reference. No training runs here: the CLIs are stopped before
+anything compiles (``run_sweep`` / ``time_arm`` are replaced by a tripwire) and results files
+are synthetic (``tests.test_sweep.fake_run_arm``) or written by hand.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from experiments import sweep as S
+
+
+class Reached(Exception):
+    """Raised by a tripwire that stands in for the part of a CLI that compiles and trains."""
+
+
+def _tripwire(*args, **kwargs):
+    raise Reached("the CLI went on to run arms")
+
+
+@pytest.fixture
+def no_run(monkeypatch):
+    """``experiments.sweep.main`` must stop before :func:`experiments.sweep.run_sweep`."""
+    monkeypatch.setattr(S, "run_sweep", _tripwire)
+
+
+# --------------------------------------------------------------------------------------------
+# python -m experiments.sweep: option values
+# --------------------------------------------------------------------------------------------
+
+
+def test_sweep_only_unknown_figure_is_a_clean_cli_error(no_run, capsys):
+    """An unknown --only figure gave a ValueError traceback (exit 1), unlike --tasks / --arms."""
+    assert S.main(["--only", "fig3,fig7", "--no-progress"]) == 2
+    out = capsys.readouterr().out
+    assert "--only" in out and "'fig7'" in out
+
+
+def test_sweep_list_options_strip_spaces():
+    """``--only "fig3, fig4"`` (a space after the comma) named the figure ' fig4'."""
+    args = S.parse_args(["--only", "fig3, fig4", "--tasks", " A ,B", "--arms", "pe_on, pe_off"])
+    assert args.only == ["fig3", "fig4"]
+    assert args.tasks == ["A", "B"]
+    assert args.arms == ["pe_on", "pe_off"]
+
+
+@pytest.mark.parametrize("option", ["--only", "--tasks", "--arms"])
+@pytest.mark.parametrize("value", ["", ",", " , "])
+def test_sweep_list_option_naming_nothing_is_an_error(option, value, capsys):
+    """``--only ,`` (or an empty ``$FIGS``) selected every figure: the whole sweep, days of
+    compute, for an option that names nothing. Empty items between names stay harmless."""
+    with pytest.raises(SystemExit) as e:
+        S.parse_args([option, value])
+    assert e.value.code == 2 and option in capsys.readouterr().err
+    assert S.parse_args(["--only", "fig3,,fig4,"]).only == ["fig3", "fig4"]
+    assert S.parse_args([]).only == [] and S.parse_args([]).tasks == []
