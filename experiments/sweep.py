@@ -744,7 +744,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.seeds is not None and args.seeds < 1:
         p.error("--seeds must be >= 1")
-    if args.checkpoint_every < 0:
+    if not args.checkpoint_every >= 0:  # also NaN
         p.error("--checkpoint-every must be >= 0")
     if args.cpu_devices is not None:
         if args.cpu_devices < 1:
@@ -754,6 +754,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     sub = SMOKE_SUBDIR if args.smoke else ""
     args.out = args.out if args.out is not None else DEFAULT_OUT / sub
     args.figures = args.figures if args.figures is not None else DEFAULT_FIGURES / sub
+    for opt, folder in (("--out", args.out), ("--figures", args.figures)):
+        existing = next((q for q in (folder, *folder.parents) if q.exists()), None)
+        if existing is not None and not existing.is_dir():
+            p.error(f"{opt} {folder}: {existing} is not a folder")
     for opt in ("only", "tasks", "arms"):  # comma-separated names; absent = all
         value = getattr(args, opt)
         names = [] if value is None else [s.strip() for s in value.split(",") if s.strip()]

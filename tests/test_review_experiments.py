@@ -57,3 +57,31 @@ def test_sweep_list_option_naming_nothing_is_an_error(option, value, capsys):
     assert e.value.code == 2 and option in capsys.readouterr().err
     assert S.parse_args(["--only", "fig3,,fig4,"]).only == ["fig3", "fig4"]
     assert S.parse_args([]).only == [] and S.parse_args([]).tasks == []
+
+
+@pytest.mark.parametrize("option", ["--out", "--figures"])
+@pytest.mark.parametrize("below", [False, True])
+def test_sweep_output_folder_that_is_a_file_fails_before_running(
+    tmp_path, no_run, capsys, option, below
+):
+    """``--out results.npz`` (a file) passed every check: the arm trained to the end and only
+    then failed to create ``<out>/<config>/`` (NotADirectoryError); ``--figures`` a file failed
+    after the whole sweep, in plot."""
+    f = tmp_path / "a_file"
+    f.write_text("not a folder")
+    target = f / "sub" if below else f
+    argv = ["--only", "fig3", "--no-progress", option, str(target)]
+    with pytest.raises(SystemExit) as e:
+        S.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert option in err and "not a folder" in err
+
+
+def test_sweep_checkpoint_every_nan_is_rejected(capsys):
+    """``--checkpoint-every nan`` passed the ``< 0`` check and silently never checkpointed
+    (``elapsed >= nan`` is always False)."""
+    with pytest.raises(SystemExit):
+        S.parse_args(["--checkpoint-every", "nan"])
+    assert "--checkpoint-every" in capsys.readouterr().err
+    assert S.parse_args(["--checkpoint-every", "inf"]).checkpoint_every == float("inf")
