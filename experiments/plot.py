@@ -426,7 +426,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.out if args.out is not None else Path("figures") / ("partial" if args.partial else "")
     )
     cfgs = load_configs(args.configs)
-    names = [s for s in args.only.split(",") if s] or list(cfgs)
+    names = [s.strip() for s in args.only.split(",") if s.strip()] or list(cfgs)
+    unknown = [n for n in names if n not in cfgs]
+    if unknown:
+        p.error(f"--only: unknown figure(s) {unknown}; known: {sorted(cfgs)}")
     draw_figures(args.results, out, names, cfgs, force=True, partial=args.partial)
     return 0
 

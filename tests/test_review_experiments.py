@@ -85,3 +85,23 @@ def test_sweep_checkpoint_every_nan_is_rejected(capsys):
         S.parse_args(["--checkpoint-every", "nan"])
     assert "--checkpoint-every" in capsys.readouterr().err
     assert S.parse_args(["--checkpoint-every", "inf"]).checkpoint_every == float("inf")
+
+
+# --------------------------------------------------------------------------------------------
+# python -m experiments.plot / report / time_arm: option values
+# --------------------------------------------------------------------------------------------
+
+
+def test_plot_only_unknown_figure_is_a_cli_error(tmp_path, capsys):
+    """``plot --only fig7`` died with ``KeyError: 'fig7'`` (and ``--only "fig3, fig5"`` with
+    ``KeyError: ' fig5'``) instead of naming the option."""
+    from experiments import plot as P
+
+    with pytest.raises(SystemExit) as e:
+        P.main(["--only", "fig3,fig7", "--results", str(tmp_path), "--out", str(tmp_path / "f")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--only" in err and "fig7" in err
+    # spaces after the commas are accepted
+    assert P.main(["--only", "fig3, fig5", "--results", str(tmp_path / "none")]) == 0
+    assert "fig5: skipped, no results" in capsys.readouterr().out
