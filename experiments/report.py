@@ -297,6 +297,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--resamples", type=int, default=S.DEFAULT_RESAMPLES)
     p.add_argument("--configs", type=Path, default=CONFIG_DIR, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.resamples < 1:
+        p.error("--resamples must be >= 1")
     write_report(args.results, load_configs(args.configs), force=True, n_resamples=args.resamples)
     return 0
 

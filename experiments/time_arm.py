@@ -94,6 +94,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=None)
     p.add_argument("--smoke", action="store_true")
     a = p.parse_args(argv)
+    for opt, value in (
+        ("--chunks", a.chunks),
+        ("--chunk-evals", a.chunk_evals),
+        ("--seeds", a.seeds),
+    ):
+        if value is not None and value < 1:
+            p.error(f"{opt} must be >= 1")
     r = time_arm(
         a.figure,
         a.task,

@@ -105,3 +105,30 @@ def test_plot_only_unknown_figure_is_a_cli_error(tmp_path, capsys):
     # spaces after the commas are accepted
     assert P.main(["--only", "fig3, fig5", "--results", str(tmp_path / "none")]) == 0
     assert "fig5: skipped, no results" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("value", ["0", "-5"])
+def test_report_resamples_below_one_is_a_cli_error(tmp_path, value, capsys):
+    """``report --resamples 0`` crashed in ``np.quantile`` (IndexError) and ``-5`` in
+    ``rng.integers`` (negative dimensions), after loading every results file; with no results
+    it even exited 0."""
+    from experiments import report as Rep
+
+    with pytest.raises(SystemExit) as e:
+        Rep.main(["--results", str(tmp_path), "--resamples", value])
+    assert e.value.code == 2 and "--resamples" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv", [["--chunks", "0"], ["--chunk-evals", "0"], ["--chunk-evals", "-1"], ["--seeds", "0"]]
+)
+def test_time_arm_bad_counts_fail_before_compiling(monkeypatch, argv, capsys):
+    """``time_arm --chunks 0`` compiled the arm's init, then died in ``statistics.median([])``;
+    ``--chunk-evals 0`` compiled a zero-length program, then IndexError; ``--seeds 0`` built an
+    arm of no runs and died with an IndexError traceback."""
+    from experiments import time_arm as T
+
+    monkeypatch.setattr(T, "time_arm", _tripwire)
+    with pytest.raises(SystemExit) as e:
+        T.main(argv)
+    assert e.value.code == 2 and argv[0] in capsys.readouterr().err
