@@ -37,6 +37,8 @@ OPTIONAL_METRICS: tuple[tuple[str, Callable[[dict], np.ndarray]], ...] = (
 
 
 def _fmt(iv: S.Interval, digits: int = 3) -> str:
+    if not (np.isfinite(iv.lo) and np.isfinite(iv.hi)):  # a single run: no interval
+        return f"{iv.mean:.{digits}g} (n={iv.n}, no interval)"
     return f"{iv.mean:.{digits}g} [{iv.lo:.{digits}g}, {iv.hi:.{digits}g}]"
 
 
@@ -183,7 +185,8 @@ def build_report(
         "",
         "Every number is the mean over runs (seeds × grid points such as ε or layouts) with its "
         f"95% percentile-bootstrap interval in brackets ({n_resamples} resamples of the runs, "
-        f"stratified by grid point unless a grid point has a single run, NumPy seed {seed}). "
+        f"stratified by grid point unless a grid point has a single run, NumPy seed {seed}; "
+        "none for a single run). "
         "*final* = at the last evaluation; "
         "*AUC* = trapezoid area under the success curve over env steps divided by the "
         "env-step range (1 = solved from the first evaluation on); *coverage* = cells (bins) "

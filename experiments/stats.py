@@ -14,7 +14,8 @@ Resampling is **stratified** by group when groups are given (each ε value or la
 number of runs, as in the balanced design that the curves average over); if some group has a
 single run, the runs are resampled unstratified. For a difference
 between two arms run on the same seeds and layouts, runs are resampled **paired** (the same
-indices for both arms). A fixed NumPy seed makes every interval reproducible.
+indices for both arms). A fixed NumPy seed makes every interval reproducible. A single run
+has no interval (its resamples are all equal): ``lo`` and ``hi`` are NaN.
 """
 
 from __future__ import annotations
@@ -107,10 +108,14 @@ def bootstrap_ci(
       n_resamples: number of bootstrap resamples ``B`` (≥ 2000 recommended).
       level: coverage of the interval, e.g. 0.95.
       seed: NumPy seed of the resampling (fixed, so reports are reproducible).
+
+    With a single run ``lo`` and ``hi`` are NaN (no interval).
     """
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 1 or values.size == 0:
         raise ValueError(f"values must be a non-empty 1-d array, got shape {values.shape}")
+    if values.size < 2:
+        return Interval(float(values.mean()), np.nan, np.nan, int(values.size))
     idx = resample_indices(values.size, groups, n_resamples, seed)
     means = values[idx].mean(axis=1)
     a = (1.0 - level) / 2.0
@@ -132,7 +137,8 @@ def bootstrap_diff(
 
     ``paired=True`` (arms run on the same seeds and layouts, row ``i`` of ``a`` and of ``b``
     share seed and layout) resamples the same run indices for both arms; otherwise each arm is
-    resampled independently (with a different stream).
+    resampled independently (with a different stream). With a single run (pair), or an arm of
+    a single run when unpaired, ``lo`` and ``hi`` are NaN (no interval).
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
@@ -148,7 +154,7 @@ def bootstrap_diff(
         ib = resample_indices(b.size, None, n_resamples, seed + 1)
         diffs = a[ia].mean(axis=1) - b[ib].mean(axis=1)
         n = min(a.size, b.size)
-    lo, hi = np.quantile(diffs, [q, 1.0 - q])
+    lo, hi = np.quantile(diffs, [q, 1.0 - q]) if min(a.size, b.size) >= 2 else (np.nan, np.nan)
     return Interval(float(a.mean() - b.mean()), float(lo), float(hi), int(n))
 
 

@@ -8,6 +8,9 @@ are synthetic (``tests.test_sweep.fake_run_arm``) or written by hand.
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
 
 from experiments import sweep as S
@@ -132,3 +135,88 @@ def test_time_arm_bad_counts_fail_before_compiling(monkeypatch, argv, capsys):
     with pytest.raises(SystemExit) as e:
         T.main(argv)
     assert e.value.code == 2 and argv[0] in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics of the report
+# --------------------------------------------------------------------------------------------
+
+
+def _one_task_cfgs(tmp_path, *, reps=1, grid=None, arms_overrides=None):
+    """A one-task PE on / off config (test data) for ``tests.test_sweep.fake_run_arm``."""
+    d = tmp_path / "configs"
+    d.mkdir(exist_ok=True)
+    arms_overrides = arms_overrides or {}
+    cfg = {
+        "name": "figr",
+        "title": "review",
+        "plot": {"kind": "curves", "metric": "success"},
+        "seed": 5,
+        "arms": [
+            {
+                "name": n,
+                "label": label,
+                "overrides": {"post_explore": pe, **arms_overrides.get(n, {})},
+            }
+            for n, label, pe in (("pe_on", "PE on", 1.0), ("pe_off", "PE off", 0.0))
+        ],
+        "compare": [["pe_on", "pe_off"]],
+        "tasks": [
+            {
+                "task": "TaskR",
+                "label": "R",
+                "overrides": {"total_steps": 1000, "eval_every": 250},
+                "grid": grid or {},
+                "reps": reps,
+            }
+        ],
+    }
+    (d / "figr.json").write_text(json.dumps(cfg))
+    return S.load_configs(d)
+
+
+def _fake_sweep(cfgs, out):
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    arms = S.expand(cfgs)
+    S.run_sweep(
+        arms,
+        out,
+        make_config=fake_make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=lambda s: None,
+    )
+    return arms
+
+
+def test_one_run_has_no_bootstrap_interval():
+    """One run gave the zero-width "95% interval" ``[v, v]``; a paired difference of one pair
+    ``[d, d]``, which excludes 0 whenever ``d != 0``."""
+    from experiments import stats as St
+
+    iv = St.bootstrap_ci(np.array([0.3]))
+    assert iv.mean == pytest.approx(0.3) and iv.n == 1
+    assert not np.isfinite(iv.lo) and not np.isfinite(iv.hi)
+    d = St.bootstrap_diff(np.array([0.9]), np.array([0.1]), np.array([0]))
+    assert d.mean == pytest.approx(0.8) and not np.isfinite(d.lo) and not np.isfinite(d.hi)
+    d = St.bootstrap_diff(np.array([0.9]), np.array([0.1, 0.2, 0.3]), paired=False)
+    assert not np.isfinite(d.lo) and not np.isfinite(d.hi)
+    # two runs do have an interval
+    two = St.bootstrap_ci(np.array([0.3, 0.5]))
+    assert two.lo == pytest.approx(0.3) and two.hi == pytest.approx(0.5)
+
+
+def test_report_with_one_seed_claims_no_difference(tmp_path):
+    """``--seeds 1`` on Fig. 5 (one run per arm): REPORT.md marked the PE on − off difference
+    ``*`` and wrote "AUC: PE on higher" from a single pair of runs."""
+    from experiments import report as Rep
+
+    cfgs = _one_task_cfgs(tmp_path, reps=1)
+    _fake_sweep(cfgs, tmp_path / "r")
+    text = Rep.build_report(tmp_path / "r", cfgs, n_resamples=500)
+    diff = [line for line in text.splitlines() if line.startswith("| PE on − PE off |")]
+    assert len(diff) == 1, text
+    assert " *" not in diff[0] and "higher" not in diff[0] and "lower" not in diff[0], diff[0]
+    rows = [line for line in text.splitlines() if line.startswith("| PE on | 1 |")]
+    assert len(rows) == 1 and "no interval" in rows[0], text
