@@ -353,9 +353,12 @@ def merge_hosts(parts: list[Results]) -> Results:
     ``hosts`` every host's device block.
 
     Raises:
-      Invalid: the parts do not hold every run exactly once.
+      Invalid: the parts do not hold every run exactly once, or have different spec hashes.
     """
     parts = sorted(parts, key=lambda r: r.meta.get("host", {}).get("index", 0))
+    hashes = sorted({str(r.meta.get("spec_hash")) for r in parts})
+    if len(hashes) > 1:
+        raise Invalid(f"host parts written for different specs (spec hashes {hashes})")
     index = np.concatenate([r.arrays["run_index"] for r in parts])
     order = np.argsort(index, kind="stable")
     if not np.array_equal(index[order], np.arange(index.size)):

@@ -220,3 +220,46 @@ def test_report_with_one_seed_claims_no_difference(tmp_path):
     assert " *" not in diff[0] and "higher" not in diff[0] and "lower" not in diff[0], diff[0]
     rows = [line for line in text.splitlines() if line.startswith("| PE on | 1 |")]
     assert len(rows) == 1 and "no interval" in rows[0], text
+
+
+# --------------------------------------------------------------------------------------------
+# Results files
+# --------------------------------------------------------------------------------------------
+
+
+def _curves(n_runs, k=3, level=0.0):
+    """Synthetic per-run curves of the shapes a results file needs (test data)."""
+    x = np.tile((np.arange(k) + 1) * 100, (n_runs, 1)).astype(np.int32)
+    y = np.full((n_runs, k), level, np.float32)
+    return {"env_steps": x, "success": y, "coverage": y, "entropy": y}
+
+
+def _write_host_part(root, spec, p, count, idx, level=0.0, name="T__a"):
+    from experiments import results as R
+
+    arrays = {**_curves(len(idx), level=level), "run_index": np.asarray(idx, np.int32)}
+    meta = {
+        "spec": spec,
+        "spec_hash": R.spec_hash(spec),
+        "n_runs": len(idx),
+        "num_evals": 3,
+        "host": {"index": p, "count": count},
+    }
+    return R.write(root / spec["config"] / f"{name}.host{p}of{count}.npz", arrays, meta)
+
+
+def test_host_parts_of_different_specs_are_not_merged(tmp_path):
+    """A host's part left from an earlier spec (e.g. before a budget change; that host then
+    crashed, or had not yet written when host 0 drew the report) was merged with the new part
+    of the other host into one arm: half its runs from another experiment."""
+    from experiments import results as R
+
+    new = {"config": "figX", "task": "T", "arm": "a", "smoke": False}
+    old = {**new, "smoke": True}
+    _write_host_part(tmp_path, new, 0, 2, [0, 1], level=0.9)
+    _write_host_part(tmp_path, old, 1, 2, [2, 3], level=0.1)
+    assert R.load_dir(tmp_path) == {}
+    # the same spec on both hosts merges
+    _write_host_part(tmp_path, new, 1, 2, [2, 3], level=0.8)
+    got = R.load_dir(tmp_path)[("figX", "T", "a")]
+    np.testing.assert_allclose(got.arrays["success"][:, 0], [0.9, 0.9, 0.8, 0.8])
