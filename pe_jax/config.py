@@ -53,6 +53,12 @@ def config(task_name: str, **overrides: Any):
     else:
         from pe_jax.config_deep import DeepConfig as cls
     check_fields(cls, overrides)
+    if "task" in overrides:
+        raise ValueError(
+            f"config field 'task': given twice ({task_name!r} and {overrides['task']!r}); "
+            f"pass the task only as the first argument"
+        )
+    check_leaf_types(cls, overrides)
     return cls.for_task(task_name, **overrides)
 
 
@@ -64,6 +70,49 @@ def check_fields(cls: type, overrides: dict[str, Any]) -> None:
         raise ValueError(
             f"unknown config field(s) {unknown} for {cls.__name__}; known fields: {sorted(known)}"
         )
+
+
+def check_leaf_types(cls: type, overrides: dict[str, Any]) -> None:
+    """Raise ``ValueError`` for an override of an array-leaf field (a float hyper-parameter)
+    that is not a real number or a real array (a string, ``None``, a list, a complex)."""
+    import jax
+    import jax.numpy as jnp
+
+    for f in dataclasses.fields(cls):
+        if f.name not in overrides or not f.metadata.get("pytree_node", True):
+            continue
+        value = overrides[f.name]
+        ok = isinstance(value, int | float | np.ndarray | np.generic | jax.Array)
+        dtype = getattr(value, "dtype", None)
+        if ok and dtype is not None:
+            ok = (jnp.issubdtype(dtype, jnp.number) or jnp.issubdtype(dtype, jnp.bool_)) and (
+                not jnp.issubdtype(dtype, jnp.complexfloating)
+            )
+        if not ok:
+            raise ValueError(
+                f"config field {f.name!r} must be a real number or array "
+                f"(np.array for a sweep), got {value!r}"
+            )
+
+
+def check_scalar_leaves(config: Any) -> None:
+    """Raise ``ValueError`` for an array leaf of ``config`` that is not a scalar.
+
+    A trainer runs one config; a config holding a sweep (a leaf of shape ``(n,)``) is run
+    by vmapping over that leaf, e.g.
+    ``jax.vmap(lambda e, k: pe_jax.train(cfg.replace(eps=e), k))(cfg.eps, keys)``. Shapes
+    are static, so this also works on tracers (inside ``jit``/``vmap``).
+    """
+    for f in dataclasses.fields(config):
+        if not f.metadata.get("pytree_node", True):
+            continue
+        value = getattr(config, f.name)
+        shape = getattr(value, "shape", ())
+        if shape != ():
+            raise ValueError(
+                f"config field {f.name!r} has shape {tuple(shape)}; a trainer runs one config: "
+                f"vmap over a swept field instead of passing the whole sweep"
+            )
 
 
 def _is_concrete(value: Any) -> bool:

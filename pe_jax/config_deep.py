@@ -204,6 +204,11 @@ class DeepConfig:
         base.update(overrides)
         if base.get("pe_rule") == "novelty" and base.get("max_pe_len") is None:
             cap = np.asarray(base.get("pe_scale_cap", cls.pe_scale_cap), np.float64)
+            if not np.all(np.isfinite(cap)):
+                raise ValueError(
+                    f"config field 'pe_scale_cap' must be finite unless max_pe_len is given, "
+                    f"got {base.get('pe_scale_cap')!r}"
+                )
             base["max_pe_len"] = math.ceil(base["n_pe"] * max(1.0, float(np.max(cap))))
         return cls(task=task_name, **base)
 
@@ -228,7 +233,7 @@ class DeepConfig:
         if self.buffer_size is not None:
             check_int("buffer_size", self.buffer_size, 1)
         if self.buffer_slack is not None:
-            check_range("buffer_slack", self.buffer_slack, 0.0, lo_open=True)
+            check_range("buffer_slack", self.buffer_slack, 0.0, lo_open=True, hi_open=True)
         check_bool("imgep", self.imgep)
         check_bool("eval_goal_set", self.eval_goal_set)
         if not isinstance(self.task_options, tuple) or not all(
@@ -247,36 +252,26 @@ class DeepConfig:
         check_range("clip_range", self.clip_range, 0.0, lo_open=True)
         check_range("norm_eps", self.norm_eps, 0.0, lo_open=True)
         check_int("n_test_rollouts", self.n_test_rollouts, 1)
-        leaves = (
-            self.lr_actor,
-            self.lr_critic,
-            self.gamma,
-            self.polyak,
-            self.action_l2,
-            self.random_eps,
-            self.noise_eps,
-            self.tau,
-            self.post_explore,
-            self.pe_quantile,
-            self.pe_frontier,
-            self.pe_beta,
-            self.pe_scale_cap,
-        )
-        if not all(_checkable(v) for v in leaves):
-            return  # unflattened inside a transformation (tracers, lowering placeholders)
-        check_range("lr_actor", self.lr_actor, 0.0)
-        check_range("lr_critic", self.lr_critic, 0.0)
-        check_range("gamma", self.gamma, 0.0, 1.0, hi_open=True)
-        check_range("polyak", self.polyak, 0.0, 1.0)
-        check_range("action_l2", self.action_l2, 0.0)
-        check_range("random_eps", self.random_eps, 0.0, 1.0)
-        check_range("noise_eps", self.noise_eps, 0.0)
-        check_range("tau", self.tau, 0.0)
-        check_range("post_explore", self.post_explore, 0.0, 1.0)
-        check_range("pe_quantile", self.pe_quantile, 0.0, 1.0)
-        check_range("pe_frontier", self.pe_frontier, 0.0)
-        check_range("pe_beta", self.pe_beta, 0.0)
-        check_range("pe_scale_cap", self.pe_scale_cap, 0.0)
+        for name, lo, hi, hi_open in (
+            ("lr_actor", 0.0, math.inf, False),
+            ("lr_critic", 0.0, math.inf, False),
+            ("gamma", 0.0, 1.0, True),
+            ("polyak", 0.0, 1.0, False),
+            ("action_l2", 0.0, math.inf, False),
+            ("random_eps", 0.0, 1.0, False),
+            ("noise_eps", 0.0, math.inf, False),
+            ("tau", 0.0, math.inf, True),  # (1/n)^inf is computed as exp(-inf · 0) = NaN
+            ("post_explore", 0.0, 1.0, False),
+            ("pe_quantile", 0.0, 1.0, False),
+            ("pe_frontier", 0.0, math.inf, False),
+            ("pe_beta", 0.0, math.inf, True),
+            ("pe_scale_cap", 0.0, math.inf, False),
+        ):
+            value = getattr(self, name)
+            # a leaf unflattened inside a transformation (tracer, lowering placeholder) is
+            # skipped on its own: it must not switch off the checks of the other leaves
+            if _checkable(value):
+                check_range(name, value, lo, hi, hi_open=hi_open)
 
     # --- derived values (computed, never written back) ----------------------------------
     @property

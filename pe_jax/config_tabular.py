@@ -209,7 +209,9 @@ class TabularConfig:
         ):
             value = getattr(self, name)
             if _is_value(value):
-                check_range(name, value, lo, hi)
+                # tau, p_pe, pe_beta = inf: NaN probabilities, infinite or NaN lengths
+                hi_open = hi == math.inf and name in ("tau", "p_pe", "pe_beta")
+                check_range(name, value, lo, hi, hi_open=hi_open)
         if _is_value(self.layout_seed) and not _is_tracer(self.layout_seed):
             arr = np.asarray(self.layout_seed)
             if not np.all(arr == np.round(arr)):

@@ -1,0 +1,101 @@
+"""Review of the public API: defects a user would hit (each test failed before its fix).
+
+Fast (no MJX task is compiled): configs are only built, the trainers run on tiny gridworld
+or toy configs, and the library functions are compared with NumPy references.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pe_jax
+
+TAB = "MiniGrid-FourRooms-v0"
+DEEP = "FetchReach-v4"  # only configs are built: no MJX model is loaded or compiled
+INF = math.inf
+
+
+# --- config validation ------------------------------------------------------------------
+
+
+def test_deep_unreadable_leaf_does_not_switch_off_the_other_checks():
+    """One leaf that is not a number (``None``, a placeholder as in a vmap ``in_axes`` tree)
+    used to skip the range checks of *every* leaf: ``gamma=5`` was accepted."""
+    cfg = pe_jax.config(DEEP)
+    with pytest.raises(ValueError, match="'gamma'"):
+        cfg.replace(tau=None, gamma=5.0)
+    with pytest.raises(ValueError, match="'random_eps'"):
+        cfg.replace(lr_actor=None, random_eps=2.0)
+    assert cfg.replace(tau=None).tau is None  # placeholders themselves stay allowed
+
+
+@pytest.mark.parametrize(
+    "task, overrides, field",
+    [
+        (TAB, dict(eps="0.1"), "eps"),
+        (TAB, dict(alpha=None), "alpha"),
+        (TAB, dict(eps=[0.1, 5.0]), "eps"),
+        (TAB, dict(tau=(0.1,)), "tau"),
+        (TAB, dict(layout_seed="3"), "layout_seed"),
+        (TAB, dict(gamma=1 + 2j), "gamma"),
+        (DEEP, dict(gamma="0.9"), "gamma"),
+        (DEEP, dict(lr_actor=None), "lr_actor"),
+        (DEEP, dict(tau=[0.1, 0.2]), "tau"),
+    ],
+)
+def test_config_refuses_non_numeric_leaves(task, overrides, field):
+    """``pe_jax.config`` accepted strings, ``None``, lists and complex numbers for the float
+    hyper-parameters silently (the run then failed inside the trace, or never)."""
+    with pytest.raises(ValueError, match=f"'{field}'"):
+        pe_jax.config(task, **overrides)
+
+
+def test_config_still_accepts_numbers_and_arrays():
+    for v in (0, 0.3, np.float32(0.3), np.array([0.0, 0.3]), jnp.asarray(0.3), True):
+        pe_jax.config(TAB, eps=v)
+    pe_jax.config(DEEP, tau=np.array([0.0, 0.5]), post_explore=jnp.asarray(0.0))
+
+
+@pytest.mark.parametrize(
+    "task, overrides, field",
+    [
+        (TAB, dict(p_pe=INF), "p_pe"),  # was OverflowError: cannot convert float infinity
+        (TAB, dict(p_pe=INF, pe_rule="novelty"), "p_pe"),  # was accepted
+        (TAB, dict(tau=INF), "tau"),  # was accepted; p(g) is NaN where n(g) = 1
+        (TAB, dict(pe_beta=INF, pe_rule="novelty"), "pe_beta"),  # NaN lengths
+        (DEEP, dict(tau=INF), "tau"),
+        (DEEP, dict(pe_beta=INF, pe_rule="novelty"), "pe_beta"),
+        (DEEP, dict(pe_scale_cap=INF, pe_rule="novelty"), "pe_scale_cap"),  # OverflowError
+        (DEEP, dict(buffer_slack=INF), "buffer_slack"),  # OverflowError at init, late
+    ],
+)
+def test_infinite_values_name_the_field(task, overrides, field):
+    with pytest.raises(ValueError, match=f"'{field}'"):
+        pe_jax.config(task, **overrides)
+
+
+def test_infinite_tau_would_give_nan_goal_probabilities():
+    """Why ``tau = inf`` is refused: ``(1/n)^tau`` is computed as ``exp(-tau log n)``, NaN at
+    ``n = 1`` (``inf · 0``)."""
+    from pe_jax import goal_bins, goal_space
+
+    counts = jnp.array([0, 1, 3], jnp.int32)
+    assert np.isnan(np.asarray(goal_space.goal_probs(goal_space.GoalSpace(counts), INF))).any()
+    assert np.isnan(np.asarray(goal_bins.bin_probs(counts, INF))).any()
+
+
+def test_infinite_cap_with_explicit_slot_is_fine():
+    cfg = pe_jax.config(DEEP, pe_rule="novelty", pe_scale_cap=INF, max_pe_len=60)
+    assert cfg.pe_slot_len == 60
+    assert pe_jax.config(TAB, pe_rule="novelty", pe_scale_cap=INF).max_pe_len == 100
+
+
+@pytest.mark.parametrize("task", [TAB, DEEP])
+def test_task_given_twice(task):
+    """``pe_jax.config(name, task=...)`` was a ``TypeError`` about ``for_task`` arguments."""
+    with pytest.raises(ValueError, match="'task'"):
+        pe_jax.config(task, task="MiniGrid-LavaGapS5-v0")
