@@ -35,6 +35,7 @@ from pe_jax import goal_space as gsp
 from pe_jax import her
 from pe_jax.agents import tabular_q
 from pe_jax.agents.tabular_q import Transitions
+from pe_jax.config import check_scalar_leaves
 from pe_jax.config_tabular import TabularConfig
 from pe_jax.post_explore import GO, PAD, decide, next_phase
 
@@ -389,6 +390,7 @@ def _as_arrays(config: TabularConfig) -> TabularConfig:
 def init(config: TabularConfig, key: jax.Array) -> TrainState:
     """Build the board, the zero Q-table and the goal space (one random episode of ``T``
     steps, counted in the budget)."""
+    check_scalar_leaves(config)
     config = _as_arrays(config)
     task = make_task(config.task)
     layout = initial_layout(config)

@@ -45,6 +45,7 @@ import jax.numpy as jnp
 
 from pe_jax import adaptive, goal_bins, replay
 from pe_jax.agents import ddpg
+from pe_jax.config import check_scalar_leaves
 from pe_jax.config_deep import DeepConfig
 
 # Private switch, read at trace time: ``False`` traces the reference fixed-length rollout and
@@ -455,6 +456,7 @@ def _evaluate(
 def init(config: DeepConfig, key: jax.Array) -> TrainState:
     """Fresh agent, empty buffer and counts (the goal-space initialisation episode is the
     first cycle's, see :func:`_cycle`)."""
+    check_scalar_leaves(config)
     st = _static(config)
     k_agent, key = jax.random.split(key)
     state = TrainState(

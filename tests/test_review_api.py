@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -99,3 +100,35 @@ def test_task_given_twice(task):
     """``pe_jax.config(name, task=...)`` was a ``TypeError`` about ``for_task`` arguments."""
     with pytest.raises(ValueError, match="'task'"):
         pe_jax.config(task, task="MiniGrid-LavaGapS5-v0")
+
+
+# --- pe_jax.train with a swept leaf that is not vmapped ----------------------------------
+
+
+def test_tabular_train_refuses_non_scalar_leaf():
+    """A config holding a sweep (``eps`` of shape ``(2,)``) given to ``train`` without a vmap
+    over it failed inside the trace ("Cannot broadcast to shape with fewer dimensions")."""
+    cfg = pe_jax.config(
+        "MiniGrid-LavaGapS5-v0", total_steps=200, eval_every=100, eps=np.array([0.1, 0.3])
+    )
+    with pytest.raises(ValueError, match="'eps'.*shape \\(2,\\)"):
+        jax.jit(pe_jax.train)(cfg, jax.random.key(0))
+    with pytest.raises(ValueError, match="'eps'"):
+        jax.jit(jax.vmap(pe_jax.train, in_axes=(None, 0)))(cfg, jax.random.split(jax.random.key(0)))
+
+
+def test_deep_init_refuses_non_scalar_leaf():
+    from tests.test_ddpg_toy import toy_config
+
+    cfg = toy_config(gamma=np.array([0.9, 0.98]))
+    with pytest.raises(ValueError, match="'gamma'.*shape \\(2,\\)"):
+        pe_jax.trainer(cfg).init(cfg, jax.random.key(0))
+
+
+def test_vmapped_sweep_still_runs_init():
+    """The documented sweep: leaves vmapped over, each trace sees scalars."""
+    cfg = pe_jax.config("MiniGrid-LavaGapS5-v0", total_steps=200, eval_every=100)
+    init = pe_jax.trainer(cfg).init
+    keys = jax.random.split(jax.random.key(0), 2)
+    st = jax.vmap(lambda e, k: init(cfg.replace(eps=e), k))(jnp.array([0.1, 0.3]), keys)
+    assert st.counts.shape[0] == 2
