@@ -129,9 +129,15 @@ class GymAdapter(gym.Env):
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self.grid:
-            a = np.asarray(action, dtype=np.int32)
-            if not self.action_space.contains(int(a)):
+            a = np.asarray(action)
+            # as Discrete.contains: an integer scalar (2.7 or "2" is not truncated/parsed)
+            if not (
+                a.shape == ()
+                and np.issubdtype(a.dtype, np.integer)
+                and self.action_space.contains(int(a))
+            ):
                 raise ValueError(f"action {action!r} is not in {self.action_space}")
+            a = a.astype(np.int32)
         else:
             a = np.asarray(action, dtype=np.float32).reshape(self.action_space.shape)
         self._state = self._step_fn(self._state, a)

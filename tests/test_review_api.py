@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 import pe_jax
 
 TAB = "MiniGrid-FourRooms-v0"
@@ -132,3 +133,33 @@ def test_vmapped_sweep_still_runs_init():
     keys = jax.random.split(jax.random.key(0), 2)
     st = jax.vmap(lambda e, k: init(cfg.replace(eps=e), k))(jnp.array([0.1, 0.3]), keys)
     assert st.counts.shape[0] == 2
+
+
+# --- envs ------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def grid_env():
+    from envs.gym_adapter import GymAdapter
+
+    return GymAdapter(envs.make("MiniGrid-LavaGapS5-v0"), seed=0)
+
+
+@pytest.mark.parametrize("bad", [2.7, 2.0, "2", np.array([2]), np.float32(1.0)])
+def test_gym_adapter_refuses_non_integer_actions(grid_env, bad):
+    """A fractional action was truncated (2.7 -> forward) and "2" parsed, silently; a (1,)
+    array raised a bare ``TypeError``. ``Discrete(7).contains`` refuses all of them."""
+    grid_env.reset()
+    assert not grid_env.action_space.contains(bad)
+    with pytest.raises(ValueError, match="not in Discrete"):
+        grid_env.step(bad)
+
+
+@pytest.mark.parametrize("good", [2, np.int64(2), np.array(2, np.int32), jnp.int32(2)])
+def test_gym_adapter_accepts_integer_actions(grid_env, good):
+    obs0, _ = grid_env.reset(seed=3)
+    obs, *_ = grid_env.step(good)
+    grid_env.reset(seed=3)
+    ref, *_ = grid_env.step(2)
+    np.testing.assert_array_equal(obs, ref)
+    assert obs0.shape == (3,)
