@@ -224,13 +224,19 @@ def build_report(
             if not arms:
                 continue
             lines += [f"### {t.get('label', t['task'])} (`{t['task']}`)", ""]
-            r0 = arms[0][1]
-            steps = int(np.max(r0.arrays["env_steps"][:, -1]))
-            lines += [
-                f"{r0.meta['n_runs']} runs per arm, {r0.meta['num_evals']} evaluations, "
-                f"{steps:,} env steps per run.",
-                "",
+            sizes = [
+                (r.meta["n_runs"], r.meta["num_evals"], int(np.max(r.arrays["env_steps"][:, -1])))
+                for _, r in arms
             ]
+            if len(set(sizes)) == 1:
+                n, k, steps = sizes[0]
+                lines += [f"{n} runs per arm, {k} evaluations, {steps:,} env steps per run.", ""]
+            else:  # arms of other seeds or budgets: each its own
+                each = [
+                    f"{label}: {n} runs, {k} evaluations, {steps:,} env steps per run"
+                    for (label, _), (n, k, steps) in zip(arms, sizes, strict=True)
+                ]
+                lines += ["; ".join(each) + ".", ""]
             header, rows = task_table(arms, n_resamples=n_resamples, seed=seed)
             lines += _table(header, rows) + [""]
             pairs = []

@@ -263,3 +263,34 @@ def test_host_parts_of_different_specs_are_not_merged(tmp_path):
     _write_host_part(tmp_path, new, 1, 2, [2, 3], level=0.8)
     got = R.load_dir(tmp_path)[("figX", "T", "a")]
     np.testing.assert_allclose(got.arrays["success"][:, 0], [0.9, 0.9, 0.8, 0.8])
+
+
+def test_report_task_line_with_arms_of_different_sizes(tmp_path):
+    """After ``--arms pe_off --seeds 3`` (or with arms of other budgets), the line above a
+    task's table still said "<n> runs per arm, <k> evaluations" with the first arm's numbers."""
+    from experiments import report as Rep
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    cfgs = _one_task_cfgs(tmp_path, reps=2, arms_overrides={"pe_off": {"eval_every": 500}})
+    out = tmp_path / "r"
+    _fake_sweep(cfgs, out)
+    pe_off = S.select(S.expand(cfgs, seeds=3), [], ["pe_off"])
+    S.run_sweep(
+        pe_off,
+        out,
+        make_config=fake_make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=lambda s: None,
+    )
+    text = Rep.build_report(out, cfgs, n_resamples=500)
+    assert "runs per arm" not in text, text
+    assert "PE on: 2 runs, 4 evaluations, 1,000 env steps per run" in text, text
+    assert "PE off: 3 runs, 2 evaluations, 1,000 env steps per run" in text, text
+    assert "| PE off | 3 |" in text and "independent" in text
+    # arms of the same size keep the one-line summary
+    (tmp_path / "s").mkdir()
+    same = _one_task_cfgs(tmp_path / "s", reps=2)
+    _fake_sweep(same, tmp_path / "s" / "r")
+    text = Rep.build_report(tmp_path / "s" / "r", same, n_resamples=500)
+    assert "2 runs per arm, 4 evaluations, 1,000 env steps per run." in text
