@@ -143,6 +143,8 @@ def check_range(
     """
     if not _is_concrete(value):
         return
+    if isinstance(value, str | bytes):  # np.asarray would parse "2" as 2.0
+        raise ValueError(f"config field {field!r} must be a number, got {value!r}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):

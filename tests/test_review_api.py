@@ -163,3 +163,11 @@ def test_gym_adapter_accepts_integer_actions(grid_env, good):
     ref, *_ = grid_env.step(2)
     np.testing.assert_array_equal(obs, ref)
     assert obs0.shape == (3,)
+
+
+@pytest.mark.parametrize("field", ["buffer_slack", "clip_obs", "clip_range", "norm_eps"])
+def test_deep_float_fields_refuse_numeric_strings(field):
+    """``check_range`` parsed ``"2"`` as 2.0, so ``buffer_slack="2"`` passed and failed later
+    in ``buffer_episodes`` (``'2' * size / slot_len``: a ``TypeError``)."""
+    with pytest.raises(ValueError, match=f"'{field}' must be a number"):
+        pe_jax.config(DEEP, **{field: "2"})
