@@ -294,3 +294,81 @@ def test_report_task_line_with_arms_of_different_sizes(tmp_path):
     _fake_sweep(same, tmp_path / "s" / "r")
     text = Rep.build_report(tmp_path / "s" / "r", same, n_resamples=500)
     assert "2 runs per arm, 4 evaluations, 1,000 env steps per run." in text
+
+
+# --------------------------------------------------------------------------------------------
+# Checked and found correct (independent NumPy references)
+# --------------------------------------------------------------------------------------------
+
+
+def test_auc_hand_computed_on_uneven_evaluation_points():
+    """Trapezoid AUC over env steps / the env-step range, computed by hand."""
+    from experiments import stats as St
+
+    x = np.array([[100, 200, 400], [50, 100, 150]])
+    y = np.array([[0.0, 0.5, 1.0], [1.0, 1.0, 0.0]])
+    # row 0: (100 * 0.25 + 200 * 0.75) / 300; row 1: (50 * 1 + 50 * 0.5) / 100
+    np.testing.assert_allclose(St.normalised_auc(x, y), [175 / 300, 0.75], rtol=1e-12)
+    np.testing.assert_allclose(St.normalised_auc(np.array([[7]]), np.array([[0.4]])), [0.4])
+
+
+def test_stratified_and_paired_bootstrap_against_a_loop_reference():
+    """Percentile bootstrap, stratified by group and paired, against a plain loop with its own
+    random stream (Monte Carlo agreement)."""
+    from experiments import stats as St
+
+    rng = np.random.default_rng(11)
+    g = np.repeat([0, 1, 2], [4, 6, 5])
+    a = rng.normal(g * 0.3, 0.2)
+    b = a - 0.05 + rng.normal(0, 0.05, a.size)
+    ref_rng = np.random.default_rng(99)
+    means, diffs = [], []
+    for _ in range(20000):
+        idx = np.concatenate(
+            [ref_rng.choice(np.flatnonzero(g == k), (g == k).sum()) for k in range(3)]
+        )
+        means.append(a[idx].mean())
+        diffs.append(a[idx].mean() - b[idx].mean())
+    iv = St.bootstrap_ci(a, g, n_resamples=20000)
+    d = St.bootstrap_diff(a, b, g, n_resamples=20000)
+    assert iv.mean == pytest.approx(a.mean()) and d.mean == pytest.approx(a.mean() - b.mean())
+    lo, hi = np.quantile(means, [0.025, 0.975])
+    assert iv.lo == pytest.approx(lo, abs=0.01) and iv.hi == pytest.approx(hi, abs=0.01)
+    lo, hi = np.quantile(diffs, [0.025, 0.975])
+    assert d.lo == pytest.approx(lo, abs=0.005) and d.hi == pytest.approx(hi, abs=0.005)
+    # stratification narrows the interval here (group means differ): unstratified is wider
+    flat = St.bootstrap_ci(a, n_resamples=20000)
+    assert flat.hi - flat.lo > iv.hi - iv.lo
+
+
+def test_report_with_nan_success_when_eval_goal_set_is_off(tmp_path):
+    """Deep runs with ``eval_goal_set`` off have NaN success: its columns read n/a, the other
+    metrics (task success among them) still get intervals and differences."""
+    from experiments import report as Rep
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    def nan_success(configs, keys, **kw):
+        out = fake_run_arm(configs, keys, **kw)
+        out["task_success"] = out["success"].copy()
+        out["success"] = np.full_like(out["success"], np.nan)
+        return out
+
+    cfgs = _one_task_cfgs(tmp_path, reps=4)
+    out = tmp_path / "r"
+    S.run_sweep(
+        S.expand(cfgs),
+        out,
+        make_config=fake_make_config,
+        run_arm=nan_success,
+        progress=False,
+        log=lambda s: None,
+    )
+    text = Rep.build_report(out, cfgs, n_resamples=500)
+    (row,) = [line for line in text.splitlines() if line.startswith("| PE on | 4 |")]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2:4] == ["n/a (non-finite)", "n/a (non-finite)"]  # final success, AUC
+    assert all("[" in c for c in cells[4:7])  # coverage, entropy, task success
+    (diff,) = [line for line in text.splitlines() if line.startswith("| PE on − PE off |")]
+    cells = [c.strip() for c in diff.strip("|").split("|")]
+    assert cells[1:3] == ["n/a (non-finite)", "n/a (non-finite)"] and cells[-1] == "n/a"
+    assert "[" in cells[5]  # Δ final task success
