@@ -638,8 +638,12 @@ def list_arms(
     log: Callable[[str], None] = log_line,
 ) -> None:
     """Print every arm with its runs, budget and status (no training)."""
+    # text columns at least one space wider than their longest entry
+    wc = max([7, *(len(a.config) + 1 for a in arms)])
+    wt = max([30, *(len(a.task) + 1 for a in arms)])
+    wa = max([10, *(len(a.arm) + 1 for a in arms)])
     header = (
-        f"{'figure':<8}{'task':<30}{'arm':<10}{'runs':>6}{'steps/run':>11}"
+        f"{'figure':<{wc}}{'task':<{wt}}{'arm':<{wa}}{'runs':>6}{'steps/run':>11}"
         f"{'eval every':>11}{'evals':>7}{'env steps':>13}  status"
     )
     log(header)
@@ -662,7 +666,7 @@ def list_arms(
             status = f"unavailable: {e}"
         total += steps * arm.n_runs
         log(
-            f"{arm.config:<8}{arm.task:<30}{arm.arm:<10}{arm.n_runs:>6}{steps:>11}"
+            f"{arm.config:<{wc}}{arm.task:<{wt}}{arm.arm:<{wa}}{arm.n_runs:>6}{steps:>11}"
             f"{every:>11}{evals:>7}{steps * arm.n_runs:>13}  {status}"
         )
     log(f"{len(arms)} arms, {total} env steps in all")

@@ -372,3 +372,23 @@ def test_report_with_nan_success_when_eval_goal_set_is_off(tmp_path):
     cells = [c.strip() for c in diff.strip("|").split("|")]
     assert cells[1:3] == ["n/a (non-finite)", "n/a (non-finite)"] and cells[-1] == "n/a"
     assert "[" in cells[5]  # Δ final task success
+
+
+# --------------------------------------------------------------------------------------------
+# --list, figures
+# --------------------------------------------------------------------------------------------
+
+
+def test_list_columns_stay_apart_for_every_config_and_task(tmp_path):
+    """``--list --only adaptive`` printed ``adaptiveMiniGrid-LavaGapS7-v0``: the figure column
+    was 8 characters wide and "adaptive" has 8."""
+    cfgs = S.load_configs()
+    arms = S.expand(cfgs)
+    logs: list[str] = []
+
+    def budget_only(task, **ov):
+        raise S.Unavailable("not needed for the listing")
+
+    S.list_arms(arms, tmp_path / "none", make_config=budget_only, log=logs.append)
+    for arm, line in zip(arms, logs[1:-1], strict=True):
+        assert line.split()[:3] == [arm.config, arm.task, arm.arm], line
