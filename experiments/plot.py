@@ -181,9 +181,12 @@ def _selected_runs(r: R.Results, select: dict) -> np.ndarray:
 
 
 def nearest_eval(env_steps: np.ndarray, at_steps: float) -> int:
-    """Index of the evaluation point whose mean env-step count is nearest ``at_steps``."""
+    """Index of the evaluation point whose mean env-step count is nearest ``at_steps``
+    (``inf``: the last)."""
     x = np.asarray(env_steps, np.float64)
     x = x.mean(axis=0) if x.ndim == 2 else x
+    if at_steps == np.inf:  # |x - inf| is inf everywhere: argmin would give the first
+        return x.size - 1
     return int(np.argmin(np.abs(x - at_steps)))
 
 

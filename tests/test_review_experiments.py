@@ -392,3 +392,14 @@ def test_list_columns_stay_apart_for_every_config_and_task(tmp_path):
     S.list_arms(arms, tmp_path / "none", make_config=budget_only, log=logs.append)
     for arm, line in zip(arms, logs[1:-1], strict=True):
         assert line.split()[:3] == [arm.config, arm.task, arm.arm], line
+
+
+def test_fig4_without_at_steps_shows_the_last_evaluation():
+    """``draw_traces_heatmaps`` defaults ``at_steps`` to ``inf`` (the last evaluation), but
+    ``nearest_eval`` gave index 0 for it: ``|x - inf|`` is ``inf`` everywhere and ``argmin``
+    takes the first."""
+    from experiments import plot as P
+
+    x = np.array([[100, 200, 300], [110, 210, 310]])
+    assert P.nearest_eval(x, np.inf) == 2
+    assert P.nearest_eval(x, 190) == 1 and P.nearest_eval(x, -np.inf) == 0
