@@ -247,6 +247,12 @@ class DeepConfig:
         check_choice("pe_rule", self.pe_rule, PE_RULES)
         if self.max_pe_len is not None:
             check_int("max_pe_len", self.max_pe_len, 0)
+            if self.pe_rule == "fixed" and self.max_pe_len < self.n_pe:
+                # the fixed rule is not clipped to the slot (adaptive rules are)
+                raise ValueError(
+                    f"config field 'max_pe_len' = {self.max_pe_len} is below n_pe = {self.n_pe} "
+                    f"with pe_rule='fixed'; raise max_pe_len"
+                )
         check_choice("eval_success", self.eval_success, EVAL_SUCCESS)
         check_range("clip_obs", self.clip_obs, 0.0, lo_open=True)
         check_range("clip_range", self.clip_range, 0.0, lo_open=True)

@@ -171,3 +171,20 @@ def test_deep_float_fields_refuse_numeric_strings(field):
     in ``buffer_episodes`` (``'2' * size / slot_len``: a ``TypeError``)."""
     with pytest.raises(ValueError, match=f"'{field}' must be a number"):
         pe_jax.config(DEEP, **{field: "2"})
+
+
+def test_deep_fixed_rule_refuses_a_slot_shorter_than_n_pe():
+    """``max_pe_len`` is the post-exploration slot, and adaptive lengths are clipped to it, but
+    the fixed rule's ``n_pe`` was not: with ``n_pe=5, max_pe_len=1`` on the toy task a goal
+    reached at step 1 gave episodes of 1 + 5 steps under ``"fixed"`` and 1 + 1 under
+    ``"quantile"`` with ``q = 1`` (documented to be exactly ``fixed``). The tabular config
+    refuses the same mismatch ("raise max_pe_len")."""
+    from tests.test_ddpg_toy import toy_config
+
+    with pytest.raises(ValueError, match="'max_pe_len'"):
+        toy_config(n_pe=5, max_pe_len=1)
+    with pytest.raises(ValueError, match="'max_pe_len'"):
+        pe_jax.config(DEEP, max_pe_len=10)  # FetchReach n_pe = 30
+    assert toy_config(n_pe=5, max_pe_len=5).pe_slot_len == 5
+    assert toy_config(n_pe=5, max_pe_len=1, pe_rule="quantile").pe_slot_len == 1
+    assert toy_config(n_pe=5, max_pe_len=8).slot_len == 28
