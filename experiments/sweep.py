@@ -2,9 +2,11 @@
 
 Usage::
 
-    python -m experiments.sweep [--only fig3,fig4,...] [--smoke] [--seeds N] [--out DIR]
-                                [--figures DIR] [--force] [--device cpu|gpu] [--list]
-                                [--checkpoint-every S] [--no-checkpoint]
+    python -m experiments.sweep [--only fig3,fig4,...] [--tasks T,...] [--arms A,...]
+                                [--smoke] [--seeds N] [--out DIR] [--figures DIR] [--force]
+                                [--device cpu|gpu] [--cpu-devices N] [--list]
+                                [--checkpoint-every S] [--no-checkpoint] [--no-progress]
+                                [--no-figures]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,

@@ -403,3 +403,20 @@ def test_fig4_without_at_steps_shows_the_last_evaluation():
     x = np.array([[100, 200, 300], [110, 210, 310]])
     assert P.nearest_eval(x, np.inf) == 2
     assert P.nearest_eval(x, 190) == 1 and P.nearest_eval(x, -np.inf) == 0
+
+
+# --------------------------------------------------------------------------------------------
+# Docstrings
+# --------------------------------------------------------------------------------------------
+
+
+def test_sweep_usage_docstring_lists_every_option(capsys):
+    """The module docstring's usage block lacked --tasks, --arms, --cpu-devices, --no-progress
+    and --no-figures."""
+    import re
+
+    with pytest.raises(SystemExit):
+        S.parse_args(["--help"])
+    options = set(re.findall(r"(?<![\w-])(--[a-z][a-z-]+)", capsys.readouterr().out)) - {"--help"}
+    usage = S.__doc__.split("Each figure is")[0]
+    assert options and not sorted(o for o in options if o not in usage)
