@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m experiments.report [--results DIR]
+    python -m experiments.report [--results DIR] [--resamples N]
 
 For every config that owns runs (``fig3``, ``fig5``, later ``adaptive``) one section; in it, per
 task, a table of the arms: final success, normalised area under the success curve, final

@@ -410,13 +410,28 @@ def test_fig4_without_at_steps_shows_the_last_evaluation():
 # --------------------------------------------------------------------------------------------
 
 
-def test_sweep_usage_docstring_lists_every_option(capsys):
-    """The module docstring's usage block lacked --tasks, --arms, --cpu-devices, --no-progress
-    and --no-figures."""
+def _options(main, capsys) -> set[str]:
     import re
 
     with pytest.raises(SystemExit):
-        S.parse_args(["--help"])
-    options = set(re.findall(r"(?<![\w-])(--[a-z][a-z-]+)", capsys.readouterr().out)) - {"--help"}
+        main(["--help"])
+    return set(re.findall(r"(?<![\w-])(--[a-z][a-z-]+)", capsys.readouterr().out)) - {"--help"}
+
+
+def test_sweep_usage_docstring_lists_every_option(capsys):
+    """The module docstring's usage block lacked --tasks, --arms, --cpu-devices, --no-progress
+    and --no-figures."""
+    options = _options(S.parse_args, capsys)
     usage = S.__doc__.split("Each figure is")[0]
+    assert options and not sorted(o for o in options if o not in usage)
+
+
+@pytest.mark.parametrize("module", ["plot", "report", "time_arm"])
+def test_other_usage_docstrings_list_every_option(module, capsys):
+    """report's usage line lacked --resamples."""
+    import importlib
+
+    mod = importlib.import_module(f"experiments.{module}")
+    options = _options(mod.main, capsys)
+    usage = mod.__doc__.split("Usage::")[1].split("\n\n")[1]
     assert options and not sorted(o for o in options if o not in usage)
