@@ -188,3 +188,44 @@ def test_deep_fixed_rule_refuses_a_slot_shorter_than_n_pe():
     assert toy_config(n_pe=5, max_pe_len=5).pe_slot_len == 5
     assert toy_config(n_pe=5, max_pe_len=1, pe_rule="quantile").pe_slot_len == 1
     assert toy_config(n_pe=5, max_pe_len=8).slot_len == 28
+
+
+# --- library functions against NumPy references ------------------------------------------
+
+
+def test_tabular_sweep_touches_only_the_goals_slice_and_matches_numpy():
+    """The module docstring said a sweep for goal ``g`` works on ``Q[:, g, :]``; the table is
+    goal-major, ``Q[g, s, a]`` (``init`` gives ``(n_goals, n_states, n_actions)``), so it is
+    ``Q[g]``. Reference: the update of the module docstring, one ``t`` after another."""
+    from pe_jax.agents import tabular_q
+    from pe_jax.post_explore import GO
+
+    rng = np.random.default_rng(0)
+    n_goals, n_states, n_actions, L = 5, 8, 3, 12
+    s = rng.integers(0, n_states, L + 1)
+    tr = tabular_q.Transitions(
+        s_tm1=jnp.asarray(s[:-1], jnp.int32),
+        a_tm1=jnp.asarray(rng.integers(0, n_actions, L), jnp.int32),
+        s_t=jnp.asarray(s[1:], jnp.int32),
+        cell_t=jnp.asarray(rng.integers(0, n_goals, L), jnp.int32),
+        terminal_t=jnp.asarray(rng.random(L) < 0.1),
+        phase=jnp.full((L,), GO, jnp.int32),
+    )
+    q0 = jnp.asarray(rng.random((n_goals, n_states, n_actions)), jnp.float32)
+    g, t_end, alpha, gamma = 2, 9, 0.3, 0.9
+    lanes = tabular_q.SweepLanes(
+        goal=jnp.array([g], jnp.int32),
+        t_end=jnp.array([t_end], jnp.int32),
+        repeats=jnp.ones(1, jnp.int32),
+    )
+    q1 = np.asarray(tabular_q.sweep(q0, tr, lanes, alpha, gamma, width=2))
+    ref = np.asarray(q0, np.float64).copy()
+    for t in range(t_end + 1):
+        r = float(tr.cell_t[t] == g)
+        d = r or bool(tr.terminal_t[t])
+        target = r + gamma * (1 - d) * ref[g, int(tr.s_t[t])].max()
+        i = (g, int(tr.s_tm1[t]), int(tr.a_tm1[t]))
+        ref[i] += alpha * (target - ref[i])
+    others = [k for k in range(n_goals) if k != g]
+    np.testing.assert_array_equal(q1[others], np.asarray(q0)[others])
+    np.testing.assert_allclose(q1[g], ref[g], rtol=1e-5, atol=1e-6)

@@ -11,7 +11,7 @@ goal ``g``::
 
 with ``r_t = 1[cell(s_t) = g]`` and ``d_t = r_t ∨ terminal_t`` (no bootstrap after reaching
 the goal or a terminal tile), for ``t = 0 .. t_end``. A sweep for goal ``g`` reads and writes
-only the slice ``Q[:, g, :]``, so sweeps for *different* goals commute: :func:`sweep` runs one
+only the slice ``Q[g]``, so sweeps for *different* goals commute: :func:`sweep` runs one
 lane per distinct goal in parallel (vectorised) and repeats within a lane sequentially, which
 equals running the sweeps one after another (the NumPy reference in the tests does that).
 
