@@ -10,7 +10,8 @@ arms and colours) this reads the matching results files under ``--results`` (def
 ``figures/``). Nothing is recomputed and no JAX code runs.
 
 ``--partial`` previews a sweep that is still running: the curves figures also show the arms
-that have only a checkpoint so far (``<config>/<task>__<arm>.npz.ckpt``, see
+that have only a checkpoint so far, or are being redone for a new spec over an old results file
+(``<config>/<task>__<arm>.npz.ckpt``, see
 :mod:`experiments.checkpoint`), up to their last checkpointed evaluation and labelled
 ``k/n evals``; they are written to ``figures/partial/`` by default, never over the figures of
 finished results.
@@ -86,7 +87,8 @@ def load_partial(results_dir: str | os.PathLike) -> dict[tuple[str, str, str], R
 
     Returns ``{(config, task, arm): Results}`` with ``arrays`` the per-evaluation metrics of
     the checkpoint, ``(n_runs, done, ...)``, and ``meta`` ``{"spec": {config, task, arm},
-    "partial": [done, num_evals], "n_runs": n_runs}``; config, task and arm come from the
+    "partial": [done, num_evals], "n_runs": n_runs, "spec_hash": the spec hash in the
+    checkpoint's identity (None if absent)}``; config, task and arm come from the
     sweep's file naming, ``<config>/<task>__<arm>.npz.ckpt``. Unreadable checkpoints and the
     per-host checkpoints of a multi-host sweep are skipped.
     """
@@ -99,6 +101,7 @@ def load_partial(results_dir: str | os.PathLike) -> dict[tuple[str, str, str], R
         try:
             with C.open_checkpoint(p) as ck:
                 done, total = int(ck.meta["done"]), int(ck.meta["num_evals"])
+                spec_hash = (ck.meta.get("identity") or {}).get("spec_hash")
                 names = list(ck.meta["metrics"])
                 arrays = {n: np.asarray(ck.get(f"metric_{j}")) for j, n in enumerate(names)}
         except (C.Invalid, KeyError, TypeError, ValueError):
@@ -110,6 +113,7 @@ def load_partial(results_dir: str | os.PathLike) -> dict[tuple[str, str, str], R
             "spec": {"config": p.parent.name, "task": task, "arm": arm},
             "partial": [done, total],
             "n_runs": n_runs,
+            "spec_hash": spec_hash,
         }
         out[(p.parent.name, task, arm)] = R.Results(arrays=arrays, meta=meta, path=p)
     return out
@@ -372,14 +376,19 @@ def draw_figures(
     A figure is redrawn only when one of its files is missing or older than a results file it
     shows (or with ``force``). Figures without any results are skipped with a message.
     With ``partial``, the curves figures also show checkpointed arms that have no results file
-    yet (:func:`load_partial`; always redrawn). Returns ``{name: written paths}`` (empty list
+    yet, or whose results file is of another spec than the checkpoint (the arm is being redone)
+    (:func:`load_partial`; always redrawn). Returns ``{name: written paths}`` (empty list
     when skipped or up to date).
     """
     results_dir, out = Path(results_dir), Path(out)
     loaded = R.load_dir(results_dir)
     partials = {}
     if partial:
-        partials = {k: v for k, v in load_partial(results_dir).items() if k not in loaded}
+        partials = {
+            k: v
+            for k, v in load_partial(results_dir).items()
+            if k not in loaded or v.meta["spec_hash"] not in (None, loaded[k].meta.get("spec_hash"))
+        }
         force = True
     written: dict[str, list[Path]] = {}
     for name in names:

@@ -435,3 +435,54 @@ def test_other_usage_docstrings_list_every_option(module, capsys):
     options = _options(mod.main, capsys)
     usage = mod.__doc__.split("Usage::")[1].split("\n\n")[1]
     assert options and not sorted(o for o in options if o not in usage)
+
+
+def _sweep_checkpoint(path, done, total, n_runs, spec_hash):
+    """A checkpoint as the sweep's runner writes it (metrics so far, identity with the spec
+    hash), synthetic metrics."""
+    from experiments import checkpoint as C
+
+    metrics = {
+        "env_steps": np.cumsum(np.full((n_runs, done), 250, np.int32), axis=1),
+        "success": np.full((n_runs, done), 0.5, np.float32),
+    }
+    names = sorted(metrics)
+    members = [("state_0", lambda: np.zeros((n_runs, 3), np.float32))]
+    members += [(f"metric_{j}", lambda n=n: metrics[n]) for j, n in enumerate(names)]
+    meta = {
+        "format": C.FORMAT,
+        "done": done,
+        "num_evals": total,
+        "metrics": names,
+        "identity": {"spec_hash": spec_hash, "runner": {}},
+    }
+    C.write(path, members, lambda described: meta)
+
+
+def test_partial_preview_shows_the_running_redo_not_the_stale_results(tmp_path, monkeypatch):
+    """An arm being redone after a spec change (new seeds or budgets) has its old results file
+    and a checkpoint of the new spec; ``plot --partial`` drew the old finished curves and hid
+    the running arm. A checkpoint of the results' own spec (left by a crash between writing
+    the results and deleting it) still loses to the results."""
+    from experiments import checkpoint as C
+    from experiments import plot as P
+    from experiments import results as R
+
+    cfgs = _one_task_cfgs(tmp_path, reps=2)
+    out = tmp_path / "r"
+    on, off = _fake_sweep(cfgs, out)
+    _sweep_checkpoint(C.path_for(on.path(out)), 2, 4, 3, "0123456789abcdef")  # a redo
+    _sweep_checkpoint(C.path_for(off.path(out)), 2, 4, 2, R.spec_hash(off.spec()))  # leftover
+    seen = {}
+
+    def capture(cfg, run_cfg, res, out_dir):
+        seen.update(res)
+        return []
+
+    monkeypatch.setitem(P.DRAWERS, "curves", capture)
+    P.draw_figures(out, tmp_path / "f", ["figr"], cfgs, partial=True, log=lambda s: None)
+    assert seen[("TaskR", "pe_on")].meta.get("partial") == [2, 4]  # the redo in progress
+    assert seen[("TaskR", "pe_off")].meta.get("partial") is None  # the finished results
+    seen.clear()
+    P.draw_figures(out, tmp_path / "f", ["figr"], cfgs, force=True, log=lambda s: None)
+    assert all(r.meta.get("partial") is None for r in seen.values())  # without --partial
