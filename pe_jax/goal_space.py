@@ -38,7 +38,7 @@ def add_visits(gs: GoalSpace, cells: jax.Array, mask: jax.Array | bool = True) -
     """``n(c) += 1`` for every entry of ``cells`` where ``mask`` holds (duplicates add up)."""
     cells = jnp.asarray(cells, jnp.int32)
     inc = jnp.broadcast_to(jnp.asarray(mask, jnp.int32), cells.shape)
-    return GoalSpace(counts=gs.counts.at[cells].add(inc))
+    return gs._replace(counts=gs.counts.at[cells].add(inc))
 
 
 def visited(gs: GoalSpace) -> jax.Array:

@@ -229,3 +229,18 @@ def test_tabular_sweep_touches_only_the_goals_slice_and_matches_numpy():
     others = [k for k in range(n_goals) if k != g]
     np.testing.assert_array_equal(q1[others], np.asarray(q0)[others])
     np.testing.assert_allclose(q1[g], ref[g], rtol=1e-5, atol=1e-6)
+
+
+def test_goal_space_add_visits_keeps_the_grid():
+    """``add_visits`` rebuilt the ``GoalSpace`` from the counts alone, dropping ``blocked``, so
+    the frontier rule refused the updated goal space ("needs the goal space's grid")."""
+    from pe_jax import adaptive, goal_space
+
+    blocked = jnp.array([[False, False, True], [False, False, False]])
+    gs = goal_space.GoalSpace(jnp.zeros(6, jnp.int32), blocked=blocked)
+    gs2 = goal_space.add_visits(gs, jnp.array([0, 0, 4]), jnp.array([True, True, False]))
+    np.testing.assert_array_equal(gs2.counts, [2, 0, 0, 0, 0, 0])
+    assert gs2.blocked is blocked
+    cfg = pe_jax.config(TAB, pe_rule="frontier", pe_frontier=2.0)
+    d = adaptive.frontier_rule(gs2, jnp.int32(0), jnp.int32(4), cfg)  # neighbours 1, 3 free, new
+    assert bool(d.do_pe) and int(d.n_pe) == 2
