@@ -165,17 +165,26 @@ def _check_config(cfg: dict, all_cfgs: dict[str, dict]) -> None:
     for a, b in cfg.get("compare", []):
         if a not in arm_names or b not in arm_names:
             raise ValueError(f"config {name!r}: compare [{a!r}, {b!r}] names an unknown arm")
+    seen: set[str] = set()
     for t in cfg["tasks"]:
         if "task" not in t:
             raise ValueError(f"config {name!r}: every task entry needs a 'task'")
-        reps = t.get("reps", 1)
-        if not isinstance(reps, int) or reps < 1:
-            raise ValueError(f"config {name!r}, task {t['task']}: 'reps' must be a positive int")
-        for field, values in t.get("grid", {}).items():
-            if not isinstance(values, list) or not values:
+        if t["task"] in seen:  # its entries would share (and overwrite) one results file
+            raise ValueError(f"config {name!r}: task {t['task']!r} is listed more than once")
+        seen.add(t["task"])
+        # the task's own reps / grid, and its smoke block's (which replace them with --smoke)
+        for block, where in ((t, ""), (t.get("smoke") or {}, " (smoke)")):
+            reps = block.get("reps", 1)
+            if not isinstance(reps, int) or reps < 1:
                 raise ValueError(
-                    f"config {name!r}, task {t['task']}: grid {field!r} must be a non-empty list"
+                    f"config {name!r}, task {t['task']}{where}: 'reps' must be a positive int"
                 )
+            for field, values in (block.get("grid") or {}).items():
+                if not isinstance(values, list) or not values:
+                    raise ValueError(
+                        f"config {name!r}, task {t['task']}{where}: grid {field!r} must be a "
+                        "non-empty list"
+                    )
 
 
 def run_config_of(name: str, cfgs: dict[str, dict]) -> dict:

@@ -486,3 +486,51 @@ def test_partial_preview_shows_the_running_redo_not_the_stale_results(tmp_path, 
     seen.clear()
     P.draw_figures(out, tmp_path / "f", ["figr"], cfgs, force=True, log=lambda s: None)
     assert all(r.meta.get("partial") is None for r in seen.values())  # without --partial
+
+
+# --------------------------------------------------------------------------------------------
+# Configs
+# --------------------------------------------------------------------------------------------
+
+
+def _write_cfg(tmp_path, tasks):
+    d = tmp_path / "cfgs"
+    d.mkdir(exist_ok=True)
+    cfg = {
+        "name": "figq",
+        "plot": {"kind": "curves"},
+        "arms": [{"name": "pe_on", "overrides": {"post_explore": 1.0}}],
+        "tasks": tasks,
+    }
+    (d / "figq.json").write_text(json.dumps(cfg))
+    return d
+
+
+@pytest.mark.parametrize(
+    "smoke, match",
+    [
+        ({"reps": 0}, "reps"),
+        ({"reps": 1.5}, "reps"),
+        ({"grid": {"eps": 0.1}}, "grid 'eps'"),
+        ({"grid": {"eps": []}}, "grid 'eps'"),
+    ],
+)
+def test_smoke_block_is_validated_like_the_task(tmp_path, smoke, match):
+    """A task's ``smoke`` block replaces its ``reps`` / ``grid`` but was not checked: reps 0 made
+    an arm of no runs (IndexError when the sweep reached it, after the arms before it had run),
+    a scalar grid value a TypeError in ``expand``."""
+    d = _write_cfg(tmp_path, [{"task": "T", "grid": {"eps": [0.0]}, "reps": 2, "smoke": smoke}])
+    with pytest.raises(ValueError, match=match):
+        S.load_configs(d)
+
+
+def test_a_task_listed_twice_in_one_config_is_rejected(tmp_path):
+    """Two entries of one task (e.g. its ε grid split in two) share the results file
+    ``<config>/<task>__<arm>.npz``: each sweep found the other entry's file stale and recomputed
+    both, for ever."""
+    d = _write_cfg(
+        tmp_path,
+        [{"task": "T", "grid": {"eps": [0.0]}}, {"task": "T", "grid": {"eps": [0.3]}}],
+    )
+    with pytest.raises(ValueError, match="'T'.*more than once"):
+        S.load_configs(d)
