@@ -244,6 +244,13 @@ class DeepConfig:
                 f"config field 'task_options' must be a tuple of (name, value) pairs, "
                 f"got {self.task_options!r}"
             )
+        try:  # static data: hashed by jit and by the task cache
+            hash(self.task_options)
+        except TypeError:
+            raise ValueError(
+                f"config field 'task_options' must hold hashable values (a tuple, not a list), "
+                f"got {self.task_options!r}"
+            ) from None
         check_choice("pe_rule", self.pe_rule, PE_RULES)
         if self.max_pe_len is not None:
             check_int("max_pe_len", self.max_pe_len, 0)

@@ -244,3 +244,11 @@ def test_goal_space_add_visits_keeps_the_grid():
     cfg = pe_jax.config(TAB, pe_rule="frontier", pe_frontier=2.0)
     d = adaptive.frontier_rule(gs2, jnp.int32(0), jnp.int32(4), cfg)  # neighbours 1, 3 free, new
     assert bool(d.do_pe) and int(d.n_pe) == 2
+
+
+def test_deep_task_options_must_be_hashable():
+    """An unhashable option value (a list) was accepted and failed when the trainer built the
+    task (``TypeError: unhashable type: 'list'``, from the task cache / jit's static data)."""
+    with pytest.raises(ValueError, match="'task_options'"):
+        pe_jax.config(DEEP, task_options=(("contacts", ["none"]),))
+    assert pe_jax.config(DEEP, task_options=(("contacts", "none"),)).task_options
