@@ -155,6 +155,15 @@ def _check_config(cfg: dict, all_cfgs: dict[str, dict]) -> None:
             raise ValueError(f"config {name!r}: unknown source config {cfg['source']!r}")
         if "tasks" in cfg:
             raise ValueError(f"config {name!r}: a config with a 'source' has no tasks of its own")
+        src, task = all_cfgs[cfg["source"]], cfg["plot"].get("task")
+        if (
+            task is not None
+            and "tasks" in src
+            and task not in [t.get("task") for t in src["tasks"]]
+        ):
+            raise ValueError(
+                f"config {name!r}: plot task {task!r} is not a task of its source {src['name']!r}"
+            )
         return
     for key in ("arms", "tasks"):
         if not cfg.get(key):

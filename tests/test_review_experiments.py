@@ -534,3 +534,17 @@ def test_a_task_listed_twice_in_one_config_is_rejected(tmp_path):
     )
     with pytest.raises(ValueError, match="'T'.*more than once"):
         S.load_configs(d)
+
+
+def test_source_figure_task_must_be_a_task_of_its_source(tmp_path, no_run, capsys):
+    """A figure drawn from another config's runs for one task (Fig. 4: ``plot.task``) with a
+    task its source does not have selected no arm: ``--only`` it ran nothing, exit 0, and the
+    figure was skipped for lack of results."""
+    d = _write_cfg(tmp_path, [{"task": "T", "grid": {"eps": [0.0]}}])
+    src = {"name": "figs", "source": "figq", "plot": {"kind": "traces_heatmaps", "task": "U"}}
+    (d / "figs.json").write_text(json.dumps(src))
+    with pytest.raises(ValueError, match="'U'.*not a task of.*'figq'"):
+        S.load_configs(d)
+    src["plot"]["task"] = "T"
+    (d / "figs.json").write_text(json.dumps(src))
+    assert [a.task for a in S.expand(S.load_configs(d), ["figs"])] == ["T"]
