@@ -235,13 +235,17 @@ def atomic_file(path: str | os.PathLike) -> Iterator[Any]:
     Yields a file object on a temporary name in the same folder (created if needed); when the
     block ends, the data are ``fsync``-ed, the file is moved onto ``path`` with
     :func:`os.replace` and the folder is ``fsync``-ed so the rename is durable. If the block
-    raises, the temporary file is removed and ``path`` is left as it was.
+    raises, the temporary file is removed and ``path`` is left as it was. The file gets the mode
+    of a plainly created one (``0o666`` less the umask), not ``mkstemp``'s private ``0o600``.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0o022)  # read the umask (os.umask is the only portable way) and restore it
+    os.umask(umask)
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o666 & ~umask)
             yield f
             f.flush()
             os.fsync(f.fileno())

@@ -9,6 +9,8 @@ are synthetic (``tests.test_sweep.fake_run_arm``) or written by hand.
 from __future__ import annotations
 
 import json
+import os
+import stat
 
 import numpy as np
 import pytest
@@ -548,3 +550,24 @@ def test_source_figure_task_must_be_a_task_of_its_source(tmp_path, no_run, capsy
     src["plot"]["task"] = "T"
     (d / "figs.json").write_text(json.dumps(src))
     assert [a.task for a in S.expand(S.load_configs(d), ["figs"])] == ["T"]
+
+
+def test_results_and_checkpoints_get_the_usual_file_mode(tmp_path):
+    """``atomic_file`` wrote through ``tempfile.mkstemp``, whose files are 0600: results files
+    and checkpoints were private to their writer (the figures and REPORT.md next to them were
+    0644), so nobody else on a shared results folder could read them."""
+    from experiments import checkpoint as C
+    from experiments import results as R
+
+    mask = os.umask(0o022)
+    try:
+        meta = {"spec": {}, "spec_hash": "h", "n_runs": 2, "num_evals": 3}
+        res = R.write(tmp_path / "c" / "T__a.npz", _curves(2), meta)
+        ck = C.write(tmp_path / "c" / "T__a.npz.ckpt", [("a", lambda: np.zeros(2))], lambda d: {})
+        os.umask(0o027)
+        other = R.write(tmp_path / "c" / "T__b.npz", _curves(2), meta)
+    finally:
+        os.umask(mask)
+    assert stat.S_IMODE(res.stat().st_mode) == 0o644
+    assert stat.S_IMODE(ck.stat().st_mode) == 0o644
+    assert stat.S_IMODE(other.stat().st_mode) == 0o640
