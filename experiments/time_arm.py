@@ -101,6 +101,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ):
         if value is not None and value < 1:
             p.error(f"{opt} must be >= 1")
+    known = sorted(S.load_configs())
+    if a.figure not in known:
+        p.error(f"--figure: unknown figure {a.figure!r}; known: {known}")
     r = time_arm(
         a.figure,
         a.task,

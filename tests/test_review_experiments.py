@@ -571,3 +571,17 @@ def test_results_and_checkpoints_get_the_usual_file_mode(tmp_path):
     assert stat.S_IMODE(res.stat().st_mode) == 0o644
     assert stat.S_IMODE(ck.stat().st_mode) == 0o644
     assert stat.S_IMODE(other.stat().st_mode) == 0o640
+
+
+def test_time_arm_unknown_figure_is_a_cli_error(monkeypatch, capsys):
+    """``time_arm --figure fig7`` died with expand's ValueError traceback."""
+    from experiments import time_arm as T
+
+    monkeypatch.setattr(T, "time_arm", _tripwire)
+    with pytest.raises(SystemExit) as e:
+        T.main(["--figure", "fig7"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--figure" in err and "fig7" in err
+    with pytest.raises(Reached):  # a known figure goes on
+        T.main(["--figure", "fig4", "--task", "MiniGrid-FourRooms-v0"])
