@@ -252,6 +252,17 @@ class DeepConfig:
                 f"got {self.task_options!r}"
             ) from None
         check_choice("pe_rule", self.pe_rule, PE_RULES)
+        if self.max_pe_len is None and self.pe_rule == "novelty" and _checkable(self.pe_scale_cap):
+            # the documented default slot of the novelty rule (``for_task`` sets it as well;
+            # here for ``replace`` and direct construction)
+            cap = np.asarray(self.pe_scale_cap, np.float64)
+            if not np.all(np.isfinite(cap)):
+                raise ValueError(
+                    f"config field 'pe_scale_cap' must be finite unless max_pe_len is given, "
+                    f"got {self.pe_scale_cap!r}"
+                )
+            slot = math.ceil(self.n_pe * max(1.0, float(np.max(cap))))
+            object.__setattr__(self, "max_pe_len", slot)
         if self.max_pe_len is not None:
             check_int("max_pe_len", self.max_pe_len, 0)
             if self.pe_rule == "fixed" and self.max_pe_len < self.n_pe:

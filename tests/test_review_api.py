@@ -252,3 +252,17 @@ def test_deep_task_options_must_be_hashable():
     with pytest.raises(ValueError, match="'task_options'"):
         pe_jax.config(DEEP, task_options=(("contacts", ["none"]),))
     assert pe_jax.config(DEEP, task_options=(("contacts", "none"),)).task_options
+
+
+def test_deep_novelty_slot_default_does_not_depend_on_the_builder():
+    """``max_pe_len=None`` means ``ceil(n_pe · max(1, pe_scale_cap))`` with ``pe_rule="novelty"``
+    (class docstring), but only ``for_task`` applied it: ``cfg.replace(pe_rule="novelty")`` kept a
+    slot of ``n_pe``, so novelty could never lengthen post-exploration."""
+    built = pe_jax.config(DEEP, pe_rule="novelty")
+    replaced = pe_jax.config(DEEP).replace(pe_rule="novelty")
+    assert built.pe_slot_len == 60  # ceil(30 · 2)
+    assert replaced.pe_slot_len == built.pe_slot_len
+    assert replaced.slot_len == built.slot_len
+    assert pe_jax.config(DEEP).replace(pe_rule="quantile").pe_slot_len == 30
+    with pytest.raises(ValueError, match="'pe_scale_cap'"):
+        pe_jax.config(DEEP).replace(pe_rule="novelty", pe_scale_cap=INF)
