@@ -356,7 +356,7 @@ def evaluate(config: TabularConfig, state: TrainState, key: jax.Array) -> jax.Ar
     """Fraction of evaluation cells the greedy policy reaches from the start in ``T`` steps.
 
     For every cell ``g`` of ``state.eval_mask`` (reachable, start excluded) the greedy policy
-    on ``Q[·, g, ·]`` (ties per ``config.tie_break``) runs ``go_limit`` steps; success if it
+    on ``Q[g]`` (ties per ``config.tie_break``) runs ``go_limit`` steps; success if it
     enters ``g`` before or at the step that ends the episode at a terminal tile.
     """
     task = make_task(config.task)
