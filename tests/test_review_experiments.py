@@ -585,3 +585,26 @@ def test_time_arm_unknown_figure_is_a_cli_error(monkeypatch, capsys):
     assert "--figure" in err and "fig7" in err
     with pytest.raises(Reached):  # a known figure goes on
         T.main(["--figure", "fig4", "--task", "MiniGrid-FourRooms-v0"])
+
+
+def test_clean_cli_run_still_works_end_to_end(tmp_path, monkeypatch):
+    """The validated CLI still runs a whole (synthetic) sweep: results, figures and report;
+    and a second run skips every arm."""
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    real = S.run_sweep
+    logs: list[str] = []
+
+    def synthetic(arms, out, **kw):
+        kw.update(make_config=fake_make_config, run_arm=fake_run_arm, log=logs.append)
+        return real(arms, out, **kw)
+
+    monkeypatch.setattr(S, "run_sweep", synthetic)
+    out, figs = tmp_path / "r", tmp_path / "f"
+    argv = ["--only", "fig3, fig4", "--smoke", "--no-progress", "--out", str(out)]
+    argv += ["--figures", str(figs), "--checkpoint-every", "0", "--tasks", "MiniGrid-LavaGapS7-v0"]
+    assert S.main(argv) == 0
+    assert logs[-1].startswith("[sweep] 2 arms run, 0 already done")
+    assert (out / "REPORT.md").exists()
+    assert sorted(p.name for p in figs.iterdir()) == ["fig3.pdf", "fig3.png"]  # no FourRooms
+    assert S.main(argv) == 0 and logs[-1].startswith("[sweep] 0 arms run, 2 already done")
