@@ -556,7 +556,7 @@ def _build(
 ) -> GridTask:
     if opts:
         raise ValueError(f"{name}: unknown options {sorted(opts)}")
-    if not isinstance(max_steps, int | np.integer) or max_steps < 1:
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) or max_steps < 1:
         raise ValueError(f"{name}: max_steps must be a positive int, got {max_steps!r}")
     mask = None
     if layout is not None:

@@ -190,6 +190,14 @@ def test_deep_fixed_rule_refuses_a_slot_shorter_than_n_pe():
     assert toy_config(n_pe=5, max_pe_len=8).slot_len == 28
 
 
+@pytest.mark.parametrize("bad", [True, 2.5, "100", 0])
+def test_gridworld_max_steps_must_be_a_positive_int(bad):
+    """``max_steps=True`` was taken as 1 (a bool is an ``int``), silently."""
+    with pytest.raises(ValueError, match="max_steps must be a positive int"):
+        envs.make("MiniGrid-LavaGapS5-v0", max_steps=bad)
+    assert envs.make("MiniGrid-LavaGapS5-v0", max_steps=np.int64(7)).max_steps == 7
+
+
 # --- library functions against NumPy references ------------------------------------------
 
 
