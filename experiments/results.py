@@ -385,11 +385,12 @@ def load_dir(root: str | os.PathLike) -> dict[tuple[str, str, str], Results]:
 
     Invalid files are skipped (the sweep recomputes them); the keys come from the metadata,
     not the file names. The per-host files of a multi-host arm (``name.host{p}of{P}.npz``) are
-    merged when all ``P`` are present and valid, and skipped otherwise.
+    merged when all ``P`` are present and valid, and skipped otherwise. When an arm has several
+    candidates (a single-host file and per-host sets of other host counts, left by earlier
+    runs), the most recently written one wins (file modification time; a set's newest part).
     """
-    out = {}
-    hosts: dict[Path, list[Results]] = {}
-    expected: dict[Path, int] = {}
+    found: list[tuple[float, Results]] = []
+    hosts: dict[tuple[Path, int], list[tuple[float, Results]]] = {}
     for p in sorted(Path(root).glob("*/*.npz")):
         try:
             res = load(p)
@@ -398,19 +399,21 @@ def load_dir(root: str | os.PathLike) -> dict[tuple[str, str, str], Results]:
             continue
         m = _HOST_RE.match(p.stem)
         if m:
-            base = p.with_name(m["base"])
-            hosts.setdefault(base, []).append(res)
-            expected[base] = int(m["n"])
+            hosts.setdefault((p.with_name(m["base"]), int(m["n"])), []).append(
+                (p.stat().st_mtime, res)
+            )
             continue
-        spec = res.meta.get("spec", {})
-        out[(spec.get("config"), spec.get("task"), spec.get("arm"))] = res
-    for base, parts in hosts.items():
-        if len(parts) != expected[base]:
+        found.append((p.stat().st_mtime, res))
+    for (_, n), parts in hosts.items():
+        if len(parts) != n:
             continue
         try:
-            res = merge_hosts(parts)
+            res = merge_hosts([r for _, r in parts])
         except Invalid:
             continue
+        found.append((max(t for t, _ in parts), res))
+    out = {}
+    for _, res in sorted(found, key=lambda c: c[0]):  # newest last, so it wins
         spec = res.meta.get("spec", {})
         out[(spec.get("config"), spec.get("task"), spec.get("arm"))] = res
     return out

@@ -608,3 +608,37 @@ def test_clean_cli_run_still_works_end_to_end(tmp_path, monkeypatch):
     assert (out / "REPORT.md").exists()
     assert sorted(p.name for p in figs.iterdir()) == ["fig3.pdf", "fig3.png"]  # no FourRooms
     assert S.main(argv) == 0 and logs[-1].startswith("[sweep] 0 arms run, 2 already done")
+
+
+def _age(paths, seconds_ago):
+    import time
+
+    t = time.time() - seconds_ago
+    for p in paths:
+        os.utime(p, (t, t))
+
+
+def test_newest_results_of_an_arm_win_over_older_host_parts(tmp_path):
+    """An arm run on 2 hosts, later on 1 (or on 3): its old ``.host{p}of2`` files stayed next
+    to the new file(s). ``load_dir`` let the old 2-host merge overwrite the newer single-host
+    file (the report and figures showed the old runs), and with 2- and 3-host parts side by side
+    dropped the arm altogether (5 parts, 3 expected)."""
+    from experiments import results as R
+
+    spec = {"config": "figX", "task": "T", "arm": "a"}
+    old = [
+        _write_host_part(tmp_path, spec, 0, 2, [0, 1], level=0.1),
+        _write_host_part(tmp_path, spec, 1, 2, [2, 3], level=0.1),
+    ]
+    _age(old, 3600)
+    meta = {"spec": spec, "spec_hash": R.spec_hash(spec), "n_runs": 4, "num_evals": 3}
+    R.write(tmp_path / "figX" / "T__a.npz", _curves(4, level=0.7), meta)
+    got = R.load_dir(tmp_path)[("figX", "T", "a")]
+    np.testing.assert_allclose(got.arrays["success"], 0.7)
+    # a 3-host run after the 2-host one
+    (tmp_path / "figX" / "T__a.npz").unlink()
+    for p, idx in enumerate([[0, 1], [2], [3]]):
+        _write_host_part(tmp_path, spec, p, 3, idx, level=0.5)
+    got = R.load_dir(tmp_path)[("figX", "T", "a")]
+    np.testing.assert_allclose(got.arrays["success"], 0.5)
+    assert got.meta["n_runs"] == 4
