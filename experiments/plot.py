@@ -437,6 +437,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = (
         args.out if args.out is not None else Path("figures") / ("partial" if args.partial else "")
     )
+    existing = next((q for q in (out, *out.parents) if q.exists()), None)
+    if existing is not None and not existing.is_dir():
+        p.error(f"--out {out}: {existing} is not a folder")
     cfgs = load_configs(args.configs)
     names = [s.strip() for s in args.only.split(",") if s.strip()] or list(cfgs)
     unknown = [n for n in names if n not in cfgs]

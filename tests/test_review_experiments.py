@@ -642,3 +642,27 @@ def test_newest_results_of_an_arm_win_over_older_host_parts(tmp_path):
     got = R.load_dir(tmp_path)[("figX", "T", "a")]
     np.testing.assert_allclose(got.arrays["success"], 0.5)
     assert got.meta["n_runs"] == 4
+
+
+def test_plot_out_that_is_a_file_is_a_cli_error(tmp_path, capsys):
+    """``plot --out figs.png`` (a file) drew the figure and then died in ``mkdir`` with
+    FileExistsError."""
+    from experiments import plot as P
+
+    cfgs = _one_task_cfgs(tmp_path)
+    _fake_sweep(cfgs, tmp_path / "r")
+    f = tmp_path / "figs.png"
+    f.write_bytes(b"")
+    argv = [
+        "--results",
+        str(tmp_path / "r"),
+        "--only",
+        "figr",
+        "--configs",
+        str(tmp_path / "configs"),
+    ]
+    with pytest.raises(SystemExit) as e:
+        P.main([*argv, "--out", str(f)])
+    assert e.value.code == 2 and "--out" in capsys.readouterr().err
+    assert P.main([*argv, "--out", str(tmp_path / "ok")]) == 0
+    assert (tmp_path / "ok" / "figr.png").exists()
