@@ -131,11 +131,10 @@ class GymAdapter(gym.Env):
         if self.grid:
             a = np.asarray(action)
             # as Discrete.contains: an integer scalar (2.7 or "2" is not truncated/parsed)
-            if not (
-                a.shape == ()
-                and np.issubdtype(a.dtype, np.integer)
-                and self.action_space.contains(int(a))
-            ):
+            integer = isinstance(action, int) or (
+                a.shape == () and np.issubdtype(a.dtype, np.integer)
+            )
+            if not (integer and self.action_space.contains(int(a))):
                 raise ValueError(f"action {action!r} is not in {self.action_space}")
             a = a.astype(np.int32)
         else:

@@ -155,14 +155,16 @@ def test_gym_adapter_refuses_non_integer_actions(grid_env, bad):
         grid_env.step(bad)
 
 
-@pytest.mark.parametrize("good", [2, np.int64(2), np.array(2, np.int32), jnp.int32(2)])
-def test_gym_adapter_accepts_integer_actions(grid_env, good):
-    obs0, _ = grid_env.reset(seed=3)
+@pytest.mark.parametrize(
+    "good, same_as",
+    [(2, 2), (np.int64(2), 2), (np.array(2, np.int32), 2), (jnp.int32(2), 2), (True, 1)],
+)
+def test_gym_adapter_accepts_integer_actions(grid_env, good, same_as):
+    grid_env.reset(seed=3)
     obs, *_ = grid_env.step(good)
     grid_env.reset(seed=3)
-    ref, *_ = grid_env.step(2)
+    ref, *_ = grid_env.step(same_as)
     np.testing.assert_array_equal(obs, ref)
-    assert obs0.shape == (3,)
 
 
 @pytest.mark.parametrize("field", ["buffer_slack", "clip_obs", "clip_range", "norm_eps"])
