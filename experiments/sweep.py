@@ -153,6 +153,12 @@ def _check_config(cfg: dict, all_cfgs: dict[str, dict]) -> None:
     if "source" in cfg:
         if cfg["source"] not in all_cfgs:
             raise ValueError(f"config {name!r}: unknown source config {cfg['source']!r}")
+        chain, c = [name], cfg
+        while "source" in c and c["source"] in all_cfgs:  # run_config_of must end
+            if c["source"] in chain:
+                raise ValueError(f"config {name!r}: sources form a cycle {[*chain, c['source']]}")
+            chain.append(c["source"])
+            c = all_cfgs[c["source"]]
         if "tasks" in cfg:
             raise ValueError(f"config {name!r}: a config with a 'source' has no tasks of its own")
         src, task = all_cfgs[cfg["source"]], cfg["plot"].get("task")

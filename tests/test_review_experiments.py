@@ -666,3 +666,14 @@ def test_plot_out_that_is_a_file_is_a_cli_error(tmp_path, capsys):
     assert e.value.code == 2 and "--out" in capsys.readouterr().err
     assert P.main([*argv, "--out", str(tmp_path / "ok")]) == 0
     assert (tmp_path / "ok" / "figr.png").exists()
+
+
+def test_cyclic_sources_are_rejected(tmp_path):
+    """Two figures each drawn from the other loaded fine, then ``expand`` (and so ``--list``)
+    looped for ever in ``run_config_of``."""
+    d = _write_cfg(tmp_path, [{"task": "T"}])
+    for name, source in (("figa", "figb"), ("figb", "figa")):
+        cfg = {"name": name, "source": source, "plot": {"kind": "curves"}}
+        (d / f"{name}.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="cycle"):
+        S.load_configs(d)
