@@ -217,6 +217,11 @@ class DeepConfig:
 
         if self.task not in envs.registered():
             raise ValueError(f"config field 'task': unknown task {self.task!r}")
+        if self.task.startswith("MiniGrid-"):
+            raise ValueError(
+                f"config field 'task': {self.task!r} is a gridworld; its config is "
+                f"TabularConfig (pe_jax.config picks it)"
+            )
         check_int("total_steps", self.total_steps, 1)
         check_int("eval_every", self.eval_every, 1, self.total_steps)
         check_int("go_limit", self.go_limit, 1)

@@ -239,6 +239,8 @@ class TabularConfig:
         Raises:
           ValueError: a bad value (the message names the field).
         """
+        if not str(task).startswith("MiniGrid-"):  # before _task_defaults builds the task
+            raise ValueError(f"config field 'task': not a MiniGrid task: {task!r}")
         T, total, every, layout = _task_defaults(task)
         kw: dict[str, Any] = dict(
             task=task, go_limit=T, total_steps=total, eval_every=every, layout=layout

@@ -276,3 +276,18 @@ def test_deep_novelty_slot_default_does_not_depend_on_the_builder():
     assert pe_jax.config(DEEP).replace(pe_rule="quantile").pe_slot_len == 30
     with pytest.raises(ValueError, match="'pe_scale_cap'"):
         pe_jax.config(DEEP).replace(pe_rule="novelty", pe_scale_cap=INF)
+
+
+def test_config_classes_refuse_the_other_kind_of_task():
+    """``DeepConfig.for_task`` accepted a MiniGrid id (the trainer then failed at trace time:
+    a ``GridTask`` has no ``observation_size``); ``TabularConfig.for_task`` on a continuous
+    task built the task first and failed with an ``AttributeError`` (no ``max_steps``)."""
+    import tests.test_ddpg_toy  # noqa: F401  (registers ToyReach-v0, a pure-JAX task)
+    from pe_jax.config_deep import DeepConfig
+    from pe_jax.config_tabular import TabularConfig
+
+    with pytest.raises(ValueError, match="'task'"):
+        DeepConfig.for_task("MiniGrid-FourRooms-v0")
+    with pytest.raises(ValueError, match="'task'"):
+        TabularConfig.for_task("ToyReach-v0")
+    assert DeepConfig.for_task("ToyReach-v0").task == "ToyReach-v0"
