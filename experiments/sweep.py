@@ -452,6 +452,8 @@ def run_one(
     path = arm.path(out, distributed.host_suffix())
     ckpt_path = C.path_for(path)
     h = R.spec_hash(arm.spec())
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a write that was killed
+        stale.unlink(missing_ok=True)  # (results and checkpoint temporaries alike)
     if force:
         if C.remove(ckpt_path):
             log(f"[force] {arm.name}: checkpoint deleted ({ckpt_path})")
@@ -465,8 +467,6 @@ def run_one(
             reason = "another host's results file is missing or invalid"
         if reason != "missing":
             log(f"[redo] {arm.name}: {reason}")
-    for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a write that was killed
-        stale.unlink(missing_ok=True)  # (results and checkpoint temporaries alike)
     try:
         configs = [make_config(arm.task, **ov) for ov in arm.overrides]
         runner = run_arm if run_arm is not None else default_run_arm()

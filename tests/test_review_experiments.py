@@ -677,3 +677,26 @@ def test_cyclic_sources_are_rejected(tmp_path):
         (d / f"{name}.json").write_text(json.dumps(cfg))
     with pytest.raises(ValueError, match="cycle"):
         S.load_configs(d)
+
+
+def test_skipped_arm_removes_a_stale_results_temporary(tmp_path):
+    """A ``--force`` rewrite killed mid-write leaves ``.<task>__<arm>.npz.<random>.tmp`` next
+    to the still valid results file; the next sweep skipped the arm and left the temporary
+    (up to a results file's size) for ever: only a re-run arm cleaned its temporaries."""
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    cfgs = _one_task_cfgs(tmp_path, reps=2)
+    out = tmp_path / "r"
+    (arm, _) = _fake_sweep(cfgs, out)
+    path = arm.path(out)
+    tmp = path.with_name(f".{path.name}.k1ll3d.tmp")
+    tmp.write_bytes(b"half a results file")
+    (outcome,) = S.run_sweep(
+        [arm],
+        out,
+        make_config=fake_make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=lambda s: None,
+    )
+    assert outcome.status == "skipped" and not tmp.exists() and path.exists()
