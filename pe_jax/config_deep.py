@@ -237,6 +237,13 @@ class DeepConfig:
         check_int("n_batches", self.n_batches, 0)
         if self.buffer_size is not None:
             check_int("buffer_size", self.buffer_size, 1)
+        for name in ("buffer_slack", "clip_obs", "clip_range", "norm_eps"):  # static floats
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool)
+                or not isinstance(value, int | float | np.integer | np.floating)
+            ):
+                raise ValueError(f"config field {name!r} must be a number, got {value!r}")
         if self.buffer_slack is not None:
             check_range("buffer_slack", self.buffer_slack, 0.0, lo_open=True, hi_open=True)
         check_bool("imgep", self.imgep)

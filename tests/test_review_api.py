@@ -291,3 +291,13 @@ def test_config_classes_refuse_the_other_kind_of_task():
     with pytest.raises(ValueError, match="'task'"):
         TabularConfig.for_task("ToyReach-v0")
     assert DeepConfig.for_task("ToyReach-v0").task == "ToyReach-v0"
+
+
+@pytest.mark.parametrize("field", ["buffer_slack", "clip_obs", "clip_range", "norm_eps"])
+def test_deep_static_float_fields_must_be_numbers(field):
+    """These static fields are floats; an array was accepted (elementwise range check) and
+    then clipped or normalised per dimension, silently."""
+    with pytest.raises(ValueError, match=f"'{field}' must be a number"):
+        pe_jax.config(DEEP, **{field: np.array([2.0, 3.0])})
+    assert getattr(pe_jax.config(DEEP, **{field: np.float32(2.0)}), field) == 2.0
+    assert getattr(pe_jax.config(DEEP, **{field: 2}), field) == 2
