@@ -9,7 +9,8 @@ task, a table of the arms: final success, normalised area under the success curv
 coverage and final visitation entropy (each the mean over runs with its 95% percentile-bootstrap
 interval, :mod:`experiments.stats`), the number of runs, the wall time and the machine of the
 arm; then each comparison of the config (``"compare": [["pe_on", "pe_off"]]``) as the
-difference of the means with its paired bootstrap interval. Built from the results files alone.
+difference of the means with its bootstrap interval (paired when both arms ran the same runs,
+else independent). Built from the results files alone.
 """
 
 from __future__ import annotations
@@ -191,7 +192,8 @@ def build_report(
         "*AUC* = trapezoid area under the success curve over env steps divided by the "
         "env-step range (1 = solved from the first evaluation on); *coverage* = cells (bins) "
         "visited; *entropy* = −Σ p log p of the visit counts (nats). Differences are "
-        "resampled paired (same run indices for both arms: same seeds and layouts); "
+        "resampled paired (same run indices for both arms) when both arms ran the same runs "
+        "(seeds and layouts), else each arm independently (the pairing column says which); "
         "`*` marks an interval that excludes 0.",
         "",
     ]

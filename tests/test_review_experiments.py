@@ -700,3 +700,29 @@ def test_skipped_arm_removes_a_stale_results_temporary(tmp_path):
         log=lambda s: None,
     )
     assert outcome.status == "skipped" and not tmp.exists() and path.exists()
+
+
+def test_report_preamble_does_not_call_unpaired_differences_paired(tmp_path):
+    """REPORT.md said "Differences are resampled paired (same run indices for both arms)"
+    for every difference, also above a table whose pairing column reads "independent" (arms of
+    other seeds)."""
+    from experiments import report as Rep
+
+    cfgs = _one_task_cfgs(tmp_path, reps=2)
+    out = tmp_path / "r"
+    _fake_sweep(cfgs, out)
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    S.run_sweep(
+        S.select(S.expand(cfgs, seeds=3), [], ["pe_off"]),
+        out,
+        make_config=fake_make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=lambda s: None,
+    )
+    text = Rep.build_report(out, cfgs, n_resamples=200)
+    assert "| independent |" in text
+    preamble = text.split("## ")[0]
+    assert "for both arms: same seeds and layouts);" not in preamble, preamble
+    assert "else each arm independently" in preamble
