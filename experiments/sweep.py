@@ -657,6 +657,20 @@ def summary_line(arm: ArmSpec, arrays: dict[str, np.ndarray], wall: float, devic
 # --------------------------------------------------------------------------------------------
 
 
+def _hosts_done(path: Path, h: str) -> int | None:
+    """The host count ``P`` of a complete set of valid per-host results files of spec hash
+    ``h`` (``<path stem>.host{p}of{P}.npz``, written by a multi-host sweep), else ``None``."""
+    sets: dict[int, list[Path]] = {}
+    for p in path.parent.glob(f"{path.stem}.host*of*.npz"):
+        m = R._HOST_RE.match(p.stem)
+        if m and m["base"] == path.stem:
+            sets.setdefault(int(m["n"]), []).append(p)
+    for n, parts in sorted(sets.items()):
+        if len(parts) == n and all(R.check(p, h)[0] for p in parts):
+            return n
+    return None
+
+
 def list_arms(
     arms: Sequence[ArmSpec],
     out: Path,
@@ -681,6 +695,9 @@ def list_arms(
             h = R.spec_hash(arm.spec())
             ok, reason = R.check(arm.path(out), h)
             status = "done" if ok else reason
+            hosts = None if ok else _hosts_done(arm.path(out), h)
+            if hosts is not None:
+                ok, status = True, f"done ({hosts} hosts)"
             part = None if ok else C.peek(C.path_for(arm.path(out)), h)
             if part is not None:
                 status = f"partial {part[0]}/{part[1]}"

@@ -726,3 +726,26 @@ def test_report_preamble_does_not_call_unpaired_differences_paired(tmp_path):
     preamble = text.split("## ")[0]
     assert "for both arms: same seeds and layouts);" not in preamble, preamble
     assert "else each arm independently" in preamble
+
+
+def test_list_shows_an_arm_done_on_several_hosts_as_done(tmp_path):
+    """``--list`` (one process) checked only ``<task>__<arm>.npz``: an arm finished by a 2-host
+    sweep (``.host0of2.npz`` and ``.host1of2.npz``, valid, this spec) was listed "missing"."""
+    from experiments import results as R
+    from tests.test_sweep import fake_make_config
+
+    cfgs = _one_task_cfgs(tmp_path, reps=2)
+    arm = S.expand(cfgs)[0]
+    out = tmp_path / "r"
+    h = R.spec_hash(arm.spec())
+    for p, idx in ((0, [0]), (1, [1])):
+        arrays = {**_curves(1, k=4), "run_index": np.asarray(idx, np.int32)}
+        meta = {"spec": arm.spec(), "spec_hash": h, "n_runs": 1, "num_evals": 4}
+        R.write(arm.path(out, f".host{p}of2"), arrays, meta)
+    logs: list[str] = []
+    S.list_arms([arm], out, make_config=fake_make_config, log=logs.append)
+    assert logs[1].endswith("done (2 hosts)"), logs[1]
+    arm.path(out, ".host1of2").unlink()  # one host's part missing: not done
+    logs.clear()
+    S.list_arms([arm], out, make_config=fake_make_config, log=logs.append)
+    assert logs[1].endswith("missing"), logs[1]
