@@ -819,7 +819,7 @@ def select(arms: Sequence[ArmSpec], tasks: Sequence[str], names: Sequence[str]) 
 
     Raises:
       ValueError: a task or arm name that none of ``arms`` has (a typo would otherwise
-        silently run nothing).
+        silently run nothing), or tasks and arm names that no arm has together.
     """
     for wanted, have, what in (
         (tasks, {a.task for a in arms}, "task"),
@@ -830,7 +830,13 @@ def select(arms: Sequence[ArmSpec], tasks: Sequence[str], names: Sequence[str]) 
             raise ValueError(
                 f"unknown {what}(s) {unknown} for these figures; known: {sorted(have)}"
             )
-    return [a for a in arms if (not tasks or a.task in tasks) and (not names or a.arm in names)]
+    kept = [a for a in arms if (not tasks or a.task in tasks) and (not names or a.arm in names)]
+    if arms and not kept:
+        raise ValueError(
+            f"no arm of these figures has one of --tasks {list(tasks)} and one of --arms "
+            f"{list(names)}"
+        )
+    return kept
 
 
 def main(argv: Sequence[str] | None = None) -> int:

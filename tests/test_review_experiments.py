@@ -749,3 +749,17 @@ def test_list_shows_an_arm_done_on_several_hosts_as_done(tmp_path):
     logs.clear()
     S.list_arms([arm], out, make_config=fake_make_config, log=logs.append)
     assert logs[1].endswith("missing"), logs[1]
+
+
+def test_tasks_and_arms_that_match_no_arm_together_are_an_error(no_run, capsys):
+    """``--only fig5,adaptive --tasks MiniGrid-LavaGapS7-v0 --arms pe_on``: each name is known
+    (LavaGap from adaptive, pe_on from fig5) but no arm has both; the sweep ran 0 arms and
+    exited 0."""
+    argv = ["--only", "fig5,adaptive", "--tasks", "MiniGrid-LavaGapS7-v0", "--arms", "pe_on"]
+    assert S.main([*argv, "--no-progress"]) == 2
+    out = capsys.readouterr().out
+    assert "--tasks" in out and "--arms" in out
+    with pytest.raises(ValueError, match="no arm"):
+        S.select(
+            S.expand(S.load_configs(), ["fig5", "adaptive"]), ["MiniGrid-LavaGapS7-v0"], ["pe_on"]
+        )
