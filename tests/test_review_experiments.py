@@ -177,15 +177,16 @@ def _one_task_cfgs(tmp_path, *, reps=1, grid=None, arms_overrides=None):
     return S.load_configs(d)
 
 
-def _fake_sweep(cfgs, out):
+def _fake_sweep(cfgs, out, arms=None, run_arm=None):
+    """Run ``arms`` (default: every arm of ``cfgs``) with the fake trainer of test_sweep."""
     from tests.test_sweep import fake_make_config, fake_run_arm
 
-    arms = S.expand(cfgs)
+    arms = S.expand(cfgs) if arms is None else arms
     S.run_sweep(
         arms,
         out,
         make_config=fake_make_config,
-        run_arm=fake_run_arm,
+        run_arm=fake_run_arm if run_arm is None else run_arm,
         progress=False,
         log=lambda s: None,
     )
@@ -271,20 +272,12 @@ def test_report_task_line_with_arms_of_different_sizes(tmp_path):
     """After ``--arms pe_off --seeds 3`` (or with arms of other budgets), the line above a
     task's table still said "<n> runs per arm, <k> evaluations" with the first arm's numbers."""
     from experiments import report as Rep
-    from tests.test_sweep import fake_make_config, fake_run_arm
 
     cfgs = _one_task_cfgs(tmp_path, reps=2, arms_overrides={"pe_off": {"eval_every": 500}})
     out = tmp_path / "r"
     _fake_sweep(cfgs, out)
     pe_off = S.select(S.expand(cfgs, seeds=3), [], ["pe_off"])
-    S.run_sweep(
-        pe_off,
-        out,
-        make_config=fake_make_config,
-        run_arm=fake_run_arm,
-        progress=False,
-        log=lambda s: None,
-    )
+    _fake_sweep(cfgs, out, arms=pe_off)
     text = Rep.build_report(out, cfgs, n_resamples=500)
     assert "runs per arm" not in text, text
     assert "PE on: 2 runs, 4 evaluations, 1,000 env steps per run" in text, text
@@ -347,7 +340,7 @@ def test_report_with_nan_success_when_eval_goal_set_is_off(tmp_path):
     """Deep runs with ``eval_goal_set`` off have NaN success: its columns read n/a, the other
     metrics (task success among them) still get intervals and differences."""
     from experiments import report as Rep
-    from tests.test_sweep import fake_make_config, fake_run_arm
+    from tests.test_sweep import fake_run_arm
 
     def nan_success(configs, keys, **kw):
         out = fake_run_arm(configs, keys, **kw)
@@ -357,14 +350,7 @@ def test_report_with_nan_success_when_eval_goal_set_is_off(tmp_path):
 
     cfgs = _one_task_cfgs(tmp_path, reps=4)
     out = tmp_path / "r"
-    S.run_sweep(
-        S.expand(cfgs),
-        out,
-        make_config=fake_make_config,
-        run_arm=nan_success,
-        progress=False,
-        log=lambda s: None,
-    )
+    _fake_sweep(cfgs, out, run_arm=nan_success)
     text = Rep.build_report(out, cfgs, n_resamples=500)
     (row,) = [line for line in text.splitlines() if line.startswith("| PE on | 4 |")]
     cells = [c.strip() for c in row.strip("|").split("|")]
