@@ -434,6 +434,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--configs", type=Path, default=CONFIG_DIR, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if not args.results.is_dir():  # a typo would otherwise draw nothing and exit 0
+        p.error(f"--results {args.results}: no such folder")
     out = (
         args.out if args.out is not None else Path("figures") / ("partial" if args.partial else "")
     )

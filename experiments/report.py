@@ -310,6 +310,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.resamples < 1:
         p.error("--resamples must be >= 1")
+    if not args.results.is_dir():  # a typo would otherwise write an empty report and exit 0
+        p.error(f"--results {args.results}: no such folder")
     write_report(args.results, load_configs(args.configs), force=True, n_resamples=args.resamples)
     return 0
 

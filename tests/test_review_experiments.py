@@ -108,7 +108,8 @@ def test_plot_only_unknown_figure_is_a_cli_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--only" in err and "fig7" in err
     # spaces after the commas are accepted
-    assert P.main(["--only", "fig3, fig5", "--results", str(tmp_path / "none")]) == 0
+    (tmp_path / "empty").mkdir()
+    assert P.main(["--only", "fig3, fig5", "--results", str(tmp_path / "empty")]) == 0
     assert "fig5: skipped, no results" in capsys.readouterr().out
 
 
@@ -749,3 +750,18 @@ def test_tasks_and_arms_that_match_no_arm_together_are_an_error(no_run, capsys):
         S.select(
             S.expand(S.load_configs(), ["fig5", "adaptive"]), ["MiniGrid-LavaGapS7-v0"], ["pe_on"]
         )
+
+
+def test_plot_and_report_results_folder_that_does_not_exist_is_a_cli_error(tmp_path, capsys):
+    """A mistyped ``--results`` folder drew no figure / wrote an empty report and exited 0."""
+    from experiments import plot as P
+    from experiments import report as Rep
+
+    missing = str(tmp_path / "reslts")
+    for main, extra in ((P.main, ["--out", str(tmp_path / "f")]), (Rep.main, [])):
+        with pytest.raises(SystemExit) as e:
+            main(["--results", missing, *extra])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert "--results" in err and "reslts" in err
+    assert not (tmp_path / "reslts").exists() and not (tmp_path / "f").exists()
