@@ -202,15 +202,7 @@ class DeepConfig:
         """
         base = dict(_TASK_DEFAULTS.get(task_name, _TASK_DEFAULTS["FetchReach-v4"]))
         base.update(overrides)
-        if base.get("pe_rule") == "novelty" and base.get("max_pe_len") is None:
-            cap = np.asarray(base.get("pe_scale_cap", cls.pe_scale_cap), np.float64)
-            if not np.all(np.isfinite(cap)):
-                raise ValueError(
-                    f"config field 'pe_scale_cap' must be finite unless max_pe_len is given, "
-                    f"got {base.get('pe_scale_cap')!r}"
-                )
-            base["max_pe_len"] = math.ceil(base["n_pe"] * max(1.0, float(np.max(cap))))
-        return cls(task=task_name, **base)
+        return cls(task=task_name, **base)  # __post_init__ fills the novelty rule's slot
 
     def __post_init__(self) -> None:
         import envs
@@ -265,8 +257,8 @@ class DeepConfig:
             ) from None
         check_choice("pe_rule", self.pe_rule, PE_RULES)
         if self.max_pe_len is None and self.pe_rule == "novelty" and _checkable(self.pe_scale_cap):
-            # the documented default slot of the novelty rule (``for_task`` sets it as well;
-            # here for ``replace`` and direct construction)
+            # the documented default slot of the novelty rule (for ``for_task``, ``replace``
+            # and direct construction alike)
             cap = np.asarray(self.pe_scale_cap, np.float64)
             if not np.all(np.isfinite(cap)):
                 raise ValueError(

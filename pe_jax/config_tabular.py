@@ -193,24 +193,23 @@ class TabularConfig:
         check_choice("tie_break", self.tie_break, TIE_BREAKS)
         for name in ("count_start", "her_unique", "evaluate"):
             check_bool(name, getattr(self, name))
-        for name, lo, hi in (
-            ("eps", 0.0, 1.0),
-            ("alpha", 0.0, 1.0),
-            ("gamma", 0.0, 1.0),
-            ("tau", 0.0, math.inf),
-            ("p_pe", 0.0, math.inf),
-            ("her_fraction", 0.0, 1.0),
-            ("post_explore", 0.0, 1.0),
-            ("layout_seed", 0.0, 2.0**31 - 1),
-            ("pe_quantile", 0.0, 1.0),
-            ("pe_frontier", 0.0, math.inf),
-            ("pe_beta", 0.0, math.inf),
-            ("pe_scale_cap", 0.0, math.inf),
+        # hi_open: tau, p_pe, pe_beta = inf give NaN probabilities, infinite or NaN lengths
+        for name, lo, hi, hi_open in (
+            ("eps", 0.0, 1.0, False),
+            ("alpha", 0.0, 1.0, False),
+            ("gamma", 0.0, 1.0, False),
+            ("tau", 0.0, math.inf, True),
+            ("p_pe", 0.0, math.inf, True),
+            ("her_fraction", 0.0, 1.0, False),
+            ("post_explore", 0.0, 1.0, False),
+            ("layout_seed", 0.0, 2.0**31 - 1, False),
+            ("pe_quantile", 0.0, 1.0, False),
+            ("pe_frontier", 0.0, math.inf, False),
+            ("pe_beta", 0.0, math.inf, True),
+            ("pe_scale_cap", 0.0, math.inf, False),
         ):
             value = getattr(self, name)
             if _is_value(value):
-                # tau, p_pe, pe_beta = inf: NaN probabilities, infinite or NaN lengths
-                hi_open = hi == math.inf and name in ("tau", "p_pe", "pe_beta")
                 check_range(name, value, lo, hi, hi_open=hi_open)
         if _is_value(self.layout_seed) and not _is_tracer(self.layout_seed):
             arr = np.asarray(self.layout_seed)
