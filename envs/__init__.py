@@ -42,11 +42,18 @@ def make(name: str, **options: Any):
         registered defaults.
 
     Raises:
-      ValueError: unknown name (the message lists the known ones).
+      ValueError: unknown name (the message lists the known ones), an option the task does
+        not have, or an option that contradicts the name (``size=7`` for
+        ``"MiniGrid-LavaGapS5-v0"`` would build S7 under the S5 name).
     """
     if name not in _REGISTRY:
         raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(registered())}")
     module, factory, fixed = _REGISTRY[name]
+    clash = {k: v for k, v in options.items() if k in fixed and v != fixed[k]}
+    if clash:
+        opts = ", ".join(f"{k}={v!r}" for k, v in sorted(clash.items()))
+        have = ", ".join(f"{k}={fixed[k]!r}" for k in sorted(clash))
+        raise ValueError(f"{name} has {have}; {opts} contradicts its name (pick the task id)")
     fn = getattr(importlib.import_module(module), factory)
     return fn(**{**fixed, **options})
 

@@ -20,3 +20,23 @@ Continuous MJX tasks (``envs.point_umaze``, ``envs.fetch_reach``)
 
 No task auto-resets, does I/O or prints.
 """
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Mapping
+from typing import Any
+
+
+def check_options(task: str, fn: Callable[..., Any], options: Mapping[str, Any]) -> None:
+    """Raise a ``ValueError`` naming ``task`` when ``options`` has a name ``fn`` does not take.
+
+    For task factories that forward ``**options`` to a constructor: without the check a typo
+    surfaces as Python's ``TypeError: __init__() got an unexpected keyword argument`` with
+    no hint of the task or of the options it has.
+    """
+    params = inspect.signature(fn).parameters
+    known = sorted(n for n, p in params.items() if n != "self" and p.kind is not p.VAR_KEYWORD)
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise ValueError(f"{task}: unknown option(s) {unknown}; options: {known}")

@@ -58,6 +58,7 @@ from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src.support import jac_dot
 
+from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
 
 # --- reference constants (gymnasium_robotics/envs/fetch/reach.py, fetch_env.py) ----------
@@ -571,4 +572,5 @@ def _grid_goals(low: jax.Array, high: jax.Array, n: int) -> jax.Array:
 
 def make_fetch_reach(**opts: Any) -> FetchReach:
     """Factory registered as ``"FetchReach-v4"``; ``opts`` are :class:`FetchReach` arguments."""
+    check_options("FetchReach-v4", FetchReach.__init__, opts)
     return FetchReach(**opts)

@@ -84,6 +84,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
+from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
 
 #: The U maze of mujoco-maze's ``GoalRewardUMaze.create_maze`` (rows are y, columns x).
@@ -538,6 +539,7 @@ class PointUMaze(Env):
 
 def make_point_umaze(**opts: Any) -> PointUMaze:
     """Factory registered as ``"PointUMaze-v1"`` (options: see :class:`PointUMaze`)."""
+    check_options("PointUMaze-v1", PointUMaze.__init__, opts)
     return PointUMaze(**opts)
 
 

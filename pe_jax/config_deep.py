@@ -280,14 +280,16 @@ class DeepConfig:
         check_range("clip_range", self.clip_range, 0.0, lo_open=True)
         check_range("norm_eps", self.norm_eps, 0.0, lo_open=True)
         check_int("n_test_rollouts", self.n_test_rollouts, 1)
+        # hi_open: an infinite step size, L2 weight or noise scale makes every parameter
+        # or action NaN / inf after the first update
         for name, lo, hi, hi_open in (
-            ("lr_actor", 0.0, math.inf, False),
-            ("lr_critic", 0.0, math.inf, False),
+            ("lr_actor", 0.0, math.inf, True),
+            ("lr_critic", 0.0, math.inf, True),
             ("gamma", 0.0, 1.0, True),
             ("polyak", 0.0, 1.0, False),
-            ("action_l2", 0.0, math.inf, False),
+            ("action_l2", 0.0, math.inf, True),
             ("random_eps", 0.0, 1.0, False),
-            ("noise_eps", 0.0, math.inf, False),
+            ("noise_eps", 0.0, math.inf, True),
             ("tau", 0.0, math.inf, True),  # (1/n)^inf is computed as exp(-inf · 0) = NaN
             ("post_explore", 0.0, 1.0, False),
             ("pe_quantile", 0.0, 1.0, False),

@@ -129,6 +129,15 @@ def test_bool_fields_refuse_non_bools(field, bad):
     assert getattr(toy_config(**{field: False}), field) is False
 
 
+@pytest.mark.parametrize("field", ["lr_actor", "lr_critic", "action_l2", "noise_eps"])
+def test_infinite_scales_are_refused(field):
+    # an infinite step size / L2 weight / noise scale turns the first update or action into
+    # inf / NaN; the config refuses it (naming the field) before anything is compiled
+    with pytest.raises(ValueError, match=rf"'{field}' must lie in \[0.0, inf\)"):
+        toy_config(**{field: float("inf")})
+    assert getattr(toy_config(**{field: 1e3}), field) == 1e3
+
+
 def test_train_metrics_and_budget():
     cfg = toy_config()
     state, m = _run(cfg, jax.random.key(1))

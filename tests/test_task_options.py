@@ -1,0 +1,40 @@
+"""``envs.make``'s errors for task options: unknown names and options that contradict the id."""
+
+from __future__ import annotations
+
+import pytest
+
+import envs
+
+
+@pytest.mark.parametrize(
+    ("name", "option"),
+    [("PointUMaze-v1", "solver_iteration"), ("FetchReach-v4", "contact")],
+)
+def test_mjx_unknown_option_is_a_value_error_naming_task_and_options(name, option):
+    # was Python's TypeError "__init__() got an unexpected keyword argument"; the check runs
+    # before the MuJoCo model is built
+    with pytest.raises(ValueError, match=rf"{name}: unknown option\(s\) \['{option}'\]") as e:
+        envs.make(name, **{option: 1})
+    assert "episode_length" in str(e.value)  # the options the task does have are listed
+
+
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [
+        ("MiniGrid-LavaGapS5-v0", {"size": 7}),
+        ("MiniGrid-LavaCrossingS9N1-v0", {"num_crossings": 3}),
+        ("MiniGrid-SimpleCrossingS9N1-v0", {"lava": True}),
+    ],
+)
+def test_option_contradicting_the_task_id_is_refused(name, options):
+    # size=7 on the S5 id built an S7 board under the S5 name (results would be mislabelled)
+    with pytest.raises(ValueError, match="contradicts its name"):
+        envs.make(name, **options)
+
+
+def test_option_equal_to_the_fixed_value_is_accepted():
+    task = envs.make("MiniGrid-LavaGapS5-v0", size=5)
+    assert (task.width, task.max_steps) == (5, 4 * 5 * 5)
+    other = envs.make("MiniGrid-LavaGapS5-v0", max_steps=20)  # a free option still works
+    assert other.max_steps == 20
