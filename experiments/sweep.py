@@ -671,13 +671,40 @@ def _hosts_done(path: Path, h: str) -> int | None:
     return None
 
 
+def checkpoint_devices(path: Path) -> list[str] | None:
+    """The devices a checkpoint was written on (``["cpu:cpu", "cpu:cpu"]``), or ``None``."""
+    try:
+        devices = C.read_meta(path).get("identity", {}).get("runner", {}).get("devices")
+    except C.Invalid:
+        return None
+    return [str(d) for d in devices] if isinstance(devices, list) else None
+
+
+def _partial_status(part: tuple[int, int], devices: list[str] | None, cpu_devices: int | None):
+    """``partial k/n`` plus the device set the checkpoint resumes on (only that one)."""
+    status = f"partial {part[0]}/{part[1]}"
+    if not devices:
+        return status
+    platforms = sorted({d.split(":", 1)[0] for d in devices})
+    status += f" on {len(devices)} {'/'.join(platforms)} device{'s' * (len(devices) > 1)}"
+    if cpu_devices is not None and (platforms != ["cpu"] or len(devices) != cpu_devices):
+        status += f" (not resumed with --cpu-devices {cpu_devices}: the arm restarts)"
+    return status
+
+
 def list_arms(
     arms: Sequence[ArmSpec],
     out: Path,
     make_config: Callable[..., Any] = default_make_config,
     log: Callable[[str], None] = log_line,
+    cpu_devices: int | None = None,
 ) -> None:
-    """Print every arm with its runs, budget and status (no training)."""
+    """Print every arm with its runs, budget and status (no training).
+
+    A checkpoint's status names the devices it was written on: it resumes only on the same
+    device set (e.g. the same ``--cpu-devices``); ``cpu_devices`` (the command line's) flags
+    one that would be ignored.
+    """
     # text columns at least one space wider than their longest entry
     wc = max([7, *(len(a.config) + 1 for a in arms)])
     wt = max([30, *(len(a.task) + 1 for a in arms)])
@@ -698,9 +725,10 @@ def list_arms(
             hosts = None if ok else _hosts_done(arm.path(out), h)
             if hosts is not None:
                 ok, status = True, f"done ({hosts} hosts)"
-            part = None if ok else C.peek(C.path_for(arm.path(out)), h)
+            ckpt_path = C.path_for(arm.path(out))
+            part = None if ok else C.peek(ckpt_path, h)
             if part is not None:
-                status = f"partial {part[0]}/{part[1]}"
+                status = _partial_status(part, checkpoint_devices(ckpt_path), cpu_devices)
         except Unavailable as e:
             ov = arm.overrides[0]
             steps = int(ov.get("total_steps", 0))
@@ -865,7 +893,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         distributed.initialize()  # joins a multi-host JAX cluster when one is configured
     if args.list:
-        list_arms(arms, args.out)
+        list_arms(arms, args.out, cpu_devices=args.cpu_devices)
         return 0
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
     try:

@@ -576,7 +576,19 @@ def test_sweep_resumes_bitwise_with_summed_wall_time(tmp_path, walk_arm):
     assert saved["done"] == 4 and len(saved["extra"]["parts_wall_s"]) == 1
     listed = []
     S.list_arms([arm], out, make_config=walk_config, log=listed.append)
-    assert listed[1].endswith("partial 4/10"), listed
+    n_dev = len(saved["identity"]["runner"]["devices"])
+    assert n_dev == len(jax.devices()) >= 1
+    where = f"partial 4/10 on {n_dev} cpu device{'s' * (n_dev > 1)}"
+    assert listed[1].endswith(where), listed
+    # with another --cpu-devices the checkpoint would be ignored: --list says so
+    listed = []
+    S.list_arms([arm], out, make_config=walk_config, log=listed.append, cpu_devices=n_dev + 1)
+    assert listed[1].endswith(
+        f"{where} (not resumed with --cpu-devices {n_dev + 1}: the arm restarts)"
+    ), listed
+    listed = []
+    S.list_arms([arm], out, make_config=walk_config, log=listed.append, cpu_devices=n_dev)
+    assert listed[1].endswith(where), listed
 
     outcome, logs = _run_one(arm, out)
     assert outcome.status == "done" and not ckpt.exists()
