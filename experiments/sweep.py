@@ -46,13 +46,14 @@ Smoke mode (``--smoke``) uses every task's ``smoke`` block and writes to ``resul
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import itertools
 import json
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -416,14 +417,61 @@ def _per_run_arrays(metrics: dict[str, Any], n_runs: int) -> tuple[dict, dict]:
 
 
 class ArmOutcome(NamedTuple):
-    """What happened to one arm: ``status`` in {"done", "skipped", "unavailable"}."""
+    """What happened to one arm: ``status`` in {"done", "skipped", "unavailable", "busy"}
+    (busy: another process holds the arm's lock)."""
 
     arm: ArmSpec
     status: str
     message: str
 
 
-def run_one(
+@contextlib.contextmanager
+def arm_lock(path: Path) -> Iterator[bool]:
+    """Hold an exclusive lock on the arm whose results file is ``path`` (yields ``True``), or
+    yield ``False`` at once when another process holds it.
+
+    The lock is ``flock`` on ``.<results file>.lock`` beside it (kept afterwards; the kernel
+    releases it when the holder exits, killed or not). Two sweeps sharing a results folder
+    thereby split the arms between them instead of running one arm twice and deleting each
+    other's temporaries. Without ``fcntl`` (Windows) there is no lock (always ``True``).
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield True
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path.parent / f".{path.name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())  # who holds it, for a curious user
+            yield True
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def run_one(arm: ArmSpec, out: Path, **kwargs: Any) -> ArmOutcome:
+    """Run one arm unless it is done (see :func:`_run_one_locked` for ``kwargs``) or another
+    process is running it: then the outcome is ``"busy"`` and nothing is touched."""
+    from experiments import distributed
+
+    log = kwargs.get("log", log_line)
+    with arm_lock(arm.path(out, distributed.host_suffix())) as mine:
+        if not mine:
+            log(f"[busy] {arm.name}: another sweep process is running this arm; left to it")
+            return ArmOutcome(arm, "busy", "locked by another process")
+        return _run_one_locked(arm, out, **kwargs)
+
+
+def _run_one_locked(
     arm: ArmSpec,
     out: Path,
     *,
@@ -773,9 +821,12 @@ def run_sweep(
             )
         )
     n = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "unavailable")}
+    busy = sum(o.status == "busy" for o in outcomes)
     log(
         f"[sweep] {n['done']} arms run, {n['skipped']} already done, "
-        f"{n['unavailable']} unavailable; {time.perf_counter() - t0:.1f} s"
+        f"{n['unavailable']} unavailable"
+        + (f", {busy} running in another process" if busy else "")
+        + f"; {time.perf_counter() - t0:.1f} s"
     )
     return outcomes
 
@@ -867,8 +918,17 @@ def select(arms: Sequence[ArmSpec], tasks: Sequence[str], names: Sequence[str]) 
     return kept
 
 
+EXIT_INCOMPLETE = 3  # exit status when an arm was not run: trainer absent, or another process
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point: run the sweep, then redraw stale figures and the report."""
+    """Entry point: run the sweep, then redraw stale figures and the report.
+
+    Returns the exit status: 0 every selected arm is done, 2 a command-line error,
+    :data:`EXIT_INCOMPLETE` (3) some arm was not run because its trainer is not available or
+    another sweep process holds it (the others ran; figures and report are drawn from what
+    exists), 130 interrupted.
+    """
     args = parse_args(argv)
     if args.device is not None:
         os.environ["JAX_PLATFORMS"] = "cuda" if args.device == "gpu" else "cpu"
@@ -897,7 +957,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
     try:
-        run_sweep(
+        outcomes = run_sweep(
             arms,
             args.out,
             force=args.force,
@@ -917,7 +977,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         names = [n for n in cfgs if run_config_of(n, cfgs)["name"] in owners]
         plot.draw_figures(args.out, args.figures, names, cfgs, log=log_line)
         report.write_report(args.out, cfgs, log=log_line)
-    return 0
+    # a sweep that left arms out must not look like a finished one
+    status = 0
+    for why, what in (("unavailable", "trainer unavailable"), ("busy", "run by another process")):
+        missing = [o.arm.name for o in outcomes if o.status == why]
+        if missing:
+            log_line(f"[sweep] {len(missing)} arm(s) not run ({what}): {', '.join(missing)}")
+            status = EXIT_INCOMPLETE
+    return status
 
 
 if __name__ == "__main__":

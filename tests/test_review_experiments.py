@@ -765,3 +765,93 @@ def test_plot_and_report_results_folder_that_does_not_exist_is_a_cli_error(tmp_p
         err = capsys.readouterr().err
         assert "--results" in err and "reslts" in err
     assert not (tmp_path / "reslts").exists() and not (tmp_path / "f").exists()
+
+
+def test_cli_exits_nonzero_when_an_arm_is_unavailable(tmp_path, monkeypatch):
+    """Arms whose trainer is absent were skipped and the sweep exited 0, as if it had
+    finished; it now runs the others, draws what exists and exits with status 3."""
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    real = S.run_sweep
+    logs: list[str] = []
+
+    def make_config(task, **ov):
+        if task == "MiniGrid-LavaGapS7-v0":
+            raise S.Unavailable(f"trainer for {task} not available (test)")
+        return fake_make_config(task, **ov)
+
+    def synthetic(arms, out, **kw):
+        kw.update(make_config=make_config, run_arm=fake_run_arm, log=logs.append)
+        return real(arms, out, **kw)
+
+    monkeypatch.setattr(S, "run_sweep", synthetic)
+    monkeypatch.setattr(S, "log_line", logs.append)
+    out, figs = tmp_path / "r", tmp_path / "f"
+    argv = ["--only", "fig3", "--smoke", "--no-progress", "--out", str(out), "--figures"]
+    argv += [str(figs), "--tasks", "MiniGrid-LavaGapS7-v0,MiniGrid-LavaCrossingS9N1-v0"]
+    assert S.main(argv) == S.EXIT_INCOMPLETE == 3
+    assert sorted(p.name for p in (out / "fig3").glob("*.npz")) == [
+        "MiniGrid-LavaCrossingS9N1-v0__pe_off.npz",
+        "MiniGrid-LavaCrossingS9N1-v0__pe_on.npz",
+    ]
+    assert (out / "REPORT.md").exists()  # the report of what ran is still written
+    assert logs[-1] == (
+        "[sweep] 2 arm(s) not run (trainer unavailable): "
+        "fig3/MiniGrid-LavaGapS7-v0__pe_on, fig3/MiniGrid-LavaGapS7-v0__pe_off"
+    )
+    # the trainer is back: only the two missing arms run, and the exit status is 0
+    monkeypatch.setattr(S, "run_sweep", lambda arms, o, **kw: real(arms, o, **{**kw, **good}))
+    good = dict(make_config=fake_make_config, run_arm=fake_run_arm, log=logs.append)
+    assert S.main(argv) == 0
+    assert any(line.startswith("[sweep] 2 arms run, 2 already done") for line in logs)
+
+
+def test_arm_held_by_another_process_is_left_to_it(tmp_path, monkeypatch):
+    """Two sweeps sharing a results folder ran the same arm twice and deleted each other's
+    temporaries; now an arm whose lock another process holds is skipped as "busy" (its files
+    untouched), the other arms run, and the exit status says the sweep is incomplete."""
+    import subprocess
+    import sys
+
+    from tests.test_sweep import _cfgs, fake_make_config, fake_run_arm
+
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    arms = S.expand(cfgs, only=["figa"])
+    out = tmp_path / "r"
+    held = arms[1].path(out)
+    held.parent.mkdir(parents=True)
+    tmp = held.parent / f".{held.name}.123.tmp"  # the other process's write in progress
+    tmp.write_bytes(b"half")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD_LOCK, str(held.parent / f".{held.name}.lock")],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        logs: list[str] = []
+        outcomes = S.run_sweep(
+            arms, out, make_config=fake_make_config, run_arm=fake_run_arm, progress=False,
+            log=logs.append,
+        )  # fmt: skip
+        assert [o.status for o in outcomes] == ["done", "busy", "done", "done"]
+        assert tmp.exists() and not held.exists()  # the holder's files are not touched
+        assert f"[busy] {arms[1].name}: another sweep process is running this arm" in logs[1]
+        assert logs[-1].startswith("[sweep] 3 arms run, 0 already done, 0 unavailable, 1 running")
+    finally:
+        holder.communicate("")  # releases the lock and exits
+    outcomes = S.run_sweep(
+        arms, out, make_config=fake_make_config, run_arm=fake_run_arm, progress=False,
+        log=lambda s: None,
+    )  # fmt: skip
+    assert [o.status for o in outcomes] == ["skipped", "done", "skipped", "skipped"]
+
+
+HOLD_LOCK = """
+import fcntl, os, sys
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT)
+fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+print("locked", flush=True)
+sys.stdin.read()
+"""

@@ -574,7 +574,9 @@ def test_two_host_sweep_writes_per_host_files_equal_to_single_host(tmp_path):
     p = _sweep_proc(args(single), {"PE_JAX_DISTRIBUTED": "0"}, root)
     log = p.communicate(timeout=900)[0]
     assert p.returncode == 0, log
-    names = sorted(f.name for f in (multi / "fig3").iterdir())
+    names = sorted(f.name for f in (multi / "fig3").iterdir() if not f.name.startswith("."))
+    locks = sorted(f.name for f in (multi / "fig3").iterdir() if f.name.endswith(".lock"))
+    assert len(locks) == 4  # one per host and arm (kept; the kernel releases them)
     assert names == sorted(
         f"MiniGrid-LavaGapS7-v0__{a}.host{h}of2.npz" for a in ("pe_on", "pe_off") for h in (0, 1)
     )
