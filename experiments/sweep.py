@@ -149,6 +149,8 @@ def load_configs(config_dir: str | os.PathLike = CONFIG_DIR) -> dict[str, dict]:
 
 def _check_config(cfg: dict, all_cfgs: dict[str, dict]) -> None:
     name = cfg["name"]
+    if not isinstance(cfg.get("extra", False), bool):
+        raise ValueError(f"config {name!r}: 'extra' must be true or false, got {cfg['extra']!r}")
     if "plot" not in cfg or "kind" not in cfg["plot"]:
         raise ValueError(f"config {name!r}: needs a 'plot' block with a 'kind'")
     if "source" in cfg:
@@ -223,6 +225,15 @@ def task_entry(t: dict, smoke: bool) -> dict:
     return t
 
 
+def default_figures(cfgs: dict[str, dict]) -> list[str]:
+    """The figures a sweep without ``--only`` runs: the paper's, in config order.
+
+    A config with ``"extra": true`` (beyond the paper, e.g. ``adaptive``: 25 more arms, 10 of
+    them deep, many hours on a CPU) runs only when named in ``--only``.
+    """
+    return [n for n, c in cfgs.items() if not c.get("extra", False)]
+
+
 def expand(
     cfgs: dict[str, dict],
     only: Sequence[str] | None = None,
@@ -234,12 +245,12 @@ def expand(
 
     Args:
       cfgs: configs from :func:`load_configs`.
-      only: figure names to select (default: all); a figure with a ``source`` selects the
-        source's arms (for Fig. 4 only its FourRooms task).
+      only: figure names to select (default: :func:`default_figures`, the paper's); a figure
+        with a ``source`` selects the source's arms (for Fig. 4 only its FourRooms task).
       smoke: use the tasks' ``smoke`` blocks.
       seeds: override the number of repetitions per grid point.
     """
-    names = list(cfgs) if not only else list(only)
+    names = default_figures(cfgs) if not only else list(only)
     unknown = [n for n in names if n not in cfgs]
     if unknown:
         raise ValueError(f"unknown figure(s) {unknown}; known: {sorted(cfgs)}")
@@ -973,7 +984,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.no_figures and distributed.is_main():
         from experiments import plot, report
 
-        owners = {run_config_of(n, cfgs)["name"] for n in (args.only or cfgs)}
+        owners = {run_config_of(n, cfgs)["name"] for n in (args.only or default_figures(cfgs))}
         names = [n for n in cfgs if run_config_of(n, cfgs)["name"] in owners]
         plot.draw_figures(args.out, args.figures, names, cfgs, log=log_line)
         report.write_report(args.out, cfgs, log=log_line)

@@ -21,7 +21,7 @@ def test_readme_lists_exactly_the_sweep_figures():
     section = _figures_section(README.read_text())
     listed = set(re.findall(r"`(figures/[\w./-]+\.(?:png|pdf))`", section))
     cfgs = S.load_configs()
-    expected = {str(p) for p in P.figure_paths(list(cfgs), "figures")}
+    expected = {str(p) for p in P.figure_paths(S.default_figures(cfgs), "figures")}
     assert listed == expected, (
         f"README lists {sorted(listed - expected)} that make sweep does not write, and misses "
         f"{sorted(expected - listed)}"

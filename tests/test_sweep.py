@@ -588,3 +588,23 @@ def test_two_host_sweep_writes_per_host_files_equal_to_single_host(tmp_path):
             np.testing.assert_array_equal(merged[key].arrays[name], value, err_msg=name)
     logs = two_hosts(multi)
     assert all("[sweep] 0 arms run, 2 already done" in line for line in logs)
+
+
+def test_default_sweep_is_the_papers_figures_extras_run_when_named(tmp_path):
+    # make sweep (no --only) ran the 25 arms of the beyond-the-paper "adaptive" config too,
+    # 10 of them deep (many CPU hours) although it is documented as the paper's protocol
+    cfgs = S.load_configs()
+    assert cfgs["adaptive"]["extra"] is True
+    assert S.default_figures(cfgs) == [n for n in cfgs if n != "adaptive"]
+    default = S.expand(cfgs)
+    assert {a.config for a in default} == {"fig3", "fig5"}  # fig4 / fig6 draw from them
+    assert {(a.config, a.task, a.arm) for a in default} == {
+        (a.config, a.task, a.arm) for a in S.expand(cfgs, ["fig3", "fig4", "fig5", "fig6"])
+    }
+    named = S.expand(cfgs, ["adaptive"])
+    assert {a.config for a in named} == {"adaptive"} and len(named) == 25
+    d = _cfgs(tmp_path)
+    cfg = json.loads((d / "figa.json").read_text())
+    (d / "figa.json").write_text(json.dumps({**cfg, "extra": "yes"}))
+    with pytest.raises(ValueError, match="config 'figa': 'extra' must be true or false"):
+        S.load_configs(d)
