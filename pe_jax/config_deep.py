@@ -86,6 +86,15 @@ class DeepConfig:
       hidden: hidden layer sizes of actor and critic (reference: 3 x 256 ReLU).
       n_rollouts_per_cycle: episodes collected per cycle, in parallel (reference: 2).
       n_batches: gradient steps per cycle (reference: 40).
+      updates_per_step: ``None`` (default, the reference): every cycle ends with one learning
+        block (``n_batches`` gradient steps and one soft target update). A number ``r > 0``
+        paces the blocks by environment steps instead (beyond the paper): after a cycle the
+        agent runs as many blocks as bring its gradient steps to
+        ``n_batches * floor(r * env_steps / n_batches)``, none if it is there already. The
+        reference ties learning to episodes, so an arm with short episodes (PE off on
+        FetchReach: 3.5 steps) takes many more gradient steps per env step than one with long
+        ones; with the same ``r`` both arms learn at the same rate per env step (the
+        reference DDPG + HER's own rate: ``n_batches / (n_rollouts_per_cycle * go_limit)``).
       buffer_size: replay capacity in transitions (reference 1e6; default ``min(1e6,
         total_steps)``).
       buffer_slack: RA: the buffer holds ``ceil(buffer_slack * buffer_size / slot_len)``
@@ -167,6 +176,7 @@ class DeepConfig:
     hidden: tuple[int, ...] = _static((256, 256, 256))
     n_rollouts_per_cycle: int = _static(2)
     n_batches: int = _static(40)
+    updates_per_step: float | None = _static(None)
     buffer_size: int | None = _static(None)
     buffer_slack: float | None = _static(None)
     imgep: bool = _static(True)
@@ -227,6 +237,22 @@ class DeepConfig:
             check_int("hidden", h, 1)
         check_int("n_rollouts_per_cycle", self.n_rollouts_per_cycle, 1)
         check_int("n_batches", self.n_batches, 0)
+        if self.updates_per_step is not None:
+            if isinstance(self.updates_per_step, bool) or not isinstance(
+                self.updates_per_step, int | float
+            ):
+                raise ValueError(
+                    f"config field 'updates_per_step' must be a number or None, "
+                    f"got {self.updates_per_step!r}"
+                )
+            check_range(
+                "updates_per_step", self.updates_per_step, 0.0, math.inf, lo_open=True,
+                hi_open=True,
+            )  # fmt: skip
+            if self.n_batches < 1:
+                raise ValueError(
+                    "config field 'updates_per_step' needs n_batches >= 1 (the block size)"
+                )
         if self.buffer_size is not None:
             check_int("buffer_size", self.buffer_size, 1)
         for name in ("buffer_slack", "clip_obs", "clip_range", "norm_eps"):  # static floats

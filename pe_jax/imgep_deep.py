@@ -110,6 +110,7 @@ class TrainState(NamedTuple):
     n_evals: jax.Array  # () int32, evaluations done
     nonfinite: jax.Array  # () bool, sticky: a NaN/inf appeared in params or losses
     key: jax.Array  # PRNG key
+    blocks: jax.Array  # () int32, learning blocks done (n_batches gradient steps each)
 
 
 class _StepCarry(NamedTuple):
@@ -370,15 +371,46 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
         lambda k, g, r, a: _rollout(config, st, state.agent, k, g, r, a, counts=state.counts)
     )(jax.random.split(k_roll, n), goals, random_ep, active)
     state = _add_episodes(config, st, state._replace(key=key), eps, k_norm)
-    agent, l_a, l_c = _learn(config, st, state.agent, state.buffer.data, k_learn)
-    finite = ddpg.params_finite(agent) & jnp.all(jnp.isfinite(l_a)) & jnp.all(jnp.isfinite(l_c))
-    state = state._replace(agent=agent, nonfinite=state.nonfinite | ~finite)
+    if config.updates_per_step is None:  # the reference: one learning block per cycle
+        agent, l_a, l_c = _learn(config, st, state.agent, state.buffer.data, k_learn)
+        l_a, l_c, n_blocks = jnp.sum(l_a), jnp.sum(l_c), jnp.ones((), jnp.int32)
+    else:
+        agent, l_a, l_c, n_blocks = _paced_learn(config, st, state, k_learn)
+    finite = ddpg.params_finite(agent) & jnp.isfinite(l_a) & jnp.isfinite(l_c)
+    state = state._replace(
+        agent=agent, nonfinite=state.nonfinite | ~finite, blocks=state.blocks + n_blocks
+    )
     return _IntervalCarry(
         state=state,
-        actor_loss_sum=c.actor_loss_sum + jnp.sum(l_a),
-        critic_loss_sum=c.critic_loss_sum + jnp.sum(l_c),
-        n_updates=c.n_updates + config.n_batches,
+        actor_loss_sum=c.actor_loss_sum + l_a,
+        critic_loss_sum=c.critic_loss_sum + l_c,
+        n_updates=c.n_updates + n_blocks * config.n_batches,
     )
+
+
+def _paced_learn(
+    config: DeepConfig, st: _Static, state: TrainState, key: jax.Array
+) -> tuple[ddpg.DDPGState, jax.Array, jax.Array, jax.Array]:
+    """The learning blocks owed after a cycle with ``updates_per_step = r``:
+    ``k = max(0, floor(r * env_steps / n_batches) - blocks)`` blocks of :func:`_learn` (a
+    ``fori_loop`` with a traced trip count; the key of block ``i`` is ``fold_in(key, i)``).
+
+    Returns ``(agent, actor loss sum, critic loss sum, k)``.
+    """
+    owed = jnp.floor(
+        jnp.float32(config.updates_per_step) * state.env_steps.astype(jnp.float32)
+        / config.n_batches
+    ).astype(jnp.int32)  # fmt: skip
+    k = jnp.maximum(owed - state.blocks, 0)
+
+    def block(i, carry):
+        agent, sa, sc = carry
+        agent, l_a, l_c = _learn(config, st, agent, state.buffer.data, jax.random.fold_in(key, i))
+        return agent, sa + jnp.sum(l_a), sc + jnp.sum(l_c)
+
+    zero = jnp.zeros((), jnp.float32)
+    agent, sa, sc = jax.lax.fori_loop(0, k, block, (state.agent, zero, zero))
+    return agent, sa, sc, k
 
 
 # --- evaluation -------------------------------------------------------------------------
@@ -473,6 +505,7 @@ def init(config: DeepConfig, key: jax.Array) -> TrainState:
         n_evals=jnp.zeros((), jnp.int32),
         nonfinite=jnp.zeros((), bool),
         key=key,
+        blocks=jnp.zeros((), jnp.int32),
     )
     return state
 
@@ -501,6 +534,7 @@ def _interval(config: DeepConfig, st: _Static, state: TrainState) -> tuple[Train
         "entropy": goal_bins.entropy(state.counts),
         "actor_loss": c.actor_loss_sum / n_upd,
         "critic_loss": c.critic_loss_sum / n_upd,
+        "grad_steps": state.blocks * config.n_batches,
         "nonfinite": state.nonfinite,
     }
     return state._replace(key=key, n_evals=state.n_evals + 1), metrics
@@ -512,8 +546,9 @@ def run_evals(config: DeepConfig, state: TrainState, n: int) -> tuple[TrainState
     Per-interval metrics: ``env_steps`` (steps taken so far), ``success`` (fraction of the
     task's ``eval_goals`` reached; NaN if ``eval_goal_set`` is off), ``task_success`` (the
     task's own goals), ``coverage`` (visited bins), ``entropy`` (paper Eq. 5 over the bins),
-    ``actor_loss`` / ``critic_loss`` (means over the interval's gradient steps) and
-    ``nonfinite`` (a NaN/inf has appeared in parameters or losses).
+    ``actor_loss`` / ``critic_loss`` (means over the interval's gradient steps),
+    ``grad_steps`` (gradient steps taken so far; see ``updates_per_step``) and ``nonfinite``
+    (a NaN/inf has appeared in parameters or losses).
     """
     st = _static(config)
     return jax.lax.scan(lambda s, _: _interval(config, st, s), state, None, length=n)
