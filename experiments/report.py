@@ -34,6 +34,12 @@ METRICS: tuple[tuple[str, Callable[[dict], np.ndarray]], ...] = (
 )
 OPTIONAL_METRICS: tuple[tuple[str, Callable[[dict], np.ndarray]], ...] = (
     ("final task success", lambda a: S.final_value(a["task_success"])),
+    # the deep agent's learning rate per env step (it differs between PE on and off unless
+    # updates_per_step paces it)
+    (
+        "grad steps / env step",
+        lambda a: S.final_value(a["grad_steps"]) / S.final_value(a["env_steps"]),
+    ),
 )
 
 
@@ -60,6 +66,7 @@ def _has_inputs(name: str, arrays: dict) -> bool:
         "final coverage": ("coverage",),
         "final entropy": ("entropy",),
         "final task success": ("task_success",),
+        "grad steps / env step": ("grad_steps", "env_steps"),
     }[name]
     return all(k in arrays for k in need)
 
@@ -79,13 +86,18 @@ def task_table(
     arms: list[tuple[str, R.Results]], *, n_resamples: int, seed: int
 ) -> tuple[list[str], list[str]]:
     """Markdown header and rows for one task: one row per arm."""
-    names = [n for n, _ in _metrics_for(arms[0][1].arrays)]
-    header = ["arm", "runs", *names, "wall time", "machine"]
+    # the columns any arm has (results of older code may lack an optional metric)
+    have = {n for _, r in arms for n, _ in _metrics_for(r.arrays)}
+    metrics = [(n, f) for n, f in (*METRICS, *OPTIONAL_METRICS) if n in have]
+    header = ["arm", "runs", *(n for n, _ in metrics), "wall time", "machine"]
     rows = []
     for label, r in arms:
         groups = r.arrays.get("run_group")
         cells = [label, str(r.meta["n_runs"])]
-        for _, fn in _metrics_for(r.arrays):
+        for name, fn in metrics:
+            if not _has_inputs(name, r.arrays):
+                cells.append("n/a (not recorded)")
+                continue
             iv = _interval(fn(r.arrays), groups, n_resamples=n_resamples, seed=seed)
             cells.append(_fmt(iv) if iv is not None else "n/a (non-finite)")
         wall = _fmt_wall(float(r.meta.get("wall_time_s", float("nan"))))
@@ -113,8 +125,8 @@ def diff_rows(
     pairs: list[tuple[str, R.Results, R.Results]], *, n_resamples: int, seed: int
 ) -> tuple[list[str], list[str]]:
     """Markdown header and rows of the differences ``mean(a) - mean(b)`` with their intervals."""
-    first = pairs[0][1].arrays
-    ms = _metrics_for(first)
+    have = {n for _, a, b in pairs for r in (a, b) for n, _ in _metrics_for(r.arrays)}
+    ms = [(n, f) for n, f in (*METRICS, *OPTIONAL_METRICS) if n in have]
     header = ["difference", *[f"Δ {n}" for n, _ in ms], "pairing", "verdict"]
     rows = []
     for label, a, b in pairs:
@@ -122,6 +134,9 @@ def diff_rows(
         cells = [label]
         ivs: dict[str, S.Interval] = {}
         for name, fn in ms:
+            if not (_has_inputs(name, a.arrays) and _has_inputs(name, b.arrays)):
+                cells.append("n/a (not recorded)")
+                continue
             va, vb = _finite(fn(a.arrays)), _finite(fn(b.arrays))
             if not (np.all(np.isfinite(va)) and np.all(np.isfinite(vb))):
                 cells.append("n/a (non-finite)")

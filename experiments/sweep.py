@@ -856,6 +856,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--figures", type=Path, default=None, help="figures folder (default figures/)")
     p.add_argument("--force", action="store_true", help="recompute finished arms")
     p.add_argument(
+        "--total-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="override every arm's budget of env steps (a pilot at a reduced budget; needs "
+        "--out, so that its results never mix with the full runs')",
+    )
+    p.add_argument(
         "--checkpoint-every",
         type=float,
         default=C.DEFAULT_EVERY_S,
@@ -881,6 +889,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.seeds is not None and args.seeds < 1:
         p.error("--seeds must be >= 1")
+    if args.total_steps is not None:
+        if args.total_steps < 1:
+            p.error("--total-steps must be >= 1")
+        if args.out is None and not args.list:
+            p.error("--total-steps needs --out DIR (a pilot's results stay out of results/)")
     if not args.checkpoint_every >= 0:  # also NaN
         p.error("--checkpoint-every must be >= 0")
     if args.cpu_devices is not None:
@@ -902,6 +915,34 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             p.error(f"--{opt} {value!r} names nothing (leave the option out to select all)")
         setattr(args, opt, names)
     return args
+
+
+def with_budget(
+    arms: Sequence[ArmSpec],
+    total_steps: int,
+    make_config: Callable[..., Any] = default_make_config,
+) -> list[ArmSpec]:
+    """The arms with ``total_steps`` in every run's overrides (``--total-steps``).
+
+    The configs are built here, so a budget below an arm's evaluation interval is refused
+    before anything runs (the message names the arm and the config field).
+
+    Raises:
+      ValueError: a config that refuses the budget.
+    """
+    out = []
+    for arm in arms:
+        arm = arm._replace(
+            overrides=tuple({**o, "total_steps": total_steps} for o in arm.overrides)
+        )
+        try:
+            make_config(arm.task, **arm.overrides[0])
+        except Unavailable:
+            pass  # reported (and skipped) when the arm's turn comes
+        except ValueError as e:
+            raise ValueError(f"--total-steps {total_steps}: {arm.name}: {e}") from None
+        out.append(arm)
+    return out
 
 
 def select(arms: Sequence[ArmSpec], tasks: Sequence[str], names: Sequence[str]) -> list[ArmSpec]:
@@ -956,6 +997,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         arms = select(arms, args.tasks, args.arms)
+        if args.total_steps is not None:
+            arms = with_budget(arms, args.total_steps)
     except ValueError as e:
         log_line(f"[sweep] error: {e}")
         return 2

@@ -167,3 +167,30 @@ def test_single_run_strata_fall_back_to_unstratified():
     v = np.array([0.1, 0.5, 0.9])
     assert St.bootstrap_ci(v, np.array([0, 1, 2])) == St.bootstrap_ci(v)
     assert St.bootstrap_ci(v, np.array([0, 1, 2])).lo < St.bootstrap_ci(v).hi
+
+
+def test_optional_metrics_grad_steps_and_arms_without_them(tmp_path):
+    """``grad steps / env step`` (from the deep trainer's ``grad_steps``) is a column; an arm
+    of older code without it gets "n/a (not recorded)" in its own cell: the columns of the
+    other arms no longer shift left, and the difference row no longer raises KeyError."""
+    from experiments import results as R
+
+    n, k = 4, 3
+    steps = np.tile(np.array([1000, 2000, 3000]), (n, 1))
+    base = {
+        "env_steps": steps,
+        "success": np.tile(np.linspace(0.2, 0.8, k), (n, 1)),
+        "coverage": np.ones((n, k)),
+        "entropy": np.ones((n, k)),
+        "run_group": np.zeros(n, np.int32),
+        "run_rep": np.arange(n, dtype=np.int32),
+    }
+    new = R.Results({**base, "grad_steps": steps * 2}, {"n_runs": n}, tmp_path / "a.npz")
+    old = R.Results(dict(base), {"n_runs": n}, tmp_path / "b.npz")
+    header, rows = Rep.task_table([("PE on", new), ("PE off", old)], n_resamples=200, seed=0)
+    col = header.index("grad steps / env step")
+    assert rows[0][col].startswith("2 ") and rows[1][col] == "n/a (not recorded)"
+    assert rows[1][header.index("final coverage")].startswith("1 ")
+    dh, drows = Rep.diff_rows([("PE on − PE off", new, old)], n_resamples=200, seed=0)
+    assert drows[0][dh.index("Δ grad steps / env step")] == "n/a (not recorded)"
+    assert drows[0][dh.index("Δ AUC (success)")].startswith("0 ")

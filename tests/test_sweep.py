@@ -595,7 +595,7 @@ def test_default_sweep_is_the_papers_figures_extras_run_when_named(tmp_path):
     # 10 of them deep (many CPU hours) although it is documented as the paper's protocol
     cfgs = S.load_configs()
     assert cfgs["adaptive"]["extra"] is True
-    assert S.default_figures(cfgs) == [n for n in cfgs if n != "adaptive"]
+    assert S.default_figures(cfgs) == ["fig3", "fig4", "fig5", "fig6"]
     default = S.expand(cfgs)
     assert {a.config for a in default} == {"fig3", "fig5"}  # fig4 / fig6 draw from them
     assert {(a.config, a.task, a.arm) for a in default} == {
@@ -608,3 +608,43 @@ def test_default_sweep_is_the_papers_figures_extras_run_when_named(tmp_path):
     (d / "figa.json").write_text(json.dumps({**cfg, "extra": "yes"}))
     with pytest.raises(ValueError, match="config 'figa': 'extra' must be true or false"):
         S.load_configs(d)
+
+
+def test_pacing_config_paces_both_arms_with_fig5s_seeds():
+    cfgs = S.load_configs()
+    for smoke in (False, True):
+        paced = S.expand(cfgs, ["pacing"], smoke=smoke)
+        ref = {(a.task, a.arm): a for a in S.expand(cfgs, ["fig5"], smoke=smoke)}
+        assert len(paced) == 4 and cfgs["pacing"]["extra"] is True
+        for a in paced:
+            rate = {"FetchReach-v4": 0.4, "PointUMaze-v1": 0.2}[a.task]
+            cfg = S.default_make_config(a.task, **a.overrides[0])
+            assert cfg.updates_per_step == rate
+            assert cfg.updates_per_step == cfg.n_batches / (2 * cfg.go_limit) or smoke
+            r = ref[(a.task, a.arm)]
+            # the same runs as Fig. 5 but for the pacing: paired seeds, same budgets
+            assert (a.seed, a.group, a.rep) == (r.seed, r.group, r.rep)
+            assert [
+                {k: v for k, v in o.items() if k != "updates_per_step"} for o in a.overrides
+            ] == [dict(o) for o in r.overrides]
+            assert S.make_keys(a).shape == S.make_keys(r).shape
+
+
+def test_total_steps_pilot_budget(tmp_path, capsys):
+    arms = S.expand(S.load_configs(), ["fig5"])
+    short = S.with_budget(arms, 20000)
+    assert all(o["total_steps"] == 20000 for a in short for o in a.overrides)
+    assert all(R.spec_hash(a.spec()) != R.spec_hash(b.spec()) for a, b in zip(arms, short))
+    with pytest.raises(ValueError, match=r"--total-steps 500: fig5/FetchReach-v4__pe_on: .*"
+                       "'eval_every'"):  # fmt: skip
+        S.with_budget(arms, 500)
+    for argv, msg in (
+        (["--total-steps", "0", "--out", str(tmp_path)], "--total-steps must be >= 1"),
+        (["--total-steps", "20000"], "--total-steps needs --out DIR"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            S.parse_args(argv)
+        assert e.value.code == 2 and msg in capsys.readouterr().err
+    out = tmp_path / "pilot"
+    assert S.main(["--only", "fig5", "--total-steps", "500", "--out", str(out)]) == 2
+    assert "'eval_every' must lie in [1, 500]" in capsys.readouterr().out and not out.exists()
