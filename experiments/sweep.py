@@ -1024,6 +1024,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     from experiments import distributed
 
+    if distributed.process_count() > 1:
+        # barrier: the main host draws from every host's results files, so it waits until
+        # each host has written its own (a collective: each host blocks until all arrive)
+        _all_hosts(True)
     if not args.no_figures and distributed.is_main():
         from experiments import plot, report
 

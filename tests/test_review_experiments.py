@@ -855,3 +855,31 @@ fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
 print("locked", flush=True)
 sys.stdin.read()
 """
+
+
+def test_multi_host_main_draws_only_after_every_host_is_done(tmp_path, monkeypatch):
+    """The main host drew the figures and the report as soon as its own arms were written,
+    possibly before another host had written its results files; it now passes a cluster-wide
+    barrier first (single-process runs do not)."""
+    from experiments import distributed
+    from experiments import plot as P
+    from experiments import report as Rep
+
+    events: list[str] = []
+    monkeypatch.setattr(S, "run_sweep", lambda arms, out, **kw: events.append("run") or [])
+    monkeypatch.setattr(S, "_all_hosts", lambda flag: events.append("barrier") or flag)
+    monkeypatch.setattr(P, "draw_figures", lambda *a, **k: events.append("figures"))
+    monkeypatch.setattr(Rep, "write_report", lambda *a, **k: events.append("report"))
+    monkeypatch.setattr(distributed, "initialize", lambda: False)
+    argv = ["--only", "fig3", "--out", str(tmp_path / "r"), "--figures", str(tmp_path / "f")]
+    monkeypatch.setattr(distributed, "process_count", lambda: 2)
+    monkeypatch.setattr(distributed, "is_main", lambda: True)
+    assert S.main(argv) == 0
+    assert events == ["run", "barrier", "figures", "report"]
+    events.clear()
+    monkeypatch.setattr(distributed, "is_main", lambda: False)  # another host: barrier only
+    assert S.main(argv) == 0 and events == ["run", "barrier"]
+    events.clear()
+    monkeypatch.setattr(distributed, "process_count", lambda: 1)
+    monkeypatch.setattr(distributed, "is_main", lambda: True)
+    assert S.main(argv) == 0 and events == ["run", "figures", "report"]
