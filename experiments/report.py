@@ -40,6 +40,11 @@ OPTIONAL_METRICS: tuple[tuple[str, Callable[[dict], np.ndarray]], ...] = (
         "grad steps / env step",
         lambda a: S.final_value(a["grad_steps"]) / S.final_value(a["env_steps"]),
     ),
+    # the share of the run's transitions the replay still holds at the end (1: none lost)
+    (
+        "replay held / env steps",
+        lambda a: S.final_value(a["replay_transitions"]) / S.final_value(a["env_steps"]),
+    ),
 )
 
 
@@ -67,6 +72,7 @@ def _has_inputs(name: str, arrays: dict) -> bool:
         "final entropy": ("entropy",),
         "final task success": ("task_success",),
         "grad steps / env step": ("grad_steps", "env_steps"),
+        "replay held / env steps": ("replay_transitions", "env_steps"),
     }[name]
     return all(k in arrays for k in need)
 

@@ -535,6 +535,7 @@ def _interval(config: DeepConfig, st: _Static, state: TrainState) -> tuple[Train
         "actor_loss": c.actor_loss_sum / n_upd,
         "critic_loss": c.critic_loss_sum / n_upd,
         "grad_steps": state.blocks * config.n_batches,
+        "replay_transitions": jnp.sum(state.buffer.data.length),
         "nonfinite": state.nonfinite,
     }
     return state._replace(key=key, n_evals=state.n_evals + 1), metrics
@@ -547,8 +548,11 @@ def run_evals(config: DeepConfig, state: TrainState, n: int) -> tuple[TrainState
     task's ``eval_goals`` reached; NaN if ``eval_goal_set`` is off), ``task_success`` (the
     task's own goals), ``coverage`` (visited bins), ``entropy`` (paper Eq. 5 over the bins),
     ``actor_loss`` / ``critic_loss`` (means over the interval's gradient steps),
-    ``grad_steps`` (gradient steps taken so far; see ``updates_per_step``) and ``nonfinite``
-    (a NaN/inf has appeared in parameters or losses).
+    ``grad_steps`` (gradient steps taken so far; see ``updates_per_step``),
+    ``replay_transitions`` (valid transitions the replay holds: below ``env_steps`` once
+    episode slots are overwritten, which short episodes in ``slot_len`` slots cause long
+    before ``buffer_size`` transitions) and ``nonfinite`` (a NaN/inf has appeared in
+    parameters or losses).
     """
     st = _static(config)
     return jax.lax.scan(lambda s, _: _interval(config, st, s), state, None, length=n)

@@ -89,3 +89,16 @@ def test_updates_per_step_needs_a_block_size():
     with pytest.raises(ValueError, match="'updates_per_step' needs n_batches >= 1"):
         toy_config(updates_per_step=0.5, n_batches=0)
     assert toy_config(updates_per_step=2).updates_per_step == 2
+
+
+def test_replay_transitions_metric_counts_what_the_buffer_holds():
+    # 4 slots of slot_len 30: the toy's episodes overwrite them long before 400 steps; the
+    # metric is the sum of the valid lengths in the buffer, not the steps taken
+    small = toy_config(buffer_size=40, buffer_slack=3.0)
+    assert small.buffer_episodes == 4
+    state, m = _train(small, jax.random.key(9))
+    held = int(np.sum(np.asarray(state.buffer.data.length)))
+    assert int(m["replay_transitions"][-1]) == held < int(m["env_steps"][-1])
+    big = toy_config(buffer_slack=20.0)  # 267 slots: nothing is overwritten
+    _, mb = _train(big, jax.random.key(9))
+    np.testing.assert_array_equal(np.asarray(mb["replay_transitions"]), np.asarray(mb["env_steps"]))
