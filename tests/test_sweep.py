@@ -648,3 +648,24 @@ def test_total_steps_pilot_budget(tmp_path, capsys):
     out = tmp_path / "pilot"
     assert S.main(["--only", "fig5", "--total-steps", "500", "--out", str(out)]) == 2
     assert "'eval_every' must lie in [1, 500]" in capsys.readouterr().out and not out.exists()
+
+
+def test_fig5_replay_keeps_every_transition_of_fetchreach_pe_off():
+    # PROTOCOL: a 1e6-transition replay, i.e. nothing is dropped in a 50k-step run. Episode
+    # slots hold slot_len steps each; PE off's 2-4-step episodes (measured in the sweep's
+    # checkpoint: 1250 slots held 3.0k of 45k transitions) need many more slots than PE on's
+    cfgs = S.load_configs()
+    arms = {(a.task, a.arm): a for a in S.expand(cfgs, ["fig5"])}
+    off = S.default_make_config("FetchReach-v4", **arms[("FetchReach-v4", "pe_off")].overrides[0])
+    on = S.default_make_config("FetchReach-v4", **arms[("FetchReach-v4", "pe_on")].overrides[0])
+    # every episode is at least 1 step; PE off's last 5k steps averaged 2.4 steps per episode
+    assert off.buffer_episodes * 2.4 >= off.total_steps and off.buffer_episodes == 30000
+    # PE on's episodes last go + n_pe >= 31 steps once goals are reached: 1250 slots hold
+    # at least 38.75k transitions (its spec, and so its finished results, are unchanged)
+    assert on.buffer_slack is None and on.buffer_episodes == 1250
+    for task in ("PointUMaze-v1",):  # episodes of 66-91 of 150 steps: the default suffices
+        assert all(
+            "buffer_slack" not in o
+            for arm in ("pe_on", "pe_off")
+            for o in arms[(task, arm)].overrides
+        )
