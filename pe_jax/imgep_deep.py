@@ -319,9 +319,11 @@ def _learn(
     update (the reference's cycle). Returns ``(agent, actor_losses, critic_losses)``, the
     losses of shape ``(n_batches,)``."""
 
+    cum = jnp.cumsum(data.length)  # the same for every batch of the block
+
     def learn(agent: ddpg.DDPGState, k: jax.Array):
         tr = replay.sample_her_transitions(
-            k, data, config.batch_size, config.future_p, st.task.success
+            k, data, config.batch_size, config.future_p, st.task.success, cum
         )
         batch = ddpg.make_batch(st.spec, agent, tr)
         agent, l_a, l_c = ddpg.update(

@@ -102,7 +102,11 @@ def future_index(t: jax.Array, length: jax.Array, u: jax.Array) -> jax.Array:
 
 
 def sample_index(
-    key: jax.Array, length: jax.Array, batch_size: int, future_p: jax.Array | float
+    key: jax.Array,
+    length: jax.Array,
+    batch_size: int,
+    future_p: jax.Array | float,
+    cum: jax.Array | None = None,
 ) -> SampleIndex:
     """Draw ``batch_size`` transitions uniformly over all valid ones, and their relabelling.
 
@@ -115,9 +119,11 @@ def sample_index(
       length: ``(E,)`` valid lengths (0 for empty slots); at least one must be positive.
       batch_size: static.
       future_p: relabelling probability.
+      cum: ``jnp.cumsum(length)`` if already computed (the learner samples many batches
+        from one buffer state: an ``O(E)`` pass per batch saved).
     """
     k_i, k_her, k_u = jax.random.split(key, 3)
-    cum = jnp.cumsum(length)
+    cum = jnp.cumsum(length) if cum is None else cum
     total = cum[-1]
     i = jax.random.randint(k_i, (batch_size,), 0, jnp.maximum(total, 1))
     ep = jnp.searchsorted(cum, i, side="right").astype(jnp.int32)
@@ -161,7 +167,9 @@ def sample_her_transitions(
     batch_size: int,
     future_p: jax.Array | float,
     success_fn: Callable[[jax.Array, jax.Array], jax.Array],
+    cum: jax.Array | None = None,
 ) -> Transitions:
-    """:func:`sample_index` then :func:`gather`: a relabelled batch from ``data``."""
+    """:func:`sample_index` then :func:`gather`: a relabelled batch from ``data`` (``cum``:
+    the cumulative lengths, if the caller has them)."""
     data = jax.tree.map(jnp.asarray, data)
-    return gather(data, sample_index(key, data.length, batch_size, future_p), success_fn)
+    return gather(data, sample_index(key, data.length, batch_size, future_p, cum), success_fn)

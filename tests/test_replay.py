@@ -134,3 +134,16 @@ def test_store_fifo_wraps():
     assert int(buf.ptr) == 1 and int(buf.size) == 3
     np.testing.assert_array_equal(np.asarray(buf.data.g[:, 0]), [4, 2, 3])
     np.testing.assert_array_equal(np.asarray(buf.data.length), [0, 3, 4])
+
+
+def test_precomputed_cumulative_lengths_give_the_same_batch():
+    # the learner passes cumsum(length) once per block; the batch must not change
+    from pe_jax import replay as rp
+
+    length = jnp.array([0, 3, 7, 1, 0, 5], jnp.int32)
+    key = jax.random.key(4)
+    a = rp.sample_index(key, length, 64, 0.8)
+    b = rp.sample_index(key, length, 64, 0.8, jnp.cumsum(length))
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert np.all(np.asarray(length)[np.asarray(a.ep)] > np.asarray(a.t))  # valid steps only
