@@ -663,9 +663,6 @@ def test_fig5_replay_keeps_every_transition_of_fetchreach_pe_off():
     # PE on's episodes last go + n_pe >= 31 steps once goals are reached: 1250 slots hold
     # at least 38.75k transitions (its spec, and so its finished results, are unchanged)
     assert on.buffer_slack is None and on.buffer_episodes == 1250
-    for task in ("PointUMaze-v1",):  # episodes of 66-91 of 150 steps: the default suffices
-        assert all(
-            "buffer_slack" not in o
-            for arm in ("pe_on", "pe_off")
-            for o in arms[(task, arm)].overrides
-        )
+    for arm in ("pe_on", "pe_off"):  # PointUMaze: episodes of 66-91 steps early in training
+        cfg = S.default_make_config("PointUMaze-v1", **arms[("PointUMaze-v1", arm)].overrides[0])
+        assert cfg.buffer_episodes == 26667 and cfg.buffer_episodes * 18.75 >= cfg.total_steps
