@@ -183,6 +183,45 @@ def verdict(first: str, ivs: dict[str, S.Interval]) -> str:
     return "; ".join(parts) if parts else "n/a"
 
 
+def stale_notes(
+    name: str, task: str, cfgs: dict, have: dict, arm_labels: dict[str, str]
+) -> list[str]:
+    """A note per arm of ``task`` whose results were computed for another spec than the
+    config's current one (a config edited since, or a ``--total-steps`` pilot), naming the
+    override fields that differ (first run's values: results vs config)."""
+    from experiments import sweep as SW
+
+    notes = []
+    for arm_name, label in arm_labels.items():
+        r = have.get((task, arm_name))
+        if r is None or "spec" not in r.meta:
+            continue
+        smoke = bool(r.meta["spec"].get("smoke"))
+        try:
+            now = next(
+                a
+                for a in SW.expand(cfgs, [name], smoke=smoke)
+                if a.task == task and a.arm == arm_name
+            )
+        except (StopIteration, KeyError, ValueError):
+            continue
+        if R.spec_hash(now.spec()) == r.meta.get("spec_hash"):
+            continue
+        was = (r.meta["spec"].get("overrides") or [{}])[0]
+        cur = now.overrides[0] if now.overrides else {}
+        fields = sorted(k for k in {*was, *cur} if was.get(k) != cur.get(k))
+        what = (
+            ", ".join(f"`{k}` {was.get(k)!r} (results) vs {cur.get(k)!r} (config)" for k in fields)
+            if fields
+            else "the runs or seeds differ"
+        )
+        notes.append(
+            f"**Note:** {label}'s results were computed for another spec than the config's "
+            f"current one ({what}); rerun the sweep to update them."
+        )
+    return [*notes, ""] if notes else []
+
+
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -262,6 +301,7 @@ def build_report(
                 lines += ["; ".join(each) + ".", ""]
             header, rows = task_table(arms, n_resamples=n_resamples, seed=seed)
             lines += _table(header, rows) + [""]
+            lines += stale_notes(name, t["task"], cfgs, have, arm_labels)
             pairs = []
             for a, b in cfg.get("compare", []):
                 if (t["task"], a) in have and (t["task"], b) in have:

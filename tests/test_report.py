@@ -194,3 +194,23 @@ def test_optional_metrics_grad_steps_and_arms_without_them(tmp_path):
     dh, drows = Rep.diff_rows([("PE on − PE off", new, old)], n_resamples=200, seed=0)
     assert drows[0][dh.index("Δ grad steps / env step")] == "n/a (not recorded)"
     assert drows[0][dh.index("Δ AUC (success)")].startswith("0 ")
+
+
+def test_report_flags_results_of_another_spec(synthetic_results):
+    """A config edited after its arm ran (or a --total-steps pilot) left REPORT.md describing
+    the new config above the old numbers with nothing to tell them apart; the arm now gets a
+    note naming the fields that differ."""
+    import copy
+
+    cfgs, arms, out = synthetic_results
+    assert "**Note:**" not in Rep.build_report(out, cfgs, n_resamples=200)
+    edited = copy.deepcopy(cfgs)
+    edited["figa"]["arms"][1]["overrides"]["post_explore"] = 0.5
+    text = Rep.build_report(out, edited, n_resamples=200)
+    notes = [line for line in text.splitlines() if line.startswith("**Note:**")]
+    assert len(notes) == 2  # PE off of TaskA and of TaskB; PE on is unchanged
+    assert all(
+        "PE off's results were computed for another spec" in n
+        and "`post_explore` 0.0 (results) vs 0.5 (config)" in n
+        for n in notes
+    )
