@@ -6,7 +6,7 @@ Usage::
                                 [--smoke] [--seeds N] [--out DIR] [--figures DIR] [--force]
                                 [--device cpu|gpu] [--cpu-devices N] [--list]
                                 [--checkpoint-every S] [--no-checkpoint] [--no-progress]
-                                [--no-figures]
+                                [--no-figures] [--total-steps N]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -38,6 +38,11 @@ the resume) and the wall time summed over the parts (``wall_time_parts_s``); ``-
 a partly done arm as ``partial 12/50``. Afterwards the
 figures (``<figures>/<config>.png`` and ``.pdf``) and ``<out>/REPORT.md`` are redrawn from the
 results files whenever they are older than the results they show.
+
+Without ``--only`` the paper's figures run; a config marked ``"extra": true`` (``adaptive``,
+``pacing``) runs when named. ``--total-steps N`` overrides every selected arm's budget for a
+pilot and needs ``--out``. Exit status: 0 all selected arms done, 2 a bad command line, 3 an
+arm not run (trainer unavailable, or another sweep process holds its lock), 130 interrupted.
 
 Smoke mode (``--smoke``) uses every task's ``smoke`` block and writes to ``results/smoke`` and
 ``figures/smoke`` by default, so it never overwrites the full sweep.

@@ -429,8 +429,15 @@ def test_adaptive_experiment_config():
     for t in ad["tasks"]:
         c, ref = paper[t["task"]]
         assert ad["seed"] == c["seed"]
-        for key in ("overrides", "grid", "reps"):
+        for key in ("grid", "reps"):
             assert t.get(key) == ref.get(key), (t["task"], key)
+        # the same overrides; replay slots are sized per arm (fig5: PE off on FetchReach
+        # only), here for every rule, some of which skip post-exploration as PE off does
+        slots = {"FetchReach-v4": 48.0, "PointUMaze-v1": 8.0}.get(t["task"])
+        assert t["overrides"].get("buffer_slack") == slots
+        assert {k: v for k, v in t["overrides"].items() if k != "buffer_slack"} == {
+            k: v for k, v in ref["overrides"].items() if k != "buffer_slack"
+        }, t["task"]
     arms = S.expand(cfgs, ["adaptive"])
     assert len(arms) == 25
     for arm in arms:
