@@ -60,8 +60,13 @@ def _fmt_wall(seconds: float) -> str:
     return f"{seconds / 60:.1f} min"
 
 
-def _metrics_for(arrays: dict) -> list[tuple[str, Callable]]:
-    return [(n, f) for n, f in (*METRICS, *OPTIONAL_METRICS) if _has_inputs(n, arrays)]
+def _columns(results: Sequence[R.Results]) -> list[tuple[str, Callable]]:
+    """The metrics that any of ``results`` has (older files may lack an optional one)."""
+    return [
+        (n, f)
+        for n, f in (*METRICS, *OPTIONAL_METRICS)
+        if any(_has_inputs(n, r.arrays) for r in results)
+    ]
 
 
 def _has_inputs(name: str, arrays: dict) -> bool:
@@ -92,9 +97,7 @@ def task_table(
     arms: list[tuple[str, R.Results]], *, n_resamples: int, seed: int
 ) -> tuple[list[str], list[str]]:
     """Markdown header and rows for one task: one row per arm."""
-    # the columns any arm has (results of older code may lack an optional metric)
-    have = {n for _, r in arms for n, _ in _metrics_for(r.arrays)}
-    metrics = [(n, f) for n, f in (*METRICS, *OPTIONAL_METRICS) if n in have]
+    metrics = _columns([r for _, r in arms])
     header = ["arm", "runs", *(n for n, _ in metrics), "wall time", "machine"]
     rows = []
     for label, r in arms:
@@ -131,8 +134,7 @@ def diff_rows(
     pairs: list[tuple[str, R.Results, R.Results]], *, n_resamples: int, seed: int
 ) -> tuple[list[str], list[str]]:
     """Markdown header and rows of the differences ``mean(a) - mean(b)`` with their intervals."""
-    have = {n for _, a, b in pairs for r in (a, b) for n, _ in _metrics_for(r.arrays)}
-    ms = [(n, f) for n, f in (*METRICS, *OPTIONAL_METRICS) if n in have]
+    ms = _columns([r for _, a, b in pairs for r in (a, b)])
     header = ["difference", *[f"Δ {n}" for n, _ in ms], "pairing", "verdict"]
     rows = []
     for label, a, b in pairs:
@@ -191,19 +193,22 @@ def stale_notes(
     override fields that differ (first run's values: results vs config)."""
     from experiments import sweep as SW
 
+    try:
+        current = {
+            (smoke, a.arm): a
+            for smoke in (False, True)
+            for a in SW.expand(cfgs, [name], smoke=smoke)
+            if a.task == task
+        }
+    except (KeyError, ValueError):  # a config the sweep cannot expand: nothing to compare
+        return []
     notes = []
     for arm_name, label in arm_labels.items():
         r = have.get((task, arm_name))
         if r is None or "spec" not in r.meta:
             continue
-        smoke = bool(r.meta["spec"].get("smoke"))
-        try:
-            now = next(
-                a
-                for a in SW.expand(cfgs, [name], smoke=smoke)
-                if a.task == task and a.arm == arm_name
-            )
-        except (StopIteration, KeyError, ValueError):
+        now = current.get((bool(r.meta["spec"].get("smoke")), arm_name))
+        if now is None:
             continue
         if R.spec_hash(now.spec()) == r.meta.get("spec_hash"):
             continue

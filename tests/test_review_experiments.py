@@ -800,8 +800,8 @@ def test_cli_exits_nonzero_when_an_arm_is_unavailable(tmp_path, monkeypatch):
         "fig3/MiniGrid-LavaGapS7-v0__pe_on, fig3/MiniGrid-LavaGapS7-v0__pe_off"
     )
     # the trainer is back: only the two missing arms run, and the exit status is 0
-    monkeypatch.setattr(S, "run_sweep", lambda arms, o, **kw: real(arms, o, **{**kw, **good}))
     good = dict(make_config=fake_make_config, run_arm=fake_run_arm, log=logs.append)
+    monkeypatch.setattr(S, "run_sweep", lambda arms, o, **kw: real(arms, o, **{**kw, **good}))
     assert S.main(argv) == 0
     assert any(line.startswith("[sweep] 2 arms run, 2 already done") for line in logs)
 
