@@ -122,7 +122,7 @@ def time_pieces(n_seeds: int, repeats: int = 3) -> list[dict]:
         return imgep_deep._cycle(cfg, st, carry(s)).state
 
     def learn(s):
-        return imgep_deep._learn(cfg, st, s.agent, s.buffer.data, s.key)
+        return imgep_deep._learn(cfg, st, s.agent, s.buffer, s.key)
 
     def evaluate(s):
         return imgep_deep._evaluate(cfg, st, s.agent, s.key)

@@ -129,7 +129,7 @@ def profile_task(task: str, n_seeds: int, total_steps: int, eval_every: int, rep
         return jax.vmap(one)(s)
 
     def learn(c, s):
-        return jax.vmap(lambda s: imgep_deep._learn(c, st, s.agent, s.buffer.data, s.key))(s)
+        return jax.vmap(lambda s: imgep_deep._learn(c, st, s.agent, s.buffer, s.key))(s)
 
     def evaluate(c, s):
         return jax.vmap(lambda s: imgep_deep._evaluate(c, st, s.agent, s.key))(s)

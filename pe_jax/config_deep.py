@@ -20,6 +20,7 @@ from pe_jax.config import check_bool, check_choice, check_int, check_range
 
 PE_RULES = ("fixed", "none", "quantile", "frontier", "novelty")  # see pe_jax.adaptive
 EVAL_SUCCESS = ("last", "any")
+REPLAYS = ("slots", "transitions")  # see pe_jax.replay
 
 # Paper Table 5 plus the protocol's RAs (go limit, budgets, evaluation success rule).
 _TASK_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -102,7 +103,15 @@ class DeepConfig:
         ``go_limit``). Goal-directed episodes stop early, so a slot is often only partly
         used; default 2 with ``imgep`` (1 without). When full, the oldest episode is
         overwritten (RA: FIFO; the reference overwrites random slots, which it never reaches
-        at these budgets).
+        at these budgets). Only with ``replay="slots"``.
+      replay: the replay's layout (beyond the paper). ``"slots"`` (default, every recorded
+        result): episodes in fixed-length slots, as above; with short episodes the slots
+        fill up long before ``buffer_size`` transitions (PE off on FetchReach: 3.5 steps in
+        80-step slots), unless ``buffer_slack`` is raised. ``"transitions"``: one FIFO ring
+        of ``buffer_transitions = max(buffer_size, n_rollouts_per_cycle * slot_len)``
+        transitions, so ``buffer_size`` is the capacity in transitions whatever the episode
+        lengths (:class:`pe_jax.replay.FlatBuffer`). Until either overwrites anything, both
+        replay the same batches from the same key.
       imgep: ``True``: goals drawn from the binned goal space, go phase ends when the goal is
         reached, then post-exploration; ``False``: plain DDPG + HER on the task's own goals
         (the reference algorithm), full-length episodes.
@@ -179,6 +188,7 @@ class DeepConfig:
     updates_per_step: float | None = _static(None)
     buffer_size: int | None = _static(None)
     buffer_slack: float | None = _static(None)
+    replay: str = _static("slots")
     imgep: bool = _static(True)
     pe_rule: str = _static("fixed")
     max_pe_len: int | None = _static(None)
@@ -264,6 +274,12 @@ class DeepConfig:
                 raise ValueError(f"config field {name!r} must be a number, got {value!r}")
         if self.buffer_slack is not None:
             check_range("buffer_slack", self.buffer_slack, 0.0, lo_open=True, hi_open=True)
+        check_choice("replay", self.replay, REPLAYS)
+        if self.replay == "transitions" and self.buffer_slack is not None:
+            raise ValueError(
+                "config field 'buffer_slack' sizes episode slots and has no effect with "
+                "replay='transitions' (whose capacity is buffer_size transitions); drop it"
+            )
         check_bool("imgep", self.imgep)
         check_bool("eval_goal_set", self.eval_goal_set)
         if not isinstance(self.task_options, tuple) or not all(
@@ -349,9 +365,20 @@ class DeepConfig:
     @property
     def buffer_episodes(self) -> int:
         """Episode slots of the replay buffer (see ``buffer_size``, ``buffer_slack``)."""
-        size = self.buffer_size if self.buffer_size is not None else min(10**6, self.total_steps)
+        size = self.replay_capacity
         slack = self.buffer_slack if self.buffer_slack is not None else (2.0 if self.imgep else 1.0)
         return max(self.n_rollouts_per_cycle + 1, math.ceil(slack * size / self.slot_len))
+
+    @property
+    def buffer_transitions(self) -> int:
+        """Rows of the ``replay="transitions"`` ring: ``buffer_size`` (default ``min(1e6,
+        total_steps)``), at least one cycle's ``n_rollouts_per_cycle * slot_len``."""
+        return max(self.replay_capacity, self.n_rollouts_per_cycle * self.slot_len)
+
+    @property
+    def replay_capacity(self) -> int:
+        """``buffer_size``, default ``min(1e6, total_steps)`` (transitions)."""
+        return self.buffer_size if self.buffer_size is not None else min(10**6, self.total_steps)
 
     @property
     def future_p(self) -> float:

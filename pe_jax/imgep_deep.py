@@ -9,8 +9,8 @@ Outline (Algorithm 1 line -> function):
       post-explore n_pe random steps if
         g was reached                          _rollout (phase mask, same while loop)
       update G, n                              _cycle -> goal_bins.add_visits
-      store T (+ T_r) in M                     _cycle -> replay.store_episodes
-      sample a batch, relabel ('future'),      _cycle -> replay.sample_her_transitions,
+      store T (+ T_r) in M                     _cycle -> replay.store
+      sample a batch, relabel ('future'),      _cycle -> replay.batch_sampler,
         update the agent                                  agents.ddpg.update (n_batches),
                                                           agents.ddpg.soft_update_targets
     every eval_every steps: evaluate           _evaluate (deterministic actor, inside jit)
@@ -104,7 +104,7 @@ class TrainState(NamedTuple):
     """Everything the loop carries between evaluations."""
 
     agent: ddpg.DDPGState
-    buffer: replay.ReplayBuffer  # E episode slots of slot_len steps
+    buffer: replay.ReplayBuffer | replay.FlatBuffer  # see DeepConfig.replay
     counts: jax.Array  # (n_bins ** goal_dim,) int32 visits per bin
     env_steps: jax.Array  # () int32, every step taken so far
     n_evals: jax.Array  # () int32, evaluations done
@@ -287,7 +287,7 @@ def _add_episodes(
     counts = goal_bins.add_visits(
         state.counts, eps.ag, states_valid, st.goal_low, st.goal_high, config.n_bins
     )
-    buffer = replay.store_episodes(state.buffer, eps)
+    buffer = replay.store(state.buffer, eps)
     tr = replay.sample_her_transitions(key, eps, config.slot_len, config.future_p, st.task.success)
     agent = ddpg.update_normalisers(st.spec, state.agent, tr.obs, tr.g)
     return state._replace(
@@ -312,19 +312,17 @@ def _learn(
     config: DeepConfig,
     st: _Static,
     agent: ddpg.DDPGState,
-    data: replay.Episodes,
+    buffer: replay.ReplayBuffer | replay.FlatBuffer,
     key: jax.Array,
 ) -> tuple[ddpg.DDPGState, jax.Array, jax.Array]:
-    """``n_batches`` gradient steps on relabelled batches from ``data``, then one soft target
-    update (the reference's cycle). Returns ``(agent, actor_losses, critic_losses)``, the
-    losses of shape ``(n_batches,)``."""
+    """``n_batches`` gradient steps on relabelled batches from ``buffer``, then one soft
+    target update (the reference's cycle). Returns ``(agent, actor_losses, critic_losses)``,
+    the losses of shape ``(n_batches,)``."""
 
-    cum = jnp.cumsum(data.length)  # the same for every batch of the block
+    draw = replay.batch_sampler(buffer, config.batch_size, config.future_p, st.task.success)
 
     def learn(agent: ddpg.DDPGState, k: jax.Array):
-        tr = replay.sample_her_transitions(
-            k, data, config.batch_size, config.future_p, st.task.success, cum
-        )
+        tr = draw(k)
         batch = ddpg.make_batch(st.spec, agent, tr)
         agent, l_a, l_c = ddpg.update(
             st.spec,
@@ -374,7 +372,7 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
     )(jax.random.split(k_roll, n), goals, random_ep, active)
     state = _add_episodes(config, st, state._replace(key=key), eps, k_norm)
     if config.updates_per_step is None:  # the reference: one learning block per cycle
-        agent, l_a, l_c = _learn(config, st, state.agent, state.buffer.data, k_learn)
+        agent, l_a, l_c = _learn(config, st, state.agent, state.buffer, k_learn)
         l_a, l_c, n_blocks = jnp.sum(l_a), jnp.sum(l_c), jnp.ones((), jnp.int32)
     else:
         agent, l_a, l_c, n_blocks = _paced_learn(config, st, state, k_learn)
@@ -407,7 +405,7 @@ def _paced_learn(
 
     def block(i, carry):
         agent, sa, sc = carry
-        agent, l_a, l_c = _learn(config, st, agent, state.buffer.data, jax.random.fold_in(key, i))
+        agent, l_a, l_c = _learn(config, st, agent, state.buffer, jax.random.fold_in(key, i))
         return agent, sa + jnp.sum(l_a), sc + jnp.sum(l_c)
 
     zero = jnp.zeros((), jnp.float32)
@@ -487,6 +485,14 @@ def _evaluate(
 # --- public interface -------------------------------------------------------------------
 
 
+def _init_buffer(config: DeepConfig, st: _Static) -> replay.ReplayBuffer | replay.FlatBuffer:
+    """The empty replay of ``config.replay``'s layout."""
+    dims = (st.spec.obs_dim, st.spec.goal_dim, st.spec.action_dim)
+    if config.replay == "transitions":
+        return replay.init_flat_buffer(config.buffer_transitions, *dims)
+    return replay.init_buffer(config.buffer_episodes, config.slot_len, *dims)
+
+
 def init(config: DeepConfig, key: jax.Array) -> TrainState:
     """Fresh agent, empty buffer and counts (the goal-space initialisation episode is the
     first cycle's, see :func:`_cycle`)."""
@@ -495,13 +501,7 @@ def init(config: DeepConfig, key: jax.Array) -> TrainState:
     k_agent, key = jax.random.split(key)
     state = TrainState(
         agent=ddpg.init(st.spec, k_agent),
-        buffer=replay.init_buffer(
-            config.buffer_episodes,
-            config.slot_len,
-            st.spec.obs_dim,
-            st.spec.goal_dim,
-            st.spec.action_dim,
-        ),
+        buffer=_init_buffer(config, st),
         counts=jnp.zeros((st.n_bins_total,), jnp.int32),
         env_steps=jnp.zeros((), jnp.int32),
         n_evals=jnp.zeros((), jnp.int32),
@@ -537,7 +537,7 @@ def _interval(config: DeepConfig, st: _Static, state: TrainState) -> tuple[Train
         "actor_loss": c.actor_loss_sum / n_upd,
         "critic_loss": c.critic_loss_sum / n_upd,
         "grad_steps": state.blocks * config.n_batches,
-        "replay_transitions": jnp.sum(state.buffer.data.length),
+        "replay_transitions": replay.held(state.buffer),
         "nonfinite": state.nonfinite,
     }
     return state._replace(key=key, n_evals=state.n_evals + 1), metrics
@@ -552,8 +552,8 @@ def run_evals(config: DeepConfig, state: TrainState, n: int) -> tuple[TrainState
     ``actor_loss`` / ``critic_loss`` (means over the interval's gradient steps),
     ``grad_steps`` (gradient steps taken so far; see ``updates_per_step``),
     ``replay_transitions`` (valid transitions the replay holds: below ``env_steps`` once
-    episode slots are overwritten, which short episodes in ``slot_len`` slots cause long
-    before ``buffer_size`` transitions) and ``nonfinite`` (a NaN/inf has appeared in
+    the replay overwrites; with ``replay="slots"`` short episodes in ``slot_len`` slots
+    cause that long before ``buffer_size`` transitions) and ``nonfinite`` (a NaN/inf has appeared in
     parameters or losses).
     """
     st = _static(config)

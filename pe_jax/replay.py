@@ -1,6 +1,10 @@
-"""Episode-major replay buffer with 'future' hindsight relabelling, inside the jitted loop.
+"""Replay buffers with 'future' hindsight relabelling, inside the jitted loop.
 
-Layout: ``E`` fixed-length episode slots of ``T`` steps (``T = config.slot_len``). Slot ``e``
+Two layouts (``DeepConfig.replay``): ``"slots"`` (below, the default) and ``"transitions"``
+(a flat ring of transitions, :class:`FlatBuffer`, further down); :func:`store`,
+:func:`held` and :func:`batch_sampler` take either.
+
+Slot layout: ``E`` fixed-length episode slots of ``T`` steps (``T = config.slot_len``). Slot ``e``
 holds ``obs[e, 0..T]`` and ``ag[e, 0..T]`` (states, start state included), ``actions[e,
 0..T-1]``, the episode's desired goal ``g[e]`` and its valid length ``length[e]``: steps
 ``t < length[e]`` were really taken (goal-directed episodes stop early, so a slot is a valid
@@ -173,3 +177,170 @@ def sample_her_transitions(
     the cumulative lengths, if the caller has them)."""
     data = jax.tree.map(jnp.asarray, data)
     return gather(data, sample_index(key, data.length, batch_size, future_p, cum), success_fn)
+
+
+# --- flat transition ring (``DeepConfig.replay = "transitions"``) ------------------------
+#
+# Layout: ``N`` transition rows in one FIFO ring, so the capacity is counted in transitions
+# whatever the episode lengths (the slot layout above holds ``E`` episodes, and short
+# episodes leave most of their slot empty). A stored episode of valid length ``L`` occupies
+# ``L`` consecutive rows (mod ``N``) in step order; row ``p`` of step ``t`` keeps its
+# transition (``obs``, ``actions``, ``obs_next``, ``ag_next``), the episode's desired goal
+# and ``left = L - t``, the transitions from it to the episode's end (1 for the last step;
+# 0 marks a never-written row). Episodes are written whole and the ring overwrites rows in
+# the order it wrote them, so while row ``p`` is held, so are the later rows
+# ``p + 1 .. p + left - 1`` of its episode: its 'future' goals,
+#
+#     o = min(floor(u · left), left - 1),   goal = ag_next[(p + o) mod N],
+#
+# which is the slot sampler's ``t_f = t + 1 + floor(u (L - t))`` (the achieved goal of state
+# ``t_f`` is the ``ag_next`` of step ``t_f - 1 = t + o``). Rows are drawn uniformly over the
+# ``size`` rows held. Until either layout overwrites anything, the rows are the valid
+# transitions in the slot layout's own order, so both draw the same batches from the same
+# key (the tests train both and compare bitwise).
+
+
+class FlatData(NamedTuple):
+    """The rows of a :class:`FlatBuffer` (leading axis ``N``)."""
+
+    obs: jax.Array  # (N, obs_dim) float32
+    obs_next: jax.Array  # (N, obs_dim) float32
+    ag_next: jax.Array  # (N, goal_dim) float32
+    g: jax.Array  # (N, goal_dim) float32, desired goal of the row's episode
+    actions: jax.Array  # (N, action_dim) float32
+    left: jax.Array  # (N,) int32, transitions to the episode's end (0 = empty row)
+
+
+class FlatBuffer(NamedTuple):
+    """FIFO ring of transitions."""
+
+    data: FlatData
+    ptr: jax.Array  # () int32, next row to write
+    size: jax.Array  # () int32, rows filled (<= N)
+
+
+def init_flat_buffer(capacity: int, obs_dim: int, goal_dim: int, action_dim: int) -> FlatBuffer:
+    """An empty ring of ``capacity`` transitions (all zeros)."""
+    z = lambda *shape: jnp.zeros((capacity, *shape), jnp.float32)  # noqa: E731
+    data = FlatData(
+        obs=z(obs_dim),
+        obs_next=z(obs_dim),
+        ag_next=z(goal_dim),
+        g=z(goal_dim),
+        actions=z(action_dim),
+        left=jnp.zeros((capacity,), jnp.int32),
+    )
+    return FlatBuffer(data=data, ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+
+
+def store_flat(buffer: FlatBuffer, episodes: Episodes) -> FlatBuffer:
+    """Append the valid steps of ``n`` episodes (in episode, then step order) at ``ptr``.
+
+    The oldest rows are overwritten. One call writes at most ``n · T`` rows, which must not
+    exceed the capacity (:class:`pe_jax.config_deep.DeepConfig` sizes the ring so).
+    """
+    cap = buffer.data.left.shape[0]
+    n, T = episodes.actions.shape[:2]
+    if n * T > cap:
+        raise ValueError(f"a store of {n} episodes of {T} steps needs a ring of >= {n * T} rows")
+    length = jnp.asarray(episodes.length, jnp.int32)
+    start = jnp.cumsum(length) - length  # (n,) first row of each episode, relative to ptr
+    t = jnp.arange(T, dtype=jnp.int32)
+    valid = t[None, :] < length[:, None]  # (n, T)
+    rows = jnp.where(valid, (buffer.ptr + start[:, None] + t[None, :]) % cap, cap).reshape(-1)
+
+    def put(store, x):  # x: (n, T, ...) -> rows; invalid steps dropped (index cap)
+        x = x.reshape((n * T, *x.shape[2:])).astype(store.dtype)
+        return store.at[rows].set(x, mode="drop")
+
+    obs = jnp.asarray(episodes.obs)
+    ag = jnp.asarray(episodes.ag)
+    g = jnp.broadcast_to(jnp.asarray(episodes.g)[:, None], (n, T, ag.shape[-1]))
+    d = buffer.data
+    data = FlatData(
+        obs=put(d.obs, obs[:, :-1]),
+        obs_next=put(d.obs_next, obs[:, 1:]),
+        ag_next=put(d.ag_next, ag[:, 1:]),
+        g=put(d.g, g),
+        actions=put(d.actions, jnp.asarray(episodes.actions)),
+        left=put(d.left, length[:, None] - t[None, :]),
+    )
+    total = jnp.sum(length)
+    return FlatBuffer(
+        data=data, ptr=(buffer.ptr + total) % cap, size=jnp.minimum(buffer.size + total, cap)
+    )
+
+
+class FlatIndex(NamedTuple):
+    """Which rows a batch replays from a :class:`FlatBuffer`, and how it relabels them."""
+
+    row: jax.Array  # (B,) int32
+    her: jax.Array  # (B,) bool, relabel with a future achieved goal
+    future_row: jax.Array  # (B,) int32, row whose ag_next is the future goal
+
+
+def sample_flat_index(
+    key: jax.Array, left: jax.Array, size: jax.Array, batch_size: int, future_p: jax.Array | float
+) -> FlatIndex:
+    """``batch_size`` rows uniform over the ``size`` held (``size >= 1``) and their
+    relabelling; the same random draws as :func:`sample_index`."""
+    k_i, k_her, k_u = jax.random.split(key, 3)
+    cap = left.shape[0]
+    row = jax.random.randint(k_i, (batch_size,), 0, jnp.maximum(size, 1)).astype(jnp.int32)
+    her = jax.random.uniform(k_her, (batch_size,)) < future_p
+    u = jax.random.uniform(k_u, (batch_size,))
+    n_left = left[row]
+    offset = jnp.floor(u * n_left.astype(jnp.float32)).astype(jnp.int32)
+    offset = jnp.clip(offset, 0, jnp.maximum(n_left - 1, 0))
+    return FlatIndex(row=row, her=her, future_row=(row + offset) % cap)
+
+
+def gather_flat(
+    data: FlatData, idx: FlatIndex, success_fn: Callable[[jax.Array, jax.Array], jax.Array]
+) -> Transitions:
+    """The rows named by ``idx``, goals relabelled where ``idx.her``, rewards recomputed."""
+    data = jax.tree.map(jnp.asarray, data)
+    ag_next = data.ag_next[idx.row]
+    g = jnp.where(idx.her[:, None], data.ag_next[idx.future_row], data.g[idx.row])
+    return Transitions(
+        obs=data.obs[idx.row],
+        obs_next=data.obs_next[idx.row],
+        g=g,
+        actions=data.actions[idx.row],
+        ag_next=ag_next,
+        r=reward(success_fn, ag_next, g),
+    )
+
+
+# --- either layout ----------------------------------------------------------------------
+
+
+def store(buffer: ReplayBuffer | FlatBuffer, episodes: Episodes) -> ReplayBuffer | FlatBuffer:
+    """:func:`store_flat` or :func:`store_episodes`, by the buffer's layout."""
+    if isinstance(buffer, FlatBuffer):
+        return store_flat(buffer, episodes)
+    return store_episodes(buffer, episodes)
+
+
+def held(buffer: ReplayBuffer | FlatBuffer) -> jax.Array:
+    """Valid transitions the buffer holds (``()`` int32)."""
+    if isinstance(buffer, FlatBuffer):
+        return buffer.size
+    return jnp.sum(buffer.data.length)
+
+
+def batch_sampler(
+    buffer: ReplayBuffer | FlatBuffer,
+    batch_size: int,
+    future_p: jax.Array | float,
+    success_fn: Callable[[jax.Array, jax.Array], jax.Array],
+) -> Callable[[jax.Array], Transitions]:
+    """``key -> relabelled batch`` from one buffer state, whatever its layout (the slot
+    layout's cumulative lengths are computed once, here, for all the batches it draws)."""
+    if isinstance(buffer, FlatBuffer):
+        data = buffer.data
+        return lambda k: gather_flat(
+            data, sample_flat_index(k, data.left, buffer.size, batch_size, future_p), success_fn
+        )
+    cum = jnp.cumsum(buffer.data.length)
+    return lambda k: sample_her_transitions(k, buffer.data, batch_size, future_p, success_fn, cum)
