@@ -104,14 +104,14 @@ class DeepConfig:
         used; default 2 with ``imgep`` (1 without). When full, the oldest episode is
         overwritten (RA: FIFO; the reference overwrites random slots, which it never reaches
         at these budgets). Only with ``replay="slots"``.
-      replay: the replay's layout (beyond the paper). ``"slots"`` (default, every recorded
-        result): episodes in fixed-length slots, as above; with short episodes the slots
-        fill up long before ``buffer_size`` transitions (PE off on FetchReach: 3.5 steps in
-        80-step slots), unless ``buffer_slack`` is raised. ``"transitions"``: one FIFO ring
-        of ``buffer_transitions = max(buffer_size, n_rollouts_per_cycle * slot_len)``
-        transitions, so ``buffer_size`` is the capacity in transitions whatever the episode
-        lengths (:class:`pe_jax.replay.FlatBuffer`). Until either overwrites anything, both
-        replay the same batches from the same key.
+      replay: the replay's layout (beyond the paper). ``"slots"`` (default; Fig. 3-5's
+        recorded results but FetchReach PE off): episodes in fixed-length slots, as above;
+        with short episodes the slots fill up long before ``buffer_size`` transitions (PE
+        off on FetchReach: 3.5 steps in 80-step slots), unless ``buffer_slack`` is raised.
+        ``"transitions"``: one FIFO ring of ``buffer_transitions`` rows (``buffer_size``; by
+        default every transition of the run), so ``buffer_size`` is the capacity in
+        transitions whatever the episode lengths (:class:`pe_jax.replay.FlatBuffer`). Until
+        either overwrites anything, both replay the same batches from the same key.
       imgep: ``True``: goals drawn from the binned goal space, go phase ends when the goal is
         reached, then post-exploration; ``False``: plain DDPG + HER on the task's own goals
         (the reference algorithm), full-length episodes.
@@ -365,20 +365,23 @@ class DeepConfig:
     @property
     def buffer_episodes(self) -> int:
         """Episode slots of the replay buffer (see ``buffer_size``, ``buffer_slack``)."""
-        size = self.replay_capacity
+        size = self.buffer_size if self.buffer_size is not None else min(10**6, self.total_steps)
         slack = self.buffer_slack if self.buffer_slack is not None else (2.0 if self.imgep else 1.0)
         return max(self.n_rollouts_per_cycle + 1, math.ceil(slack * size / self.slot_len))
 
     @property
     def buffer_transitions(self) -> int:
-        """Rows of the ``replay="transitions"`` ring: ``buffer_size`` (default ``min(1e6,
-        total_steps)``), at least one cycle's ``n_rollouts_per_cycle * slot_len``."""
-        return max(self.replay_capacity, self.n_rollouts_per_cycle * self.slot_len)
-
-    @property
-    def replay_capacity(self) -> int:
-        """``buffer_size``, default ``min(1e6, total_steps)`` (transitions)."""
-        return self.buffer_size if self.buffer_size is not None else min(10**6, self.total_steps)
+        """Rows of the ``replay="transitions"`` ring: ``buffer_size``, default ``min(1e6,
+        total_steps + n_rollouts_per_cycle * slot_len)`` (every transition of a run, its last
+        cycle's overshoot of the budget included), at least one cycle's
+        ``n_rollouts_per_cycle * slot_len``."""
+        cycle = self.n_rollouts_per_cycle * self.slot_len
+        size = (
+            self.buffer_size
+            if self.buffer_size is not None
+            else min(10**6, self.total_steps + cycle)
+        )
+        return max(size, cycle)
 
     @property
     def future_p(self) -> float:

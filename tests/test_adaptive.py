@@ -431,13 +431,18 @@ def test_adaptive_experiment_config():
         assert ad["seed"] == c["seed"]
         for key in ("grid", "reps"):
             assert t.get(key) == ref.get(key), (t["task"], key)
-        # the same overrides; replay slots are sized per arm (fig5: PE off on FetchReach
-        # only), here for every rule, some of which skip post-exploration as PE off does
-        slots = {"FetchReach-v4": 48.0, "PointUMaze-v1": 8.0}.get(t["task"])
-        assert t["overrides"].get("buffer_slack") == slots
-        assert {k: v for k, v in t["overrides"].items() if k != "buffer_slack"} == {
-            k: v for k, v in ref["overrides"].items() if k != "buffer_slack"
-        }, t["task"]
+        # the same overrides, but the replay: fig5 keeps every transition by slot sizes
+        # (PointUMaze) or the flat transition ring (FetchReach PE off); here every deep arm
+        # uses the ring, as some rules skip post-exploration as PE off does
+        deep = t["task"] in ("FetchReach-v4", "PointUMaze-v1")
+        assert t["overrides"].get("replay") == ("transitions" if deep else None)
+        mine = {k: v for k, v in t["overrides"].items() if k != "replay"}
+        assert mine == {k: v for k, v in ref["overrides"].items() if k != "buffer_slack"}
+        if deep:
+            cfg = pe_jax.config(t["task"], **t["overrides"])
+            assert (
+                cfg.buffer_transitions >= cfg.total_steps + cfg.n_rollouts_per_cycle * cfg.slot_len
+            )
     arms = S.expand(cfgs, ["adaptive"])
     assert len(arms) == 25
     for arm in arms:

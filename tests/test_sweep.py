@@ -622,11 +622,15 @@ def test_pacing_config_paces_both_arms_with_fig5s_seeds():
             assert cfg.updates_per_step == rate
             assert cfg.updates_per_step == cfg.n_batches / (2 * cfg.go_limit) or smoke
             r = ref[(a.task, a.arm)]
-            # the same runs as Fig. 5 but for the pacing: paired seeds, same budgets
+            # the same runs as Fig. 5 but for the pacing and the replay (every arm on the
+            # transition ring, which keeps every transition as Fig. 5's slot sizes do):
+            # paired seeds, same budgets
             assert (a.seed, a.group, a.rep) == (r.seed, r.group, r.rep)
-            assert [
-                {k: v for k, v in o.items() if k != "updates_per_step"} for o in a.overrides
-            ] == [dict(o) for o in r.overrides]
+            assert cfg.replay == "transitions" and cfg.buffer_transitions > cfg.total_steps
+            mine = ("updates_per_step", "replay", "buffer_slack")
+            assert [{k: v for k, v in o.items() if k not in mine} for o in a.overrides] == [
+                {k: v for k, v in o.items() if k not in mine} for o in r.overrides
+            ]
             assert S.make_keys(a).shape == S.make_keys(r).shape
 
 
@@ -653,16 +657,17 @@ def test_total_steps_pilot_budget(tmp_path, capsys):
 def test_fig5_replay_keeps_every_transition_of_fetchreach_pe_off():
     # PROTOCOL: a 1e6-transition replay, i.e. nothing is dropped in a 50k-step run. Episode
     # slots hold slot_len steps each; PE off's 2-4-step episodes (measured in the sweep's
-    # checkpoint: 1250 slots held 3.0k of 45k transitions) need many more slots than PE on's
+    # checkpoint: 1250 slots held 3.0k of 45k transitions) use the flat transition ring
     cfgs = S.load_configs()
     arms = {(a.task, a.arm): a for a in S.expand(cfgs, ["fig5"])}
     off = S.default_make_config("FetchReach-v4", **arms[("FetchReach-v4", "pe_off")].overrides[0])
     on = S.default_make_config("FetchReach-v4", **arms[("FetchReach-v4", "pe_on")].overrides[0])
-    # every episode is at least 1 step; PE off's last 5k steps averaged 2.4 steps per episode
-    assert off.buffer_episodes * 2.4 >= off.total_steps and off.buffer_episodes == 30000
+    # the ring holds every transition of the run, the last cycle's overshoot included
+    assert off.replay == "transitions" and off.buffer_slack is None
+    assert off.buffer_transitions == off.total_steps + off.n_rollouts_per_cycle * off.slot_len
     # PE on's episodes last go + n_pe >= 31 steps once goals are reached: 1250 slots hold
     # at least 38.75k transitions (its spec, and so its finished results, are unchanged)
-    assert on.buffer_slack is None and on.buffer_episodes == 1250
+    assert on.buffer_slack is None and on.buffer_episodes == 1250 and on.replay == "slots"
     for arm in ("pe_on", "pe_off"):  # PointUMaze: episodes of 66-91 steps early in training
         cfg = S.default_make_config("PointUMaze-v1", **arms[("PointUMaze-v1", arm)].overrides[0])
         assert cfg.buffer_episodes == 26667 and cfg.buffer_episodes * 18.75 >= cfg.total_steps
