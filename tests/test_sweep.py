@@ -610,6 +610,23 @@ def test_default_sweep_is_the_papers_figures_extras_run_when_named(tmp_path):
         S.load_configs(d)
 
 
+def test_smoke_arms_of_a_deep_task_share_one_program():
+    # the smoke sweep runs in CI: PE on and off of a task differ only in array leaves
+    # (post_explore), so the runner compiles each task's program once
+    import dataclasses
+
+    from pe_jax.config_deep import DeepConfig
+
+    arms = S.expand(S.load_configs(), ["fig5"], smoke=True)
+    for task in ("FetchReach-v4", "PointUMaze-v1"):
+        on, off = (S.default_make_config(task, **a.overrides[0]) for a in arms if a.task == task)
+        fields = dataclasses.fields(DeepConfig)
+        static = [f.name for f in fields if f.metadata.get("pytree_node", True) is False]
+        assert static and "replay" in static
+        assert [getattr(on, f) for f in static] == [getattr(off, f) for f in static], task
+        assert on.post_explore != off.post_explore
+
+
 def test_pacing_config_paces_both_arms_with_fig5s_seeds():
     cfgs = S.load_configs()
     for smoke in (False, True):
