@@ -120,10 +120,44 @@ def load_partial(results_dir: str | os.PathLike) -> dict[tuple[str, str, str], R
 
 
 def _curve_label(style: dict, r: R.Results, n: int) -> str:
-    """Legend entry of one arm: ``PE on (n=10)``, ``PE on (n=10, 15/50 evals)`` if partial."""
+    """Legend entry of one arm: ``PE on (n=10)``, ``PE on (n=10, 15/50 evals)`` if partial,
+    ``PE off (n=10, other spec: replay)`` if its results are of another spec than the
+    config's (:func:`mark_stale`)."""
     part = r.meta.get("partial")
     extra = f", {part[0]}/{part[1]} evals" if part else ""
+    stale = r.meta.get("stale")
+    if stale is not None:
+        extra += f", other spec: {', '.join(stale)}" if stale else ", other runs or seeds"
     return f"{style['label']} (n={n}{extra})"
+
+
+def mark_stale(
+    name: str, cfgs: dict, res: dict[tuple[str, str], R.Results], log: Callable[[str], None]
+) -> dict[tuple[str, str], R.Results]:
+    """``res`` with ``meta["stale"]`` (the differing override fields) set on every finished
+    arm whose results were computed for another spec than its config's current one
+    (:func:`experiments.report.stale_fields`), each logged: a figure must not pass such
+    results off as the config's."""
+    from experiments.report import stale_fields
+
+    owner = _run_config(name, cfgs)["name"]
+    out = dict(res)
+    for task in sorted({t for t, _ in res}):
+        for arm, fields in stale_fields(owner, task, cfgs, res).items():
+            r = res[(task, arm)]
+            if r.meta.get("partial"):
+                continue
+            out[(task, arm)] = r._replace(meta={**r.meta, "stale": sorted(fields)})
+            what = (
+                f"fields not the config's: {', '.join(sorted(fields))}"
+                if fields
+                else "its runs or seeds are not the config's"
+            )
+            log(
+                f"[figure] {name}: {task}/{arm} is drawn from results of another spec "
+                f"({what}); rerun the sweep to update them"
+            )
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -403,6 +437,7 @@ def draw_figures(
             log(f"[figure] {name}: skipped, no results for it under {results_dir}")
             written[name] = []
             continue
+        res = mark_stale(name, cfgs, res, log)
         targets = figure_paths([name], out)
         if not force and _up_to_date(targets, [r.path for r in res.values()]):
             log(f"[figure] {name}: up to date")

@@ -185,12 +185,12 @@ def verdict(first: str, ivs: dict[str, S.Interval]) -> str:
     return "; ".join(parts) if parts else "n/a"
 
 
-def stale_notes(
-    name: str, task: str, cfgs: dict, have: dict, arm_labels: dict[str, str]
-) -> list[str]:
-    """A note per arm of ``task`` whose results were computed for another spec than the
-    config's current one (a config edited since, or a ``--total-steps`` pilot), naming the
-    override fields that differ (first run's values: results vs config)."""
+def stale_fields(name: str, task: str, cfgs: dict, have: dict) -> dict[str, dict]:
+    """The arms of ``task`` in ``have`` (``{(task, arm): Results}``) whose results were
+    computed for another spec than figure ``name``'s config now gives (a config edited since,
+    or a ``--total-steps`` pilot): ``{arm: {field: (results value, config value)}}`` over the
+    override fields that differ (first run's values; empty when only the runs or seeds
+    differ)."""
     from experiments import sweep as SW
 
     try:
@@ -201,22 +201,35 @@ def stale_notes(
             if a.task == task
         }
     except (KeyError, ValueError):  # a config the sweep cannot expand: nothing to compare
-        return []
-    notes = []
-    for arm_name, label in arm_labels.items():
-        r = have.get((task, arm_name))
-        if r is None or "spec" not in r.meta:
+        return {}
+    out = {}
+    for (t, arm_name), r in have.items():
+        if t != task or "spec" not in r.meta:
             continue
         now = current.get((bool(r.meta["spec"].get("smoke")), arm_name))
-        if now is None:
-            continue
-        if R.spec_hash(now.spec()) == r.meta.get("spec_hash"):
+        if now is None or R.spec_hash(now.spec()) == r.meta.get("spec_hash"):
             continue
         was = (r.meta["spec"].get("overrides") or [{}])[0]
         cur = now.overrides[0] if now.overrides else {}
-        fields = sorted(k for k in {*was, *cur} if was.get(k) != cur.get(k))
+        out[arm_name] = {
+            k: (was.get(k), cur.get(k)) for k in sorted({*was, *cur}) if was.get(k) != cur.get(k)
+        }
+    return out
+
+
+def stale_notes(
+    name: str, task: str, cfgs: dict, have: dict, arm_labels: dict[str, str]
+) -> list[str]:
+    """A note per arm of ``task`` whose results are of another spec (:func:`stale_fields`),
+    naming the override fields that differ (results vs config)."""
+    stale = stale_fields(name, task, cfgs, have)
+    notes = []
+    for arm_name, label in arm_labels.items():
+        if arm_name not in stale:
+            continue
+        fields = stale[arm_name]
         what = (
-            ", ".join(f"`{k}` {was.get(k)!r} (results) vs {cur.get(k)!r} (config)" for k in fields)
+            ", ".join(f"`{k}` {w!r} (results) vs {c!r} (config)" for k, (w, c) in fields.items())
             if fields
             else "the runs or seeds differ"
         )

@@ -214,3 +214,31 @@ def test_report_flags_results_of_another_spec(synthetic_results):
         and "`post_explore` 0.0 (results) vs 0.5 (config)" in n
         for n in notes
     )
+
+
+def test_figures_mark_results_of_another_spec(synthetic_results):
+    """A figure drawn from results of an edited config used to show them under the arm's
+    label as if they were the config's; the legend entry and the log now say so (the report
+    already did), and only for the arms that differ."""
+    import copy
+
+    from experiments import results as R
+
+    cfgs, arms, out = synthetic_results
+    edited = copy.deepcopy(cfgs)
+    edited["figa"]["arms"][1]["overrides"]["post_explore"] = 0.5
+    res = {(a.task, a.arm): R.load(a.path(out)) for a in arms if a.config == "figa"}
+    logs = []
+    assert P.mark_stale("figa", cfgs, res, logs.append) == res and not logs
+    marked = P.mark_stale("figb", edited, res, logs.append)  # figb draws figa's runs
+    stale = {k for k, r in marked.items() if "stale" in r.meta}
+    assert stale == {("TaskA", "pe_off"), ("TaskB", "pe_off")}
+    assert len(logs) == 2 and all("post_explore" in m and "another spec" in m for m in logs)
+    style = {"label": "PE off"}
+    r = marked[("TaskA", "pe_off")]
+    assert P._curve_label(style, r, 3) == "PE off (n=3, other spec: post_explore)"
+    assert P._curve_label({"label": "PE on"}, marked[("TaskA", "pe_on")], 3) == "PE on (n=3)"
+    logs.clear()
+    figs = out.parent / "figures"
+    assert P.draw_figures(out, figs, ["figa"], edited, log=logs.append)["figa"]
+    assert sum("is drawn from results of another spec" in m for m in logs) == 2
