@@ -56,6 +56,7 @@ import copy
 import itertools
 import json
 import os
+import statistics
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -735,24 +736,55 @@ def _hosts_done(path: Path, h: str) -> int | None:
     return None
 
 
-def checkpoint_devices(path: Path) -> list[str] | None:
-    """The devices a checkpoint was written on (``["cpu:cpu", "cpu:cpu"]``), or ``None``."""
-    try:
-        devices = C.read_meta(path).get("identity", {}).get("runner", {}).get("devices")
-    except C.Invalid:
-        return None
+def checkpoint_devices(meta: dict) -> list[str] | None:
+    """The devices a checkpoint (its ``meta``) was written on (``["cpu:cpu", "cpu:cpu"]``),
+    or ``None``."""
+    devices = (meta.get("identity") or {}).get("runner", {}).get("devices")
     return [str(d) for d in devices] if isinstance(devices, list) else None
 
 
-def _partial_status(part: tuple[int, int], devices: list[str] | None, cpu_devices: int | None):
-    """``partial k/n`` plus the device set the checkpoint resumes on (only that one)."""
+def checkpoint_left_s(meta: dict) -> float | None:
+    """Seconds a checkpointed arm still needs at its pace so far: the median wall time of
+    its checkpointed chunks (``extra["chunk_wall_s"]``, one per chunk of every part, the
+    compiling ones included) per evaluation, times the evaluations left; ``None`` without
+    timings."""
+    walls = (meta.get("extra") or {}).get("chunk_wall_s") or []
+    try:
+        done, total = int(meta["done"]), int(meta["num_evals"])
+        walls = [float(w) for w in walls]
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not walls or done < 1:
+        return None
+    return statistics.median(walls) * len(walls) / done * max(total - done, 0)
+
+
+def _duration(s: float) -> str:
+    """``less than a minute``, ``about 12 min`` below an hour and a half, else
+    ``about 2.4 h``."""
+    if s < 60:
+        return "less than a minute"
+    return f"about {round(s / 60)} min" if s < 5400 else f"about {s / 3600:.1f} h"
+
+
+def _partial_status(
+    part: tuple[int, int],
+    devices: list[str] | None,
+    cpu_devices: int | None,
+    left_s: float | None = None,
+) -> str:
+    """``partial k/n`` plus the device set the checkpoint resumes on (only that one) and,
+    when it resumes, the time left at the arm's pace so far (``left_s``)."""
     status = f"partial {part[0]}/{part[1]}"
-    if not devices:
-        return status
-    platforms = sorted({d.split(":", 1)[0] for d in devices})
-    status += f" on {len(devices)} {'/'.join(platforms)} device{'s' * (len(devices) > 1)}"
-    if cpu_devices is not None and (platforms != ["cpu"] or len(devices) != cpu_devices):
+    restarts = False
+    if devices:
+        platforms = sorted({d.split(":", 1)[0] for d in devices})
+        status += f" on {len(devices)} {'/'.join(platforms)} device{'s' * (len(devices) > 1)}"
+        restarts = cpu_devices is not None and (platforms != ["cpu"] or len(devices) != cpu_devices)
+    if restarts:
         status += f" (not resumed with --cpu-devices {cpu_devices}: the arm restarts)"
+    elif left_s is not None:
+        status += f", {_duration(left_s)} left at its pace so far"
     return status
 
 
@@ -767,7 +799,8 @@ def list_arms(
 
     A checkpoint's status names the devices it was written on: it resumes only on the same
     device set (e.g. the same ``--cpu-devices``); ``cpu_devices`` (the command line's) flags
-    one that would be ignored.
+    one that would be ignored. A checkpoint that would resume also says how long the arm
+    still needs at its pace so far (:func:`checkpoint_left_s`).
     """
     # text columns at least one space wider than their longest entry
     wc = max([7, *(len(a.config) + 1 for a in arms)])
@@ -792,7 +825,13 @@ def list_arms(
             ckpt_path = C.path_for(arm.path(out))
             part = None if ok else C.peek(ckpt_path, h)
             if part is not None:
-                status = _partial_status(part, checkpoint_devices(ckpt_path), cpu_devices)
+                try:
+                    meta = C.read_meta(ckpt_path)
+                except C.Invalid:
+                    meta = {}
+                status = _partial_status(
+                    part, checkpoint_devices(meta), cpu_devices, checkpoint_left_s(meta)
+                )
         except Unavailable as e:
             ov = arm.overrides[0]
             steps = int(ov.get("total_steps", 0))

@@ -579,7 +579,8 @@ def test_sweep_resumes_bitwise_with_summed_wall_time(tmp_path, walk_arm):
     n_dev = len(saved["identity"]["runner"]["devices"])
     assert n_dev == len(jax.devices()) >= 1
     where = f"partial 4/10 on {n_dev} cpu device{'s' * (n_dev > 1)}"
-    assert listed[1].endswith(where), listed
+    eta = ", less than a minute left at its pace so far"  # a walk arm: well under a minute
+    assert listed[1].endswith(where + eta), listed
     # with another --cpu-devices the checkpoint would be ignored: --list says so
     listed = []
     S.list_arms([arm], out, make_config=walk_config, log=listed.append, cpu_devices=n_dev + 1)
@@ -588,7 +589,7 @@ def test_sweep_resumes_bitwise_with_summed_wall_time(tmp_path, walk_arm):
     ), listed
     listed = []
     S.list_arms([arm], out, make_config=walk_config, log=listed.append, cpu_devices=n_dev)
-    assert listed[1].endswith(where), listed
+    assert listed[1].endswith(where + eta), listed
 
     outcome, logs = _run_one(arm, out)
     assert outcome.status == "done" and not ckpt.exists()
@@ -729,3 +730,19 @@ class zipfile_names:
 
     def __exit__(self, *exc):
         self._z.close()
+
+
+def test_time_left_of_a_checkpointed_arm():
+    # the meta of the PointUMaze PE-on checkpoint at 20/50 (session 7): 4 chunks of 5
+    # evaluations, the first with the compilation, the others under varying load
+    meta = {"done": 20, "num_evals": 50, "extra": {"chunk_wall_s": [854.2, 681.4, 744.3, 753.5]}}
+    left = S.checkpoint_left_s(meta)
+    assert left == pytest.approx((744.3 + 753.5) / 2 / 5 * 30)
+    assert S._partial_status((20, 50), ["cpu:cpu"] * 2, 2, left) == (
+        "partial 20/50 on 2 cpu devices, about 75 min left at its pace so far"
+    )
+    assert S._duration(3 * 3600) == "about 3.0 h" and S._duration(10) == "less than a minute"
+    for bad in ({}, {"done": 0, "num_evals": 5, "extra": {"chunk_wall_s": [1.0]}},
+                {"done": 2, "num_evals": 5, "extra": {"chunk_wall_s": ["x"]}},
+                {"done": 2, "num_evals": 5, "extra": {}}):  # fmt: skip
+        assert S.checkpoint_left_s(bad) is None
