@@ -104,8 +104,8 @@ class DeepConfig:
         used; default 2 with ``imgep`` (1 without). When full, the oldest episode is
         overwritten (RA: FIFO; the reference overwrites random slots, which it never reaches
         at these budgets). Only with ``replay="slots"``.
-      replay: the replay's layout (beyond the paper). ``"slots"`` (default; Fig. 3-5's
-        recorded results but FetchReach PE off): episodes in fixed-length slots, as above;
+      replay: the replay's layout (beyond the paper). ``"slots"`` (default; Fig. 5's
+        recorded results but FetchReach PE off's): episodes in fixed-length slots, as above;
         with short episodes the slots fill up long before ``buffer_size`` transitions (PE
         off on FetchReach: 3.5 steps in 80-step slots), unless ``buffer_slack`` is raised.
         ``"transitions"``: one FIFO ring of ``buffer_transitions`` rows (``buffer_size``; by
@@ -157,7 +157,8 @@ class DeepConfig:
       * Every state of an episode (start state included) adds one count to its bin; achieved
         goals outside the goal box count in the nearest edge bin.
       * Goals: a visited bin drawn by ``p(bin)``, then a point uniform in that bin.
-      * Variable-length episodes are stored in fixed-length slots with their valid length;
+      * Variable-length episodes are stored in fixed-length slots with their valid length
+        (or, with ``replay="transitions"``, as their valid steps in a ring of transitions);
         replayed transitions are uniform over all stored valid transitions and 'future'
         goals are drawn from the valid part of the same episode only.
       * Post-exploration actions are uniform over the action box; they are stored and
