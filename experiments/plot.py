@@ -408,7 +408,8 @@ def draw_figures(
     """Draw figures ``names`` from the results under ``results_dir`` into ``out``.
 
     A figure is redrawn only when one of its files is missing or older than a results file it
-    shows (or with ``force``). Figures without any results are skipped with a message.
+    shows, when it shows results of another spec than its config's (:func:`mark_stale`), or
+    with ``force``. Figures without any results are skipped with a message.
     With ``partial``, the curves figures also show checkpointed arms that have no results file
     yet, or whose results file is of another spec than the checkpoint (the arm is being redone)
     (:func:`load_partial`; always redrawn). Returns ``{name: written paths}`` (empty list
@@ -439,7 +440,10 @@ def draw_figures(
             continue
         res = mark_stale(name, cfgs, res, log)
         targets = figure_paths([name], out)
-        if not force and _up_to_date(targets, [r.path for r in res.values()]):
+        # a config edit makes results stale without touching them: such a figure is always
+        # redrawn, so that its legend says so
+        stale = any("stale" in r.meta for r in res.values())
+        if not force and not stale and _up_to_date(targets, [r.path for r in res.values()]):
             log(f"[figure] {name}: up to date")
             written[name] = []
             continue

@@ -238,7 +238,12 @@ def test_figures_mark_results_of_another_spec(synthetic_results):
     r = marked[("TaskA", "pe_off")]
     assert P._curve_label(style, r, 3) == "PE off (n=3, other spec: post_explore)"
     assert P._curve_label({"label": "PE on"}, marked[("TaskA", "pe_on")], 3) == "PE on (n=3)"
-    logs.clear()
+    # a figure drawn before the edit is not kept as "up to date": the config changed, not
+    # the results files, and the legend on disk must say so
     figs = out.parent / "figures"
+    assert P.draw_figures(out, figs, ["figa"], cfgs, log=logs.append)["figa"]
+    assert P.draw_figures(out, figs, ["figa"], cfgs, log=logs.append) == {"figa": []}
+    logs.clear()
     assert P.draw_figures(out, figs, ["figa"], edited, log=logs.append)["figa"]
     assert sum("is drawn from results of another spec" in m for m in logs) == 2
+    assert not any("up to date" in m for m in logs)

@@ -640,8 +640,8 @@ def test_pacing_config_paces_both_arms_with_fig5s_seeds():
             assert cfg.updates_per_step == cfg.n_batches / (2 * cfg.go_limit) or smoke
             r = ref[(a.task, a.arm)]
             # the same runs as Fig. 5 but for the pacing and the replay (every arm on the
-            # transition ring, which keeps every transition as Fig. 5's slot sizes do):
-            # paired seeds, same budgets
+            # transition ring, which keeps every transition; Fig. 5's FetchReach PE on kept
+            # its last 41k or so of 50k in 1250 slots): paired seeds, same budgets
             assert (a.seed, a.group, a.rep) == (r.seed, r.group, r.rep)
             assert cfg.replay == "transitions" and cfg.buffer_transitions > cfg.total_steps
             mine = ("updates_per_step", "replay", "buffer_slack")
