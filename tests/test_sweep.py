@@ -618,12 +618,15 @@ def test_smoke_arms_of_a_deep_task_share_one_program():
     from pe_jax.config_deep import DeepConfig
 
     arms = S.expand(S.load_configs(), ["fig5"], smoke=True)
+    fields = dataclasses.fields(DeepConfig)
+    static = [f.name for f in fields if f.metadata.get("pytree_node", True) is False]
+    assert static and "replay" in static
     for task in ("FetchReach-v4", "PointUMaze-v1"):
         on, off = (S.default_make_config(task, **a.overrides[0]) for a in arms if a.task == task)
-        fields = dataclasses.fields(DeepConfig)
-        static = [f.name for f in fields if f.metadata.get("pytree_node", True) is False]
-        assert static and "replay" in static
-        assert [getattr(on, f) for f in static] == [getattr(off, f) for f in static], task
+        differ = [f for f in static if getattr(on, f) != getattr(off, f)]
+        # PointUMaze's PE on keeps the slots it finished with (its arm's own buffer_slack),
+        # so its smoke arms are two programs; FetchReach's share one
+        assert differ == ([] if task == "FetchReach-v4" else ["buffer_slack", "replay"]), task
         assert on.post_explore != off.post_explore
 
 
@@ -685,6 +688,12 @@ def test_fig5_replay_keeps_every_transition_of_fetchreach_pe_off():
     # PE on's episodes last go + n_pe >= 31 steps once goals are reached: 1250 slots hold
     # at least 38.75k transitions (its spec, and so its finished results, are unchanged)
     assert on.buffer_slack is None and on.buffer_episodes == 1250 and on.replay == "slots"
-    for arm in ("pe_on", "pe_off"):  # PointUMaze: episodes of 66-91 steps early in training
-        cfg = S.default_make_config("PointUMaze-v1", **arms[("PointUMaze-v1", arm)].overrides[0])
-        assert cfg.buffer_episodes == 26667 and cfg.buffer_episodes * 18.75 >= cfg.total_steps
+    # PointUMaze PE on: go + 50 post-exploration steps per reached goal; 26667 slots keep
+    # every transition while episodes average 18.75 steps or more (its finished run held all)
+    pu = {a: S.default_make_config("PointUMaze-v1", **arms[("PointUMaze-v1", a)].overrides[0])
+          for a in ("pe_on", "pe_off")}  # fmt: skip
+    assert pu["pe_on"].replay == "slots" and pu["pe_on"].buffer_episodes == 26667
+    assert pu["pe_on"].buffer_episodes * 18.75 >= pu["pe_on"].total_steps
+    # PE off's go-only episodes shorten as it learns: the ring keeps every transition
+    assert pu["pe_off"].replay == "transitions" and pu["pe_off"].buffer_slack is None
+    assert pu["pe_off"].buffer_transitions > pu["pe_off"].total_steps
