@@ -4,13 +4,15 @@ Usage::
 
     python -m experiments.report [--results DIR] [--resamples N]
 
-For every config that owns runs (``fig3``, ``fig5``, later ``adaptive``) one section; in it, per
-task, a table of the arms: final success, normalised area under the success curve, final
-coverage and final visitation entropy (each the mean over runs with its 95% percentile-bootstrap
-interval, :mod:`experiments.stats`), the number of runs, the wall time and the machine of the
-arm; then each comparison of the config (``"compare": [["pe_on", "pe_off"]]``) as the
-difference of the means with its bootstrap interval (paired when both arms ran the same runs,
-else independent). Built from the results files alone.
+For every config that owns runs (``fig3``, ``fig5``, ``adaptive``, ``pacing``) one section; in
+it, per task, a table of the arms: final success, normalised area under the success curve,
+final coverage and final visitation entropy (each the mean over runs with its 95%
+percentile-bootstrap interval, :mod:`experiments.stats`), the number of runs, the wall time and
+the machine of the arm; then the curves of the config's figures (success, and entropy where
+another figure draws it from these runs) at a few evaluations as mean ± standard error; then
+each comparison of the config (``"compare": [["pe_on", "pe_off"]]``) as the difference of the
+means with its bootstrap interval (paired when both arms ran the same runs, else independent).
+Built from the results files alone.
 """
 
 from __future__ import annotations
@@ -121,6 +123,67 @@ def task_table(
         cells.append(R.describe_device(r.meta.get("device", {})))
         rows.append(cells)
     return header, rows
+
+
+#: Fractions of a run's evaluations at which :func:`curve_table` reads the curves.
+CURVE_POINTS: tuple[float, ...] = (0.02, 0.1, 0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+def _steps_label(steps: float) -> str:
+    """``1000`` -> ``1k``, ``500142`` -> ``500k``, ``1.2e6`` -> ``1.2M`` (3 significant figures)."""
+    for scale, unit in ((1e6, "M"), (1e3, "k")):
+        if steps >= scale:
+            return f"{steps / scale:.3g}{unit}"
+    return f"{steps:.3g}"
+
+
+def curve_metrics(name: str, cfgs: dict) -> list[str]:
+    """The curve metrics drawn from config ``name``'s runs: its own figure's and those of the
+    configs whose ``source`` it is (fig5's success and fig6's entropy)."""
+    out = []
+    for c in (cfgs[name], *(c for c in cfgs.values() if c.get("source") == name)):
+        plot = c.get("plot", {})
+        if plot.get("kind", "curves") == "curves" and plot.get("metric") not in (None, *out):
+            out.append(plot["metric"])
+    return out
+
+
+def curve_table(
+    arms: list[tuple[str, R.Results]],
+    metrics: Sequence[str],
+    points: Sequence[float] = CURVE_POINTS,
+) -> tuple[list[str], list[list[str]]] | None:
+    """Markdown header and rows of the curves at a few evaluations (``points``: fractions of
+    the run's evaluations, the last one included): one row per (metric, arm), each cell the
+    mean over runs ± its standard error (the figures' bands) at that evaluation.
+
+    The column titles are the mean env steps of the arms' runs at that evaluation. ``None`` when the
+    arms were evaluated on other schedules (other budgets or intervals), so that no column
+    would mean one number of env steps, or when no arm has any of ``metrics``.
+    """
+    steps = [np.asarray(r.arrays["env_steps"], np.float64).mean(0) for _, r in arms]
+    # an evaluation comes once a cycle has crossed its interval: arms of one schedule differ
+    # by up to a cycle's steps, arms of other budgets or intervals by far more
+    if len({s.shape for s in steps}) != 1 or not all(
+        np.allclose(s, steps[0], rtol=0.2) for s in steps
+    ):
+        return None
+    mean_steps = np.mean(steps, axis=0)
+    k = mean_steps.size
+    idx = sorted({min(k - 1, max(0, round(f * k) - 1)) for f in points})
+    header = ["metric, arm", *(_steps_label(mean_steps[i]) for i in idx)]
+    rows = []
+    for metric in metrics:
+        for label, r in arms:
+            if metric not in r.arrays:
+                continue
+            mean, se = S.mean_and_se(r.arrays[metric])
+            cells = [
+                f"{mean[i]:.3g}" if r.meta["n_runs"] < 2 else f"{mean[i]:.3g} ± {se[i]:.2g}"
+                for i in idx
+            ]
+            rows.append([f"{metric}, {label}", *cells])
+    return (header, rows) if rows else None
 
 
 def _paired(a: R.Results, b: R.Results) -> bool:
@@ -319,6 +382,15 @@ def build_report(
                 lines += ["; ".join(each) + ".", ""]
             header, rows = task_table(arms, n_resamples=n_resamples, seed=seed)
             lines += _table(header, rows) + [""]
+            curves = curve_table(arms, curve_metrics(name, cfgs))
+            if curves is not None:
+                lines += [
+                    "The curves at a few evaluations (mean over runs ± standard error, the "
+                    "figures' bands; columns: env steps):",
+                    "",
+                    *_table(*curves),
+                    "",
+                ]
             lines += stale_notes(name, t["task"], cfgs, have, arm_labels)
             pairs = []
             for a, b in cfg.get("compare", []):

@@ -115,6 +115,42 @@ def test_report_numbers_and_sections(synthetic_results):
     assert Rep.write_report(out, cfgs, log=logs.append) is None and "up to date" in logs[0]
 
 
+def test_report_curve_table_reads_the_curves(synthetic_results):
+    cfgs, arms, out = synthetic_results
+    from experiments import results as R
+
+    # figa's own success and figb's (drawn from figa's runs) entropy
+    assert Rep.curve_metrics("figa", cfgs) == ["success", "entropy"]
+    loaded = [(a.arm, R.load(a.path(out))) for a in arms if a.task == "TaskA"]
+    header, rows = Rep.curve_table(loaded, ["success", "entropy"], points=(0.5, 1.0))
+    steps = np.mean([r.arrays["env_steps"].mean(0) for _, r in loaded], axis=0)
+    k = steps.size
+    assert header == [
+        "metric, arm",
+        Rep._steps_label(steps[k // 2 - 1]),
+        Rep._steps_label(steps[-1]),
+    ]
+    assert [r[0] for r in rows] == [
+        "success, pe_on",
+        "success, pe_off",
+        "entropy, pe_on",
+        "entropy, pe_off",
+    ]
+    # a cell: the mean over runs and its standard error (ddof 1) at that evaluation
+    y = loaded[1][1].arrays["entropy"][:, -1].astype(np.float64)
+    assert rows[3][2] == f"{y.mean():.3g} ± {y.std(ddof=1) / np.sqrt(y.size):.2g}"
+    # arms on other evaluation schedules: no table
+    other = loaded[1][1]._replace(
+        arrays={**loaded[1][1].arrays, "env_steps": loaded[1][1].arrays["env_steps"] * 2}
+    )
+    assert Rep.curve_table([loaded[0], ("x", other)], ["success"]) is None
+    text = Rep.build_report(out, cfgs, n_resamples=200)
+    assert (
+        "| metric, arm |" in text and "| success, PE on |" in text and "| entropy, PE off |" in text
+    )
+    assert [Rep._steps_label(v) for v in (1000, 500142, 1.2e6, 60)] == ["1k", "500k", "1.2M", "60"]
+
+
 def test_curve_figures_from_results_alone(synthetic_results):
     cfgs, _, out = synthetic_results
     figs = out.parent / "figures"
