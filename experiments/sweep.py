@@ -13,7 +13,10 @@ Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A 
 plus optional per-task ``task_overrides``) and its **tasks** (each with budget overrides, a
 **grid** of per-run overrides such as ``eps`` or ``layout_seed``, a number of repetitions, and a
 ``smoke`` block with tiny budgets). A run's overrides are, later winning: the task's, its grid
-point, the arm's, the arm's ``task_overrides[task]``. ``compare`` lists the arm pairs whose
+point, the arm's, the arm's ``task_overrides[task]``; with ``--smoke`` the smoke block's
+overrides are merged into the task's, and a field they set also wins over the arm's
+``task_overrides`` (per-task choices made for the full budget, such as a replay layout) but not
+over the arm's own overrides (what the arm is). ``compare`` lists the arm pairs whose
 difference the report gives, e.g. ``[["pe_on", "pe_off"]]``. A config with ``"source"`` draws its
 figure from another config's results and has no runs of its own (Fig. 4 from Fig. 3's FourRooms
 runs, Fig. 6 from Fig. 5's).
@@ -278,12 +281,16 @@ def expand(
             filt = wanted[owner]
             if filt is not None and t["task"] not in filt:
                 continue
+            # with --smoke, the smoke block's fields win over the arms' task_overrides
+            smoke_keys = set((t.get("smoke") or {}).get("overrides") or {}) if smoke else set()
             t = task_entry(t, smoke)
             grid = t.get("grid", {}) or {}
             fields = list(grid)
             points = [dict(zip(fields, vals)) for vals in itertools.product(*grid.values())]
             reps = int(seeds if seeds is not None else t.get("reps", 1))
             for a in cfg["arms"]:
+                per_task = a.get("task_overrides", {}).get(t["task"], {})
+                per_task = {k: v for k, v in per_task.items() if k not in smoke_keys}
                 ovs, gps, groups, rep_idx = [], [], [], []
                 for g, point in enumerate(points):
                     for r in range(reps):
@@ -292,7 +299,7 @@ def expand(
                                 **t.get("overrides", {}),
                                 **point,
                                 **a.get("overrides", {}),
-                                **a.get("task_overrides", {}).get(t["task"], {}),
+                                **per_task,
                             }
                         )
                         gps.append(point)

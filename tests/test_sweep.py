@@ -199,6 +199,20 @@ def test_arm_task_overrides_win(tmp_path):
     assert arms[0].overrides[0]["eps"] == 0.0  # TaskA: grid value
     assert [o["eps"] for o in arms[2].overrides] == [0.5] * 6  # TaskB, pe_on
     assert [o["eps"] for o in arms[3].overrides] == [0.1] * 6  # TaskB, pe_off
+    # --smoke: a field the smoke block sets wins over the arm's task_overrides, not over the
+    # arm's own overrides; the arm's other task_overrides stay
+    cfg["arms"][0]["task_overrides"] = {"TaskA": {"eps": 0.5, "n_pe": 7, "tau": 2.0}}
+    cfg["arms"][0]["overrides"]["eval_every"] = 100
+    cfg["tasks"][0]["smoke"]["overrides"] = {"total_steps": 400, "eval_every": 200, "n_pe": 3}
+    (d / "figa.json").write_text(json.dumps(cfg))
+    full, smoke = (S.expand(S.load_configs(d), smoke=sm)[0].overrides for sm in (False, True))
+    assert {k: full[0][k] for k in ("eps", "n_pe", "tau", "eval_every")} == {
+        "eps": 0.5, "n_pe": 7, "tau": 2.0, "eval_every": 100
+    }  # fmt: skip
+    # 2 grid points (eps, overridden by the arm's task_overrides) x 1 smoke rep
+    assert [(o["eps"], o["n_pe"], o["tau"], o["eval_every"]) for o in smoke] == [
+        (0.5, 3, 2.0, 100)
+    ] * 2
 
 
 def test_bad_configs_are_rejected(tmp_path):
@@ -618,16 +632,18 @@ def test_smoke_arms_of_a_deep_task_share_one_program():
     from pe_jax.config_deep import DeepConfig
 
     arms = S.expand(S.load_configs(), ["fig5"], smoke=True)
+    arms_full = S.expand(S.load_configs(), ["fig5"])
     fields = dataclasses.fields(DeepConfig)
     static = [f.name for f in fields if f.metadata.get("pytree_node", True) is False]
     assert static and "replay" in static
     for task in ("FetchReach-v4", "PointUMaze-v1"):
         on, off = (S.default_make_config(task, **a.overrides[0]) for a in arms if a.task == task)
-        differ = [f for f in static if getattr(on, f) != getattr(off, f)]
-        # PointUMaze's PE on keeps the slots it finished with (its arm's own buffer_slack),
-        # so its smoke arms are two programs; FetchReach's share one
-        assert differ == ([] if task == "FetchReach-v4" else ["buffer_slack", "replay"]), task
-        assert on.post_explore != off.post_explore
+        # the full arms' replay layouts differ (PE on keeps the slots it finished with); the
+        # smoke block's replay fields win over the arms' task_overrides
+        full = [S.default_make_config(task, **a.overrides[0]) for a in arms_full if a.task == task]
+        assert [c.replay for c in full] == ["slots", "transitions"], task
+        assert [f for f in static if getattr(on, f) != getattr(off, f)] == [], task
+        assert on.replay == "transitions" and on.post_explore != off.post_explore
 
 
 def test_pacing_config_paces_both_arms_with_fig5s_seeds():
