@@ -157,9 +157,9 @@ def curve_table(
     the run's evaluations, the last one included): one row per (metric, arm), each cell the
     mean over runs ± its standard error (the figures' bands) at that evaluation.
 
-    The column titles are the mean env steps of the arms' runs at that evaluation. ``None`` when the
-    arms were evaluated on other schedules (other budgets or intervals), so that no column
-    would mean one number of env steps, or when no arm has any of ``metrics``.
+    The column titles are the mean env steps of the arms' runs at that evaluation. ``None``
+    when the arms were evaluated on other schedules (other budgets or intervals), so that no
+    column would mean one number of env steps, or when no arm has any of ``metrics``.
     """
     steps = [np.asarray(r.arrays["env_steps"], np.float64).mean(0) for _, r in arms]
     # an evaluation comes once a cycle has crossed its interval: arms of one schedule differ
