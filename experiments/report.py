@@ -120,9 +120,19 @@ def task_table(
         if extra:
             wall += f" ({', '.join(extra)})"
         cells.append(wall)
-        cells.append(R.describe_device(r.meta.get("device", {})))
+        cells.append(", ".join(_devices(r.meta)))
         rows.append(cells)
     return header, rows
+
+
+def _devices(meta: dict) -> list[str]:
+    """The distinct machines an arm ran on: its parts' (``--shard`` or hosts), else its own."""
+    out: list[str] = []
+    for part in meta.get("parts") or [meta]:
+        dev = R.describe_device(part.get("device", {}))
+        if dev not in out:
+            out.append(dev)
+    return out
 
 
 #: Fractions of a run's evaluations at which :func:`curve_table` reads the curves.
@@ -402,10 +412,11 @@ def build_report(
                 lines += _table(header, rows) + [""]
             for _, r in arms:
                 total_wall += float(r.meta.get("wall_time_s", 0.0))
-                dev = R.describe_device(r.meta.get("device", {}))
-                git = r.meta.get("git", {})
-                commit = git.get("commit", "?")[:10] + (" (dirty)" if git.get("dirty") else "")
-                machines.setdefault(dev, set()).add(commit)
+                for part in r.meta.get("parts") or [r.meta]:  # every part of an arm run in parts
+                    dev = R.describe_device(part.get("device", {}))
+                    git = part.get("git", {})
+                    commit = git.get("commit", "?")[:10] + (" (dirty)" if git.get("dirty") else "")
+                    machines.setdefault(dev, set()).add(commit)
     lines += ["## Machines and provenance", ""]
     for dev, commits in sorted(machines.items()):
         lines.append(f"- {dev}; git commit(s) {', '.join(sorted(commits))}")

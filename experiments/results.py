@@ -353,8 +353,9 @@ def merge_hosts(parts: list[Results]) -> Results:
     """One :class:`Results` from the per-host files of a multi-host arm, runs in global order.
 
     Per-run arrays are concatenated and ordered by ``run_index``; board arrays and the metadata
-    come from host 0, with ``n_runs`` the total, ``wall_time_s`` the slowest host's and
-    ``hosts`` every host's device block.
+    come from host 0, with ``n_runs`` the total, ``wall_time_s`` the slowest host's (the sum
+    of the parts' when they were run one by one with ``--shard``), ``hosts`` every host's
+    device block and ``parts`` each part's index, runs, wall time, device and git commit.
 
     Raises:
       Invalid: the parts do not hold every run exactly once, or have different spec hashes.
@@ -375,8 +376,21 @@ def merge_hosts(parts: list[Results]) -> Results:
             arrays[name] = np.concatenate([r.arrays[name] for r in parts])[order]
     meta = dict(parts[0].meta)
     meta["n_runs"] = int(index.size)
-    meta["wall_time_s"] = max(float(r.meta.get("wall_time_s", 0.0)) for r in parts)
+    walls = [float(r.meta.get("wall_time_s", 0.0)) for r in parts]
+    shards = all(r.meta.get("host", {}).get("shard") for r in parts)
+    meta["wall_time_s"] = sum(walls) if shards else max(walls)
     meta["hosts"] = [r.meta.get("device", {}) for r in parts]
+    meta["parts"] = [
+        {
+            "index": int(r.meta.get("host", {}).get("index", i)),
+            "shard": bool(r.meta.get("host", {}).get("shard", False)),
+            "n_runs": int(r.meta.get("n_runs", 0)),
+            "wall_time_s": w,
+            "device": r.meta.get("device", {}),
+            "git": r.meta.get("git", {}),
+        }
+        for i, (r, w) in enumerate(zip(parts, walls, strict=True))
+    ]
     return Results(arrays=arrays, meta=meta, path=parts[0].path)
 
 

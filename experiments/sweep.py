@@ -6,7 +6,7 @@ Usage::
                                 [--smoke] [--seeds N] [--out DIR] [--figures DIR] [--force]
                                 [--device cpu|gpu] [--cpu-devices N] [--list]
                                 [--checkpoint-every S] [--no-checkpoint] [--no-progress]
-                                [--no-figures] [--total-steps N]
+                                [--no-figures] [--total-steps N] [--shard p/P]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -41,6 +41,11 @@ the resume) and the wall time summed over the parts (``wall_time_parts_s``); ``-
 a partly done arm as ``partial 12/50``. Afterwards the
 figures (``<figures>/<config>.png`` and ``.pdf``) and ``<out>/REPORT.md`` are redrawn from the
 results files whenever they are older than the results they show.
+
+``--shard p/P`` runs only part ``p`` of ``P`` of each selected arm's runs, written as host ``p``
+of ``P`` writes its runs in a multi-host cluster (``<task>__<arm>.host{p}of{P}.npz``, own
+checkpoint); parts run one after another (other sessions, other machines) merge into the arm
+once all ``P`` are done (:func:`shard_runs`, :func:`_run_one_locked`).
 
 Without ``--only`` the paper's figures run; a config marked ``"extra": true`` (``adaptive``,
 ``pacing``) runs when named. ``--total-steps N`` overrides every selected arm's budget for a
@@ -449,6 +454,61 @@ class ArmOutcome(NamedTuple):
     message: str
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"p/P"`` (``0 <= p < P``, ``P >= 2``) as ``(p, P)``: the ``--shard`` option.
+
+    Raises:
+      ValueError: anything else, with the rule in the message.
+    """
+    parts = str(text).split("/")
+    try:
+        p, n = (int(x) for x in parts) if len(parts) == 2 else (None, None)
+    except ValueError:
+        p = n = None
+    if p is None or n is None or n < 2 or not 0 <= p < n:
+        raise ValueError(
+            f"--shard {text!r}: expected p/P with P >= 2 parts and 0 <= p < P, e.g. 0/2 "
+            "(part 0 of 2)"
+        )
+    return p, n
+
+
+def shard_runs(n_runs: int, shard: tuple[int, int]) -> np.ndarray:
+    """Global indices of the runs of part ``p`` of ``P`` of an arm of ``n_runs`` runs.
+
+    The run axis is cut into ``P`` contiguous parts whose sizes differ by at most one
+    (``np.array_split``), so no part is empty while ``P <= n_runs``.
+
+    Raises:
+      ValueError: ``P > n_runs``.
+    """
+    p, n = shard
+    if n > n_runs:
+        raise ValueError(f"--shard {p}/{n}: the arm has only {n_runs} runs, fewer than {n} parts")
+    return np.array_split(np.arange(n_runs), n)[p]
+
+
+def shard_suffix(shard: tuple[int, int]) -> str:
+    """File-name suffix of a part's results: ``.host{p}of{P}``, the per-host file format.
+
+    A part is written exactly as host ``p`` of a ``P``-host cluster writes its runs (with
+    their global ``run_index``), so :func:`experiments.results.load_dir` merges a complete
+    set of parts into the arm, and the sweep skips an arm whose parts are all done.
+    """
+    return f".host{shard[0]}of{shard[1]}"
+
+
+def _parts_done(path: Path, h: str) -> dict[int, list[int]]:
+    """``{P: [p, ...]}``: the valid per-part (per-host) files of spec hash ``h`` found beside
+    ``path``, by part count."""
+    found: dict[int, list[int]] = {}
+    for q in path.parent.glob(f"{path.stem}.host*of*.npz"):
+        m = R._HOST_RE.match(q.stem)
+        if m and m["base"] == path.stem and R.check(q, h)[0]:
+            found.setdefault(int(m["n"]), []).append(int(m["p"]))
+    return {n: sorted(ps) for n, ps in sorted(found.items())}
+
+
 @contextlib.contextmanager
 def arm_lock(path: Path) -> Iterator[bool]:
     """Hold an exclusive lock on the arm whose results file is ``path`` (yields ``True``), or
@@ -488,7 +548,9 @@ def run_one(arm: ArmSpec, out: Path, **kwargs: Any) -> ArmOutcome:
     from experiments import distributed
 
     log = kwargs.get("log", log_line)
-    with arm_lock(arm.path(out, distributed.host_suffix())) as mine:
+    shard = kwargs.get("shard")
+    suffix = shard_suffix(shard) if shard is not None else distributed.host_suffix()
+    with arm_lock(arm.path(out, suffix)) as mine:
         if not mine:
             log(f"[busy] {arm.name}: another sweep process is running this arm; left to it")
             return ArmOutcome(arm, "busy", "locked by another process")
@@ -506,6 +568,7 @@ def _run_one_locked(
     log: Callable[[str], None] = log_line,
     cli: Sequence[str] = (),
     checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
+    shard: tuple[int, int] | None = None,
 ) -> ArmOutcome:
     """Run one arm unless a finished, valid results file for the same spec exists.
 
@@ -518,35 +581,53 @@ def _run_one_locked(
     ``None``: no checkpoints) and resumes from a matching one; the results record
     ``resumed_from`` and the wall time summed over the parts. ``force`` deletes the checkpoint;
     it is deleted once the results file is written.
+
+    ``shard = (p, P)`` runs only part ``p`` of ``P`` of the arm's runs (:func:`shard_runs`), in
+    this one process, and writes them as host ``p`` of ``P`` would (:func:`shard_suffix`), with
+    its own checkpoint: the parts of a long arm can run one after another, in separate
+    sessions or on separate machines, and merge into the arm. A part is skipped when its file
+    or the whole arm is done, and a run without ``shard`` skips an arm whose parts are all
+    done (``force`` recomputes it whole).
     """
     from experiments import distributed
 
-    path = arm.path(out, distributed.host_suffix())
+    if shard is not None and distributed.process_count() > 1:
+        raise ValueError("--shard runs one part in one process; it cannot join a JAX cluster")
+    path = arm.path(out, shard_suffix(shard) if shard is not None else distributed.host_suffix())
     ckpt_path = C.path_for(path)
     h = R.spec_hash(arm.spec())
+    name = arm.name if shard is None else f"{arm.name} part {shard[0]}/{shard[1]}"
     for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a write that was killed
         stale.unlink(missing_ok=True)  # (results and checkpoint temporaries alike)
     if force:
         if C.remove(ckpt_path):
-            log(f"[force] {arm.name}: checkpoint deleted ({ckpt_path})")
+            log(f"[force] {name}: checkpoint deleted ({ckpt_path})")
     else:
         ok, reason = R.check(path, h)
+        whole = _whole_arm_done(arm, out, h) if distributed.process_count() == 1 else None
+        if whole is not None and not ok:
+            log(f"[skip] {name}: done ({whole})")
+            return ArmOutcome(arm, "skipped", "done")
         if _all_hosts(ok):
             C.remove(ckpt_path)  # left behind if the process died between the two steps
-            log(f"[skip] {arm.name}: done ({path})")
+            log(f"[skip] {name}: done ({path})")
             return ArmOutcome(arm, "skipped", "done")
         if ok:
             reason = "another host's results file is missing or invalid"
         if reason != "missing":
-            log(f"[redo] {arm.name}: {reason}")
+            log(f"[redo] {name}: {reason}")
     try:
         configs = [make_config(arm.task, **ov) for ov in arm.overrides]
         runner = run_arm if run_arm is not None else default_run_arm()
     except Unavailable as e:
-        log(f"[skip] {arm.name}: {e}")
+        log(f"[skip] {name}: {e}")
         return ArmOutcome(arm, "unavailable", str(e))
     num_evals = int(configs[0].num_evals)
     keys = make_keys(arm)
+    mine = None  # this part's global run indices (None: every run, or the cluster's rule)
+    if shard is not None:
+        mine = shard_runs(arm.n_runs, shard)
+        configs, keys = [configs[i] for i in mine], keys[mine]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -565,7 +646,7 @@ def _run_one_locked(
         path=ckpt_path,
         every_s=checkpoint_every_s if checkpoint_every_s is not None else 0.0,
         identity={"spec_hash": h},
-        log=lambda line: log(f"[ckpt] {arm.name}: {line}"),
+        log=lambda line: log(f"[ckpt] {name}: {line}"),
     )
 
     def _progress(done: int, total: int) -> None:
@@ -603,7 +684,10 @@ def _run_one_locked(
         }
 
     ckpt.extra = _timing
-    kwargs = {"checkpoint": ckpt} if checkpoint_every_s is not None else {}
+    kwargs: dict[str, Any] = {"checkpoint": ckpt} if checkpoint_every_s is not None else {}
+    mesh = arm_mesh(configs)
+    if mesh is not None:
+        kwargs["mesh"] = mesh
     try:
         metrics = runner(
             configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress, **kwargs
@@ -612,7 +696,7 @@ def _run_one_locked(
         part = C.peek(ckpt_path, h) if kwargs else None
         if part is not None:
             log(
-                f"[interrupted] {arm.name}: checkpoint at {part[0]}/{part[1]} evaluations kept "
+                f"[interrupted] {name}: checkpoint at {part[0]}/{part[1]} evaluations kept "
                 f"({ckpt_path}); run the sweep again to resume"
             )
         raise
@@ -624,7 +708,7 @@ def _run_one_locked(
     cpu = timing["cpu_time_s"]  # CPU seconds of every thread of this process
     compile_s = timing["compile_s"]
     chunk_wall = timing["chunk_wall_s"]
-    idx = _local_runs(arm.n_runs)  # this host's runs (all of them with one process)
+    idx = _local_runs(arm.n_runs) if mine is None else mine  # this host's or part's runs
     arrays, other = _per_run_arrays(dict(metrics), len(idx))
     for key in R.REQUIRED_CURVES:
         if key not in arrays or arrays[key].shape[:2] != (len(idx), num_evals):
@@ -646,7 +730,14 @@ def _run_one_locked(
         "grid": list(arm.grid),
         "n_runs": len(idx),
         "n_runs_total": arm.n_runs,
-        "host": {"index": distributed.process_index(), "count": distributed.process_count()},
+        "mesh_devices": (
+            int(mesh.devices.size) if mesh is not None else len(distributed.global_devices())
+        ),
+        "host": (
+            {"index": distributed.process_index(), "count": distributed.process_count()}
+            if shard is None
+            else {"index": shard[0], "count": shard[1], "shard": True}
+        ),
         "num_evals": num_evals,
         "configs": [R.to_jsonable(c) for c in configs],
         "runner_extra": other,
@@ -663,13 +754,56 @@ def _run_one_locked(
     C.remove(ckpt_path)
     commits = {g.get("commit") for g in timing["git_parts"]}
     if len(commits) > 1:
-        log(f"[ckpt] {arm.name}: note: its parts ran at different commits {sorted(commits)}")
+        log(f"[ckpt] {name}: note: its parts ran at different commits {sorted(commits)}")
     resumed = f", resumed at {ckpt.resumed_from}/{num_evals}" if ckpt.resumed_from else ""
     log(
-        summary_line(arm, arrays, wall, meta["device"])
+        summary_line(arm, arrays, wall, meta["device"], name=name)
         + f" (CPU time {cpu:.1f} s, compilation {compile_s:.1f} s{resumed})"
     )
+    if shard is not None:
+        done = _parts_done(arm.path(out), h).get(shard[1], [])
+        if len(done) == shard[1]:
+            log(f"[done] {arm.name}: all {shard[1]} parts done; figures and report merge them")
+        else:
+            left = sorted(set(range(shard[1])) - set(done))
+            log(f"[shard] {arm.name}: parts {', '.join(f'{q}/{shard[1]}' for q in left)} left")
     return ArmOutcome(arm, "done", f"{wall:.1f} s")
+
+
+def arm_mesh(configs: Sequence[Any]):
+    """The mesh an arm runs on, or ``None`` for the runner's default (every device).
+
+    A tabular (gridworld) arm on a CPU split into several XLA devices (``--cpu-devices``) runs
+    on the first device alone: its steps are tiny kernels, and sharded over forced host
+    devices they ran more than 10x slower (Fig. 3's FourRooms PE on: 180 s on one device, an
+    estimated 40 min on two; results are the same bit for bit either way). Deep arms, GPUs and
+    multi-host clusters keep every device.
+    """
+    try:
+        from pe_jax.config_tabular import TabularConfig
+    except ImportError:  # pragma: no cover - the sweep without the package
+        return None
+    if not configs or not isinstance(configs[0], TabularConfig):
+        return None
+    from experiments import distributed
+
+    devices = distributed.global_devices()
+    if len(devices) < 2 or distributed.process_count() > 1:
+        return None
+    if any(d.platform != "cpu" for d in devices):
+        return None
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(devices[:1]), ("runs",))
+
+
+def _whole_arm_done(arm: ArmSpec, out: Path, h: str) -> str | None:
+    """Where the whole arm's results are (its single file, or ``P parts``), or ``None``."""
+    path = arm.path(out)
+    if R.check(path, h)[0]:
+        return str(path)
+    n = _hosts_done(path, h)
+    return None if n is None else f"{n} parts, {path.stem}.host*of{n}.npz"
 
 
 def _compile_seconds() -> float:
@@ -706,8 +840,15 @@ def _local_runs(n_runs: int) -> np.ndarray:
     return distributed.local_runs(n_runs)
 
 
-def summary_line(arm: ArmSpec, arrays: dict[str, np.ndarray], wall: float, device: dict) -> str:
-    """One line per finished arm: final success (mean ± SE), coverage, entropy, wall time."""
+def summary_line(
+    arm: ArmSpec,
+    arrays: dict[str, np.ndarray],
+    wall: float,
+    device: dict,
+    name: str | None = None,
+) -> str:
+    """One line per finished arm (or part of one, named ``name``): final success (mean ± SE),
+    coverage, entropy over the runs in ``arrays``, wall time."""
     from experiments.stats import mean_and_se
 
     parts = []
@@ -719,7 +860,8 @@ def summary_line(arm: ArmSpec, arrays: dict[str, np.ndarray], wall: float, devic
     if "nonfinite" in arrays and np.any(np.asarray(arrays["nonfinite"]) > 0):
         nonfinite = " [WARNING: non-finite values]"
     return (
-        f"[done] {arm.name}: {arm.n_runs} runs × {steps} steps, final {', '.join(parts)}; "
+        f"[done] {name or arm.name}: {len(arrays['success'])} runs × {steps} steps, "
+        f"final {', '.join(parts)}; "
         f"wall {wall:.1f} s on {R.describe_device(device)}{nonfinite}"
     )
 
@@ -801,8 +943,12 @@ def list_arms(
     make_config: Callable[..., Any] = default_make_config,
     log: Callable[[str], None] = log_line,
     cpu_devices: int | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> None:
     """Print every arm with its runs, budget and status (no training).
+
+    An arm run in parts (``--shard``) shows how many of them are done, and with ``shard``
+    the status of that part (done, partial or missing) is added.
 
     A checkpoint's status names the devices it was written on: it resumes only on the same
     device set (e.g. the same ``--cpu-devices``); ``cpu_devices`` (the command line's) flags
@@ -829,16 +975,29 @@ def list_arms(
             hosts = None if ok else _hosts_done(arm.path(out), h)
             if hosts is not None:
                 ok, status = True, f"done ({hosts} hosts)"
-            ckpt_path = C.path_for(arm.path(out))
+            parts = {} if ok else _parts_done(arm.path(out), h)
+            if parts:
+                status = "; ".join(
+                    f"{len(ps)}/{n} parts done ({', '.join(map(str, ps))})"
+                    for n, ps in parts.items()
+                )
+            mine = arm.path(out, shard_suffix(shard) if shard is not None else "")
+            ckpt_path = C.path_for(mine)
             part = None if ok else C.peek(ckpt_path, h)
+            this = ""
             if part is not None:
                 try:
                     meta = C.read_meta(ckpt_path)
                 except C.Invalid:
                     meta = {}
-                status = _partial_status(
+                this = _partial_status(
                     part, checkpoint_devices(meta), cpu_devices, checkpoint_left_s(meta)
                 )
+            if shard is not None and not ok:
+                done = R.check(mine, h)[0]
+                this = f"part {shard[0]}/{shard[1]} {'done' if done else this or 'missing'}"
+            if this:
+                status = this if shard is None and not parts else f"{status}; {this}"
         except Unavailable as e:
             ov = arm.overrides[0]
             steps = int(ov.get("total_steps", 0))
@@ -864,8 +1023,10 @@ def run_sweep(
     log: Callable[[str], None] = log_line,
     cli: Sequence[str] = (),
     checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
+    shard: tuple[int, int] | None = None,
 ) -> list[ArmOutcome]:
-    """Run (or skip) every arm in order; returns the outcomes (see :func:`run_one`)."""
+    """Run (or skip) every arm in order (only part ``shard = (p, P)`` of each, if given);
+    returns the outcomes (see :func:`run_one`)."""
     outcomes = []
     t0 = time.perf_counter()
     for arm in arms:
@@ -880,6 +1041,7 @@ def run_sweep(
                 log=log,
                 cli=cli,
                 checkpoint_every_s=checkpoint_every_s,
+                shard=shard,
             )
         )
     n = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "unavailable")}
@@ -933,6 +1095,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "per core is faster for the MuJoCo arms: 1.4-1.9x with 2 on 2 cores); results "
         "differ from a 1-device run by float round-off",
     )
+    p.add_argument(
+        "--shard",
+        default=None,
+        metavar="p/P",
+        help="run only part p of P of every selected arm's runs (0 <= p < P), written as "
+        "<task>__<arm>.host{p}of{P}.npz with its own checkpoint; the figures and report merge "
+        "an arm once all P parts are done, so a long arm can be split over sessions or machines",
+    )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-figures", action="store_true", help="skip figures and report")
@@ -952,6 +1122,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             p.error("--cpu-devices must be >= 1")
         if args.device == "gpu":
             p.error("--cpu-devices splits the CPU; it cannot be used with --device gpu")
+    if args.shard is not None:
+        try:
+            args.shard = parse_shard(args.shard)
+        except ValueError as e:
+            p.error(str(e))
     sub = SMOKE_SUBDIR if args.smoke else ""
     args.out = args.out if args.out is not None else DEFAULT_OUT / sub
     args.figures = args.figures if args.figures is not None else DEFAULT_FIGURES / sub
@@ -1050,6 +1225,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         arms = select(arms, args.tasks, args.arms)
         if args.total_steps is not None:
             arms = with_budget(arms, args.total_steps)
+        if args.shard is not None:
+            for arm in arms:
+                try:
+                    shard_runs(arm.n_runs, args.shard)
+                except ValueError as e:
+                    raise ValueError(f"{arm.name}: {e}") from None
     except ValueError as e:
         log_line(f"[sweep] error: {e}")
         return 2
@@ -1058,7 +1239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         distributed.initialize()  # joins a multi-host JAX cluster when one is configured
     if args.list:
-        list_arms(arms, args.out, cpu_devices=args.cpu_devices)
+        list_arms(arms, args.out, cpu_devices=args.cpu_devices, shard=args.shard)
         return 0
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
     try:
@@ -1069,6 +1250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=not args.no_progress,
             cli=cli,
             checkpoint_every_s=None if args.no_checkpoint else args.checkpoint_every,
+            shard=args.shard,
         )
     except KeyboardInterrupt:
         log_line("[sweep] interrupted; finished arms and checkpoints are kept: rerun to resume")

@@ -735,7 +735,7 @@ def test_list_shows_an_arm_done_on_several_hosts_as_done(tmp_path):
     arm.path(out, ".host1of2").unlink()  # one host's part missing: not done
     logs.clear()
     S.list_arms([arm], out, make_config=fake_make_config, log=logs.append)
-    assert logs[1].endswith("missing"), logs[1]
+    assert logs[1].endswith("1/2 parts done (0)"), logs[1]  # not "done"
 
 
 def test_tasks_and_arms_that_match_no_arm_together_are_an_error(no_run, capsys):

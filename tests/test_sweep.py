@@ -381,8 +381,8 @@ def test_cpu_devices_option_errors():
 
 
 def test_cpu_devices_shards_an_arm_over_forced_cpu_devices(tmp_path):
-    """``--cpu-devices 2`` (a fresh process) runs the arm on 2 CPU devices, says so in the
-    results file, and a tabular arm gives the same numbers as on one device."""
+    """``--cpu-devices 2`` (a fresh process) splits the CPU into 2 devices, says so in the
+    results file, runs a tabular arm on one of them and gives the same numbers as one device."""
     root = Path(__file__).resolve().parents[1]
     pick = ["--only", "fig3", "--tasks", "MiniGrid-LavaGapS7-v0", "--arms", "pe_on"]
     common = ["--smoke", "--no-progress", "--no-figures", *pick]
@@ -396,6 +396,9 @@ def test_cpu_devices_shards_an_arm_over_forced_cpu_devices(tmp_path):
     (r2,) = R.load_dir(two).values()
     (r1,) = R.load_dir(one).values()
     assert r2.meta["device"]["device_count"] == 2 and r1.meta["device"]["device_count"] == 1
+    # a gridworld arm runs on one of the two (sharded over forced host devices it is >10x
+    # slower), so its numbers cannot depend on the split
+    assert r2.meta["mesh_devices"] == 1 == r1.meta["mesh_devices"]
     assert r1.arrays.keys() == r2.arrays.keys()
     for name, value in r1.arrays.items():
         np.testing.assert_array_equal(r2.arrays[name], value, err_msg=name)
