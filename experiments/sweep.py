@@ -1238,6 +1238,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         from experiments import distributed
 
         distributed.initialize()  # joins a multi-host JAX cluster when one is configured
+        if args.shard is not None and distributed.process_count() > 1:
+            log_line("[sweep] error: --shard runs one part in one process, not in a JAX cluster")
+            return 2
     if args.list:
         list_arms(arms, args.out, cpu_devices=args.cpu_devices, shard=args.shard)
         return 0
