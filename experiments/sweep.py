@@ -873,14 +873,10 @@ def summary_line(
 
 def _hosts_done(path: Path, h: str) -> int | None:
     """The host count ``P`` of a complete set of valid per-host results files of spec hash
-    ``h`` (``<path stem>.host{p}of{P}.npz``, written by a multi-host sweep), else ``None``."""
-    sets: dict[int, list[Path]] = {}
-    for p in path.parent.glob(f"{path.stem}.host*of*.npz"):
-        m = R._HOST_RE.match(p.stem)
-        if m and m["base"] == path.stem:
-            sets.setdefault(int(m["n"]), []).append(p)
-    for n, parts in sorted(sets.items()):
-        if len(parts) == n and all(R.check(p, h)[0] for p in parts):
+    ``h`` (``<path stem>.host{p}of{P}.npz``, written by a multi-host sweep or ``--shard``),
+    else ``None``."""
+    for n, ps in _parts_done(path, h).items():
+        if len(ps) == n:
             return n
     return None
 

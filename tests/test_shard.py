@@ -6,14 +6,12 @@ test runs a real tabular arm whole and in two parts and compares them bit for bi
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
 from experiments import results as R
 from experiments import sweep as S
-from tests.test_sweep import _cfgs, fake_make_config, fake_run_arm
+from tests.test_sweep import _cfgs, fake_make_config, fake_run_arm, lavagap_configs
 
 
 def _sweep(tmp_path, out, shard=None, arms=None, force=False):
@@ -134,12 +132,7 @@ def test_cli_shard_errors(capsys):
 def test_real_arm_in_two_parts_equals_the_whole_arm(tmp_path):
     """A tabular smoke arm (LavaGap, 3 boards) run whole and as parts 0/2 then 1/2 in this
     process: the merged parts equal the whole arm bit for bit, and the report reads them."""
-    cfg = json.loads((S.CONFIG_DIR / "fig3.json").read_text())
-    cfg["tasks"] = [t for t in cfg["tasks"] if t["task"] == "MiniGrid-LavaGapS7-v0"]
-    cfg["tasks"][0]["smoke"]["grid"] = {"layout_seed": [0, 1, 2]}
-    d = tmp_path / "configs"
-    d.mkdir()
-    (d / "fig3.json").write_text(json.dumps(cfg))
+    d = lavagap_configs(tmp_path)
 
     def run(out, *extra):
         argv = ["--smoke", "--no-progress", "--configs", str(d), "--arms", "pe_on"]

@@ -533,6 +533,17 @@ def _sweep_proc(args, env_extra, cwd):
 
 
 @pytest.mark.slow
+def lavagap_configs(tmp_path: Path) -> Path:
+    """A configs folder holding fig3 with its LavaGap task alone, smoke grid of 3 boards."""
+    cfg = json.loads((S.CONFIG_DIR / "fig3.json").read_text())
+    cfg["tasks"] = [t for t in cfg["tasks"] if t["task"] == "MiniGrid-LavaGapS7-v0"]
+    cfg["tasks"][0]["smoke"]["grid"] = {"layout_seed": [0, 1, 2]}
+    d = tmp_path / "configs"
+    d.mkdir()
+    (d / "fig3.json").write_text(json.dumps(cfg))
+    return d
+
+
 def test_two_host_sweep_writes_per_host_files_equal_to_single_host(tmp_path):
     """Two processes joined by jax.distributed run the same sweep: each writes its own runs,
     process 0 draws the figures, the merged results equal a one-process sweep bit for bit, and
@@ -540,12 +551,7 @@ def test_two_host_sweep_writes_per_host_files_equal_to_single_host(tmp_path):
     import socket
 
     root = Path(__file__).resolve().parents[1]
-    cfg = json.loads((S.CONFIG_DIR / "fig3.json").read_text())
-    cfg["tasks"] = [t for t in cfg["tasks"] if t["task"] == "MiniGrid-LavaGapS7-v0"]
-    cfg["tasks"][0]["smoke"]["grid"] = {"layout_seed": [0, 1, 2]}
-    d = tmp_path / "configs"
-    d.mkdir()
-    (d / "fig3.json").write_text(json.dumps(cfg))
+    d = lavagap_configs(tmp_path)
 
     def args(out):
         return [
