@@ -354,7 +354,8 @@ def merge_hosts(parts: list[Results]) -> Results:
 
     Per-run arrays are concatenated and ordered by ``run_index``; board arrays and the metadata
     come from host 0, with ``n_runs`` the total, ``wall_time_s`` the slowest host's (the sum
-    of the parts' when they were run one by one with ``--shard``), ``hosts`` every host's
+    of the parts' when they were run one by one with ``--shard``, as are their CPU and
+    compilation times), ``hosts`` every host's
     device block and ``parts`` each part's index, runs, wall time, device and git commit.
 
     Raises:
@@ -379,6 +380,9 @@ def merge_hosts(parts: list[Results]) -> Results:
     walls = [float(r.meta.get("wall_time_s", 0.0)) for r in parts]
     shards = all(r.meta.get("host", {}).get("shard") for r in parts)
     meta["wall_time_s"] = sum(walls) if shards else max(walls)
+    for key in ("cpu_time_s", "compile_s"):  # a part's own; the arm's is their sum
+        if shards and all(key in r.meta for r in parts):
+            meta[key] = sum(float(r.meta[key]) for r in parts)
     meta["hosts"] = [r.meta.get("device", {}) for r in parts]
     meta["parts"] = [
         {

@@ -89,6 +89,11 @@ def test_parts_merge_into_the_arm_and_are_skipped_when_done(tmp_path):
         assert m["n_runs"] == res.meta["n_runs"]
         assert [p["index"] for p in m["parts"]] == [0, 1] and all(p["shard"] for p in m["parts"])
         assert m["wall_time_s"] == pytest.approx(sum(p["wall_time_s"] for p in m["parts"]))
+        cpu = [
+            R.load(path).meta["cpu_time_s"]
+            for path in sorted(parts.glob(f"*/{key[1]}__{key[2]}.host*of2.npz"))
+        ]
+        assert len(cpu) == 2 and m["cpu_time_s"] == pytest.approx(sum(cpu))
 
     # a run without --shard takes the complete parts as the arm; --force recomputes it whole
     _, outcomes, logs, calls = _sweep(tmp_path, parts)
