@@ -34,3 +34,13 @@ def test_readme_config_table_is_current():
     assert markdown() in README.read_text(), (
         "README's config table is stale: paste `python -m experiments.config_table`"
     )
+
+
+def test_readme_links_point_at_files_in_the_repository():
+    """Every relative link or image of the README (``[text](path)``, ``![alt](path)``) names a
+    file or folder of the checkout, so the recorded figures it shows are there."""
+    links = re.findall(r"\]\(([^)#\s]+)\)", README.read_text())
+    local = [p for p in links if not re.match(r"[a-z]+:", p)]
+    assert any(p.endswith(".png") for p in local), "the README shows no recorded figure"
+    missing = [p for p in local if not (README.parent / p).exists()]
+    assert not missing, f"README links to paths that do not exist: {missing}"
