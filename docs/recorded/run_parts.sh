@@ -10,6 +10,7 @@
 # results/ holds the recorded files (mkdir -p WORK/results && cp -r docs/recorded/sweep/.
 # WORK/results/), so that finished arms are skipped and interrupted parts resume from their
 # checkpoints there. PYTHON defaults to this repository's .venv. Logs go to QUEUE's folder.
+# JAX_COMPILATION_CACHE_DIR defaults to WORK/.jax_cache (git-ignored).
 set -u
 K=$1
 REPO=$(cd "$(dirname "$0")/../.." && pwd)
@@ -17,6 +18,9 @@ PY=${PYTHON:-$REPO/.venv/bin/python}
 Q=${QUEUE:?set QUEUE}
 WORK=${WORK:?set WORK}
 LOGS=$(dirname "$Q")/logs
+# One persistent XLA compilation cache for all workers: the parts of an arm compile the same
+# program (one run each), so every part after the first loads it instead of compiling again.
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$WORK/.jax_cache}
 mkdir -p "$LOGS"
 cd "$WORK" || exit 2
 while true; do
