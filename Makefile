@@ -39,7 +39,7 @@ figures: $(STAMP)
 	$(PY) -m experiments.plot
 
 bench: $(STAMP)
-	$(PY) -m experiments.bench
+	$(PY) -m benchmarks.bench
 
 clean:
 	rm -rf .pytest_cache **/__pycache__

@@ -93,7 +93,7 @@ def test_sweep_checkpoint_every_nan_is_rejected(capsys):
 
 
 # --------------------------------------------------------------------------------------------
-# python -m experiments.plot / report / time_arm: option values
+# python -m experiments.plot / report, benchmarks.time_arm: option values
 # --------------------------------------------------------------------------------------------
 
 
@@ -132,7 +132,7 @@ def test_time_arm_bad_counts_fail_before_compiling(monkeypatch, argv, capsys):
     """``time_arm --chunks 0`` compiled the arm's init, then died in ``statistics.median([])``;
     ``--chunk-evals 0`` compiled a zero-length program, then IndexError; ``--seeds 0`` built an
     arm of no runs and died with an IndexError traceback."""
-    from experiments import time_arm as T
+    from benchmarks import time_arm as T
 
     monkeypatch.setattr(T, "time_arm", _tripwire)
     with pytest.raises(SystemExit) as e:
@@ -415,12 +415,14 @@ def test_sweep_usage_docstring_lists_every_option(capsys):
     assert options and not sorted(o for o in options if o not in usage)
 
 
-@pytest.mark.parametrize("module", ["plot", "report", "time_arm"])
+@pytest.mark.parametrize(
+    "module", ["experiments.plot", "experiments.report", "benchmarks.time_arm"]
+)
 def test_other_usage_docstrings_list_every_option(module, capsys):
     """report's usage line lacked --resamples."""
     import importlib
 
-    mod = importlib.import_module(f"experiments.{module}")
+    mod = importlib.import_module(module)
     options = _options(mod.main, capsys)
     usage = mod.__doc__.split("Usage::")[1].split("\n\n")[1]
     assert options and not sorted(o for o in options if o not in usage)
@@ -562,7 +564,7 @@ def test_results_and_checkpoints_get_the_usual_file_mode(tmp_path):
 
 def test_time_arm_unknown_figure_is_a_cli_error(monkeypatch, capsys):
     """``time_arm --figure fig7`` died with expand's ValueError traceback."""
-    from experiments import time_arm as T
+    from benchmarks import time_arm as T
 
     monkeypatch.setattr(T, "time_arm", _tripwire)
     with pytest.raises(SystemExit) as e:

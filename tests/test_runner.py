@@ -141,11 +141,11 @@ def test_merge_host_results():
         distributed.merge_host_results([a, a])
 
 
-# --- experiments.bench / bench_scaling report helpers (no timing) ---------------------------
+# --- benchmarks.bench / bench_scaling report helpers (no timing) ---------------------------
 
 
 def test_bench_rows_table_and_missing_parts():
-    from experiments import bench
+    from benchmarks import bench
 
     row = bench.normalise({"name": "x", "steps_per_s": 3e6, "baseline_steps_per_s": 1.5e6}, "p")
     assert row["part"] == "p" and row["ratio"] == 2.0 and row["compile_s"] is None
@@ -156,7 +156,7 @@ def test_bench_rows_table_and_missing_parts():
 
 
 def test_scaling_saturation_and_baseline():
-    from experiments import bench_scaling as bs
+    from benchmarks import bench_scaling as bs
 
     def rows(sps):
         return [{"n_parallel": 2**i, "n_devices": 1, "steps_per_s": v} for i, v in enumerate(sps)]

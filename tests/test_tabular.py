@@ -305,7 +305,7 @@ def test_lava_absolute_run_and_evaluation_match_minigrid_baseline():
     """LavaCrossing (a drawn board), absolute moves, one sweep per distinct relabelled cell,
     first-index ties: the run keeps its invariants, and the JAX evaluation of the trained table
     equals the Python baseline's evaluation on the real MiniGrid env."""
-    from experiments import baseline_tabular as bt
+    from benchmarks import baseline_tabular as bt
 
     cfg = pe_jax.config(
         "MiniGrid-LavaCrossingS9N1-v0",

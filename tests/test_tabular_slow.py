@@ -26,7 +26,7 @@ def _jax_runs(cfg, n_seeds, seed=0):
 
 
 def _baseline(args):
-    from experiments import baseline_tabular
+    from benchmarks import baseline_tabular
 
     overrides, seed = args
     return baseline_tabular.run(dict(task="MiniGrid-FourRooms-v0", **overrides), seed)

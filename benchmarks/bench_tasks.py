@@ -11,7 +11,7 @@ of the episode, as MiniGrid allows.
 
 Usage::
 
-    python -m experiments.bench_tasks [--quick]
+    python -m benchmarks.bench_tasks [--quick]
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ Baselines, measured in the same run on the same machine (CPU, one thread of Pyth
 
 Usage::
 
-    python -m experiments.bench_mjx [--quick] [--gpu] [--n 1 16 64] [--steps 20]
+    python -m benchmarks.bench_mjx [--quick] [--gpu] [--n 1 16 64] [--steps 20]
                                     [--tasks FetchReach-v4 PointUMaze-v1] [--impl jax]
 """
 
@@ -38,7 +38,7 @@ import mujoco
 import numpy as np
 
 import envs
-from experiments.bench_tasks import time_rollout
+from benchmarks.bench_tasks import time_rollout
 
 TASKS = ("FetchReach-v4", "PointUMaze-v1")
 N_CPU = (1, 16, 64)

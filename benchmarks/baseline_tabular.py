@@ -3,7 +3,7 @@
 The same algorithm as :mod:`pe_jax.imgep` (PROTOCOL §1–2, same replication assumptions), written
 the way a researcher would without JAX: ``gymnasium.make`` for the MiniGrid env, a NumPy
 Q-table, Python loops over steps, updates and relabelled goals. It is the speed baseline of
-``experiments/bench_tabular.py`` and the statistical cross-check of the slow tests (its random
+``benchmarks/bench_tabular.py`` and the statistical cross-check of the slow tests (its random
 numbers differ from the JAX version's, so runs agree in distribution, not step by step).
 
 The board is injected into MiniGrid: the task's layout (PROTOCOL's FourRooms board, or the
@@ -13,7 +13,7 @@ would draw a new board).
 
 Usage::
 
-    python -m experiments.baseline_tabular --task MiniGrid-FourRooms-v0 --steps 20000 --seed 0
+    python -m benchmarks.baseline_tabular --task MiniGrid-FourRooms-v0 --steps 20000 --seed 0
 """
 
 from __future__ import annotations

@@ -2,10 +2,10 @@
 
 Usage::
 
-    python -m experiments.profile_deep [--tasks FetchReach-v4 PointUMaze-v1] [--seeds 2]
+    python -m benchmarks.profile_deep [--tasks FetchReach-v4 PointUMaze-v1] [--seeds 2]
                                        [--total-steps 3000] [--eval-every 1000]
                                        [--reference] [--json PATH]
-    python -m experiments.profile_deep --bench [--tasks ...] [--bench-seeds 2 10]
+    python -m benchmarks.profile_deep --bench [--tasks ...] [--bench-seeds 2 10]
                                        [--eval-every 1000] [--pe 1 0]
 
 For each task (full task defaults of ``pe_jax.config(task)``, only ``total_steps`` and

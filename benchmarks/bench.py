@@ -2,10 +2,10 @@
 
 Usage::
 
-    python -m experiments.bench [--quick] [--parts tasks,tabular,mjx,deep,scaling]
+    python -m benchmarks.bench [--quick] [--parts tasks,tabular,mjx,deep,scaling]
                                 [--out bench/bench.json]
 
-Each part is a module ``experiments.bench_<part>`` exposing ``run(quick: bool = False) ->
+Each part is a module ``benchmarks.bench_<part>`` exposing ``run(quick: bool = False) ->
 list[dict]``; each row has the fields of :data:`FIELDS` (``part``, ``name``, ``n_parallel``,
 ``device``, ``compile_s``, ``run_s``, ``steps_per_s``, ``baseline_steps_per_s``, ``ratio``,
 optionally ``note``). A part whose module does not exist is skipped with a message; a part that
@@ -84,7 +84,7 @@ def metadata(argv: Sequence[str], quick: bool) -> dict:
     status = _git("status", "--porcelain", "--untracked-files=no")
     return {
         "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": "python -m experiments.bench " + " ".join(argv),
+        "command": "python -m benchmarks.bench " + " ".join(argv),
         "quick": quick,
         "git_commit": _git("rev-parse", "HEAD"),
         "git_dirty": bool(status) if status is not None else None,
@@ -124,10 +124,10 @@ def normalise(row: dict, part: str) -> dict:
 
 
 def run_parts(parts: Sequence[str], quick: bool) -> tuple[list[dict], dict]:
-    """Import and run each ``experiments.bench_<part>``; ``(rows, {part: status})``."""
+    """Import and run each ``benchmarks.bench_<part>``; ``(rows, {part: status})``."""
     rows, status = [], {}
     for part in parts:
-        module_name = f"experiments.bench_{part}"
+        module_name = f"benchmarks.bench_{part}"
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as e:
@@ -206,7 +206,7 @@ def markdown_table(rows: Sequence[dict], meta: dict | None = None) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line entry point (see the module docstring)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench", description=__doc__)
     ap.add_argument("--quick", action="store_true", help="small budgets (minutes on a CPU)")
     ap.add_argument("--parts", default=",".join(PARTS), help="comma-separated parts to run")
     ap.add_argument("--out", default="bench/bench.json", help="JSON output (Markdown beside)")

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m experiments.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on]
+    python -m benchmarks.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on]
                                    [--chunks 2] [--chunk-evals 1] [--seeds N] [--smoke]
 
 Builds the arm exactly as ``python -m experiments.sweep`` does (same configs, keys, runner), then
@@ -84,8 +84,8 @@ def time_arm(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m experiments.time_arm``: print the timings of :func:`time_arm`."""
-    p = argparse.ArgumentParser(prog="python -m experiments.time_arm", description=__doc__)
+    """``python -m benchmarks.time_arm``: print the timings of :func:`time_arm`."""
+    p = argparse.ArgumentParser(prog="python -m benchmarks.time_arm", description=__doc__)
     p.add_argument("--figure", default="fig5")
     p.add_argument("--task", default="FetchReach-v4")
     p.add_argument("--arm", default="pe_on")

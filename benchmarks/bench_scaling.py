@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m experiments.bench_scaling [--quick] [--max-seeds N] [--seeds 1,64,4096]
+    python -m benchmarks.bench_scaling [--quick] [--max-seeds N] [--seeds 1,64,4096]
         [--steps S] [--repeats R] [--time-limit SECONDS] [--json PATH]
 
 Runs the tabular trainer (FourRooms, the paper's board, evaluations off so only training steps
@@ -268,7 +268,7 @@ def _forced_cpu_rows(n_devices: int, quick: bool, **overrides) -> list[dict]:
     flags = env.get("XLA_FLAGS", "")
     env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n_devices}".strip()
     env["JAX_PLATFORMS"] = "cpu"
-    cmd = [sys.executable, "-m", "experiments.bench_scaling", "--worker", str(n_devices)]
+    cmd = [sys.executable, "-m", "benchmarks.bench_scaling", "--worker", str(n_devices)]
     if quick:
         cmd.append("--quick")
     for k, v in overrides.items():
@@ -305,7 +305,7 @@ def run(quick: bool = False, **overrides) -> list[dict]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line entry point (see the module docstring)."""
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_scaling", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_scaling", description=__doc__)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--max-seeds", type=int, default=None)
     ap.add_argument("--steps", type=int, default=None, help="env steps per run")
@@ -327,7 +327,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("ROWS " + json.dumps(rows), flush=True)
         return 0
     rows = run(args.quick, **overrides)
-    from experiments import bench
+    from benchmarks import bench
 
     print(bench.markdown_table([bench.normalise(r, "scaling") for r in rows]))
     if args.json:

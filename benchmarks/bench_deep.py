@@ -2,13 +2,13 @@
 
 Usage::
 
-    python -m experiments.bench_deep [--quick] [--seeds N [N ...]] [--epochs E] [--repeats R]
+    python -m benchmarks.bench_deep [--quick] [--seeds N [N ...]] [--epochs E] [--repeats R]
                                      [--breakdown] [--json PATH]
 
 ``--seeds 100`` on a GPU gives the issue's 100-seed row; ``--breakdown`` adds rows timing
 the pieces of one cycle separately (the vmapped rollout of the cycle's episodes, the cycle's
 gradient steps, one evaluation), to show where the time goes; ``--json`` writes the rows
-(fields of :data:`experiments.bench.FIELDS`) to a file.
+(fields of :data:`benchmarks.bench.FIELDS`) to a file.
 
 Plain DDPG + HER (``imgep=False``) on ``FetchReach-v4`` with the reference's settings (batch
 256, random_eps 0.3, noise_eps 0.2): epochs of 1000 env steps, each
@@ -63,7 +63,7 @@ def bench_config(epochs: int):
 
 
 def _device() -> str:
-    from experiments.bench import device_name
+    from benchmarks.bench import device_name
 
     return device_name()
 
@@ -230,7 +230,7 @@ def run(
 
 
 def _table(rows: list[dict]) -> str:
-    from experiments.bench import FIELDS
+    from benchmarks.bench import FIELDS
 
     cols = FIELDS[1:]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]

@@ -3,24 +3,24 @@
 Training throughput (env steps per second, learning and relabelling included, evaluation
 excluded: the configs have ``evaluate=False``) of ``jit(vmap(train))`` on FourRooms (the
 paper's board, ε = 0.1, post-exploration on) for 1 and 30 seeds, against the plain Python
-baseline (:mod:`experiments.baseline_tabular`, one seed, real ``minigrid`` env) measured in the
+baseline (:mod:`benchmarks.baseline_tabular`, one seed, real ``minigrid`` env) measured in the
 same run on the same machine. Compile time is reported apart; run times are medians of
 repeats, with ``block_until_ready``.
 
 Usage::
 
-    python -m experiments.bench_tabular            # 1 and 30 seeds
-    python -m experiments.bench_tabular --quick
-    python -m experiments.bench_tabular --seeds 1000 4096   # e.g. on a GPU
-    python -m experiments.bench_tabular --threads 1         # pin to one CPU core first
-    python -m experiments.bench_tabular --while-kernels     # see WHILE_KERNELS_FLAG
+    python -m benchmarks.bench_tabular            # 1 and 30 seeds
+    python -m benchmarks.bench_tabular --quick
+    python -m benchmarks.bench_tabular --seeds 1000 4096   # e.g. on a GPU
+    python -m benchmarks.bench_tabular --threads 1         # pin to one CPU core first
+    python -m benchmarks.bench_tabular --while-kernels     # see WHILE_KERNELS_FLAG
 
 The XLA flags of the process are in each row's ``note``. On the CPU, XLA runs every while-loop
 iteration as a sequence of thunks unless the loop is hoisted into one kernel, which it does
 only for loops with less than 1 kB of state; the IMGEP's loops carry the Q-table, so
 :data:`WHILE_KERNELS_FLAG` (raising that limit) compiles them into single kernels: slower to
 compile, faster to run. It must be set before JAX starts, so ``--while-kernels`` works only
-when this module is the program (``python -m experiments.bench_tabular``).
+when this module is the program (``python -m benchmarks.bench_tabular``).
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ def measure_jax(
 
 def measure_baseline(steps: int) -> float:
     """Training env steps per second of the Python baseline (one seed, no evaluation)."""
-    from experiments import baseline_tabular
+    from benchmarks import baseline_tabular
 
     res = baseline_tabular.run(
         dict(task=TASK, total_steps=steps, eval_every=steps, evaluate=False), seed=0
@@ -181,7 +181,7 @@ def main() -> None:
         cores = sorted(os.sched_getaffinity(0))[: args.threads]
         os.sched_setaffinity(0, set(cores))
     rows = run(quick=args.quick, seeds=args.seeds, batch="map" if args.map else "vmap")
-    from experiments.bench import FIELDS
+    from benchmarks.bench import FIELDS
 
     cols = FIELDS[1:] + ("note",)  # every row field but "part"
     print(" | ".join(cols))
