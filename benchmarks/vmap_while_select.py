@@ -7,7 +7,7 @@ every iteration reads and writes the whole carry; with an unbatched predicate th
 in-place update stays in place. The deep trainer's interval loop is of the first kind (each
 seed stops at its own env-step count) and carries the replay buffer.
 
-Usage: ``python docs/benchmarks/vmap_while_select.py [SEEDS ROWS WIDTH]`` (default 5 26667
+Usage: ``python -m benchmarks.vmap_while_select [SEEDS ROWS WIDTH]`` (default 5 26667
 400: 213 MB of float32).
 """
 
