@@ -165,6 +165,29 @@ def check_int(field: str, value: Any, lo: int = 1, hi: float = math.inf) -> None
         raise ValueError(f"config field {field!r} must lie in [{lo}, {hi}], got {value!r}")
 
 
+def check_budget(total_steps: int, eval_every: int) -> None:
+    """Check that ``total_steps`` is a whole number of evaluation intervals ``eval_every``.
+
+    A run trains ``num_evals = total_steps // eval_every`` intervals, so a remainder would be
+    dropped silently; the message names the nearest budgets (multiples of ``eval_every``) and
+    the nearest intervals that divide ``total_steps``.
+    """
+    if total_steps % eval_every == 0:
+        return
+    below = total_steps // eval_every * eval_every
+    budgets = [b for b in (below, below + eval_every) if b > 0]
+    small = [d for d in range(1, math.isqrt(total_steps) + 1) if total_steps % d == 0]
+    divisors = sorted({*small, *(total_steps // d for d in small)})
+    best = min(abs(d - eval_every) for d in divisors)
+    intervals = [d for d in divisors if abs(d - eval_every) == best]
+    raise ValueError(
+        f"config field 'total_steps' = {total_steps} is not a multiple of config field "
+        f"'eval_every' = {eval_every} (the run would train {total_steps // eval_every} "
+        f"intervals of {eval_every} steps); nearest valid: total_steps="
+        f"{' or '.join(map(str, budgets))}, or eval_every={' or '.join(map(str, intervals))}"
+    )
+
+
 def check_choice(field: str, value: Any, choices: Iterable[Any]) -> None:
     """Check that ``value`` is one of ``choices``."""
     choices = tuple(choices)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-from pe_jax.config import check_bool, check_choice, check_int, check_range
+from pe_jax.config import check_bool, check_budget, check_choice, check_int, check_range
 
 PE_RULES = ("fixed", "none", "quantile", "frontier", "novelty")  # see pe_jax.adaptive
 EVAL_SUCCESS = ("last", "any")
@@ -237,6 +237,7 @@ class DeepConfig:
             )
         check_int("total_steps", self.total_steps, 1)
         check_int("eval_every", self.eval_every, 1, self.total_steps)
+        check_budget(self.total_steps, self.eval_every)
         check_int("go_limit", self.go_limit, 1)
         check_int("n_pe", self.n_pe, 0)
         check_int("n_bins", self.n_bins, 1)

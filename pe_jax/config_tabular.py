@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-from pe_jax.config import check_bool, check_choice, check_int, check_range
+from pe_jax.config import check_bool, check_budget, check_choice, check_int, check_range
 
 #: Paper / PROTOCOL §2 settings per task: (go limit T, budget, evaluation interval, layout).
 PAPER_TASKS: dict[str, tuple[int, int, int, str]] = {
@@ -176,6 +176,7 @@ class TabularConfig:
             raise ValueError(f"config field 'task': not a MiniGrid task: {self.task!r}")
         check_int("total_steps", self.total_steps, 1)
         check_int("eval_every", self.eval_every, 1, self.total_steps)
+        check_budget(self.total_steps, self.eval_every)
         check_int("go_limit", self.go_limit, 1)
         check_int("max_pe_len", self.max_pe_len, 0)
         check_int("sweep_width", self.sweep_width, 1)

@@ -114,3 +114,32 @@ def test_static_fields_and_leaves():
 def test_max_pe_len_follows_swept_p_pe():
     cfg = pe_jax.config("MiniGrid-FourRooms-v0", p_pe=np.array([0.25, 0.75]))
     assert cfg.max_pe_len == 75
+
+
+@pytest.mark.parametrize("task", ["MiniGrid-FourRooms-v0", "FetchReach-v4"])
+def test_budget_must_be_whole_evaluation_intervals(task):
+    # 12345 // 5000 = 2 intervals: 2345 steps of the budget would be dropped silently
+    with pytest.raises(ValueError, match="'total_steps' = 12345") as err:
+        pe_jax.config(task, total_steps=12345, eval_every=5000)
+    msg = str(err.value)
+    assert "'eval_every' = 5000" in msg
+    assert "total_steps=10000 or 15000" in msg
+    assert "eval_every=4115" in msg  # the divisor of 12345 nearest to 5000
+    assert pe_jax.config(task, total_steps=15000, eval_every=5000).num_evals == 3
+    with pytest.raises(ValueError, match="total_steps=1000 or 2000"):
+        pe_jax.config(task).replace(total_steps=1500, eval_every=1000)
+
+
+def test_paper_experiment_configs_are_whole_intervals():
+    """Every run of every figure config (full and smoke budgets) builds under the check."""
+    from experiments import sweep
+
+    cfgs = sweep.load_configs()
+    n = 0
+    for smoke in (False, True):
+        for arm in sweep.expand(cfgs, list(cfgs), smoke=smoke):
+            for ov in arm.overrides:
+                cfg = sweep.default_make_config(arm.task, **ov)
+                assert cfg.total_steps % cfg.eval_every == 0
+                n += 1
+    assert n >= 20
