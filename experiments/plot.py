@@ -39,6 +39,7 @@ import numpy as np
 
 from experiments import checkpoint as C
 from experiments import results as R
+from experiments.specs import CONFIG_DIR, load_configs, run_config_of, stale_fields
 from experiments.stats import mean_and_se
 
 FORMATS = ("png", "pdf")
@@ -59,13 +60,6 @@ def figure_paths(names: Sequence[str], out: str | os.PathLike = "figures") -> li
     return [Path(out) / f"{n}.{ext}" for n in names for ext in FORMATS]
 
 
-def _run_config(name: str, cfgs: dict) -> dict:
-    cfg = cfgs[name]
-    while "source" in cfg:
-        cfg = cfgs[cfg["source"]]
-    return cfg
-
-
 def _arm_styles(run_cfg: dict) -> dict[str, dict]:
     styles = {}
     for i, a in enumerate(run_cfg["arms"]):
@@ -78,7 +72,7 @@ def _arm_styles(run_cfg: dict) -> dict[str, dict]:
 
 def _results_for(name: str, cfgs: dict, loaded: dict) -> dict[tuple[str, str], R.Results]:
     """``{(task, arm): Results}`` of the config that owns figure ``name``'s runs."""
-    owner = _run_config(name, cfgs)["name"]
+    owner = run_config_of(name, cfgs)["name"]
     return {(t, a): res for (c, t, a), res in loaded.items() if c == owner}
 
 
@@ -136,11 +130,9 @@ def mark_stale(
 ) -> dict[tuple[str, str], R.Results]:
     """``res`` with ``meta["stale"]`` (the differing override fields) set on every finished
     arm whose results were computed for another spec than its config's current one
-    (:func:`experiments.report.stale_fields`), each logged: a figure must not pass such
+    (:func:`experiments.specs.stale_fields`), each logged: a figure must not pass such
     results off as the config's."""
-    from experiments.report import stale_fields
-
-    owner = _run_config(name, cfgs)["name"]
+    owner = run_config_of(name, cfgs)["name"]
     out = dict(res)
     for task in sorted({t for t, _ in res}):
         for arm, fields in stale_fields(owner, task, cfgs, res).items():
@@ -428,7 +420,7 @@ def draw_figures(
     written: dict[str, list[Path]] = {}
     for name in names:
         cfg = cfgs[name]
-        run_cfg = _run_config(name, cfgs)
+        run_cfg = run_config_of(name, cfgs)
         res = _results_for(name, cfgs, loaded)
         if cfg["plot"]["kind"] == "curves":
             res.update(_results_for(name, cfgs, partials))
@@ -455,8 +447,6 @@ def draw_figures(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m experiments.plot``: redraw every figure from the results files."""
-    from experiments.sweep import CONFIG_DIR, load_configs
-
     p = argparse.ArgumentParser(prog="python -m experiments.plot", description="Draw the figures.")
     p.add_argument("--results", type=Path, default=Path("results"), help="results folder")
     p.add_argument(

@@ -26,6 +26,7 @@ import numpy as np
 
 from experiments import results as R
 from experiments import stats as S
+from experiments.specs import CONFIG_DIR, load_configs, stale_fields
 
 #: (column title, function(results arrays) -> per-run values) for the tables.
 METRICS: tuple[tuple[str, Callable[[dict], np.ndarray]], ...] = (
@@ -258,38 +259,6 @@ def verdict(first: str, ivs: dict[str, S.Interval]) -> str:
     return "; ".join(parts) if parts else "n/a"
 
 
-def stale_fields(name: str, task: str, cfgs: dict, have: dict) -> dict[str, dict]:
-    """The arms of ``task`` in ``have`` (``{(task, arm): Results}``) whose results were
-    computed for another spec than figure ``name``'s config now gives (a config edited since,
-    or a ``--total-steps`` pilot): ``{arm: {field: (results value, config value)}}`` over the
-    override fields that differ (first run's values; empty when only the runs or seeds
-    differ)."""
-    from experiments import sweep as SW
-
-    try:
-        current = {
-            (smoke, a.arm): a
-            for smoke in (False, True)
-            for a in SW.expand(cfgs, [name], smoke=smoke)
-            if a.task == task
-        }
-    except (KeyError, ValueError):  # a config the sweep cannot expand: nothing to compare
-        return {}
-    out = {}
-    for (t, arm_name), r in have.items():
-        if t != task or "spec" not in r.meta:
-            continue
-        now = current.get((bool(r.meta["spec"].get("smoke")), arm_name))
-        if now is None or R.spec_hash(now.spec()) == r.meta.get("spec_hash"):
-            continue
-        was = (r.meta["spec"].get("overrides") or [{}])[0]
-        cur = now.overrides[0] if now.overrides else {}
-        out[arm_name] = {
-            k: (was.get(k), cur.get(k)) for k in sorted({*was, *cur}) if was.get(k) != cur.get(k)
-        }
-    return out
-
-
 def stale_notes(
     name: str, task: str, cfgs: dict, have: dict, arm_labels: dict[str, str]
 ) -> list[str]:
@@ -463,8 +432,6 @@ def write_report(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m experiments.report``: rewrite REPORT.md from the results files."""
-    from experiments.sweep import CONFIG_DIR, load_configs
-
     p = argparse.ArgumentParser(prog="python -m experiments.report")
     p.add_argument("--results", type=Path, default=Path("results"), help="results folder")
     p.add_argument("--resamples", type=int, default=S.DEFAULT_RESAMPLES)

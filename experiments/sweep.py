@@ -60,9 +60,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
-import itertools
-import json
 import os
 import statistics
 import sys
@@ -79,253 +76,26 @@ import numpy as np
 import envs  # noqa: F401
 from experiments import checkpoint as C
 from experiments import results as R
+from experiments.specs import (  # noqa: F401  (the sweep's names, re-exported)
+    CONFIG_DIR,
+    DEFAULT_FIGURES,
+    DEFAULT_OUT,
+    SMOKE_SUBDIR,
+    ArmSpec,
+    default_figures,
+    expand,
+    load_configs,
+    run_config_of,
+    select,
+    task_entry,
+)
 
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-DEFAULT_OUT = Path("results")
-DEFAULT_FIGURES = Path("figures")
-SMOKE_SUBDIR = "smoke"
 PROGRESS_UPDATES = 10  # progress-bar updates per arm (chunks of the compiled run)
 
 
 def log_line(line: str) -> None:
     """Print one log line to stdout, flushed (logs interleave with the stderr progress bars)."""
     print(line, flush=True)
-
-
-class ArmSpec(NamedTuple):
-    """One arm of the sweep: the runs of one (config, task, arm) triple."""
-
-    config: str  # config (figure) name, e.g. "fig3"
-    task: str  # task id, e.g. "MiniGrid-FourRooms-v0"
-    task_label: str  # short label, e.g. "FourRooms"
-    arm: str  # arm name, e.g. "pe_on"
-    arm_label: str  # e.g. "PE on"
-    seed: int  # base seed of the config
-    overrides: tuple[dict, ...]  # per-run config overrides, length n_runs
-    grid: tuple[dict, ...]  # per-run grid point (subset of overrides), length n_runs
-    group: tuple[int, ...]  # per-run grid-point index g
-    rep: tuple[int, ...]  # per-run repetition index r
-    smoke: bool
-
-    @property
-    def n_runs(self) -> int:
-        """Number of runs in the arm."""
-        return len(self.overrides)
-
-    @property
-    def name(self) -> str:
-        """``config/task__arm``, used in logs."""
-        return f"{self.config}/{self.task}__{self.arm}"
-
-    def path(self, out: Path, suffix: str = "") -> Path:
-        """The results file of this arm under ``out`` (``suffix``: a host's, multi-host)."""
-        return Path(out) / self.config / f"{self.task}__{self.arm}{suffix}.npz"
-
-    def spec(self) -> dict[str, Any]:
-        """What this arm computes (hashed into the results file to detect stale results)."""
-        return {
-            "config": self.config,
-            "task": self.task,
-            "arm": self.arm,
-            "seed": self.seed,
-            "overrides": list(self.overrides),
-            "group": list(self.group),
-            "rep": list(self.rep),
-            "smoke": self.smoke,
-        }
-
-
-# --------------------------------------------------------------------------------------------
-# Configs
-# --------------------------------------------------------------------------------------------
-
-
-def load_configs(config_dir: str | os.PathLike = CONFIG_DIR) -> dict[str, dict]:
-    """Every ``*.json`` (and ``*.toml``) config in ``config_dir``, validated, by name."""
-    out: dict[str, dict] = {}
-    for p in sorted(Path(config_dir).iterdir()):
-        if p.suffix == ".json":
-            cfg = json.loads(p.read_text())
-        elif p.suffix == ".toml":
-            import tomllib
-
-            cfg = tomllib.loads(p.read_text())
-        else:
-            continue
-        name = cfg.get("name")
-        if name != p.stem:
-            raise ValueError(f"{p}: config 'name' must be the file stem {p.stem!r}, got {name!r}")
-        out[name] = cfg
-    for cfg in out.values():
-        _check_config(cfg, out)
-    return out
-
-
-def _check_config(cfg: dict, all_cfgs: dict[str, dict]) -> None:
-    name = cfg["name"]
-    if not isinstance(cfg.get("extra", False), bool):
-        raise ValueError(f"config {name!r}: 'extra' must be true or false, got {cfg['extra']!r}")
-    if "plot" not in cfg or "kind" not in cfg["plot"]:
-        raise ValueError(f"config {name!r}: needs a 'plot' block with a 'kind'")
-    if "source" in cfg:
-        if cfg["source"] not in all_cfgs:
-            raise ValueError(f"config {name!r}: unknown source config {cfg['source']!r}")
-        chain, c = [name], cfg
-        while "source" in c and c["source"] in all_cfgs:  # run_config_of must end
-            if c["source"] in chain:
-                raise ValueError(f"config {name!r}: sources form a cycle {[*chain, c['source']]}")
-            chain.append(c["source"])
-            c = all_cfgs[c["source"]]
-        if "tasks" in cfg:
-            raise ValueError(f"config {name!r}: a config with a 'source' has no tasks of its own")
-        src, task = all_cfgs[cfg["source"]], cfg["plot"].get("task")
-        if (
-            task is not None
-            and "tasks" in src
-            and task not in [t.get("task") for t in src["tasks"]]
-        ):
-            raise ValueError(
-                f"config {name!r}: plot task {task!r} is not a task of its source {src['name']!r}"
-            )
-        return
-    for key in ("arms", "tasks"):
-        if not cfg.get(key):
-            raise ValueError(f"config {name!r}: needs a non-empty {key!r} list")
-    arm_names = [a["name"] for a in cfg["arms"]]
-    if len(set(arm_names)) != len(arm_names):
-        raise ValueError(f"config {name!r}: duplicate arm names {arm_names}")
-    for a, b in cfg.get("compare", []):
-        if a not in arm_names or b not in arm_names:
-            raise ValueError(f"config {name!r}: compare [{a!r}, {b!r}] names an unknown arm")
-    seen: set[str] = set()
-    for t in cfg["tasks"]:
-        if "task" not in t:
-            raise ValueError(f"config {name!r}: every task entry needs a 'task'")
-        if t["task"] in seen:  # its entries would share (and overwrite) one results file
-            raise ValueError(f"config {name!r}: task {t['task']!r} is listed more than once")
-        seen.add(t["task"])
-        # the task's own reps / grid, and its smoke block's (which replace them with --smoke)
-        for block, where in ((t, ""), (t.get("smoke") or {}, " (smoke)")):
-            reps = block.get("reps", 1)
-            if not isinstance(reps, int) or reps < 1:
-                raise ValueError(
-                    f"config {name!r}, task {t['task']}{where}: 'reps' must be a positive int"
-                )
-            for field, values in (block.get("grid") or {}).items():
-                if not isinstance(values, list) or not values:
-                    raise ValueError(
-                        f"config {name!r}, task {t['task']}{where}: grid {field!r} must be a "
-                        "non-empty list"
-                    )
-
-
-def run_config_of(name: str, cfgs: dict[str, dict]) -> dict:
-    """The config that owns the runs of figure ``name`` (itself, or its ``source``)."""
-    cfg = cfgs[name]
-    while "source" in cfg:
-        cfg = cfgs[cfg["source"]]
-    return cfg
-
-
-def task_entry(t: dict, smoke: bool) -> dict:
-    """A task entry with its ``smoke`` block merged in (overrides merged, grid/reps replaced)."""
-    t = copy.deepcopy(t)
-    sm = t.pop("smoke", {}) or {}
-    if smoke:
-        t["overrides"] = {**t.get("overrides", {}), **sm.get("overrides", {})}
-        for key in ("grid", "reps"):
-            if key in sm:
-                t[key] = sm[key]
-    return t
-
-
-def default_figures(cfgs: dict[str, dict]) -> list[str]:
-    """The figures a sweep without ``--only`` runs: the paper's, in config order.
-
-    A config with ``"extra": true`` (beyond the paper, e.g. ``adaptive``: 25 more arms, 10 of
-    them deep, many hours on a CPU) runs only when named in ``--only``.
-    """
-    return [n for n, c in cfgs.items() if not c.get("extra", False)]
-
-
-def expand(
-    cfgs: dict[str, dict],
-    only: Sequence[str] | None = None,
-    *,
-    smoke: bool = False,
-    seeds: int | None = None,
-) -> list[ArmSpec]:
-    """The arms that the selected figures need, in config order, without duplicates.
-
-    Args:
-      cfgs: configs from :func:`load_configs`.
-      only: figure names to select (default: :func:`default_figures`, the paper's); a figure
-        with a ``source`` selects the source's arms (for Fig. 4 only its FourRooms task).
-      smoke: use the tasks' ``smoke`` blocks.
-      seeds: override the number of repetitions per grid point.
-    """
-    names = default_figures(cfgs) if not only else list(only)
-    unknown = [n for n in names if n not in cfgs]
-    if unknown:
-        raise ValueError(f"unknown figure(s) {unknown}; known: {sorted(cfgs)}")
-    wanted: dict[str, set[str] | None] = {}  # run-config -> task filter (None = all)
-    for n in names:
-        cfg = cfgs[n]
-        owner = run_config_of(n, cfgs)["name"]
-        task_filter = cfg["plot"].get("task") if "source" in cfg else None
-        if owner in wanted and wanted[owner] is None:
-            continue
-        if task_filter is None:
-            wanted[owner] = None
-        else:
-            wanted.setdefault(owner, set()).add(task_filter)
-    arms: list[ArmSpec] = []
-    for owner in [c for c in cfgs if c in wanted]:
-        cfg = cfgs[owner]
-        for t in cfg["tasks"]:
-            filt = wanted[owner]
-            if filt is not None and t["task"] not in filt:
-                continue
-            # with --smoke, the smoke block's fields win over the arms' task_overrides
-            smoke_keys = set((t.get("smoke") or {}).get("overrides") or {}) if smoke else set()
-            t = task_entry(t, smoke)
-            grid = t.get("grid", {}) or {}
-            fields = list(grid)
-            points = [dict(zip(fields, vals)) for vals in itertools.product(*grid.values())]
-            reps = int(seeds if seeds is not None else t.get("reps", 1))
-            for a in cfg["arms"]:
-                per_task = a.get("task_overrides", {}).get(t["task"], {})
-                per_task = {k: v for k, v in per_task.items() if k not in smoke_keys}
-                ovs, gps, groups, rep_idx = [], [], [], []
-                for g, point in enumerate(points):
-                    for r in range(reps):
-                        ovs.append(
-                            {
-                                **t.get("overrides", {}),
-                                **point,
-                                **a.get("overrides", {}),
-                                **per_task,
-                            }
-                        )
-                        gps.append(point)
-                        groups.append(g)
-                        rep_idx.append(r)
-                arms.append(
-                    ArmSpec(
-                        config=owner,
-                        task=t["task"],
-                        task_label=t.get("label", t["task"]),
-                        arm=a["name"],
-                        arm_label=a.get("label", a["name"]),
-                        seed=int(cfg.get("seed", 0)),
-                        overrides=tuple(ovs),
-                        grid=tuple(gps),
-                        group=tuple(groups),
-                        rep=tuple(rep_idx),
-                        smoke=smoke,
-                    )
-                )
-    return arms
 
 
 # --------------------------------------------------------------------------------------------
@@ -1165,31 +935,6 @@ def with_budget(
             raise ValueError(f"--total-steps {total_steps}: {arm.name}: {e}") from None
         out.append(arm)
     return out
-
-
-def select(arms: Sequence[ArmSpec], tasks: Sequence[str], names: Sequence[str]) -> list[ArmSpec]:
-    """The arms whose task is in ``tasks`` and whose name is in ``names`` (empty = all).
-
-    Raises:
-      ValueError: a task or arm name that none of ``arms`` has (a typo would otherwise
-        silently run nothing), or tasks and arm names that no arm has together.
-    """
-    for wanted, have, what in (
-        (tasks, {a.task for a in arms}, "task"),
-        (names, {a.arm for a in arms}, "arm"),
-    ):
-        unknown = sorted(set(wanted) - have)
-        if unknown:
-            raise ValueError(
-                f"unknown {what}(s) {unknown} for these figures; known: {sorted(have)}"
-            )
-    kept = [a for a in arms if (not tasks or a.task in tasks) and (not names or a.arm in names)]
-    if arms and not kept:
-        raise ValueError(
-            f"no arm of these figures has one of --tasks {list(tasks)} and one of --arms "
-            f"{list(names)}"
-        )
-    return kept
 
 
 EXIT_INCOMPLETE = 3  # exit status when an arm was not run: trainer absent, or another process
