@@ -32,14 +32,16 @@ def registered() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make(name: str, **options: Any):
+def make(name: str, checked: bool = False, **options: Any):
     """Build the task registered as ``name``.
 
     Args:
       name: a registered task id, e.g. ``"MiniGrid-FourRooms-v0"``, ``"PointUMaze-v1"``,
         ``"FetchReach-v4"``; :func:`registered` lists them.
-      **options: task options (for gridworlds e.g. ``layout=``); they override the
-        registered defaults.
+      checked: wrap the task in :class:`envs.checked.CheckedTask`, whose ``step`` checks the
+        action (dtype/shape while tracing, values through ``jax.experimental.checkify``).
+      **options: task options (for gridworlds e.g. ``layout=``; for the MuJoCo tasks
+        ``physics=``); they override the registered defaults.
 
     Raises:
       ValueError: unknown name (the message lists the known ones), an option the task does
@@ -54,8 +56,15 @@ def make(name: str, **options: Any):
         opts = ", ".join(f"{k}={v!r}" for k, v in sorted(clash.items()))
         have = ", ".join(f"{k}={fixed[k]!r}" for k in sorted(clash))
         raise ValueError(f"{name} has {have}; {opts} contradicts its name (pick the task id)")
+    if not isinstance(checked, bool):
+        raise ValueError(f"checked must be True or False, got {checked!r}")
     fn = getattr(importlib.import_module(module), factory)
-    return fn(**{**fixed, **options})
+    task = fn(**{**fixed, **options})
+    if checked:
+        from envs.checked import CheckedTask
+
+        task = CheckedTask(task)
+    return task
 
 
 def __getattr__(attr: str):
@@ -88,6 +97,15 @@ for _s, _n in ((9, 1), (9, 2), (9, 3), (11, 5)):
         num_crossings=_n,
         lava=False,
     )
+
+# --- MiniGrid MultiRoom (envs/multiroom.py) -------------------------------------------
+for _id, _n, _size in (
+    ("MiniGrid-MultiRoom-N2-S4-v0", 2, 4),
+    ("MiniGrid-MultiRoom-N4-S5-v0", 6, 5),  # MiniGrid's legacy id: six rooms
+    ("MiniGrid-MultiRoom-N4-S5-v1", 4, 5),
+    ("MiniGrid-MultiRoom-N6-v0", 6, 10),
+):
+    register(_id, "envs.multiroom", "make_multiroom", num_rooms=_n, max_room_size=_size)
 
 # --- MuJoCo MJX tasks ------------------------------------------------------------------
 register("PointUMaze-v1", "envs.point_umaze", "make_point_umaze")

@@ -18,6 +18,15 @@ Continuous MJX tasks (``envs.point_umaze``, ``envs.fetch_reach``)
     ``success_threshold``, ``episode_length``, ``eval_goals`` ``(n, goal_dim)`` and
     ``success(achieved_goal, goal) -> bool`` (broadcasting over leading axes).
 
+Actions
+    Gridworlds: an integer scalar in ``[0, n_actions)``. Continuous tasks: a float array of
+    shape ``(action_size,)``, finite; values outside ``[action_low, action_high]`` are clipped
+    by FetchReach and used as given by PointUMaze (as their references do). A jitted ``step``
+    cannot raise, so the tasks do not check: on a gridworld ``7`` or ``-1`` does nothing but
+    count a step and ``2.5`` acts as ``2``; a NaN action makes a NaN state. Checked forms:
+    ``envs.make(name, checked=True)`` (:mod:`envs.checked`, ``jax.experimental.checkify``) and
+    :class:`envs.gym_adapter.GymAdapter` (a ``ValueError`` on an invalid action).
+
 No task auto-resets, does I/O or prints.
 """
 

@@ -53,8 +53,13 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
-from mujoco import mjx
+
+from envs.mjx_import import import_mjx
+
+import_mjx()
+
+from brax.envs.base import Env, State  # noqa: E402
+from mujoco import mjx  # noqa: E402
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src.support import jac_dot
 

@@ -11,6 +11,12 @@ boards made of empty floor, walls, lava and one goal tile:
   ``r = 1 - 0.9 * step_count / max_steps`` on the goal tile and ``0`` otherwise;
   ``truncated = step_count >= max_steps`` (both flags may be true at once).
 
+Action contract: an integer scalar in ``[0, 7)``. A jitted step cannot raise, so values are
+not checked: out-of-range integers (``7``, ``-1``) change nothing but ``step_count``, and a
+float is truncated to an integer (``2.5`` acts as ``2``). ``envs.make(..., checked=True)``
+(:mod:`envs.checked`) checks dtype and range; :class:`envs.gym_adapter.GymAdapter` refuses
+invalid actions with a ``ValueError``.
+
 ``terminated``, ``truncated`` and ``reward`` describe the latest transition only, exactly as
 MiniGrid's ``step`` return values do. Nothing auto-resets: stepping a finished episode goes
 on with MiniGrid's dynamics (the agent may walk off the goal or lava tile), so callers mask.
@@ -515,7 +521,11 @@ class GridTask:
         return reset_to(self.generator(key))
 
     def step(self, state: GridState, action: jax.Array) -> GridState:
-        """One MiniGrid step with action ``0..6`` (see :func:`grid_step`)."""
+        """One MiniGrid step with action ``0..6`` (see :func:`grid_step`).
+
+        The action is not checked (see the action contract in the module docstring); use
+        ``envs.make(name, checked=True)`` for checked actions.
+        """
         return grid_step(state, action, self.max_steps)
 
     def step_absolute(self, state: GridState, move: jax.Array) -> GridState:

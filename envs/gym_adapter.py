@@ -6,7 +6,9 @@ and ``step`` call the task's jitted ``reset``/``step`` and convert to NumPy.
 * Gridworld tasks (``envs.gridworld.GridTask``): ``Discrete(7)`` actions (MiniGrid's), the
   observation ``[x, y, dir]`` as an int64 ``Box``; ``reset(options={"layout": layout})`` starts
   on a given :class:`envs.gridworld.Layout`; ``render_mode="ansi"`` draws the board as text.
-* Continuous tasks (Brax ``State``): ``Box(action_low, action_high)`` actions, the observation
+* Continuous tasks (Brax ``State``): ``Box(action_low, action_high)`` actions (an action of
+  another shape, non-numeric or not finite is a ``ValueError``; gridworld actions must be
+  integers in ``[0, 7)``), the observation
   ``state.obs`` as a float32 ``Box`` of ``observation_size``; ``terminated``/``truncated`` come
   from ``state.info``; ``goal_dict=True`` returns gymnasium-robotics' goal dict instead
   (``observation``, ``achieved_goal``, ``desired_goal``).
@@ -31,6 +33,22 @@ __all__ = ["GymAdapter"]
 
 def _is_grid(task: Any) -> bool:
     return all(hasattr(task, a) for a in ("width", "height", "n_actions", "reset_to"))
+
+
+def _continuous_action(action: Any, space: spaces.Box) -> np.ndarray:
+    """``action`` as float32 of ``space.shape``; ``ValueError`` if not a finite real array."""
+    try:
+        a = np.asarray(action)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"action {action!r} is not a numeric array: {e}") from None
+    if a.dtype.kind not in "biuf":
+        raise ValueError(f"action must be a real array, got dtype {a.dtype}")
+    if a.shape != space.shape:
+        raise ValueError(f"action must have shape {space.shape}, got {a.shape}")
+    a = a.astype(np.float32)
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite, got {a}")
+    return a
 
 
 class GymAdapter(gym.Env):
@@ -138,7 +156,7 @@ class GymAdapter(gym.Env):
                 raise ValueError(f"action {action!r} is not in {self.action_space}")
             a = a.astype(np.int32)
         else:
-            a = np.asarray(action, dtype=np.float32).reshape(self.action_space.shape)
+            a = _continuous_action(action, self.action_space)
         self._state = self._step_fn(self._state, a)
         terminated, truncated = self._flags(self._state)
         reward = float(self._state.reward)

@@ -81,8 +81,13 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
-from mujoco import mjx
+
+from envs.mjx_import import import_mjx
+
+import_mjx()
+
+from brax.envs.base import Env, State  # noqa: E402
+from mujoco import mjx  # noqa: E402
 
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky

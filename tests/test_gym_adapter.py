@@ -64,8 +64,9 @@ def test_seeding_and_errors():
     np.testing.assert_array_equal(first, again)
     boards = {tuple(env.reset()[0]) for _ in range(6)}
     assert len(boards) > 1  # later resets continue the stream
-    with pytest.raises(ValueError, match="not in"):
-        env.step(7)
+    for bad in (7, -1, 2.5, np.float32(2.0), "2", np.array([2])):
+        with pytest.raises(ValueError, match="not in"):
+            env.step(bad)
     with pytest.raises(ValueError, match="render_mode"):
         GymAdapter(envs.make("MiniGrid-FourRooms-v0"), render_mode="human")
 
@@ -122,6 +123,26 @@ def test_check_env_continuous(goal_dict):
     for _ in range(ToyReach.episode_length - 1):
         _, _, term, trunc, _ = env.step(np.zeros(2, np.float32))
     assert trunc
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [
+        (np.zeros(3, np.float32), r"shape \(2,\)"),
+        (np.zeros((1, 2), np.float32), r"shape \(2,\)"),
+        (0.5, r"shape \(2,\)"),
+        (np.array([np.nan, 0.0]), "finite"),
+        (np.array([np.inf, 0.0]), "finite"),
+        (np.array(["a", "b"]), "real array"),
+    ],
+)
+def test_continuous_invalid_actions_are_refused(bad, match):
+    env = GymAdapter(ToyReach(), seed=0)
+    env.reset()
+    with pytest.raises(ValueError, match=match):
+        env.step(bad)
+    _, _, _, _, info = env.step(np.zeros(2, np.float32))  # the state was not touched
+    assert int(info["step_count"]) == 1
 
 
 @pytest.mark.slow
