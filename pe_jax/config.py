@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -88,20 +88,30 @@ def check_leaf_types(cls: type, overrides: dict[str, Any]) -> None:
             ok = (jnp.issubdtype(dtype, jnp.number) or jnp.issubdtype(dtype, jnp.bool_)) and (
                 not jnp.issubdtype(dtype, jnp.complexfloating)
             )
+        if isinstance(value, list | tuple):
+            raise ValueError(
+                f"config field {f.name!r} got a {type(value).__name__}; a config holds one "
+                f"value per field. For a sweep, {SWEEP_RECIPE}"
+            )
         if not ok:
             raise ValueError(
-                f"config field {f.name!r} must be a real number or array "
-                f"(np.array for a sweep), got {value!r}"
+                f"config field {f.name!r} must be a real number or array, got {value!r}"
             )
+
+
+SWEEP_RECIPE = (
+    "build one config per value and stack them: "
+    "cfgs = pe_jax.stack_configs([pe_jax.config(task, eps=e) for e in values]); "
+    "jax.jit(jax.vmap(pe_jax.train))(cfgs, jax.random.split(key, len(values)))"
+)
 
 
 def check_scalar_leaves(config: Any) -> None:
     """Raise ``ValueError`` for an array leaf of ``config`` that is not a scalar.
 
-    A trainer runs one config; a config holding a sweep (a leaf of shape ``(n,)``) is run
-    by vmapping over that leaf, e.g.
-    ``jax.vmap(lambda e, k: pe_jax.train(cfg.replace(eps=e), k))(cfg.eps, keys)``. Shapes
-    are static, so this also works on tracers (inside ``jit``/``vmap``).
+    A trainer runs one config; a sweep is a vmap over a config whose leaves have a leading
+    run axis, built by :func:`stack_configs`. Shapes are static, so this also works on
+    tracers (inside ``jit``/``vmap``).
     """
     for f in dataclasses.fields(config):
         if not f.metadata.get("pytree_node", True):
@@ -110,9 +120,67 @@ def check_scalar_leaves(config: Any) -> None:
         shape = getattr(value, "shape", ())
         if shape != ():
             raise ValueError(
-                f"config field {f.name!r} has shape {tuple(shape)}; a trainer runs one config: "
-                f"vmap over a swept field instead of passing the whole sweep"
+                f"config field {f.name!r} has shape {tuple(shape)}; a trainer runs one config "
+                f"(vmap over stacked configs for a sweep): {SWEEP_RECIPE}"
             )
+
+
+def stack_configs(configs: Sequence[Any]) -> Any:
+    """Stack configs into one whose array leaves have a leading run axis, for ``jax.vmap``.
+
+    ``stacked.leaf[i] == configs[i].leaf`` (as the NumPy array of JAX's dtype); the static
+    fields (shapes, loop lengths, switches) must be equal across the configs, so one compiled
+    program runs them all. Example, a sweep over ε with one seed per value::
+
+        values = [0.0, 0.1, 0.3]
+        cfgs = pe_jax.stack_configs([pe_jax.config("MiniGrid-FourRooms-v0", eps=e)
+                                     for e in values])
+        keys = jax.random.split(jax.random.key(0), len(values))
+        state, metrics = jax.jit(jax.vmap(pe_jax.train))(cfgs, keys)
+        # metrics["success"][i] is the run of eps = values[i], bit for bit
+
+    Seeds and values together: stack ``n_values * n_seeds`` configs (or vmap twice).
+
+    Raises:
+      ValueError: an empty list, a non-config entry, or configs whose static fields differ
+        (the message names the field and both values).
+    """
+    import jax
+
+    configs = list(configs)
+    if not configs:
+        raise ValueError("stack_configs needs at least one config")
+    first = configs[0]
+    if not dataclasses.is_dataclass(first) or not hasattr(first, "replace"):
+        raise ValueError(f"stack_configs takes configs from pe_jax.config(...), got {first!r}")
+    static = [f.name for f in dataclasses.fields(first) if not f.metadata.get("pytree_node", True)]
+    for i, cfg in enumerate(configs[1:], start=1):
+        if type(cfg) is not type(first):
+            raise ValueError(
+                f"configs[{i}] is a {type(cfg).__name__}, configs[0] a {type(first).__name__}; "
+                f"stacked configs must be of one kind (one task)"
+            )
+        for name in static:
+            a, b = getattr(first, name), getattr(cfg, name)
+            if a != b:
+                raise ValueError(
+                    f"config field {name!r} differs: configs[0].{name} = {a!r}, "
+                    f"configs[{i}].{name} = {b!r}; static fields set the compiled program and "
+                    f"must be equal in stacked configs (pass {name}= explicitly to every config)"
+                )
+    leaves0, treedef = jax.tree.flatten(first)
+    columns = zip(*(jax.tree.leaves(c) for c in configs), strict=True)
+    stacked = [np.stack([_canonical(x) for x in col]) for col in columns]
+    assert len(stacked) == len(leaves0)
+    return jax.tree.unflatten(treedef, stacked)
+
+
+def _canonical(x: Any) -> np.ndarray:
+    """``x`` as a NumPy array of the dtype JAX gives it (float32/int32 unless x64 is on)."""
+    import jax
+
+    arr = np.asarray(x)
+    return arr.astype(jax.dtypes.canonicalize_dtype(arr.dtype), copy=False)
 
 
 def _is_concrete(value: Any) -> bool:
