@@ -8,9 +8,9 @@ the action contract in :mod:`envs.base`): on a gridworld ``7`` and ``-1`` do not
   gridworld actions must have an integer dtype; continuous actions must have the shape
   ``(action_size,)`` (leading axes only through ``vmap``);
 * values, checked with :mod:`jax.experimental.checkify`: gridworld actions must lie in
-  ``[0, n_actions)``, continuous actions must be finite. Called eagerly, a failed check raises
-  ``jax.experimental.checkify.JaxRuntimeError`` at once; inside ``jit``/``vmap``/``scan`` functionalise the
-  function first::
+  ``[0, n_actions)``, continuous actions must be finite. Called eagerly, a failed check
+  raises ``jax.experimental.checkify.JaxRuntimeError`` at once; inside ``jit``, ``vmap`` or
+  ``scan`` functionalise the function first::
 
       task = envs.make("MiniGrid-FourRooms-v0", checked=True)
       err, state = jax.jit(checkify.checkify(task.step))(state, action)

@@ -44,6 +44,7 @@ set to ``(0.4049, 0.48, 0)``, mocap welds reset, the mocap placed at
 ``target_in_the_air`` and ``target_offset`` do not enter).
 """
 
+# ruff: noqa: E402  (mujoco.mjx is imported after envs.mjx_import silences its Warp notices)
 from __future__ import annotations
 
 import os
@@ -58,8 +59,8 @@ from envs.mjx_import import import_mjx
 
 import_mjx()
 
-from brax.envs.base import Env, State  # noqa: E402
-from mujoco import mjx  # noqa: E402
+from brax.envs.base import Env, State
+from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src.support import jac_dot
 

@@ -72,6 +72,7 @@ episodes stay within 1e-3 of the recorded xy for a median of 6 (C) and 4 (MJX) s
 manual collision, observation, reward and done are exact (reward and done match everywhere).
 """
 
+# ruff: noqa: E402  (mujoco.mjx is imported after envs.mjx_import silences its Warp notices)
 from __future__ import annotations
 
 import time
@@ -86,8 +87,8 @@ from envs.mjx_import import import_mjx
 
 import_mjx()
 
-from brax.envs.base import Env, State  # noqa: E402
-from mujoco import mjx  # noqa: E402
+from brax.envs.base import Env, State
+from mujoco import mjx
 
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
