@@ -16,7 +16,7 @@ Baselines, measured in the same run on the same machine (CPU, one thread of Pyth
   (:func:`reference_fetch_reach`), without touching the package.
 * PointUMaze: mujoco-maze cannot be installed here, so the baseline is plain MuJoCo C stepping
   the same model with the same kinematic update and wall collision in a Python loop
-  (``envs.point_umaze.reference_mujoco_loop``).
+  (``benchmarks.reference_loops.reference_mujoco_loop``).
 
 Usage::
 
@@ -126,7 +126,7 @@ def time_fetch_reach_reference(n_steps: int, repeats: int, seed: int = 0) -> flo
 
 def time_point_umaze_reference(n_steps: int, repeats: int, seed: int = 0) -> float:
     """Median env steps/s of plain MuJoCo C + Python running PointUMaze's step logic."""
-    from envs.point_umaze import reference_mujoco_loop
+    from benchmarks.reference_loops import reference_mujoco_loop
 
     return statistics.median(reference_mujoco_loop(n_steps, seed + r) for r in range(repeats))
 

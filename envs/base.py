@@ -28,13 +28,172 @@ Actions
     :class:`envs.gym_adapter.GymAdapter` (a ``ValueError`` on an invalid action).
 
 No task auto-resets, does I/O or prints.
+
+The contract as code: :class:`Task` (``reset``/``step``), :class:`GridTaskFacts` and
+:class:`GoalTaskFacts` (the static facts of each family), :class:`GridStateFields` and
+:class:`GoalStateFields` (the fields of their states, achieved goal, termination and truncation
+included), all ``typing.Protocol`` classes checkable with ``isinstance``;
+:func:`contract_problems` checks a task and the shapes and dtypes of its states.
 """
 
 from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+#: Keys of ``state.info`` of a goal-conditioned (continuous) task.
+GOAL_INFO_KEYS = (
+    "achieved_goal",
+    "desired_goal",
+    "step_count",
+    "terminated",
+    "truncated",
+    "success",
+)
+
+
+@runtime_checkable
+class Task(Protocol):
+    """Any pe_jax task: pure, jit-able and vmap-able ``reset`` and ``step``."""
+
+    def reset(self, key: Any) -> Any:
+        """Start state of an episode drawn with the JAX key ``key``."""
+
+    def step(self, state: Any, action: Any) -> Any:
+        """The state after ``action`` (no auto-reset)."""
+
+
+@runtime_checkable
+class GridTaskFacts(Task, Protocol):
+    """A gridworld task: :class:`Task` plus its static facts and board helpers."""
+
+    width: int
+    height: int
+    max_steps: int
+    n_actions: int
+
+    @property
+    def n_cells(self) -> int:
+        """``width * height``."""
+
+    def reset_to(self, layout: Any) -> Any:
+        """Deterministic start state on a board."""
+
+    def reachable(self, layout: Any) -> Any:
+        """``(H, W)`` bool, the cells reachable from the start of ``layout``."""
+
+    def cell_index(self, pos: Any) -> Any:
+        """Cell index ``y * width + x`` of positions ``(..., 2)``."""
+
+
+@runtime_checkable
+class GoalTaskFacts(Task, Protocol):
+    """A goal-conditioned continuous task: :class:`Task` plus its static facts."""
+
+    observation_size: int
+    action_size: int
+    action_low: Any
+    action_high: Any
+    goal_dim: int
+    goal_low: Any
+    goal_high: Any
+    success_threshold: float
+    episode_length: int
+    eval_goals: Any
+
+    def success(self, achieved_goal: Any, goal: Any) -> Any:
+        """Bool, broadcasting over leading axes."""
+
+
+@runtime_checkable
+class GridStateFields(Protocol):
+    """Fields of a gridworld state (the achieved goal is the cell ``pos``)."""
+
+    pos: Any
+    dir: Any
+    step_count: Any
+    reward: Any
+    terminated: Any
+    truncated: Any
+
+
+@runtime_checkable
+class GoalStateFields(Protocol):
+    """Fields of a continuous task's state; ``info`` holds :data:`GOAL_INFO_KEYS`."""
+
+    obs: Any
+    reward: Any
+    done: Any
+    info: Mapping[str, Any]
+
+
+def _shape_dtype(x: Any) -> tuple[tuple[int, ...], np.dtype]:
+    return tuple(x.shape), np.dtype(x.dtype)
+
+
+def contract_problems(task: Any, state: Any) -> list[str]:
+    """What ``task`` and one of its (unbatched) states lack of the contract; empty if none.
+
+    ``state`` may be concrete or a ``jax.eval_shape`` result. Checks the protocols above and
+    the shapes and dtypes: gridworld ``pos`` int32 ``(2,)``, ``dir``/``step_count`` int32
+    ``()``, ``reward`` float32 ``()``, flags bool ``()``; continuous ``obs`` float
+    ``(observation_size,)``, ``reward``/``done`` float ``()``, ``achieved_goal`` and
+    ``desired_goal`` float ``(goal_dim,)``, ``step_count`` int32 ``()``, ``terminated``,
+    ``truncated``, ``success`` bool ``()``.
+    """
+    problems: list[str] = []
+    i32, b = np.dtype(np.int32), np.dtype(bool)
+    if isinstance(task, GridTaskFacts):
+        if not isinstance(state, GridStateFields):
+            return [f"state {type(state).__name__} lacks GridStateFields"]
+        want = {
+            "pos": ((2,), i32),
+            "dir": ((), i32),
+            "step_count": ((), i32),
+            "reward": ((), np.dtype(np.float32)),
+            "terminated": ((), b),
+            "truncated": ((), b),
+        }
+        have = {k: _shape_dtype(getattr(state, k)) for k in want}
+    elif isinstance(task, GoalTaskFacts):
+        if not isinstance(state, GoalStateFields):
+            return [f"state {type(state).__name__} lacks GoalStateFields"]
+        missing = [k for k in GOAL_INFO_KEYS if k not in state.info]
+        if missing:
+            return [f"state.info lacks {missing}"]
+        d, n = int(task.goal_dim), int(task.observation_size)
+        want = {
+            "obs": ((n,), "float"),
+            "reward": ((), "float"),
+            "done": ((), "float"),
+            "achieved_goal": ((d,), "float"),
+            "desired_goal": ((d,), "float"),
+            "step_count": ((), i32),
+            "terminated": ((), b),
+            "truncated": ((), b),
+            "success": ((), b),
+        }
+        fields = {"obs": state.obs, "reward": state.reward, "done": state.done, **state.info}
+        have = {k: _shape_dtype(fields[k]) for k in want}
+        for name in ("action_low", "action_high"):
+            if np.shape(getattr(task, name)) != (int(task.action_size),):
+                problems.append(f"{name} shape {np.shape(getattr(task, name))}")
+        for name in ("goal_low", "goal_high"):
+            if np.shape(getattr(task, name)) != (d,):
+                problems.append(f"{name} shape {np.shape(getattr(task, name))}")
+        if np.ndim(task.eval_goals) != 2 or np.shape(task.eval_goals)[1] != d:
+            problems.append(f"eval_goals shape {np.shape(task.eval_goals)}")
+    else:
+        return [f"task {type(task).__name__} satisfies neither GridTaskFacts nor GoalTaskFacts"]
+    for k, (shape, dtype) in want.items():
+        got_shape, got_dtype = have[k]
+        ok = got_dtype.kind == "f" if dtype == "float" else got_dtype == dtype
+        if got_shape != shape or not ok:
+            problems.append(f"{k}: {got_shape} {got_dtype}, want {shape} {dtype}")
+    return problems
 
 
 def check_options(task: str, fn: Callable[..., Any], options: Mapping[str, Any]) -> None:

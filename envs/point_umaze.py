@@ -57,8 +57,8 @@ steps (bitwise the same results on the recorded states); RK4 is a ``lax.scan`` o
 stages with one traced ``forward`` (:func:`rk4_step`); on the CPU its Cholesky factorisations
 are plain JAX ops (:mod:`envs.mjx_linalg`: jaxlib 0.10's LAPACK kernel can deadlock XLA's
 thread pool). Actions are not clipped (the reference does not clip either).
-:func:`reference_step` / :func:`reference_mujoco_loop` run the same model and logic on MuJoCo
-C (float64), the CPU baseline.
+``benchmarks/reference_loops.py`` runs the same model and logic on MuJoCo C (float64) in a
+Python loop, the CPU baseline.
 
 Parity with the recording (``tests/data/point_umaze_v1.npz``, measured in
 ``tests/test_point_umaze.py``): the sphere rests exactly on the floor plane (distance 0) and
@@ -75,7 +75,6 @@ manual collision, observation, reward and done are exact (reward and done match 
 # ruff: noqa: E402  (mujoco.mjx is imported after envs.mjx_import silences its Warp notices)
 from __future__ import annotations
 
-import time
 from typing import Any, NamedTuple
 
 import jax
@@ -547,87 +546,3 @@ def make_point_umaze(**opts: Any) -> PointUMaze:
     """Factory registered as ``"PointUMaze-v1"`` (options: see :class:`PointUMaze`)."""
     check_options("PointUMaze-v1", PointUMaze.__init__, opts)
     return PointUMaze(**opts)
-
-
-# --- CPU reference baseline (plain MuJoCo C + NumPy, for experiments/bench_mjx.py) ----------
-
-
-def _np_detect(old: np.ndarray, new: np.ndarray, segs: np.ndarray):
-    """NumPy twin of :func:`detect_crossing`: ``None`` or ``(h, r)``."""
-    m = new - old
-    if np.hypot(m[0], m[1]) <= _MIN_MOVE:
-        return None
-    best = None
-    for p1, p2 in segs:
-        v = p2 - p1
-        c = lambda a, b: a[0] * b[1] - a[1] * b[0]  # noqa: E731
-        if c(v, old - p1) * c(v, new - p1) > 0 or c(m, p1 - old) * c(m, p2 - old) > 0:
-            continue
-        den = c(v, m)
-        if den == 0.0:
-            continue
-        h = old + c(v, p2 - old) / den * m
-        proj = p1 + v * (np.dot(new - p1, v) / np.dot(v, v))
-        dist = np.hypot(*(h - old))
-        if best is None or dist < best[0]:
-            best = (dist, h, 2.0 * proj - new)
-    return None if best is None else best[1:]
-
-
-def reference_step(model: mujoco.MjModel, data: mujoco.MjData, action: np.ndarray) -> bool:
-    """One mujoco-maze step in place on MuJoCo C data (float64, NumPy collision).
-
-    The same sequence as :meth:`PointUMaze.step` (kinematic update, clip, ``mj_step`` with
-    the model's RK4, manual collision). Returns whether the manual collision fired.
-    """
-    segs = _REF_SEGMENTS
-    old = data.qpos[:2].copy()
-    q = data.qpos.copy()
-    q[2] += action[1]
-    if q[2] < -np.pi:
-        q[2] += 2 * np.pi
-    elif q[2] > np.pi:
-        q[2] -= 2 * np.pi
-    q[0] += np.cos(q[2]) * action[0]
-    q[1] += np.sin(q[2]) * action[0]
-    data.qpos[:] = q
-    data.qvel[:] = np.clip(data.qvel, -VELOCITY_LIMIT, VELOCITY_LIMIT)
-    mujoco.mj_step(model, data)
-    new = data.qpos[:2].copy()
-    hit = _np_detect(old, new, segs)
-    if hit is None:
-        return False
-    h, r = hit
-    p = h + RESTITUTION * (r - h)
-    data.qpos[:2] = old if _np_detect(old, p, segs) is not None else p
-    return True
-
-
-_REF_SEGMENTS = wall_segments()
-
-
-def reference_mujoco_loop(n_steps: int, seed: int) -> float:
-    """Env steps per second of plain MuJoCo C + the same kinematic/collision logic in Python.
-
-    The CPU reference baseline for ``experiments/bench_mjx.py``: one model, uniform random
-    actions in the action box, resetting as the task does every ``EPISODE_LENGTH`` steps.
-    Returns ``n_steps / wall-clock seconds`` (``time.perf_counter``).
-    """
-    rng = np.random.default_rng(seed)
-    model = mujoco.MjModel.from_xml_string(maze_xml())
-    data = mujoco.MjData(model)
-    lo, hi = np.array([-1.0, -0.25]), np.array([1.0, 0.25])
-    actions = rng.uniform(lo, hi, size=(n_steps, 2))
-
-    def reset():
-        data.qpos[:] = rng.uniform(-RESET_NOISE, RESET_NOISE, 3)
-        data.qvel[:] = rng.uniform(0.0, RESET_NOISE, 3)
-        mujoco.mj_forward(model, data)
-
-    reset()
-    t0 = time.perf_counter()
-    for k in range(n_steps):
-        if k and k % EPISODE_LENGTH == 0:
-            reset()
-        reference_step(model, data, actions[k])
-    return n_steps / (time.perf_counter() - t0)

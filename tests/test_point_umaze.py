@@ -11,7 +11,8 @@ What can be matched, and why not more (measured, see the module docstring's numb
 * The recorded physics comes from another MuJoCo build. Its zero-distance sphere-floor contact
   (the sphere rests exactly on the plane, the body has no z freedom) switches on and off from
   round-off in each RK4 stage, and its box-box contacts differ from MJX's; so even MuJoCo C 4.0
-  in float64 (``reference_step``, same model) matches only part of the recorded steps exactly.
+  in float64 (``benchmarks.reference_loops.reference_step``, same model) matches only part of
+  the recorded steps exactly.
   The parity tests therefore assert quantiles of the one-step error and how many steps whole
   episodes stay within a tolerance, with the numbers measured here.
 * The kinematic step, the velocity clip, the manual segment collision with restitution, obs,
@@ -36,6 +37,7 @@ import pytest
 from scipy import stats
 
 import envs
+from benchmarks.reference_loops import np_detect, reference_mujoco_loop, reference_step
 from envs import point_umaze as pu
 
 DATA = pathlib.Path(__file__).parent / "data" / "point_umaze_v1.npz"
@@ -144,7 +146,7 @@ def _c_one_step(golden, xml=None):
             o = golden["obs"][e, t]
             data.qpos[:], data.qvel[:] = o[:3], o[3:6]
             mujoco.mj_forward(model, data)
-            fired[e, t] = pu.reference_step(model, data, golden["actions"][e, t])
+            fired[e, t] = reference_step(model, data, golden["actions"][e, t])
             out[e, t] = np.r_[data.qpos, data.qvel]
     return out, fired
 
@@ -237,7 +239,7 @@ def test_manual_collision_matches_complex_reference():
     np.testing.assert_allclose(ours, ref, atol=2e-5)
     npy = np.stack(
         [
-            n if (h := pu._np_detect(o, n, segs)) is None else _np_bounce(o, h, segs)
+            n if (h := np_detect(o, n, segs)) is None else _np_bounce(o, h, segs)
             for o, n in zip(old, new)
         ]
     )
@@ -247,7 +249,7 @@ def test_manual_collision_matches_complex_reference():
 def _np_bounce(old, hit, segs):
     h, r = hit
     p = h + 0.8 * (r - h)
-    return old if pu._np_detect(old, p, segs) is not None else p
+    return old if np_detect(old, p, segs) is not None else p
 
 
 # --- parity of the MJX task with the recording ----------------------------------------------
@@ -427,7 +429,7 @@ def test_walls_hold_the_robot(fns):
 
 
 def test_reference_mujoco_loop_runs():
-    assert pu.reference_mujoco_loop(200, seed=0) > 0.0
+    assert reference_mujoco_loop(200, seed=0) > 0.0
 
 
 # --- slow tier ------------------------------------------------------------------------------
