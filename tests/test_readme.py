@@ -1,13 +1,49 @@
-"""The README's Python snippets run as written, and its commands name real targets."""
+"""The README and the user docs: snippets run, commands and links are real, the text is current.
+
+The README's Python snippets run as written, its ``make`` commands name real targets, every
+relative link of the README and of ``docs/`` points at a file of the checkout, the config table
+of ``docs/replication.md`` is the one the configs give now, and the user-facing pages stay
+self-contained (nothing points outside the repository) and free of commit hashes.
+"""
 
 import re
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = ROOT / "docs"
+REPLICATION = DOCS / "replication.md"
+MAX_README_LINES = 250
+
+# A token of 7 to 40 lowercase hex digits with at least one digit and one letter: what a
+# (short) commit hash looks like. Words made of a-f only ("defaced") and plain numbers
+# ("1000000") are not hashes; neither are tokens that touch other letters or digits
+# ("fig5", "host0of10", "v4"). "_", "-", "/" and "." separate tokens.
+_HASH = re.compile(
+    r"(?<![0-9A-Za-z])(?=[0-9a-f]*[0-9])(?=[0-9a-f]*[a-f])[0-9a-f]{7,40}(?![0-9A-Za-z])"
+)
+# Generated outputs that record the commit their numbers were computed at, as provenance
+# (`python -m experiments.report`, `python -m benchmarks.bench`).
+_GENERATED = {
+    DOCS / "recorded" / "sweep" / "REPORT.md",
+    DOCS / "benchmarks" / "data" / "cpu_tasks_scaling.md",
+}
 
 
 def _blocks(lang: str) -> list[str]:
     return re.findall(rf"```{lang}\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def _pages() -> list[Path]:
+    """The README and every Markdown page under docs/ (data folders' READMEs included)."""
+    return [README, *sorted(p for p in DOCS.rglob("*.md") if p not in _GENERATED)]
+
+
+def hash_like_tokens(text: str) -> list[str]:
+    """Tokens of ``text`` that look like commit hashes (see ``_HASH``)."""
+    return _HASH.findall(text)
 
 
 def test_readme_python_snippets_run():
@@ -18,7 +54,7 @@ def test_readme_python_snippets_run():
 
 
 def test_readme_make_targets_exist():
-    makefile = (README.parent / "Makefile").read_text()
+    makefile = (ROOT / "Makefile").read_text()
     targets = set(re.findall(r"^([a-z][\w-]*):", makefile, flags=re.M))
     used = set()
     for block in _blocks("bash"):
@@ -27,20 +63,61 @@ def test_readme_make_targets_exist():
     assert used <= targets, f"README uses unknown make targets: {sorted(used - targets)}"
 
 
-def test_readme_config_table_is_current():
-    """Every config field (each replication assumption) is in the README with its default."""
-    from experiments.config_table import markdown
-
-    assert markdown() in README.read_text(), (
-        "README's config table is stale: paste `python -m experiments.config_table`"
+def test_readme_is_a_short_front_door():
+    n = len(README.read_text().splitlines())
+    assert n <= MAX_README_LINES, (
+        f"README.md has {n} lines (at most {MAX_README_LINES}): move detail to docs/"
     )
 
 
-def test_readme_links_point_at_files_in_the_repository():
-    """Every relative link or image of the README (``[text](path)``, ``![alt](path)``) names a
-    file or folder of the checkout, so the recorded figures it shows are there."""
-    links = re.findall(r"\]\(([^)#\s]+)\)", README.read_text())
+def test_config_table_is_current():
+    """Every config field (each replication assumption) is in docs/replication.md with its
+    default, as `python -m experiments.config_table` prints it now."""
+    from experiments.config_table import markdown
+
+    assert markdown() in REPLICATION.read_text(), (
+        "docs/replication.md's config table is stale: paste `python -m experiments.config_table`"
+    )
+
+
+@pytest.mark.parametrize("page", _pages(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_relative_links_point_at_files_in_the_repository(page):
+    """Every relative link or image (``[text](path)``, ``![alt](path)``) of the README and of the
+    docs names a file or folder of the checkout, so the recorded figures they show are there."""
+    links = re.findall(r"\]\(([^)#\s]+)(?:#[^)\s]*)?\)", page.read_text())
     local = [p for p in links if not re.match(r"[a-z]+:", p)]
-    assert any(p.endswith(".png") for p in local), "the README shows no recorded figure"
-    missing = [p for p in local if not (README.parent / p).exists()]
-    assert not missing, f"README links to paths that do not exist: {missing}"
+    missing = [p for p in local if not (page.parent / p).exists()]
+    assert not missing, f"{page.relative_to(ROOT)} links to paths that do not exist: {missing}"
+
+
+def test_readme_shows_recorded_figures():
+    links = re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", README.read_text())
+    assert any(p.endswith(".png") and (ROOT / p).exists() for p in links), (
+        "the README shows no recorded figure"
+    )
+
+
+@pytest.mark.parametrize("page", _pages(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_pages_are_self_contained_and_name_no_commits(page):
+    """The docs point at nothing outside the repository and name no commit hashes."""
+    text = page.read_text()
+    assert "../shared" not in text, f"{page.relative_to(ROOT)} points outside the repository"
+    found = hash_like_tokens(text)
+    assert not found, f"{page.relative_to(ROOT)} names commit-hash-like tokens: {found}"
+
+
+@pytest.mark.parametrize(
+    "text, found",
+    [
+        ("at commit b53327f the arm", ["b53327f"]),
+        ("commits 17b856304e and 45499cb8f0a1", ["17b856304e", "45499cb8f0a1"]),
+        ("(c790c16)", ["c790c16"]),
+        ("docs/recorded/fig5_b53327f/", ["b53327f"]),  # in a folder name too
+        ("figures/fig5.png, host0of10, FetchReach-v4, 1000000 steps, defaced", []),
+        ("2.5e-05 and 1e6 and 0.001", []),
+        ("abc1234", ["abc1234"]),
+        ("abc123", []),  # 6 digits: too short
+    ],
+)
+def test_hash_pattern(text, found):
+    assert hash_like_tokens(text) == found

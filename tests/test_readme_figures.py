@@ -1,4 +1,4 @@
-"""The README's figure list matches what `make sweep` writes (experiments.plot.figure_paths)."""
+"""docs/results.md lists exactly the figures `make sweep` writes (experiments.plot.figure_paths)."""
 
 from __future__ import annotations
 
@@ -8,23 +8,23 @@ from pathlib import Path
 from experiments import plot as P
 from experiments import sweep as S
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results.md"
 
 
 def _figures_section(text: str) -> str:
     m = re.search(r"^## Figures\s*$(.*?)(?=^## |\Z)", text, flags=re.M | re.S)
-    assert m, "README.md needs a '## Figures' section listing the files make sweep writes"
+    assert m, "docs/results.md needs a '## Figures' section listing the files make sweep writes"
     return m.group(1)
 
 
-def test_readme_lists_exactly_the_sweep_figures():
-    section = _figures_section(README.read_text())
+def test_results_page_lists_exactly_the_sweep_figures():
+    section = _figures_section(RESULTS.read_text())
     listed = set(re.findall(r"`(figures/[\w./-]+\.(?:png|pdf))`", section))
     cfgs = S.load_configs()
     expected = {str(p) for p in P.figure_paths(S.default_figures(cfgs), "figures")}
     assert listed == expected, (
-        f"README lists {sorted(listed - expected)} that make sweep does not write, and misses "
-        f"{sorted(expected - listed)}"
+        f"docs/results.md lists {sorted(listed - expected)} that make sweep does not write, "
+        f"and misses {sorted(expected - listed)}"
     )
 
 
