@@ -41,6 +41,10 @@ def _pages() -> list[Path]:
     return [README, *sorted(p for p in DOCS.rglob("*.md") if p not in _GENERATED)]
 
 
+# Words of a work log rather than of a user's page.
+_HISTORY = re.compile(r"\bsessions? \d+|\bnow being tested\b|\bqueued for\b", flags=re.I)
+
+
 def hash_like_tokens(text: str) -> list[str]:
     """Tokens of ``text`` that look like commit hashes (see ``_HASH``)."""
     return _HASH.findall(text)
@@ -99,9 +103,12 @@ def test_readme_shows_recorded_figures():
 
 @pytest.mark.parametrize("page", _pages(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_pages_are_self_contained_and_name_no_commits(page):
-    """The docs point at nothing outside the repository and name no commit hashes."""
+    """The docs point at nothing outside the repository, name no commit hashes and tell no
+    work history."""
     text = page.read_text()
     assert "../shared" not in text, f"{page.relative_to(ROOT)} points outside the repository"
+    history = _HISTORY.findall(text)
+    assert not history, f"{page.relative_to(ROOT)} reads as a work log: {history}"
     found = hash_like_tokens(text)
     assert not found, f"{page.relative_to(ROOT)} names commit-hash-like tokens: {found}"
 
