@@ -107,15 +107,6 @@ for _id, _n, _size in (
 ):
     register(_id, "envs.multiroom", "make_multiroom", num_rooms=_n, max_room_size=_size)
 
-# --- MiniGrid MultiRoom (envs/multiroom.py) -------------------------------------------
-for _id, _n, _size in (
-    ("MiniGrid-MultiRoom-N2-S4-v0", 2, 4),
-    ("MiniGrid-MultiRoom-N4-S5-v0", 6, 5),  # MiniGrid's legacy id: six rooms
-    ("MiniGrid-MultiRoom-N4-S5-v1", 4, 5),
-    ("MiniGrid-MultiRoom-N6-v0", 6, 10),
-):
-    register(_id, "envs.multiroom", "make_multiroom", num_rooms=_n, max_room_size=_size)
-
 # --- MuJoCo MJX tasks ------------------------------------------------------------------
 register("PointUMaze-v1", "envs.point_umaze", "make_point_umaze")
 register("FetchReach-v4", "envs.fetch_reach", "make_fetch_reach")
