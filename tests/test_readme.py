@@ -80,7 +80,7 @@ def test_config_table_is_current():
     from experiments.config_table import markdown
 
     assert markdown() in REPLICATION.read_text(), (
-        "docs/replication.md's config table is stale: paste `python -m experiments.config_table`"
+        "docs/replication.md's config table is stale: run `python scripts/update_config_table.py`"
     )
 
 
