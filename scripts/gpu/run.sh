@@ -1,0 +1,222 @@
+#!/bin/bash
+# GPU driver for pe_jax: carries the Python packages a GPU machine lacks as wheel bundles,
+# installs them there, and runs named benchmarks with their logs written to $OUT.
+# See scripts/gpu/README.md for the wheels and a whole session.
+#
+# Usage:  scripts/gpu/run.sh COMMAND [ARGS...]
+#
+# Here (the machine with the network):
+#   pack WHEEL_DIR [MIB]  split the wheels of WHEEL_DIR into bundles .wheels/c1, c2, ... of at
+#                         most MIB MiB each (default 50); a wheel too large for the space left
+#                         is cut into numbered parts; .wheels/SHA256SUMS lists the whole wheels
+#   snapshot [REV]        put `git archive REV` (default HEAD) of the code into .gpu/src
+#   check                 bash syntax, the bundles' sizes, and that the snapshot imports
+# There (the GPU machine), from the repository root:
+#   stage                 move what the carried bundles .wheels/c*/ hold into $STAGE
+#   install               join the staged parts, check them against SHA256SUMS, pip install
+#                         every complete wheel into $SITE (skipped when already installed)
+#   env                   GPU, Python and package versions into $OUT/env.txt
+#   bench NAME [ARGS...]  run a named benchmark (list: `run.sh names`), log in $OUT/NAME.log
+#   all NAME...           stage, install, env, then each NAME in turn (no ARGS)
+#
+# Environment: OUT (log folder, default .gpu/out), STAGE (default .gpu/stage), SITE (default
+# .gpu/site), SRC (code to run, default .gpu/src when it exists, else the repository root),
+# LIMIT (seconds for all benchmarks of one call, default 540).
+set -u
+ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
+# The script may run from a snapshot (.gpu/src/scripts/gpu): the repository root is then the
+# folder that holds .gpu.
+case "$ROOT" in */.gpu/src) ROOT="${ROOT%/.gpu/src}" ;; esac
+cd "$ROOT" || exit 2
+OUT="${OUT:-$ROOT/.gpu/out}"
+STAGE="${STAGE:-$ROOT/.gpu/stage}"
+SITE="${SITE:-$ROOT/.gpu/site}"
+if [ -z "${SRC:-}" ]; then
+  if [ -d "$ROOT/.gpu/src" ]; then SRC="$ROOT/.gpu/src"; else SRC="$ROOT"; fi
+fi
+LIMIT="${LIMIT:-540}"
+PY="${PY:-python3}"
+T0=$(date +%s)
+mkdir -p "$OUT"
+
+say() { echo "[t=$(( $(date +%s) - T0 ))s] $*"; }
+die() { echo "run.sh: $*" >&2; exit 2; }
+
+# --- here -------------------------------------------------------------------------------------
+
+pack() {
+  local dir="${1:-}" mib="${2:-50}"
+  [ -d "$dir" ] || die "pack: WHEEL_DIR '$dir' is not a folder"
+  [[ "$mib" =~ ^[0-9]+$ ]] && [ "$mib" -ge 1 ] || die "pack: MIB must be a whole number >= 1, got '$mib'"
+  local cap=$(( mib * 1024 * 1024 )) n=1 used=0 f name size off chunk part
+  shopt -s nullglob
+  local wheels=("$dir"/*.whl)
+  [ ${#wheels[@]} -gt 0 ] || die "pack: no .whl files in '$dir'"
+  rm -rf "$ROOT/.wheels" && mkdir -p "$ROOT/.wheels/c1"
+  # Smaller wheels first, so that the bundles fill in order and the largest wheel is cut last.
+  while read -r size f; do
+    name=$(basename "$f"); off=0; part=0
+    while [ "$off" -lt "$size" ]; do
+      if [ "$used" -ge "$cap" ]; then n=$(( n + 1 )); used=0; mkdir -p "$ROOT/.wheels/c$n"; fi
+      chunk=$(( size - off )); [ $(( cap - used )) -lt "$chunk" ] && chunk=$(( cap - used ))
+      if [ "$off" -eq 0 ] && [ "$chunk" -eq "$size" ]; then
+        cp "$f" "$ROOT/.wheels/c$n/$name"
+      else
+        part=$(( part + 1 ))
+        tail -c +$(( off + 1 )) "$f" | head -c "$chunk" > "$ROOT/.wheels/c$n/$name.part-$(printf %03d $part)"
+      fi
+      off=$(( off + chunk )); used=$(( used + chunk ))
+    done
+  done < <(for f in "${wheels[@]}"; do echo "$(stat -c %s "$f") $f"; done | sort -n)
+  (cd "$dir" && sha256sum -- *.whl) > "$ROOT/.wheels/SHA256SUMS"
+  local c; for c in "$ROOT"/.wheels/c*; do cp "$ROOT/.wheels/SHA256SUMS" "$c/"; done
+  du -sm "$ROOT"/.wheels/c* | sed 's|'"$ROOT"'/||'
+}
+
+snapshot() {
+  local rev="${1:-HEAD}"
+  git -C "$ROOT" rev-parse --verify -q "$rev^{commit}" > /dev/null || die "snapshot: unknown revision '$rev'"
+  rm -rf "$ROOT/.gpu/src" && mkdir -p "$ROOT/.gpu/src"
+  # Code, tests and their data; the recorded results and figures stay behind.
+  git -C "$ROOT" archive "$rev" -- envs pe_jax benchmarks experiments tests scripts pyproject.toml \
+    | tar -x -C "$ROOT/.gpu/src" || die "snapshot: git archive failed"
+  git -C "$ROOT" rev-parse "$rev" > "$ROOT/.gpu/src/REVISION"
+  echo "snapshot of $(cat "$ROOT/.gpu/src/REVISION") in .gpu/src ($(du -sm "$ROOT/.gpu/src" | cut -f1) MiB)"
+}
+
+check() {
+  local rc=0
+  bash -n "$0" && echo "syntax: ok" || rc=1
+  [ -d "$ROOT/.wheels" ] && du -sm "$ROOT"/.wheels/c* 2> /dev/null | sed 's|'"$ROOT"'/||'
+  if [ -d "$SRC" ]; then
+    (cd "$SRC" && PYTHONPATH="$SRC" "${CHECK_PY:-$PY}" -c "import envs, pe_jax, envs.fetch_reach, benchmarks.bench_mjx, benchmarks.bench_deep" \
+      && echo "imports from $SRC: ok") || rc=1
+  fi
+  return $rc
+}
+
+# --- there ------------------------------------------------------------------------------------
+
+stage() {
+  mkdir -p "$STAGE"
+  shopt -s nullglob
+  local c f moved=0
+  for c in "$ROOT"/.wheels/c*/; do
+    for f in "$c"*; do mv -f "$f" "$STAGE/" && moved=$(( moved + 1 )); done
+  done
+  say "staged $moved files; $STAGE holds $(du -sm "$STAGE" | cut -f1) MiB:"
+  ls "$STAGE"
+}
+
+install() {
+  [ -f "$STAGE/SHA256SUMS" ] || { echo "install: nothing staged in $STAGE"; return 1; }
+  shopt -s nullglob
+  local name parts missing=0 wheels=()
+  while read -r _ name; do
+    parts=()
+    if [ ! -f "$STAGE/$name" ]; then
+      parts=("$STAGE/$name".part-*)
+      if [ ${#parts[@]} -gt 0 ]; then cat "${parts[@]}" > "$STAGE/$name.tmp" && mv "$STAGE/$name.tmp" "$STAGE/$name"; fi
+    fi
+    if [ -f "$STAGE/$name" ] && (cd "$STAGE" && grep " $name\$" SHA256SUMS | sha256sum -c --status -); then
+      rm -f "$STAGE/$name".part-*
+      wheels+=("$STAGE/$name")
+    else
+      rm -f "$STAGE/$name"  # incomplete: its parts wait for the next bundle
+      echo "install: $name incomplete (parts so far: ${#parts[@]})"; missing=$(( missing + 1 ))
+    fi
+  done < "$STAGE/SHA256SUMS"
+  [ ${#wheels[@]} -gt 0 ] || return 1
+  local want; want=$(for w in "${wheels[@]}"; do basename "$w"; done | sort | sha256sum | cut -c1-16)
+  if [ "$(cat "$SITE/.installed" 2> /dev/null)" = "$want" ]; then
+    say "install: ${#wheels[@]} wheels already in $SITE"
+  else
+    say "install: ${#wheels[@]} wheels into $SITE"
+    "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+      --target "$SITE" "${wheels[@]}" || return 1
+    echo "$want" > "$SITE/.installed"
+  fi
+  [ "$missing" -eq 0 ] || echo "install: $missing wheels still incomplete"
+  return 0
+}
+
+setup_env() {
+  export PYTHONPATH="$SRC:$SITE${PYTHONPATH:+:$PYTHONPATH}"
+  export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+  export JAX_COMPILATION_CACHE_DIR="${JAX_COMPILATION_CACHE_DIR:-$ROOT/.gpu/jax-cache}"
+  export WARP_CACHE_PATH="${WARP_CACHE_PATH:-$ROOT/.gpu/warp-cache}"
+  # Several GPUs of one host: NVLink multicast stays off.
+  export NCCL_NVLS_ENABLE=0 TORCH_SYMM_MEM_DISABLE_MULTICAST=1 NVSHMEM_DISABLE_NVLS=1
+}
+
+env_report() {
+  setup_env
+  {
+    nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>&1
+    "$PY" --version 2>&1; uname -m
+    (cd "$SRC" && "$PY" - << 'EOF' 2>&1
+import importlib.metadata as md
+for p in ("jax", "jaxlib", "jax-cuda13-plugin", "jax-cuda12-plugin", "flax", "optax", "mujoco",
+          "mujoco-mjx", "brax", "gymnasium-robotics", "warp-lang"):
+    try:
+        print(p, md.version(p))
+    except md.PackageNotFoundError:
+        print(p, "-")
+import jax
+print("devices", jax.devices())
+EOF
+    )
+    echo "revision $(cat "$SRC/REVISION" 2> /dev/null || echo unknown)"
+  } > "$OUT/env.txt"
+  cat "$OUT/env.txt"
+}
+
+# Named benchmarks: NAME -> python command line (run from $SRC).
+bench_cmd() {
+  local w="scripts/gpu/with_options.py --option FetchReach-v4:impl=warp -m"
+  case "$1" in
+    mjx-jax)      echo "-m benchmarks.bench_mjx --tasks FetchReach-v4 --impl jax --n 200 16384 --steps 50" ;;
+    mjx-warp)     echo "-m benchmarks.bench_mjx --tasks FetchReach-v4 --impl warp --n 200 16384 --steps 50" ;;
+    mjx-gpu)      echo "-m benchmarks.bench_mjx --gpu" ;;
+    parity-warp)  echo "scripts/gpu/warp_parity.py --episodes 16 --json $OUT/parity-warp.json" ;;
+    deep-jax)     echo "-m benchmarks.bench_deep --seeds 100 --epochs 10 --repeats 1 --json $OUT/deep-jax.json" ;;
+    deep-warp)    echo "$w benchmarks.bench_deep --seeds 100 --epochs 10 --repeats 1 --json $OUT/deep-warp.json" ;;
+    deep2-jax)    echo "-m benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --json $OUT/deep2-jax.json" ;;
+    deep2-warp)   echo "$w benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --json $OUT/deep2-warp.json" ;;
+    tests-fetch)  echo "-m pytest tests/test_fetch_reach.py -q -x -p no:cacheprovider" ;;
+    *) return 1 ;;
+  esac
+}
+NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch"
+
+bench() {
+  local name="${1:-}"; shift || true
+  local cmd; cmd=$(bench_cmd "$name") || die "unknown benchmark '$name'; known: $NAMES"
+  local left=$(( LIMIT - ($(date +%s) - T0) ))
+  [ "$left" -ge 30 ] || { say "skip $name: $left s left of LIMIT=$LIMIT"; return 0; }
+  setup_env
+  say "$name: $PY $cmd $* (limit $left s)"
+  (cd "$SRC" && eval timeout "$left" "$PY" $cmd '"$@"') > "$OUT/$name.log" 2>&1
+  local rc=$?
+  echo "rc=$rc" >> "$OUT/$name.log"
+  grep -v -i -E "^Module |adroit|^Warp .*initialized|^   " "$OUT/$name.log" | tail -12
+  say "$name rc=$rc"
+  return 0
+}
+
+cmd="${1:-}"; shift || true
+case "$cmd" in
+  pack) pack "$@" ;;
+  snapshot) snapshot "$@" ;;
+  check) check ;;
+  stage) stage ;;
+  install) install ;;
+  env) env_report ;;
+  names) echo "$NAMES"; for n in $NAMES; do echo "  $n: python $(bench_cmd "$n")"; done ;;
+  bench) bench "$@" ;;
+  all)
+    stage; install || say "install incomplete"; env_report
+    for n in "$@"; do bench "$n"; done
+    say done ;;
+  *) sed -n '2,26p' "$0"; [ -z "$cmd" ] || die "unknown command '$cmd'"; exit 2 ;;
+esac
