@@ -2,15 +2,16 @@
 
 The paper's conclusion asks for post-exploration "only from goals that are new or at the border
 of the known region, and longer from more novel ones". These rules are ours (no rule or number
-of the authors' follow-up is used). Each is a :data:`pe_jax.post_explore.PE_RULES` entry,
-``rule(gs, goal, go_len, config) -> PEDecision``, registered when :mod:`pe_jax.post_explore` is
-imported; only the decision changes, the rollout masks and the relabelling stay those of the
-fixed rule. Every rule is gated by ``config.post_explore`` (0 turns any rule off), and
-:func:`pe_jax.post_explore.decide` clips ``n_pe`` to the static ``config.max_pe_len``.
+of the authors' follow-up is used). Each is a ``rule(gs, goal, go_len, config) -> PEDecision``
+listed by name in :data:`pe_jax.rules.PE_RULES`; only the decision changes, the rollout masks
+and the relabelling stay those of the fixed rule. Every rule is gated by
+``config.post_explore`` (0 turns any rule off), and :func:`pe_jax.rules.decide` clips ``n_pe``
+to the static ``config.pe_slot_len``.
 
 Notation: ``n(c)`` visit counts, ``G = {c : n(c) > 0}`` the goal space (the counts include the
 go phase just finished, so ``n(g) ≥ 1`` for a reached goal ``g``), ``l`` the go length,
-``n_fix = ceil(p_pe · l)`` the paper's length.
+``n_fix = ceil(config.pe_fixed_len(l))`` the fixed length (the paper's ``ceil(p_pe · l)``
+for the tabular agent, ``n_pe`` for the deep agent).
 
 ``none``
     never post-explore: ``do_pe = False``.
@@ -43,10 +44,11 @@ go phase just finished, so ``n(g) ≥ 1`` for a reached goal ``g``), ``l`` the g
     sizes ``max_pe_len`` for ``c · n_fix`` when ``pe_rule="novelty"``).
 
 The building blocks (:func:`rank_fraction`, :func:`free_unvisited_neighbours`,
-:func:`novelty_scale`) take plain arrays. The deep agent (:mod:`pe_jax.imgep_deep`) applies the
-same rules to its binned goal space through :func:`decide_bins`: counts per bin, the bins'
-grid with nothing blocked, the bin of the achieved goal at the step that reached the goal, and
-``n_fix = n_pe`` (its fixed length, a static count) in place of ``ceil(p_pe · l)``.
+:func:`novelty_scale`) take plain arrays. The rules see the goal space as a
+:class:`pe_jax.goal_space.GoalSpace` grid (``counts``, ``blocked``): the cells and walls of a
+gridworld, or for the deep agent the bins with nothing blocked
+(:meth:`pe_jax.goal_bins.BinnedGoalSpace.grid`) and the bin of the achieved goal at the step
+that reached the goal.
 """
 
 from __future__ import annotations
@@ -56,13 +58,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from pe_jax import goal_bins
 from pe_jax.goal_space import GoalSpace
-from pe_jax.post_explore import PE_RULES, PEDecision, fixed_rule
+from pe_jax.post_explore import PEDecision, fixed_rule
 
 __all__ = [
-    "ADAPTIVE_RULES",
-    "decide_bins",
     "free_unvisited_neighbours",
     "frontier_rule",
     "none_rule",
@@ -81,20 +80,6 @@ def _goal_index(counts: jax.Array, goal: jax.Array) -> jax.Array:
 def _pe_on(config: Any) -> jax.Array:
     """The on/off switch of every rule: ``post_explore ≠ 0``."""
     return jnp.asarray(config.post_explore) != 0
-
-
-def _fixed(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any) -> PEDecision:
-    """The fixed rule of the config's agent: ``ceil(p_pe · l)`` (tabular) or ``n_pe`` (deep)."""
-    if hasattr(config, "p_pe"):
-        return fixed_rule(gs, goal, go_len, config)
-    return PEDecision(do_pe=_pe_on(config), n_pe=jnp.full((), config.n_pe, jnp.int32))
-
-
-def _fixed_len(go_len: jax.Array, config: Any) -> jax.Array:
-    """``n_fix`` before rounding, float32: ``p_pe · l`` (tabular) or ``n_pe`` (deep)."""
-    if hasattr(config, "p_pe"):
-        return jnp.asarray(config.p_pe, jnp.float32) * jnp.asarray(go_len, jnp.float32)
-    return jnp.full((), config.n_pe, jnp.float32)
 
 
 def rank_fraction(counts: jax.Array, goal: jax.Array) -> jax.Array:
@@ -175,7 +160,7 @@ def quantile_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any
 
     ``F`` is :func:`rank_fraction`; ``q = 1`` is exactly ``fixed``, ``q = 0`` exactly ``none``.
     """
-    d = _fixed(gs, goal, go_len, config)
+    d = fixed_rule(gs, goal, go_len, config)
     rare = rank_fraction(gs.counts, goal) < jnp.asarray(config.pe_quantile, jnp.float32)
     return PEDecision(do_pe=d.do_pe & rare, n_pe=d.n_pe)
 
@@ -193,7 +178,7 @@ def frontier_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any
         raise ValueError(
             "pe_rule 'frontier' needs the goal space's grid: GoalSpace(counts, blocked=walls)"
         )
-    d = _fixed(gs, goal, go_len, config)
+    d = fixed_rule(gs, goal, go_len, config)
     k = free_unvisited_neighbours(gs.counts, gs.blocked, goal)
     border = k.astype(jnp.float32) >= jnp.asarray(config.pe_frontier, jnp.float32)
     return PEDecision(do_pe=d.do_pe & border, n_pe=d.n_pe)
@@ -202,49 +187,7 @@ def frontier_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any
 def novelty_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any) -> PEDecision:
     """Post-explore ``ceil(p_pe · l · s(g))`` steps after every reached goal (:func:`novelty_scale`
     with ``β = config.pe_beta``, ``c = config.pe_scale_cap``); ``β = 0``, ``c ≥ 1``: ``fixed``."""
-    base = _fixed_len(go_len, config)
+    base = config.pe_fixed_len(go_len)
     s = novelty_scale(gs.counts, goal, config.pe_beta, config.pe_scale_cap)
     n = jnp.ceil(base * s).astype(jnp.int32)
     return PEDecision(do_pe=_pe_on(config), n_pe=n)
-
-
-#: The rules of this module, by config name.
-ADAPTIVE_RULES = {
-    "none": none_rule,
-    "quantile": quantile_rule,
-    "frontier": frontier_rule,
-    "novelty": novelty_rule,
-}
-
-PE_RULES.update(ADAPTIVE_RULES)
-
-
-def decide_bins(
-    config: Any,
-    counts: jax.Array,
-    achieved_goal: jax.Array,
-    goal_low: jax.Array,
-    goal_high: jax.Array,
-    go_len: jax.Array,
-) -> PEDecision:
-    """``config.pe_rule`` on the binned goal space of the deep agent (:mod:`pe_jax.goal_bins`).
-
-    The goal is the bin of ``achieved_goal`` (where the go phase ended); the bins form the grid
-    ``(n_bins,) * goal_dim`` with nothing blocked; the fixed length is ``config.n_pe``.
-    ``n_pe`` is clipped to ``[0, config.pe_slot_len]``; ``do_pe`` is false when it is 0.
-
-    Args:
-      config: a :class:`pe_jax.config_deep.DeepConfig`.
-      counts: ``(n_bins ** goal_dim,)`` visits per bin.
-      achieved_goal: ``(goal_dim,)``.
-      goal_low, goal_high: the goal box ``(goal_dim,)``.
-      go_len: go steps taken.
-    """
-    n_bins = config.n_bins
-    dim = int(goal_low.shape[0])
-    b = goal_bins.bin_index(achieved_goal, goal_low, goal_high, n_bins)
-    gs = GoalSpace(counts, blocked=jnp.zeros((n_bins,) * dim, bool))
-    rule = _fixed if config.pe_rule == "fixed" else PE_RULES[config.pe_rule]
-    d = rule(gs, b, go_len, config)
-    n = jnp.clip(jnp.asarray(d.n_pe, jnp.int32), 0, config.pe_slot_len)
-    return PEDecision(do_pe=jnp.asarray(d.do_pe, bool) & (n > 0), n_pe=n)

@@ -7,17 +7,20 @@ validated when the config is built, before anything compiles; a bad value raises
 naming the field.
 
 Config fields that set shapes or loop lengths are static (pytree aux data); float
-hyper-parameters are array leaves, so ``jax.vmap`` can sweep them.
+hyper-parameters are array leaves, so ``jax.vmap`` can sweep them (:func:`stack_configs`).
+Each field declares its bounds (:mod:`pe_jax.fields`), checked by one validator.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from pe_jax.config_deep import DeepConfig
+from pe_jax.config_tabular import TabularConfig
 
 DEEP_TASKS = ("FetchReach-v4", "PointUMaze-v1")
 
@@ -48,10 +51,7 @@ def config(task_name: str, **overrides: Any):
     Returns:
       A frozen, validated config dataclass (a JAX pytree).
     """
-    if task_kind(task_name) == "tabular":
-        from pe_jax.config_tabular import TabularConfig as cls
-    else:
-        from pe_jax.config_deep import DeepConfig as cls
+    cls = TabularConfig if task_kind(task_name) == "tabular" else DeepConfig
     check_fields(cls, overrides)
     if "task" in overrides:
         raise ValueError(
@@ -181,89 +181,3 @@ def _canonical(x: Any) -> np.ndarray:
 
     arr = np.asarray(x)
     return arr.astype(jax.dtypes.canonicalize_dtype(arr.dtype), copy=False)
-
-
-def _is_concrete(value: Any) -> bool:
-    """False for JAX tracers and for arrays spread over several hosts.
-
-    Validation is skipped inside transformations, and for global arrays that this process
-    cannot read whole (a multi-host sweep rebuilds configs from them).
-    """
-    import jax
-
-    if isinstance(value, jax.core.Tracer):
-        return False
-    return not (isinstance(value, jax.Array) and not value.is_fully_addressable)
-
-
-def check_range(
-    field: str,
-    value: Any,
-    lo: float = -math.inf,
-    hi: float = math.inf,
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-) -> None:
-    """Check ``lo <= value <= hi`` elementwise (open bounds on request); NaN is rejected.
-
-    Works for Python numbers and arrays (a sweep over a hyper-parameter passes an array).
-    """
-    if not _is_concrete(value):
-        return
-    if isinstance(value, str | bytes):  # np.asarray would parse "2" as 2.0
-        raise ValueError(f"config field {field!r} must be a number, got {value!r}")
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"config field {field!r} must be a number, got {value!r}") from None
-    bad = np.isnan(arr) | ((arr <= lo) if lo_open else (arr < lo))
-    bad |= (arr >= hi) if hi_open else (arr > hi)
-    if np.any(bad):
-        lb = "(" if lo_open else "["
-        rb = ")" if hi_open else "]"
-        raise ValueError(f"config field {field!r} must lie in {lb}{lo}, {hi}{rb}, got {value!r}")
-
-
-def check_int(field: str, value: Any, lo: int = 1, hi: float = math.inf) -> None:
-    """Check that ``value`` is a Python int with ``lo <= value <= hi``."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ValueError(f"config field {field!r} must be an integer, got {value!r}")
-    if not lo <= value <= hi:
-        raise ValueError(f"config field {field!r} must lie in [{lo}, {hi}], got {value!r}")
-
-
-def check_budget(total_steps: int, eval_every: int) -> None:
-    """Check that ``total_steps`` is a whole number of evaluation intervals ``eval_every``.
-
-    A run trains ``num_evals = total_steps // eval_every`` intervals, so a remainder would be
-    dropped silently; the message names the nearest budgets (multiples of ``eval_every``) and
-    the nearest intervals that divide ``total_steps``.
-    """
-    if total_steps % eval_every == 0:
-        return
-    below = total_steps // eval_every * eval_every
-    budgets = [b for b in (below, below + eval_every) if b > 0]
-    small = [d for d in range(1, math.isqrt(total_steps) + 1) if total_steps % d == 0]
-    divisors = sorted({*small, *(total_steps // d for d in small)})
-    best = min(abs(d - eval_every) for d in divisors)
-    intervals = [d for d in divisors if abs(d - eval_every) == best]
-    raise ValueError(
-        f"config field 'total_steps' = {total_steps} is not a multiple of config field "
-        f"'eval_every' = {eval_every} (the run would train {total_steps // eval_every} "
-        f"intervals of {eval_every} steps); nearest valid: total_steps="
-        f"{' or '.join(map(str, budgets))}, or eval_every={' or '.join(map(str, intervals))}"
-    )
-
-
-def check_choice(field: str, value: Any, choices: Iterable[Any]) -> None:
-    """Check that ``value`` is one of ``choices``."""
-    choices = tuple(choices)
-    if value not in choices:
-        raise ValueError(f"config field {field!r} must be one of {choices}, got {value!r}")
-
-
-def check_bool(field: str, value: Any) -> None:
-    """Check that ``value`` is a bool (Python or NumPy; ``0``/``1`` and strings are refused)."""
-    if not isinstance(value, bool | np.bool_):
-        raise ValueError(f"config field {field!r} must be a bool, got {value!r}")

@@ -9,16 +9,27 @@ same compiled program.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
 import numpy as np
 from flax import struct
 
-from pe_jax.config import check_bool, check_budget, check_choice, check_int, check_range
+from pe_jax.fields import (
+    Bool,
+    Bounds,
+    Choice,
+    Int,
+    Real,
+    check_budget,
+    check_int,
+    is_concrete,
+    leaf,
+    static,
+    validate,
+)
+from pe_jax.rules import RULE_NAMES
 
-PE_RULES = ("fixed", "none", "quantile", "frontier", "novelty")  # see pe_jax.adaptive
 EVAL_SUCCESS = ("last", "any")
 REPLAYS = ("slots", "transitions")  # see pe_jax.replay
 
@@ -49,19 +60,6 @@ _TASK_DEFAULTS: dict[str, dict[str, Any]] = {
         eval_success="any",
     ),
 }
-
-
-def _checkable(value: Any) -> bool:
-    """True for concrete numbers and arrays (not tracers or other pytree placeholders)."""
-    import jax
-
-    if isinstance(value, jax.core.Tracer):
-        return False
-    return isinstance(value, int | float | np.ndarray | np.generic | jax.Array)
-
-
-def _static(default: Any = dataclasses.MISSING) -> Any:
-    return struct.field(pytree_node=False, default=default)
 
 
 @struct.dataclass
@@ -117,7 +115,7 @@ class DeepConfig:
         (the reference algorithm), full-length episodes.
       pe_rule: when/how long to post-explore; ``"fixed"``: ``n_pe`` steps every time the goal
         is reached (paper); ``"none"``: never; adaptive rules ``"quantile"``, ``"frontier"``,
-        ``"novelty"`` on the bins (:func:`pe_jax.adaptive.decide_bins`; RA: decided from the
+        ``"novelty"`` on the bins (:func:`pe_jax.rules.decide`; RA: decided from the
         bin counts before the episode and the bin of the achieved goal that reached the goal).
       max_pe_len: post-exploration slot of an episode (default ``n_pe``; with
         ``pe_rule="novelty"`` ``ceil(n_pe · max(1, pe_scale_cap))``); adaptive lengths are
@@ -134,6 +132,12 @@ class DeepConfig:
         turns it off to match the reference's per-epoch work; ``success`` is then NaN).
       task_options: ``((name, value), ...)`` passed to ``envs.make(task, **options)`` (e.g.
         ``(("contacts", "none"),)`` for FetchReach); default none: the task's defaults.
+      early_stop: loop structure of the episodes (beyond the paper). ``True`` (default): a
+        rollout is a ``while_loop`` that stops once its episode is over, and an
+        ``eval_success="any"`` evaluation episode once it has succeeded; ``False``: the
+        reference fixed-length scans (every slot step computed, the tail discarded). The same
+        computation (bitwise where the task's step compiles to the same floats in both loop
+        structures, see :mod:`pe_jax.imgep_deep`).
 
     Array leaves (vmap-able):
       lr_actor, lr_critic: Adam step sizes (paper Table 5: 0.001).
@@ -175,45 +179,50 @@ class DeepConfig:
         reference.
     """
 
-    task: str = _static()
-    total_steps: int = _static()
-    eval_every: int = _static()
-    go_limit: int = _static()
-    n_pe: int = _static()
-    n_bins: int = _static()
-    batch_size: int = _static()
-    replay_k: int = _static(4)
-    hidden: tuple[int, ...] = _static((256, 256, 256))
-    n_rollouts_per_cycle: int = _static(2)
-    n_batches: int = _static(40)
-    updates_per_step: float | None = _static(None)
-    buffer_size: int | None = _static(None)
-    buffer_slack: float | None = _static(None)
-    replay: str = _static("slots")
-    imgep: bool = _static(True)
-    pe_rule: str = _static("fixed")
-    max_pe_len: int | None = _static(None)
-    clip_obs: float = _static(200.0)
-    clip_range: float = _static(5.0)
-    norm_eps: float = _static(0.01)
-    eval_success: str = _static("last")
-    n_test_rollouts: int = _static(10)
-    eval_goal_set: bool = _static(True)
-    task_options: tuple[tuple[str, Any], ...] = _static(())
+    task: str = static()
+    total_steps: int = static(check=Int(1))
+    eval_every: int = static(check=Int(1, "total_steps"))
+    go_limit: int = static(check=Int(1))
+    n_pe: int = static(check=Int(0))
+    n_bins: int = static(check=Int(1))
+    batch_size: int = static(check=Int(1))
+    replay_k: int = static(4, Int(0))
+    hidden: tuple[int, ...] = static((256, 256, 256))
+    n_rollouts_per_cycle: int = static(2, Int(1))
+    n_batches: int = static(40, Int(0))
+    updates_per_step: float | None = static(
+        None, Real(0.0, lo_open=True, hi_open=True, optional=True)
+    )
+    buffer_size: int | None = static(None, Int(1, optional=True))
+    buffer_slack: float | None = static(None, Real(0.0, lo_open=True, hi_open=True, optional=True))
+    replay: str = static("slots", Choice(REPLAYS))
+    imgep: bool = static(True, Bool())
+    pe_rule: str = static("fixed", Choice(RULE_NAMES))
+    max_pe_len: int | None = static(None, Int(0, optional=True))
+    clip_obs: float = static(200.0, Real(0.0, lo_open=True))
+    clip_range: float = static(5.0, Real(0.0, lo_open=True))
+    norm_eps: float = static(0.01, Real(0.0, lo_open=True))
+    eval_success: str = static("last", Choice(EVAL_SUCCESS))
+    n_test_rollouts: int = static(10, Int(1))
+    eval_goal_set: bool = static(True, Bool())
+    task_options: tuple[tuple[str, Any], ...] = static(())
+    early_stop: bool = static(True, Bool())
 
-    lr_actor: Any = 1e-3
-    lr_critic: Any = 1e-3
-    gamma: Any = 0.98
-    polyak: Any = 0.95
-    action_l2: Any = 1.0
-    random_eps: Any = 0.01
-    noise_eps: Any = 0.01
-    tau: Any = 0.0
-    post_explore: Any = 1.0
-    pe_quantile: Any = 0.5
-    pe_frontier: Any = 1.0
-    pe_beta: Any = 0.5
-    pe_scale_cap: Any = 2.0
+    # hi_open: an infinite step size, L2 weight or noise scale makes every parameter or
+    # action NaN / inf after the first update; (1/n)^inf is computed as exp(-inf · 0) = NaN
+    lr_actor: Any = leaf(1e-3, Bounds(0.0, math.inf, hi_open=True))
+    lr_critic: Any = leaf(1e-3, Bounds(0.0, math.inf, hi_open=True))
+    gamma: Any = leaf(0.98, Bounds(0.0, 1.0, hi_open=True))
+    polyak: Any = leaf(0.95, Bounds(0.0, 1.0))
+    action_l2: Any = leaf(1.0, Bounds(0.0, math.inf, hi_open=True))
+    random_eps: Any = leaf(0.01, Bounds(0.0, 1.0))
+    noise_eps: Any = leaf(0.01, Bounds(0.0, math.inf, hi_open=True))
+    tau: Any = leaf(0.0, Bounds(0.0, math.inf, hi_open=True))
+    post_explore: Any = leaf(1.0, Bounds(0.0, 1.0))
+    pe_quantile: Any = leaf(0.5, Bounds(0.0, 1.0))
+    pe_frontier: Any = leaf(1.0, Bounds(0.0, math.inf))
+    pe_beta: Any = leaf(0.5, Bounds(0.0, math.inf, hi_open=True))
+    pe_scale_cap: Any = leaf(2.0, Bounds(0.0, math.inf))
 
     @classmethod
     def for_task(cls, task_name: str, **overrides: Any) -> DeepConfig:
@@ -235,55 +244,21 @@ class DeepConfig:
                 f"config field 'task': {self.task!r} is a gridworld; its config is "
                 f"TabularConfig (pe_jax.config picks it)"
             )
-        check_int("total_steps", self.total_steps, 1)
-        check_int("eval_every", self.eval_every, 1, self.total_steps)
+        validate(self)
         check_budget(self.total_steps, self.eval_every)
-        check_int("go_limit", self.go_limit, 1)
-        check_int("n_pe", self.n_pe, 0)
-        check_int("n_bins", self.n_bins, 1)
-        check_int("batch_size", self.batch_size, 1)
-        check_int("replay_k", self.replay_k, 0)
         if not isinstance(self.hidden, tuple) or not self.hidden:
             raise ValueError(f"config field 'hidden' must be a non-empty tuple, got {self.hidden}")
         for h in self.hidden:
             check_int("hidden", h, 1)
-        check_int("n_rollouts_per_cycle", self.n_rollouts_per_cycle, 1)
-        check_int("n_batches", self.n_batches, 0)
-        if self.updates_per_step is not None:
-            if isinstance(self.updates_per_step, bool) or not isinstance(
-                self.updates_per_step, int | float
-            ):
-                raise ValueError(
-                    f"config field 'updates_per_step' must be a number or None, "
-                    f"got {self.updates_per_step!r}"
-                )
-            check_range(
-                "updates_per_step", self.updates_per_step, 0.0, math.inf, lo_open=True,
-                hi_open=True,
-            )  # fmt: skip
-            if self.n_batches < 1:
-                raise ValueError(
-                    "config field 'updates_per_step' needs n_batches >= 1 (the block size)"
-                )
-        if self.buffer_size is not None:
-            check_int("buffer_size", self.buffer_size, 1)
-        for name in ("buffer_slack", "clip_obs", "clip_range", "norm_eps"):  # static floats
-            value = getattr(self, name)
-            if value is not None and (
-                isinstance(value, bool)
-                or not isinstance(value, int | float | np.integer | np.floating)
-            ):
-                raise ValueError(f"config field {name!r} must be a number, got {value!r}")
-        if self.buffer_slack is not None:
-            check_range("buffer_slack", self.buffer_slack, 0.0, lo_open=True, hi_open=True)
-        check_choice("replay", self.replay, REPLAYS)
+        if self.updates_per_step is not None and self.n_batches < 1:
+            raise ValueError(
+                "config field 'updates_per_step' needs n_batches >= 1 (the block size)"
+            )
         if self.replay == "transitions" and self.buffer_slack is not None:
             raise ValueError(
                 "config field 'buffer_slack' sizes episode slots and has no effect with "
                 "replay='transitions' (whose capacity is buffer_size transitions); drop it"
             )
-        check_bool("imgep", self.imgep)
-        check_bool("eval_goal_set", self.eval_goal_set)
         if not isinstance(self.task_options, tuple) or not all(
             isinstance(o, tuple) and len(o) == 2 and isinstance(o[0], str)
             for o in self.task_options
@@ -299,8 +274,7 @@ class DeepConfig:
                 f"config field 'task_options' must hold hashable values (a tuple, not a list), "
                 f"got {self.task_options!r}"
             ) from None
-        check_choice("pe_rule", self.pe_rule, PE_RULES)
-        if self.max_pe_len is None and self.pe_rule == "novelty" and _checkable(self.pe_scale_cap):
+        if self.max_pe_len is None and self.pe_rule == "novelty" and is_concrete(self.pe_scale_cap):
             # the documented default slot of the novelty rule (for ``for_task``, ``replace``
             # and direct construction alike)
             cap = np.asarray(self.pe_scale_cap, np.float64)
@@ -311,41 +285,12 @@ class DeepConfig:
                 )
             slot = math.ceil(self.n_pe * max(1.0, float(np.max(cap))))
             object.__setattr__(self, "max_pe_len", slot)
-        if self.max_pe_len is not None:
-            check_int("max_pe_len", self.max_pe_len, 0)
-            if self.pe_rule == "fixed" and self.max_pe_len < self.n_pe:
-                # the fixed rule is not clipped to the slot (adaptive rules are)
-                raise ValueError(
-                    f"config field 'max_pe_len' = {self.max_pe_len} is below n_pe = {self.n_pe} "
-                    f"with pe_rule='fixed'; raise max_pe_len"
-                )
-        check_choice("eval_success", self.eval_success, EVAL_SUCCESS)
-        check_range("clip_obs", self.clip_obs, 0.0, lo_open=True)
-        check_range("clip_range", self.clip_range, 0.0, lo_open=True)
-        check_range("norm_eps", self.norm_eps, 0.0, lo_open=True)
-        check_int("n_test_rollouts", self.n_test_rollouts, 1)
-        # hi_open: an infinite step size, L2 weight or noise scale makes every parameter
-        # or action NaN / inf after the first update
-        for name, lo, hi, hi_open in (
-            ("lr_actor", 0.0, math.inf, True),
-            ("lr_critic", 0.0, math.inf, True),
-            ("gamma", 0.0, 1.0, True),
-            ("polyak", 0.0, 1.0, False),
-            ("action_l2", 0.0, math.inf, True),
-            ("random_eps", 0.0, 1.0, False),
-            ("noise_eps", 0.0, math.inf, True),
-            ("tau", 0.0, math.inf, True),  # (1/n)^inf is computed as exp(-inf · 0) = NaN
-            ("post_explore", 0.0, 1.0, False),
-            ("pe_quantile", 0.0, 1.0, False),
-            ("pe_frontier", 0.0, math.inf, False),
-            ("pe_beta", 0.0, math.inf, True),
-            ("pe_scale_cap", 0.0, math.inf, False),
-        ):
-            value = getattr(self, name)
-            # a leaf unflattened inside a transformation (tracer, lowering placeholder) is
-            # skipped on its own: it must not switch off the checks of the other leaves
-            if _checkable(value):
-                check_range(name, value, lo, hi, hi_open=hi_open)
+        if self.max_pe_len is not None and self.pe_rule == "fixed" and self.max_pe_len < self.n_pe:
+            # the fixed rule is not clipped to the slot (adaptive rules are)
+            raise ValueError(
+                f"config field 'max_pe_len' = {self.max_pe_len} is below n_pe = {self.n_pe} "
+                f"with pe_rule='fixed'; raise max_pe_len"
+            )
 
     # --- derived values (computed, never written back) ----------------------------------
     @property
@@ -363,6 +308,13 @@ class DeepConfig:
     def pe_slot_len(self) -> int:
         """Post-exploration steps an episode slot holds: ``max_pe_len``, default ``n_pe``."""
         return self.n_pe if self.max_pe_len is None else self.max_pe_len
+
+    def pe_fixed_len(self, go_len: Any) -> Any:
+        """The fixed rule's length, float32: ``n_pe`` whatever the go length (paper Table 5)."""
+        import jax.numpy as jnp
+
+        del go_len
+        return jnp.full((), self.n_pe, jnp.float32)
 
     @property
     def buffer_episodes(self) -> int:

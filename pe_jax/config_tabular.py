@@ -18,7 +18,18 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-from pe_jax.config import check_bool, check_budget, check_choice, check_int, check_range
+from pe_jax.fields import (
+    Bool,
+    Bounds,
+    Choice,
+    Int,
+    check_budget,
+    is_concrete,
+    leaf,
+    static,
+    validate,
+)
+from pe_jax.rules import RULE_NAMES
 
 #: Paper / PROTOCOL §2 settings per task: (go limit T, budget, evaluation interval, layout).
 PAPER_TASKS: dict[str, tuple[int, int, int, str]] = {
@@ -52,19 +63,6 @@ def _task_defaults(task: str) -> tuple[int, int, int, str]:
     return T, total, total // 50, "drawn"
 
 
-def _is_value(x: Any) -> bool:
-    """True for numbers and arrays (validation skips pytree placeholders such as ``None``).
-
-    Python bools are placeholders too: ``custom_vmap`` rebuilds the config with a ``bool``
-    "batched" flag per leaf (``masked_while`` under a vmap over configs).
-    """
-    import jax
-
-    if type(x) is bool:
-        return False
-    return isinstance(x, int | float | np.ndarray | np.generic | jax.Array)
-
-
 @struct.dataclass
 class TabularConfig:
     """Tabular IMGEP with post-exploration and hindsight (the paper's Algorithm 1, tabular).
@@ -79,7 +77,7 @@ class TabularConfig:
       actions: ``"native"`` (MiniGrid's left/right/forward, Q indexed by ``(x, y, dir)``) or
         ``"absolute"`` (four moves E/S/W/N, one env step each; Q indexed by ``(x, y)``, since
         the direction no longer affects any outcome).
-      pe_rule: when and how long to post-explore (:data:`pe_jax.post_explore.PE_RULES`);
+      pe_rule: when and how long to post-explore (:data:`pe_jax.rules.PE_RULES`);
         ``"fixed"`` is the paper's ``ceil(p_pe · l)`` after every reached goal; ``"none"``
         never; adaptive rules ``"quantile"``, ``"frontier"``, ``"novelty"``
         (:mod:`pe_jax.adaptive`).
@@ -142,84 +140,48 @@ class TabularConfig:
         cut at the boundary).
     """
 
-    task: str = struct.field(pytree_node=False, default="MiniGrid-FourRooms-v0")
-    total_steps: int = struct.field(pytree_node=False, default=500_000)
-    eval_every: int = struct.field(pytree_node=False, default=10_000)
-    go_limit: int = struct.field(pytree_node=False, default=100)
-    actions: str = struct.field(pytree_node=False, default="native")
-    pe_rule: str = struct.field(pytree_node=False, default="fixed")
-    max_pe_len: int = struct.field(pytree_node=False, default=50)
-    layout: str = struct.field(pytree_node=False, default="paper")
-    tie_break: str = struct.field(pytree_node=False, default="random")
-    count_start: bool = struct.field(pytree_node=False, default=True)
-    her_unique: bool = struct.field(pytree_node=False, default=False)
-    evaluate: bool = struct.field(pytree_node=False, default=True)
-    sweep_width: int = struct.field(pytree_node=False, default=4)
-    sweep_chunk: int = struct.field(pytree_node=False, default=200)
-    eps: Any = 0.1
-    alpha: Any = 0.1
-    gamma: Any = 0.99
-    tau: Any = 0.0
-    p_pe: Any = 0.5
-    her_fraction: Any = 0.5
-    post_explore: Any = 1.0
-    layout_seed: Any = 0
-    pe_quantile: Any = 0.5
-    pe_frontier: Any = 1.0
-    pe_beta: Any = 0.5
-    pe_scale_cap: Any = 2.0
+    task: str = static("MiniGrid-FourRooms-v0")
+    total_steps: int = static(500_000, Int(1))
+    eval_every: int = static(10_000, Int(1, "total_steps"))
+    go_limit: int = static(100, Int(1))
+    actions: str = static("native", Choice(ACTION_SETS))
+    pe_rule: str = static("fixed", Choice(RULE_NAMES))
+    max_pe_len: int = static(50, Int(0))
+    layout: str = static("paper", Choice(LAYOUTS))
+    tie_break: str = static("random", Choice(TIE_BREAKS))
+    count_start: bool = static(True, Bool())
+    her_unique: bool = static(False, Bool())
+    evaluate: bool = static(True, Bool())
+    sweep_width: int = static(4, Int(1))
+    sweep_chunk: int = static(200, Int(1))
+    # hi_open: tau, p_pe, pe_beta = inf give NaN probabilities, infinite or NaN lengths
+    eps: Any = leaf(0.1, Bounds(0.0, 1.0))
+    alpha: Any = leaf(0.1, Bounds(0.0, 1.0))
+    gamma: Any = leaf(0.99, Bounds(0.0, 1.0))
+    tau: Any = leaf(0.0, Bounds(0.0, math.inf, hi_open=True))
+    p_pe: Any = leaf(0.5, Bounds(0.0, math.inf, hi_open=True))
+    her_fraction: Any = leaf(0.5, Bounds(0.0, 1.0))
+    post_explore: Any = leaf(1.0, Bounds(0.0, 1.0))
+    layout_seed: Any = leaf(0, Bounds(0.0, 2.0**31 - 1, integer=True))
+    pe_quantile: Any = leaf(0.5, Bounds(0.0, 1.0))
+    pe_frontier: Any = leaf(1.0, Bounds(0.0, math.inf))
+    pe_beta: Any = leaf(0.5, Bounds(0.0, math.inf, hi_open=True))
+    pe_scale_cap: Any = leaf(2.0, Bounds(0.0, math.inf))
 
     def __post_init__(self):
         import envs
 
         if self.task not in envs.registered() or not self.task.startswith("MiniGrid-"):
             raise ValueError(f"config field 'task': not a MiniGrid task: {self.task!r}")
-        check_int("total_steps", self.total_steps, 1)
-        check_int("eval_every", self.eval_every, 1, self.total_steps)
+        validate(self)
         check_budget(self.total_steps, self.eval_every)
-        check_int("go_limit", self.go_limit, 1)
-        check_int("max_pe_len", self.max_pe_len, 0)
-        check_int("sweep_width", self.sweep_width, 1)
-        check_int("sweep_chunk", self.sweep_chunk, 1)
-        check_choice("actions", self.actions, ACTION_SETS)
-        from pe_jax.post_explore import PE_RULES
-
-        check_choice("pe_rule", self.pe_rule, tuple(PE_RULES))
-        check_choice("layout", self.layout, LAYOUTS)
         if self.layout == "paper" and self.task != "MiniGrid-FourRooms-v0":
             raise ValueError(
                 f"config field 'layout': 'paper' exists only for MiniGrid-FourRooms-v0, "
                 f"not {self.task!r}; use 'drawn'"
             )
-        check_choice("tie_break", self.tie_break, TIE_BREAKS)
-        for name in ("count_start", "her_unique", "evaluate"):
-            check_bool(name, getattr(self, name))
-        # hi_open: tau, p_pe, pe_beta = inf give NaN probabilities, infinite or NaN lengths
-        for name, lo, hi, hi_open in (
-            ("eps", 0.0, 1.0, False),
-            ("alpha", 0.0, 1.0, False),
-            ("gamma", 0.0, 1.0, False),
-            ("tau", 0.0, math.inf, True),
-            ("p_pe", 0.0, math.inf, True),
-            ("her_fraction", 0.0, 1.0, False),
-            ("post_explore", 0.0, 1.0, False),
-            ("layout_seed", 0.0, 2.0**31 - 1, False),
-            ("pe_quantile", 0.0, 1.0, False),
-            ("pe_frontier", 0.0, math.inf, False),
-            ("pe_beta", 0.0, math.inf, True),
-            ("pe_scale_cap", 0.0, math.inf, False),
-        ):
-            value = getattr(self, name)
-            if _is_value(value):
-                check_range(name, value, lo, hi, hi_open=hi_open)
-        if _is_value(self.layout_seed) and not _is_tracer(self.layout_seed):
-            arr = np.asarray(self.layout_seed)
-            if not np.all(arr == np.round(arr)):
-                raise ValueError(
-                    f"config field 'layout_seed' must be an integer, got {self.layout_seed!r}"
-                )
         fixed_len = self.pe_rule in ("fixed", "quantile", "frontier")  # n_pe = ceil(p_pe · l)
-        if fixed_len and _is_value(self.p_pe) and not _is_tracer(self.p_pe):
+        if fixed_len and is_concrete(self.p_pe):
             need = math.ceil(float(np.max(np.asarray(self.p_pe, np.float64))) * self.go_limit)
             if need > self.max_pe_len:
                 raise ValueError(
@@ -248,7 +210,7 @@ class TabularConfig:
         kw.update(overrides)
         if "max_pe_len" not in kw:
             p_pe = kw.get("p_pe", cls.p_pe)
-            if _is_value(p_pe) and not _is_tracer(p_pe):
+            if is_concrete(p_pe):
                 p_max = float(np.max(np.asarray(p_pe, np.float64)))
                 if kw.get("pe_rule") == "novelty":  # lengths up to pe_scale_cap × the fixed one
                     cap = np.asarray(kw.get("pe_scale_cap", cls.pe_scale_cap), np.float64)
@@ -272,6 +234,18 @@ class TabularConfig:
         return self.go_limit + self.max_pe_len
 
     @property
+    def pe_slot_len(self) -> int:
+        """Post-exploration steps an episode can hold: ``max_pe_len`` (rules are clipped to it)."""
+        return self.max_pe_len
+
+    def pe_fixed_len(self, go_len: Any) -> Any:
+        """The fixed rule's length before rounding, float32: ``p_pe · l`` for ``l`` go steps
+        (``n_pe = ceil(p_pe · l)``, paper Table 4)."""
+        import jax.numpy as jnp
+
+        return jnp.asarray(self.p_pe, jnp.float32) * jnp.asarray(go_len, jnp.float32)
+
+    @property
     def n_actions(self) -> int:
         """Actions of the agent: 3 native (left, right, forward) or 4 absolute moves."""
         return 3 if self.actions == "native" else 4
@@ -280,9 +254,3 @@ class TabularConfig:
     def n_dirs(self) -> int:
         """Directions in the Q-table state index: 4 (native) or 1 (absolute)."""
         return 4 if self.actions == "native" else 1
-
-
-def _is_tracer(x: Any) -> bool:
-    import jax
-
-    return isinstance(x, jax.core.Tracer)

@@ -10,13 +10,58 @@ and then a point uniformly inside it. Visitation entropy (paper Eq. 5):
 
     H = -sum_b p(b) log p(b),   p(b) = n(b) / sum_b' n(b').
 
-All functions are pure and jit-able; ``n_bins`` is static.
+All functions are pure and jit-able; ``n_bins`` is static. :class:`BinnedGoalSpace` wraps
+them in the goal-space interface of :class:`pe_jax.goal_space.GoalSpaceLike`.
 """
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
 import jax.numpy as jnp
+
+from pe_jax.goal_space import GoalSpace
+
+
+class BinnedGoalSpace(NamedTuple):
+    """Visit counts per bin of the goal box: :class:`pe_jax.goal_space.GoalSpaceLike` for
+    continuous goals (a goal is a point, its discrete goal the bin holding it).
+
+    Built where it is used (``n_bins`` is a static Python int, never a traced value).
+    """
+
+    counts: jax.Array  # (n_bins ** goal_dim,) int32 visits per bin
+    low: jax.Array  # (goal_dim,) float32 goal box
+    high: jax.Array  # (goal_dim,) float32
+    n_bins: int  # bins per dimension (static)
+
+    def sample(self, key: jax.Array, tau: jax.Array) -> jax.Array:
+        """A point goal ``(goal_dim,)``: :func:`sample_goal`."""
+        return sample_goal(key, self.counts, tau, self.low, self.high, self.n_bins)
+
+    def add(self, points: jax.Array, mask: Any = True) -> BinnedGoalSpace:
+        """:func:`add_visits` of ``points`` ``(..., goal_dim)`` where ``mask`` ``(...)``."""
+        valid = jnp.broadcast_to(jnp.asarray(mask, bool), points.shape[:-1])
+        counts = add_visits(self.counts, points, valid, self.low, self.high, self.n_bins)
+        return self._replace(counts=counts)
+
+    def index(self, point: jax.Array) -> jax.Array:
+        """Flat bin of ``point``: :func:`bin_index`."""
+        return bin_index(point, self.low, self.high, self.n_bins)
+
+    def coverage(self) -> jax.Array:
+        """:func:`coverage`."""
+        return coverage(self.counts)
+
+    def entropy(self) -> jax.Array:
+        """:func:`entropy`."""
+        return entropy(self.counts)
+
+    def grid(self) -> GoalSpace:
+        """The counts on the bins' grid ``(n_bins,) * goal_dim``, nothing blocked."""
+        dim = int(self.low.shape[0])
+        return GoalSpace(self.counts, blocked=jnp.zeros((self.n_bins,) * dim, bool))
 
 
 def bin_coords(x: jax.Array, low: jax.Array, high: jax.Array, n_bins: int) -> jax.Array:

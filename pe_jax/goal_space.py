@@ -7,14 +7,52 @@ per-cell visit counts ``n`` (``G = {g : n(g) > 0}``). Goals are drawn with
 
 so ``τ = 0`` is uniform over ``G``. The visitation entropy is ``H = -Σ_g p_v(g) log p_v(g)``
 with ``p_v = n / Σ n`` (paper, Eq. 5).
+
+Both goal spaces of the project, the cells here and the bins of continuous tasks
+(:class:`pe_jax.goal_bins.BinnedGoalSpace`), implement one interface,
+:class:`GoalSpaceLike`: ``sample``, ``add``, ``index``, ``coverage``, ``entropy`` and
+``grid`` (the view the post-exploration rules of :mod:`pe_jax.rules` read). The trainers use
+only these methods; the module functions below are their implementations for cells.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
+
+
+@runtime_checkable
+class GoalSpaceLike(Protocol):
+    """The goal-space interface: visit counts over discrete goals (cells or bins)."""
+
+    counts: jax.Array  # (n_goals,) int32 visit counts; the goal space is counts > 0
+
+    def sample(self, key: jax.Array, tau: jax.Array) -> jax.Array:
+        """A goal drawn with ``p(g) ∝ (1/n(g))^τ`` over the visited goals (paper Eq. 3)."""
+        ...
+
+    def add(self, points: jax.Array, mask: Any = True) -> GoalSpaceLike:
+        """The goal space with one visit added per point where ``mask`` holds."""
+        ...
+
+    def index(self, point: jax.Array) -> jax.Array:
+        """Flat int32 index of the discrete goal that holds ``point``."""
+        ...
+
+    def coverage(self) -> jax.Array:
+        """Number of visited goals (int32)."""
+        ...
+
+    def entropy(self) -> jax.Array:
+        """Visitation entropy ``-Σ p log p``, ``p = n / Σ n`` (paper Eq. 5)."""
+        ...
+
+    def grid(self) -> GoalSpace:
+        """The counts with the grid they flatten (``blocked``), for the post-exploration
+        rules."""
+        ...
 
 
 class GoalSpace(NamedTuple):
@@ -23,10 +61,36 @@ class GoalSpace(NamedTuple):
     ``blocked`` (optional) is the grid of the cells, ``(H, W)`` bool, true on cells that can never
     be visited (walls); ``counts`` is its C-order flattening. Only rules that look at the
     neighbourhood of a goal (:func:`pe_jax.adaptive.frontier_rule`) need it.
+
+    Implements :class:`GoalSpaceLike`: a goal and a point are both a flat cell index.
     """
 
     counts: jax.Array  # (n_cells,) int32
     blocked: jax.Array | None = None  # (H, W) bool walls, or None
+
+    def sample(self, key: jax.Array, tau: jax.Array) -> jax.Array:
+        """A goal cell, :func:`sample_goal`."""
+        return sample_goal(key, self, tau)
+
+    def add(self, points: jax.Array, mask: Any = True) -> GoalSpace:
+        """:func:`add_visits` of cell indices ``points``."""
+        return add_visits(self, points, mask)
+
+    def index(self, point: jax.Array) -> jax.Array:
+        """The cell index itself (int32)."""
+        return jnp.asarray(point, jnp.int32)
+
+    def coverage(self) -> jax.Array:
+        """:func:`coverage`."""
+        return coverage(self)
+
+    def entropy(self) -> jax.Array:
+        """:func:`entropy`."""
+        return entropy(self)
+
+    def grid(self) -> GoalSpace:
+        """The goal space itself (its ``blocked`` is the board's walls)."""
+        return self
 
 
 def init(n_cells: int) -> GoalSpace:

@@ -14,12 +14,12 @@ Outline (Algorithm 1 line → function)::
       reachable cell ...................................... _evaluate
 
 Episodes are fixed-length rollouts (``L_max = go_limit + max_pe_len``) with a phase mask; the
-loop over episodes and the Q-sweeps are :func:`pe_jax.agents.tabular_q.masked_while` loops, so
+loop over episodes and the Q-sweeps are :func:`pe_jax.loops.masked_while` loops, so
 ``jax.vmap`` over seeds (and over the float hyper-parameters of the config) never copies the
 Q-table per iteration.
 
-Chunked interface (used by the sweep): :func:`init`, :func:`run_evals`, :func:`final_metrics`;
-:func:`train_tabular` is their composition.
+Implements :class:`pe_jax.contract.Trainer`: :func:`init`, :func:`run_evals`,
+:func:`final_metrics`, and :func:`train`, their composition.
 """
 
 from __future__ import annotations
@@ -32,12 +32,14 @@ import jax.numpy as jnp
 from flax import struct
 
 from pe_jax import goal_space as gsp
-from pe_jax import her
+from pe_jax import her, loops
 from pe_jax.agents import tabular_q
 from pe_jax.agents.tabular_q import Transitions
 from pe_jax.config import check_scalar_leaves
 from pe_jax.config_tabular import TabularConfig
-from pe_jax.post_explore import GO, PAD, decide, next_phase
+from pe_jax.contract import merge_metrics
+from pe_jax.post_explore import GO, PAD, next_phase
+from pe_jax.rules import decide
 
 __all__ = [
     "Trace",
@@ -47,7 +49,7 @@ __all__ = [
     "init",
     "make_task",
     "run_evals",
-    "train_tabular",
+    "train",
 ]
 
 
@@ -174,7 +176,7 @@ def _rollout(
     random action (exploratory go step or post-exploration step), 2 breaks greedy ties
     (:func:`pe_jax.agents.tabular_q.eps_greedy_u`).
 
-    The steps run in a :func:`~pe_jax.agents.tabular_q.masked_while` until the episode is over
+    The steps run in a :func:`~pe_jax.loops.masked_while` until the episode is over
     (under ``vmap``: until every episode of the batch is over); ``active=False`` takes no step.
 
     Returns:
@@ -240,7 +242,7 @@ def _rollout(
         code=jnp.zeros((n_max,), jnp.int32),
     )
     consts = (config, q, trans, u, goal, q_goal, layout.walls)
-    c = tabular_q.masked_while(cond, body, c0, consts)
+    c = loops.masked_while(cond, body, c0, consts)
     # padding steps: the final state, phase PAD
     code = jnp.where(jnp.arange(n_max) < c.t, c.code, c.s * 64)
     phase = code % 4
@@ -275,7 +277,7 @@ def _episode(config: TabularConfig, state: TrainState, active: jax.Array) -> Tra
     """
     task = make_task(config.task)
     key, k_goal, k_roll, k_her = jax.random.split(state.key, 4)
-    goal = gsp.sample_goal(k_goal, gsp.GoalSpace(state.counts), config.tau)
+    goal = gsp.GoalSpace(state.counts).sample(k_goal, config.tau)
     tr, pos, counts = _rollout(
         config, state.q, state.counts, state.layout, state.trans, goal, k_roll, active
     )
@@ -349,7 +351,7 @@ def _train_until(config: TabularConfig, state: TrainState, target: jax.Array) ->
     def body(cs, st, active):
         return _round(cs[0], st, cs[1], active)
 
-    return tabular_q.masked_while(cond, body, state, (config, target))
+    return loops.masked_while(cond, body, state, (config, target))
 
 
 def evaluate(config: TabularConfig, state: TrainState, key: jax.Array) -> jax.Array:
@@ -439,8 +441,8 @@ def _snapshot(config: TabularConfig, state: TrainState, success: jax.Array) -> d
         "env_steps": state.env_steps,
         "episodes": state.episodes,
         "success": jnp.asarray(success, jnp.float32),
-        "coverage": gsp.coverage(gs),
-        "entropy": gsp.entropy(gs),
+        "coverage": gs.coverage(),
+        "entropy": gs.entropy(),
         "visit_counts": state.counts,
         "trace_pos": state.trace.pos,
         "trace_phase": state.trace.phase,
@@ -475,29 +477,31 @@ def run_evals(config: TabularConfig, state: TrainState, n: int) -> tuple[TrainSt
 
 
 def final_metrics(config: TabularConfig, state: TrainState) -> dict:
-    """End-of-run metrics: ``final_env_steps``, ``final_episodes``, ``final_visit_counts``
-    ``(n_cells,)``, ``final_coverage``, ``final_entropy`` and the recorded trace
-    ``final_trace_pos`` / ``final_trace_phase`` / ``final_trace_goal`` / ``final_trace_reached``.
+    """End-of-run metrics, named as in :func:`run_evals`: ``env_steps``, ``episodes``,
+    ``visit_counts`` ``(n_cells,)``, ``coverage``, ``entropy`` and the recorded trace
+    ``trace_pos`` / ``trace_phase`` / ``trace_goal`` / ``trace_reached`` (stored as
+    ``final_<name>`` beside the per-evaluation ones, :func:`pe_jax.contract.merge_metrics`).
     """
     del config
     gs = gsp.GoalSpace(state.counts)
     return {
-        "final_env_steps": state.env_steps,
-        "final_episodes": state.episodes,
-        "final_visit_counts": state.counts,
-        "final_coverage": gsp.coverage(gs),
-        "final_entropy": gsp.entropy(gs),
-        "final_trace_pos": state.trace.pos,
-        "final_trace_phase": state.trace.phase,
-        "final_trace_goal": state.trace.goal,
-        "final_trace_reached": state.trace.reached,
+        "env_steps": state.env_steps,
+        "episodes": state.episodes,
+        "visit_counts": state.counts,
+        "coverage": gs.coverage(),
+        "entropy": gs.entropy(),
+        "trace_pos": state.trace.pos,
+        "trace_phase": state.trace.phase,
+        "trace_goal": state.trace.goal,
+        "trace_reached": state.trace.reached,
     }
 
 
-def train_tabular(config: TabularConfig, key: jax.Array) -> tuple[TrainState, dict]:
+def train(config: TabularConfig, key: jax.Array) -> tuple[TrainState, dict]:
     """The whole run: :func:`init`, :func:`run_evals` over ``config.num_evals`` intervals, then
-    :func:`final_metrics` merged into the per-evaluation metrics. Pure; jit/vmap by the caller.
+    :func:`final_metrics` merged in (``final_env_steps``, ``final_visit_counts``, ...). Pure;
+    jit/vmap by the caller.
     """
     state = init(config, key)
     state, metrics = run_evals(config, state, config.num_evals)
-    return state, {**metrics, **final_metrics(config, state)}
+    return state, merge_metrics(metrics, final_metrics(config, state))

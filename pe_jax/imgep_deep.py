@@ -4,11 +4,11 @@ Outline (Algorithm 1 line -> function):
 
     Initialise G, n (one random episode)       first _cycle -> _rollout(random_policy=True)
     while budget left:                         run_evals -> _interval (while_loop of cycles)
-      g ~ p(g)                                 _cycle -> goal_bins.sample_goal
+      g ~ p(g)                                 _cycle -> BinnedGoalSpace.sample
       s = Env.reset(); go until g reached      _rollout (go phase: actor + exploration noise)
       post-explore n_pe random steps if
         g was reached                          _rollout (phase mask, same while loop)
-      update G, n                              _cycle -> goal_bins.add_visits
+      update G, n                              _add_episodes -> BinnedGoalSpace.add
       store T (+ T_r) in M                     _cycle -> replay.store
       sample a batch, relabel ('future'),      _cycle -> replay.batch_sampler,
         update the agent                                  agents.ddpg.update (n_batches),
@@ -24,15 +24,15 @@ full-length episodes (the reference algorithm).
 Only real steps are computed: a rollout stops once its episode is over (goal-directed
 episodes are often much shorter than their ``slot_len`` slot) and an
 ``eval_success="any"`` evaluation episode once it has succeeded. This is the computation of
-the fixed-length reference scans (private switch ``_EARLY_STOP``) with the discarded steps
-left out: bitwise the same results where XLA compiles the task's step to the same floats in
-both loop structures (the pure-JAX toy task of the tests; PointUMaze, measured). The
+the fixed-length reference scans (``early_stop=False``, a static config field) with the
+discarded steps left out: bitwise the same results where XLA compiles the task's step to the
+same floats in both loop structures (the pure-JAX toy task of the tests; PointUMaze, measured). The
 FetchReach MJX step is rounded differently (~1 ulp) inside a ``while_loop`` than inside the
 reference's ``scan``, as it already is at another ``vmap`` width, and the trajectories then
 drift apart: there runs agree in distribution, not bitwise.
 
-Chunked interface (see :func:`pe_jax.trainer`): ``init``, ``run_evals``, ``final_metrics``;
-``train_deep = init + run_evals(num_evals) + final_metrics``.
+Implements :class:`pe_jax.contract.Trainer`: ``init``, ``run_evals``, ``final_metrics`` and
+``train = init + run_evals(num_evals) + final_metrics``.
 """
 
 from __future__ import annotations
@@ -42,16 +42,13 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
-from pe_jax import adaptive, goal_bins, replay
+from pe_jax import goal_bins, replay, rules
 from pe_jax.agents import ddpg
 from pe_jax.config import check_scalar_leaves
 from pe_jax.config_deep import DeepConfig
-
-# Private switch, read at trace time: ``False`` traces the reference fixed-length rollout and
-# evaluation scans (every slot step computed, the tail discarded) instead of the early-stopping
-# while loops. Same results (the tests compare the two); kept for the tests and benchmarks.
-_EARLY_STOP = True
+from pe_jax.contract import merge_metrics
 
 # --- task access ------------------------------------------------------------------------
 
@@ -97,11 +94,17 @@ def _static(config: DeepConfig) -> _Static:
     )
 
 
+def _space(config: DeepConfig, st: _Static, counts: jax.Array) -> goal_bins.BinnedGoalSpace:
+    """The binned goal space of ``counts`` over the task's goal box."""
+    return goal_bins.BinnedGoalSpace(counts, st.goal_low, st.goal_high, config.n_bins)
+
+
 # --- state ------------------------------------------------------------------------------
 
 
-class TrainState(NamedTuple):
-    """Everything the loop carries between evaluations."""
+@struct.dataclass
+class TrainState:
+    """Everything the loop carries between evaluations (one run, one seed)."""
 
     agent: ddpg.DDPGState
     buffer: replay.ReplayBuffer | replay.FlatBuffer  # see DeepConfig.replay
@@ -161,7 +164,7 @@ def _rollout(
            exploration action of the actor (uniform random for the initial episode);
       pe   ``alive & reached & pe_steps < pe_len & post_explore``: uniform random action;
            ``pe_len = n_pe`` (``pe_rule="fixed"``) or, for the other rules, decided when the
-           goal is reached by :func:`pe_jax.adaptive.decide_bins` from ``counts`` (the bin
+           goal is reached by :func:`pe_jax.rules.decide` from ``counts`` (the bin
            counts before the episode) and the achieved goal (0 when the rule says no).
     ``reached`` turns on when a go step ends within the success threshold of ``goal`` (imgep
     only); ``alive`` starts as ``active`` and turns off after the first step that is in
@@ -212,7 +215,7 @@ def _rollout(
             reached = c.reached
         pe_len = c.pe_len
         if rule_decides:
-            d = adaptive.decide_bins(config, counts, ag_next, st.goal_low, st.goal_high, t + 1)
+            d = rules.decide(config, _space(config, st, counts), ag_next, t + 1)
             pe_len = jnp.where(reached & ~c.reached, jnp.where(d.do_pe, d.n_pe, 0), pe_len)
         alive = valid & ~nxt.info["terminated"]
         out = _StepOut(obs, ag, a, valid, nxt.obs, ag_next)
@@ -226,7 +229,7 @@ def _rollout(
         alive=jnp.asarray(active, bool),
         key=k_steps,
     )
-    if not _EARLY_STOP:  # reference: every slot step computed, the tail discarded
+    if not config.early_stop:  # reference: every slot step computed, the tail discarded
         _, out = jax.lax.scan(step, carry0, jnp.arange(config.slot_len))
         length = jnp.sum(out.valid).astype(jnp.int32)
         # RA: the random episode is labelled with its last achieved goal
@@ -284,13 +287,11 @@ def _add_episodes(
     states_valid = (jnp.arange(config.slot_len + 1)[None, :] <= eps.length[:, None]) & (
         eps.length[:, None] > 0
     )
-    counts = goal_bins.add_visits(
-        state.counts, eps.ag, states_valid, st.goal_low, st.goal_high, config.n_bins
-    )
+    counts = _space(config, st, state.counts).add(eps.ag, states_valid).counts
     buffer = replay.store(state.buffer, eps)
     tr = replay.sample_her_transitions(key, eps, config.slot_len, config.future_p, st.task.success)
     agent = ddpg.update_normalisers(st.spec, state.agent, tr.obs, tr.g)
-    return state._replace(
+    return state.replace(
         agent=agent,
         buffer=buffer,
         counts=counts,
@@ -351,11 +352,8 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
     key, k_goal, k_roll, k_norm, k_learn = jax.random.split(state.key, 5)
     n = config.n_rollouts_per_cycle
     if config.imgep:
-        goals = jax.vmap(
-            lambda k: goal_bins.sample_goal(
-                k, state.counts, config.tau, st.goal_low, st.goal_high, config.n_bins
-            )
-        )(jax.random.split(k_goal, n))
+        space = _space(config, st, state.counts)
+        goals = jax.vmap(lambda k: space.sample(k, config.tau))(jax.random.split(k_goal, n))
     else:
         goals = jnp.zeros((n, st.spec.goal_dim), jnp.float32)  # replaced by the task's goals
     idx = jnp.arange(n)
@@ -370,14 +368,14 @@ def _cycle(config: DeepConfig, st: _Static, c: _IntervalCarry) -> _IntervalCarry
     eps = jax.vmap(
         lambda k, g, r, a: _rollout(config, st, state.agent, k, g, r, a, counts=state.counts)
     )(jax.random.split(k_roll, n), goals, random_ep, active)
-    state = _add_episodes(config, st, state._replace(key=key), eps, k_norm)
+    state = _add_episodes(config, st, state.replace(key=key), eps, k_norm)
     if config.updates_per_step is None:  # the reference: one learning block per cycle
         agent, l_a, l_c = _learn(config, st, state.agent, state.buffer, k_learn)
         l_a, l_c, n_blocks = jnp.sum(l_a), jnp.sum(l_c), jnp.ones((), jnp.int32)
     else:
         agent, l_a, l_c, n_blocks = _paced_learn(config, st, state, k_learn)
     finite = ddpg.params_finite(agent) & jnp.isfinite(l_a) & jnp.isfinite(l_c)
-    state = state._replace(
+    state = state.replace(
         agent=agent, nonfinite=state.nonfinite | ~finite, blocks=state.blocks + n_blocks
     )
     return _IntervalCarry(
@@ -446,7 +444,7 @@ def _eval_episode(
         nxt = st.task.step(s, a)
         return nxt, st.task.success(nxt.info["achieved_goal"], g)
 
-    if config.eval_success == "any" and _EARLY_STOP:
+    if config.eval_success == "any" and config.early_stop:
 
         def body(c: _EvalCarry) -> _EvalCarry:
             nxt, hit = step(c.env_state, None)
@@ -532,15 +530,15 @@ def _interval(config: DeepConfig, st: _Static, state: TrainState) -> tuple[Train
         "env_steps": state.env_steps,
         "success": success,
         "task_success": task_success,
-        "coverage": goal_bins.coverage(state.counts),
-        "entropy": goal_bins.entropy(state.counts),
+        "coverage": _space(config, st, state.counts).coverage(),
+        "entropy": _space(config, st, state.counts).entropy(),
         "actor_loss": c.actor_loss_sum / n_upd,
         "critic_loss": c.critic_loss_sum / n_upd,
         "grad_steps": state.blocks * config.n_batches,
         "replay_transitions": replay.held(state.buffer),
         "nonfinite": state.nonfinite,
     }
-    return state._replace(key=key, n_evals=state.n_evals + 1), metrics
+    return state.replace(key=key, n_evals=state.n_evals + 1), metrics
 
 
 def run_evals(config: DeepConfig, state: TrainState, n: int) -> tuple[TrainState, dict]:
@@ -566,11 +564,11 @@ def final_metrics(config: DeepConfig, state: TrainState) -> dict:
     return {"visit_counts": state.counts.reshape((config.n_bins,) * d)}
 
 
-def train_deep(config: DeepConfig, key: jax.Array) -> tuple[TrainState, dict]:
+def train(config: DeepConfig, key: jax.Array) -> tuple[TrainState, dict]:
     """The whole loop: ``init``, ``config.num_evals`` intervals, final metrics merged in.
 
-    Pure and jit-able; ``jax.jit(jax.vmap(train_deep, in_axes=(None, 0)))`` runs seeds.
+    Pure and jit-able; ``jax.jit(jax.vmap(train, in_axes=(None, 0)))`` runs seeds.
     """
     state = init(config, key)
     state, metrics = run_evals(config, state, config.num_evals)
-    return state, {**metrics, **final_metrics(config, state)}
+    return state, merge_metrics(metrics, final_metrics(config, state))

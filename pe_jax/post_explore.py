@@ -1,7 +1,8 @@
 """When and how long to post-explore (PROTOCOL §1 step 5), as data, never a Python branch.
 
 A *rule* maps ``(goal-space state, goal, go length, config)`` to a decision
-``(do_pe, n_pe)``; :func:`decide` clips ``n_pe`` to the static bound ``config.max_pe_len``.
+``(do_pe, n_pe)``; :func:`pe_jax.rules.decide` applies the rule named by ``config.pe_rule``
+(:data:`pe_jax.rules.PE_RULES`) and clips ``n_pe`` to the static bound ``config.pe_slot_len``.
 Post-exploration then happens only if the goal was reached in the go phase and the episode is
 not over (the loop in :mod:`pe_jax.imgep` checks that). The rollout is a fixed-length scan with
 a phase per step (:data:`PAD`, :data:`GO`, :data:`PE`); :func:`next_phase` is the phase
@@ -9,15 +10,14 @@ machine, so post-exploration is a mask over the rollout.
 
 The paper's rule (:func:`fixed_rule`): after reaching the goal in ``l`` go steps,
 
-    n_pe = ceil(p_pe · l),          do_pe = post_explore ≠ 0.
+    n_pe = ceil(n_fix),          do_pe = post_explore ≠ 0,
 
-New rules register in :data:`PE_RULES` under a name; ``TabularConfig.pe_rule`` selects one
-(statically).
+with the config's fixed length ``n_fix = config.pe_fixed_len(l)``: ``p_pe · l`` for the
+tabular agent, ``n_pe`` for the deep agent. The adaptive rules are in :mod:`pe_jax.adaptive`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -37,29 +37,19 @@ class PEDecision(NamedTuple):
 
 
 def fixed_rule(gs: GoalSpace, goal: jax.Array, go_len: jax.Array, config: Any) -> PEDecision:
-    """The paper's rule: ``n_pe = ceil(p_pe · l)`` random steps whenever post-exploration is on.
+    """The paper's rule: ``n_pe = ceil(n_fix)`` random steps whenever post-exploration is on.
 
     Args:
       gs: the goal space after the go phase (unused by this rule).
-      goal: the reached goal cell (unused).
+      goal: the reached goal (unused).
       go_len: ``l``, number of go steps taken to reach the goal.
-      config: a :class:`pe_jax.config_tabular.TabularConfig` (``p_pe``, ``post_explore``).
+      config: a config with ``post_explore`` and ``pe_fixed_len(l)`` (``ceil(p_pe · l)`` for
+        :class:`pe_jax.config_tabular.TabularConfig`, ``n_pe`` for
+        :class:`pe_jax.config_deep.DeepConfig`).
     """
     del gs, goal
-    l = jnp.asarray(go_len, jnp.float32)
-    n = jnp.ceil(jnp.asarray(config.p_pe, jnp.float32) * l).astype(jnp.int32)
+    n = jnp.ceil(config.pe_fixed_len(go_len)).astype(jnp.int32)
     return PEDecision(do_pe=jnp.asarray(config.post_explore) != 0, n_pe=n)
-
-
-#: Registered rules: name -> ``rule(gs, goal, go_len, config) -> PEDecision``.
-PE_RULES: dict[str, Callable[..., PEDecision]] = {"fixed": fixed_rule}
-
-
-def decide(config: Any, gs: GoalSpace, goal: jax.Array, go_len: jax.Array) -> PEDecision:
-    """Apply ``config.pe_rule``; ``n_pe`` is clipped to ``[0, config.max_pe_len]``."""
-    d = PE_RULES[config.pe_rule](gs, goal, go_len, config)
-    n = jnp.clip(jnp.asarray(d.n_pe, jnp.int32), 0, config.max_pe_len)
-    return PEDecision(do_pe=jnp.asarray(d.do_pe, bool) & (n > 0), n_pe=n)
 
 
 def next_phase(
@@ -97,7 +87,3 @@ def next_phase(
         jnp.int32
     )
     return new_phase, pe_left_new
-
-
-# The adaptive rules (none, quantile, frontier, novelty) register themselves in PE_RULES.
-from pe_jax import adaptive as _adaptive  # noqa: E402, F401

@@ -4,6 +4,7 @@ the whole training run at the parameters' limits (same key, same metrics bitwise
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -13,8 +14,9 @@ import pytest
 
 import pe_jax
 from pe_jax import adaptive
+from pe_jax.goal_bins import BinnedGoalSpace
 from pe_jax.goal_space import GoalSpace
-from pe_jax.post_explore import PE_RULES, decide
+from pe_jax.rules import PE_RULES, RULE_NAMES, decide
 
 FOUR_ROOMS = "MiniGrid-FourRooms-v0"
 
@@ -153,8 +155,13 @@ def test_frontier_needs_the_grid():
 
 
 def test_rules_registered():
-    for name in ("fixed", "none", "quantile", "frontier", "novelty"):
-        assert name in PE_RULES
+    assert RULE_NAMES == ("fixed", "none", "quantile", "frontier", "novelty")
+    assert PE_RULES["novelty"] is adaptive.novelty_rule
+    with pytest.raises(TypeError):  # the registry is read-only: no registration by import
+        PE_RULES["other"] = adaptive.none_rule
+    for cls in (pe_jax.config_tabular.TabularConfig, pe_jax.config_deep.DeepConfig):
+        pe_rule = next(f for f in dataclasses.fields(cls) if f.name == "pe_rule")
+        assert pe_rule.metadata["check"].options == RULE_NAMES
 
 
 # ------------------------------------------------------------------------------------------
@@ -326,7 +333,7 @@ def test_adaptive_rules_change_the_run(runs):
 
 
 # ------------------------------------------------------------------------------------------
-# The deep agent's binned goal space (decide_bins) and its exact reduction
+# The deep agent's binned goal space (the same decide) and its exact reduction
 # ------------------------------------------------------------------------------------------
 
 # 4 × 4 bins over the box [0, 4]^2; bin (i, j) = (dim 0, dim 1), flat index 4·i + j.
@@ -369,11 +376,11 @@ def _toy(**kw):
         ("none", {}, (3.5, 3.5), False, 0),
     ],
 )
-def test_decide_bins_hand_made(rule, params, ag, do_pe, n_pe):
+def test_decide_on_bins_hand_made(rule, params, ag, do_pe, n_pe):
     cfg = _toy(pe_rule=rule, **params)
     low, high = jnp.zeros(2), jnp.full((2,), 4.0)
-    counts = jnp.asarray(BIN_COUNTS.reshape(-1))
-    d = adaptive.decide_bins(cfg, counts, jnp.asarray(ag, jnp.float32), low, high, jnp.int32(7))
+    space = BinnedGoalSpace(jnp.asarray(BIN_COUNTS.reshape(-1)), low, high, 4)
+    d = decide(cfg, space, jnp.asarray(ag, jnp.float32), jnp.int32(7))
     assert bool(d.do_pe) is do_pe
     if do_pe:
         assert int(d.n_pe) == n_pe
@@ -463,3 +470,18 @@ def test_report_verdict_words():
     ivs["final success"] = Interval(-0.05, -0.08, -0.02, 10)
     assert verdict("novelty", ivs).endswith("final success: novelty lower")
     assert verdict("x", {}) == "n/a"
+
+
+def test_goal_space_add_visits_keeps_the_grid():
+    """``add_visits`` rebuilt the ``GoalSpace`` from the counts alone, dropping ``blocked``, so
+    the frontier rule refused the updated goal space ("needs the goal space's grid")."""
+    from pe_jax import adaptive, goal_space
+
+    blocked = jnp.array([[False, False, True], [False, False, False]])
+    gs = goal_space.GoalSpace(jnp.zeros(6, jnp.int32), blocked=blocked)
+    gs2 = goal_space.add_visits(gs, jnp.array([0, 0, 4]), jnp.array([True, True, False]))
+    np.testing.assert_array_equal(gs2.counts, [2, 0, 0, 0, 0, 0])
+    assert gs2.blocked is blocked
+    cfg = pe_jax.config(FOUR_ROOMS, pe_rule="frontier", pe_frontier=2.0)
+    d = adaptive.frontier_rule(gs2, jnp.int32(0), jnp.int32(4), cfg)  # neighbours 1, 3 free, new
+    assert bool(d.do_pe) and int(d.n_pe) == 2

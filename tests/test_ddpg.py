@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -215,20 +213,6 @@ def test_one_step_goal_bandit_learns_known_value():
 # --- early-stopping rollout / evaluation against the reference fixed-length scans ---------
 
 
-@contextlib.contextmanager
-def _loops(early_stop: bool = False):
-    """Trace ``imgep_deep`` with its private switch set: by default the reference
-    fixed-length scans."""
-    from pe_jax import imgep_deep
-
-    old = imgep_deep._EARLY_STOP
-    imgep_deep._EARLY_STOP = early_stop
-    try:
-        yield
-    finally:
-        imgep_deep._EARLY_STOP = old
-
-
 def _stack_configs(cfgs):
     """One config whose array leaves are stacked over ``cfgs`` (static fields equal)."""
     return jax.tree.map(lambda *v: jnp.stack([jnp.asarray(x) for x in v]), *cfgs)
@@ -247,18 +231,16 @@ def assert_same_training(cfgs, keys):
     and final state bitwise equal; the replay slots equal on their valid part (states ``t <=
     length``, actions ``t < length``) and zero after it (the reference keeps discarded steps
     there, which nothing reads). Returns the stored lengths ``(lanes, E)`` and the metrics."""
-    with _loops(early_stop=True):
-        new_state, new_m = _train_lanes(cfgs, keys)
-    with _loops():
-        ref_state, ref_m = _train_lanes(cfgs, keys)
+    new_state, new_m = _train_lanes([c.replace(early_stop=True) for c in cfgs], keys)
+    ref_state, ref_m = _train_lanes([c.replace(early_stop=False) for c in cfgs], keys)
     assert new_m.keys() == ref_m.keys()
     for k in ref_m:
         np.testing.assert_array_equal(np.asarray(new_m[k]), np.asarray(ref_m[k]), err_msg=k)
     nd, rd = new_state.buffer.data, ref_state.buffer.data
-    rest_new = new_state._replace(
+    rest_new = new_state.replace(
         buffer=new_state.buffer._replace(data=nd._replace(obs=None, ag=None, actions=None))
     )
-    rest_ref = ref_state._replace(
+    rest_ref = ref_state.replace(
         buffer=ref_state.buffer._replace(data=rd._replace(obs=None, ag=None, actions=None))
     )
     leaves_new, tree_new = jax.tree.flatten(rest_new)

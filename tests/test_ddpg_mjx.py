@@ -86,7 +86,6 @@ def test_early_stop_rollout_mjx(task, spread):
     import jax.numpy as jnp
 
     from pe_jax import imgep_deep
-    from tests.test_ddpg import _loops
 
     cfg = pe_jax.config(task, hidden=(32, 32))
     st = imgep_deep._static(cfg)
@@ -105,12 +104,11 @@ def test_early_stop_rollout_mjx(task, spread):
         return imgep_deep._rollout(c, st, a, k, g, jnp.zeros((), bool), jnp.ones((), bool))
 
     args = (agent, keys, goals, pe)
-    with _loops(early_stop=True):
-        new = jax.jit(jax.vmap(roll, in_axes=(None, 0, 0, 0, 0)))(cfg, *args)
-    with _loops():
-        f = jax.jit(jax.vmap(roll, in_axes=(None, 0, 0, 0, 0)))
-        ref = f(cfg, *args)
-        ref2 = f(cfg, *jax.tree.map(lambda x: x[:2], args))
+    f = jax.jit(jax.vmap(roll, in_axes=(None, 0, 0, 0, 0)))
+    new = f(cfg.replace(early_stop=True), *args)
+    ref_cfg = cfg.replace(early_stop=False)
+    ref = f(ref_cfg, *args)
+    ref2 = f(ref_cfg, *jax.tree.map(lambda x: x[:2], args))
     L = np.asarray(ref.length)
     np.testing.assert_array_equal(np.asarray(new.length), L)
     print(task, "lengths", L)

@@ -1,7 +1,8 @@
-"""Review of the public API: defects a user would hit (each test failed before its fix).
+"""Bad input gets a clear error naming the field: configs, trainers given a swept leaf, the
+gymnasium adapter and the gridworld's options.
 
-Fast (no MJX task is compiled): configs are only built, the trainers run on tiny gridworld
-or toy configs, and the library functions are compared with NumPy references.
+Fast (no MJX task is compiled): configs are only built and the trainers run on tiny
+gridworld or toy configs.
 """
 
 from __future__ import annotations
@@ -198,62 +199,6 @@ def test_gridworld_max_steps_must_be_a_positive_int(bad):
     with pytest.raises(ValueError, match="max_steps must be a positive int"):
         envs.make("MiniGrid-LavaGapS5-v0", max_steps=bad)
     assert envs.make("MiniGrid-LavaGapS5-v0", max_steps=np.int64(7)).max_steps == 7
-
-
-# --- library functions against NumPy references ------------------------------------------
-
-
-def test_tabular_sweep_touches_only_the_goals_slice_and_matches_numpy():
-    """The module docstring said a sweep for goal ``g`` works on ``Q[:, g, :]``; the table is
-    goal-major, ``Q[g, s, a]`` (``init`` gives ``(n_goals, n_states, n_actions)``), so it is
-    ``Q[g]``. Reference: the update of the module docstring, one ``t`` after another."""
-    from pe_jax.agents import tabular_q
-    from pe_jax.post_explore import GO
-
-    rng = np.random.default_rng(0)
-    n_goals, n_states, n_actions, L = 5, 8, 3, 12
-    s = rng.integers(0, n_states, L + 1)
-    tr = tabular_q.Transitions(
-        s_tm1=jnp.asarray(s[:-1], jnp.int32),
-        a_tm1=jnp.asarray(rng.integers(0, n_actions, L), jnp.int32),
-        s_t=jnp.asarray(s[1:], jnp.int32),
-        cell_t=jnp.asarray(rng.integers(0, n_goals, L), jnp.int32),
-        terminal_t=jnp.asarray(rng.random(L) < 0.1),
-        phase=jnp.full((L,), GO, jnp.int32),
-    )
-    q0 = jnp.asarray(rng.random((n_goals, n_states, n_actions)), jnp.float32)
-    g, t_end, alpha, gamma = 2, 9, 0.3, 0.9
-    lanes = tabular_q.SweepLanes(
-        goal=jnp.array([g], jnp.int32),
-        t_end=jnp.array([t_end], jnp.int32),
-        repeats=jnp.ones(1, jnp.int32),
-    )
-    q1 = np.asarray(tabular_q.sweep(q0, tr, lanes, alpha, gamma, width=2))
-    ref = np.asarray(q0, np.float64).copy()
-    for t in range(t_end + 1):
-        r = float(tr.cell_t[t] == g)
-        d = r or bool(tr.terminal_t[t])
-        target = r + gamma * (1 - d) * ref[g, int(tr.s_t[t])].max()
-        i = (g, int(tr.s_tm1[t]), int(tr.a_tm1[t]))
-        ref[i] += alpha * (target - ref[i])
-    others = [k for k in range(n_goals) if k != g]
-    np.testing.assert_array_equal(q1[others], np.asarray(q0)[others])
-    np.testing.assert_allclose(q1[g], ref[g], rtol=1e-5, atol=1e-6)
-
-
-def test_goal_space_add_visits_keeps_the_grid():
-    """``add_visits`` rebuilt the ``GoalSpace`` from the counts alone, dropping ``blocked``, so
-    the frontier rule refused the updated goal space ("needs the goal space's grid")."""
-    from pe_jax import adaptive, goal_space
-
-    blocked = jnp.array([[False, False, True], [False, False, False]])
-    gs = goal_space.GoalSpace(jnp.zeros(6, jnp.int32), blocked=blocked)
-    gs2 = goal_space.add_visits(gs, jnp.array([0, 0, 4]), jnp.array([True, True, False]))
-    np.testing.assert_array_equal(gs2.counts, [2, 0, 0, 0, 0, 0])
-    assert gs2.blocked is blocked
-    cfg = pe_jax.config(TAB, pe_rule="frontier", pe_frontier=2.0)
-    d = adaptive.frontier_rule(gs2, jnp.int32(0), jnp.int32(4), cfg)  # neighbours 1, 3 free, new
-    assert bool(d.do_pe) and int(d.n_pe) == 2
 
 
 def test_deep_task_options_must_be_hashable():

@@ -11,7 +11,7 @@ import pytest
 
 import pe_jax
 from pe_jax import goal_space as gsp
-from pe_jax import her, imgep
+from pe_jax import her, imgep, loops
 from pe_jax.agents import tabular_q
 from pe_jax.agents.tabular_q import SweepLanes, Transitions
 from pe_jax.post_explore import GO, PAD, PE
@@ -177,13 +177,13 @@ def test_folded_gather_and_scatters_under_nested_vmap():
     ok = jnp.minimum(idx, 9)
     nested = lambda f: jax.jit(jax.vmap(jax.vmap(f)))  # noqa: E731
     np.testing.assert_array_equal(
-        nested(tabular_q.take)(x, ok), jax.vmap(jax.vmap(lambda a, i: a[i]))(x, ok)
+        nested(loops.take)(x, ok), jax.vmap(jax.vmap(lambda a, i: a[i]))(x, ok)
     )
     np.testing.assert_array_equal(
-        jax.vmap(tabular_q.take, in_axes=(None, 0))(x[0, 0], ok[0]), x[0, 0][ok[0]]
+        jax.vmap(loops.take, in_axes=(None, 0))(x[0, 0], ok[0]), x[0, 0][ok[0]]
     )
     for name in ("add", "set", "min"):
-        f = getattr(tabular_q, f"{name}_at")
+        f = getattr(loops, f"{name}_at")
 
         def ref(a, i, v, name=name):
             return getattr(a.at[i], name)(v, mode="drop")
@@ -194,7 +194,7 @@ def test_folded_gather_and_scatters_under_nested_vmap():
             np.testing.assert_array_equal(f(x[1, 2], idx[1, 2], vals[1, 2]), want[1, 2])
     uniq = jnp.asarray(np.stack([rng.permutation(12)[:6] for _ in range(6)]).reshape(2, 3, 6))
     np.testing.assert_array_equal(
-        nested(tabular_q.set_at)(x, uniq, vals),
+        nested(loops.set_at)(x, uniq, vals),
         jax.vmap(jax.vmap(lambda a, i, v: a.at[i].set(v, mode="drop")))(x, uniq, vals),
     )
 
@@ -434,8 +434,8 @@ def test_chunked_equals_unchunked(fourrooms_runs):
     for k in chunks[0]:
         got = np.concatenate([c[k] for c in chunks])
         np.testing.assert_array_equal(got, ref[k], err_msg=k)
-    for k in fin:
-        np.testing.assert_array_equal(np.asarray(fin[k]), np.asarray(ref[k]), err_msg=k)
+    for k in fin:  # train stores the final metrics as final_<name> beside the per-eval ones
+        np.testing.assert_array_equal(np.asarray(fin[k]), np.asarray(ref[f"final_{k}"]), err_msg=k)
 
 
 def test_drawn_layout_depends_on_layout_seed_only():
@@ -450,3 +450,41 @@ def test_drawn_layout_depends_on_layout_seed_only():
     from envs.gridworld import FOUR_ROOMS_PAPER
 
     np.testing.assert_array_equal(imgep.initial_layout(fr).walls, FOUR_ROOMS_PAPER.walls)
+
+
+def test_tabular_sweep_touches_only_the_goals_slice_and_matches_numpy():
+    """The module docstring said a sweep for goal ``g`` works on ``Q[:, g, :]``; the table is
+    goal-major, ``Q[g, s, a]`` (``init`` gives ``(n_goals, n_states, n_actions)``), so it is
+    ``Q[g]``. Reference: the update of the module docstring, one ``t`` after another."""
+    from pe_jax.agents import tabular_q
+    from pe_jax.post_explore import GO
+
+    rng = np.random.default_rng(0)
+    n_goals, n_states, n_actions, L = 5, 8, 3, 12
+    s = rng.integers(0, n_states, L + 1)
+    tr = tabular_q.Transitions(
+        s_tm1=jnp.asarray(s[:-1], jnp.int32),
+        a_tm1=jnp.asarray(rng.integers(0, n_actions, L), jnp.int32),
+        s_t=jnp.asarray(s[1:], jnp.int32),
+        cell_t=jnp.asarray(rng.integers(0, n_goals, L), jnp.int32),
+        terminal_t=jnp.asarray(rng.random(L) < 0.1),
+        phase=jnp.full((L,), GO, jnp.int32),
+    )
+    q0 = jnp.asarray(rng.random((n_goals, n_states, n_actions)), jnp.float32)
+    g, t_end, alpha, gamma = 2, 9, 0.3, 0.9
+    lanes = tabular_q.SweepLanes(
+        goal=jnp.array([g], jnp.int32),
+        t_end=jnp.array([t_end], jnp.int32),
+        repeats=jnp.ones(1, jnp.int32),
+    )
+    q1 = np.asarray(tabular_q.sweep(q0, tr, lanes, alpha, gamma, width=2))
+    ref = np.asarray(q0, np.float64).copy()
+    for t in range(t_end + 1):
+        r = float(tr.cell_t[t] == g)
+        d = r or bool(tr.terminal_t[t])
+        target = r + gamma * (1 - d) * ref[g, int(tr.s_t[t])].max()
+        i = (g, int(tr.s_tm1[t]), int(tr.a_tm1[t]))
+        ref[i] += alpha * (target - ref[i])
+    others = [k for k in range(n_goals) if k != g]
+    np.testing.assert_array_equal(q1[others], np.asarray(q0)[others])
+    np.testing.assert_allclose(q1[g], ref[g], rtol=1e-5, atol=1e-6)
