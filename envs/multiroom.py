@@ -305,20 +305,34 @@ class _Chain(struct.PyTreeNode):
     i: jax.Array  # () int32, attempts so far
 
 
+def _uniform(bits: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """Integers on ``[lo, hi)`` from random words ``bits`` (uint32): ``lo + bits mod (hi - lo)``.
+
+    The spans here are at most 25, so the modulo bias is below ``25 / 2^32``, far under
+    anything measurable.
+    """
+    lo = jnp.asarray(lo, jnp.int32)
+    span = jnp.maximum(jnp.asarray(hi, jnp.int32) - lo, 1).astype(jnp.uint32)
+    return lo + (bits % span).astype(jnp.int32)
+
+
 def _attempt(key: jax.Array, c: _Chain, num_rooms: int, max_room: int) -> _Chain:
     """One placement attempt: draw room ``k`` (from scratch or through a new exit door of
     room ``k - 1``), keep it if it fits, else count the failure (restart after 8)."""
-    k_size, k_first, k_wall, k_along, k_lat = jax.random.split(jax.random.fold_in(key, c.i), 5)
-    sx, sy = jax.random.randint(k_size, (2,), MIN_ROOM, max_room + 1)
-    first = jax.random.randint(k_first, (2,), 0, SIZE - 2)  # MiniGrid draws both from width
+    # one hash per attempt: words 0-1 sizes, 2-3 first corner, 4 exit wall, 5 door offset
+    # along the exit wall, 6 the new room's offset along its entry wall
+    bits = jax.random.bits(jax.random.fold_in(key, c.i), (7,), jnp.uint32)
+    sx = _uniform(bits[0], MIN_ROOM, max_room + 1)
+    sy = _uniform(bits[1], MIN_ROOM, max_room + 1)
+    first = _uniform(bits[2:4], 0, SIZE - 2)  # MiniGrid draws both from the width
     prev = jnp.maximum(c.k - 1, 0)
     px, py = c.top[prev, 0], c.top[prev, 1]
     psx, psy = c.size[prev, 0], c.size[prev, 1]
     # exit wall uniform over the three walls other than the entry wall of room k - 1
-    j = jax.random.randint(k_wall, (), 0, 3)
+    j = _uniform(bits[4], 0, 3)
     exit_wall = j + (j >= c.entry_wall[prev]).astype(jnp.int32)
     horizontal = (exit_wall == 1) | (exit_wall == 3)  # south / north wall: door varies in x
-    along = jax.random.randint(k_along, (), 1, jnp.where(horizontal, psx, psy) - 1)
+    along = _uniform(bits[5], 1, jnp.where(horizontal, psx, psy) - 1)
     dx = jnp.select(
         [exit_wall == 0, exit_wall == 2], [px + psx - 1, px], default=px + along
     ).astype(jnp.int32)
@@ -327,7 +341,7 @@ def _attempt(key: jax.Array, c: _Chain, num_rooms: int, max_room: int) -> _Chain
     ).astype(jnp.int32)
     entry = (exit_wall + 2) % 4
     # the door sits at a uniform non-corner cell of the new room's entry wall
-    lat = jax.random.randint(k_lat, (), 0, jnp.where(horizontal, sx, sy) - 2)
+    lat = _uniform(bits[6], 0, jnp.where(horizontal, sx, sy) - 2)
     tx = jnp.select([entry == 0, entry == 2], [dx - sx + 1, dx], default=dx - sx + 2 + lat)
     ty = jnp.select([entry == 1, entry == 3], [dy - sy + 1, dy], default=dy - sy + 2 + lat)
     is_first = c.k == 0
@@ -361,9 +375,9 @@ def _attempt(key: jax.Array, c: _Chain, num_rooms: int, max_room: int) -> _Chain
     return jax.tree.map(lambda a, b: jnp.where(ok, a, b), placed, failed)
 
 
-def _interior_cell(key: jax.Array, top: jax.Array, size: jax.Array) -> jax.Array:
+def _interior_cell(bits: jax.Array, top: jax.Array, size: jax.Array) -> jax.Array:
     """A cell ``(x, y)`` uniform over the interior of the room at ``top`` of ``size``."""
-    return (top + 1 + jax.random.randint(key, (2,), 0, size - 2)).astype(jnp.int32)
+    return (top + 1 + _uniform(bits, 0, size - 2)).astype(jnp.int32)
 
 
 def draw_multiroom_with_status(
@@ -377,7 +391,8 @@ def draw_multiroom_with_status(
       valid board); the tests check that this never happens over many keys.
     """
     n = num_rooms
-    k_rooms, k_agent, k_dir, k_goal = jax.random.split(key, 4)
+    k_rooms, k_place = jax.random.split(key)
+    bits = jax.random.bits(k_place, (5,), jnp.uint32)  # agent (x, y), direction, goal (x, y)
     c0 = _Chain(
         top=jnp.zeros((n, 2), jnp.int32),
         size=jnp.full((n, 2), MIN_ROOM, jnp.int32),
@@ -402,14 +417,14 @@ def draw_multiroom_with_status(
     walls = jnp.any(border, axis=0)
     doors = c.doors[: n - 1]
     walls = walls.at[doors[:, 1], doors[:, 0]].set(False)
-    start = _interior_cell(k_agent, c.top[0], c.size[0])
-    goal = _interior_cell(k_goal, c.top[n - 1], c.size[n - 1])
+    start = _interior_cell(bits[0:2], c.top[0], c.size[0])
+    goal = _interior_cell(bits[3:5], c.top[n - 1], c.size[n - 1])
     layout = MultiRoomLayout(
         walls=walls,
         lava=jnp.zeros((SIZE, SIZE), bool),
         goal=goal,
         start_pos=start,
-        start_dir=jax.random.randint(k_dir, (), 0, 4).astype(jnp.int32),
+        start_dir=_uniform(bits[2], 0, 4),
         doors=doors,
         room_top=c.top,
         room_size=c.size,

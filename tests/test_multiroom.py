@@ -267,10 +267,16 @@ def minigrid_cached(name: str, n: int):
     return _CACHE[(name, n)]
 
 
-def jax_boards(name: str, n: int, seed: int = 2024, draw=None):
-    draw = envs.make(name).draw_layout if draw is None else draw
+def jax_boards(name: str, n: int, seed: int = 2024, max_room_size: int | None = None):
+    """``n`` boards of the JAX sampler (every draw must succeed); ``max_room_size`` overrides
+    the task's (a mutant)."""
+    task = envs.make(name)
+    size = task.max_room_size if max_room_size is None else max_room_size
+    draw = lambda k: mr.draw_multiroom_with_status(k, task.num_rooms, size)  # noqa: E731
     keys = jax.random.split(jax.random.key(seed), n)
-    return jax.tree.map(np.asarray, jax.jit(jax.vmap(draw))(keys))
+    boards, _, ok = jax.tree.map(np.asarray, jax.jit(jax.vmap(draw))(keys))
+    assert ok.all(), f"{name}: {int((~ok).sum())} failed draws"
+    return boards
 
 
 def exit_walls(b) -> tuple[np.ndarray, np.ndarray]:
@@ -394,32 +400,45 @@ def test_rejects_room_sizes_one_short():
     """N6 rooms drawn with sides ``U{4..9}`` instead of ``U{4..10}``."""
     name = TASKS[3]
     n = N_BOARDS[name]
-    got = jax_boards(name, n, seed=3, draw=lambda k: mr.draw_multiroom(k, 6, 9))
+    got = jax_boards(name, n, seed=3, max_room_size=9)
     failures = compare(minigrid_cached(name, n), got)
     assert any(k.startswith("size_") for k in failures)
 
 
 def test_rejects_fewer_tries_per_room(monkeypatch):
-    """Room ``k`` gets 1 attempt at its successor instead of MiniGrid's 8."""
+    """Room ``k`` gets 2 attempts at its successor instead of MiniGrid's 8."""
     name = TASKS[3]
     n = N_BOARDS[name]
-    monkeypatch.setattr(mr, "TRIES_PER_ROOM", 1)
-    got = jax_boards(name, n, seed=5, draw=lambda k: mr.draw_multiroom(k, 6, 10))
-    failures = compare(minigrid_cached(name, n), got)
+    monkeypatch.setattr(mr, "TRIES_PER_ROOM", 2)
+    failures = compare(minigrid_cached(name, n), jax_boards(name, n, seed=5))
     assert failures
 
 
-@pytest.mark.parametrize("name", TASKS)
-def test_sampler_never_fails(name):
-    """The bounded rejection loop completes a chain on every one of 20000 keys, far below
-    its bound."""
+def sampler_outcomes(name: str, n: int, seed: int):
     task = envs.make(name)
     draw = jax.jit(
         jax.vmap(lambda k: mr.draw_multiroom_with_status(k, task.num_rooms, task.max_room_size))
     )
-    _, attempts, ok = draw(jax.random.split(jax.random.key(11), 20000))
-    assert np.asarray(ok).all(), f"{name}: {int((~np.asarray(ok)).sum())} failed draws"
-    assert int(np.max(attempts)) < mr.MAX_ATTEMPTS // 4
+    _, attempts, ok = draw(jax.random.split(jax.random.key(seed), n))
+    return np.asarray(attempts), np.asarray(ok)
+
+
+@pytest.mark.parametrize("name", [TASKS[1], TASKS[3]])
+def test_sampler_never_fails(name):
+    """The bounded rejection loop completes a chain on every one of 20000 keys, far below
+    its bound (the six-room tasks need the most attempts; the distribution tests check the
+    others' draws too)."""
+    attempts, ok = sampler_outcomes(name, 20000, seed=11)
+    assert ok.all(), f"{name}: {int((~ok).sum())} failed draws"
+    assert attempts.max() < mr.MAX_ATTEMPTS // 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", TASKS)
+def test_sampler_never_fails_many_keys(name):
+    attempts, ok = sampler_outcomes(name, 200000, seed=12)
+    assert ok.all(), f"{name}: {int((~ok).sum())} failed draws"
+    assert attempts.max() < mr.MAX_ATTEMPTS // 4
 
 
 # ---------------------------------------------------------------------------------------
