@@ -543,6 +543,30 @@ def test_static_facts():
     assert set(TASKS) <= set(envs.registered())
 
 
+def test_checked_task_and_gym_adapter():
+    """The shared wrappers take the task: ``envs.make(checked=True)`` refuses a bad action,
+    ``GymAdapter`` steps it like MiniGrid (toggle, then forward through the door)."""
+    from envs.gym_adapter import GymAdapter
+
+    name = TASKS[0]
+    checked = envs.make(name, checked=True)
+    s = checked.reset(jax.random.key(0))
+    with pytest.raises(ValueError, match="integer"):
+        checked.step(s, 2.5)
+    env = minigrid_env(name)
+    env.reset(seed=3)
+    layout = mr.MultiRoomLayout.from_minigrid(env)
+    acts = with_toggles(layout, shortest_path(layout, tuple(np.asarray(layout.goal))))
+    adapter = GymAdapter(envs.make(name))
+    adapter.reset(options={"layout": layout})
+    for a in acts:
+        obs, r, term, trunc, _ = adapter.step(a)
+        _, r_ref, term_ref, trunc_ref, _ = env.step(a)
+        assert tuple(obs) == (*env.agent_pos, env.agent_dir)
+        assert (r, term, trunc) == pytest.approx((r_ref, term_ref, trunc_ref))
+    assert term and r > 0
+
+
 def test_bad_options_raise():
     with pytest.raises(ValueError, match="unknown options"):
         envs.make("MiniGrid-MultiRoom-N6-v0", colour="red")
