@@ -9,12 +9,18 @@ arms and colours) this reads the matching results files under ``--results`` (def
 ``results/``) and writes ``<out>/<figure>.png`` and ``<out>/<figure>.pdf`` (default
 ``figures/``). Nothing is recomputed and no JAX code runs.
 
+A figure that lacks some of its arms (no results file, an unreadable one, a run not
+finished) is drawn with the arms there are, names the missing ones in red below its panels
+and on stderr, and the exit status is 1; with ``--partial`` it is 0. No figure to draw at all
+(an empty results folder) is exit status 1 too.
+
 ``--partial`` previews a sweep that is still running: the curves figures also show the arms
 that have only a checkpoint so far, or are being redone for a new spec over an old results file
 (``<config>/<task>__<arm>.npz.ckpt``, see
 :mod:`experiments.checkpoint`), up to their last checkpointed evaluation and labelled
-``k/n evals``; they are written to ``figures/partial/`` by default, never over the figures of
-finished results.
+``k/n evals``, and the arms run in parts (``--shard``) of which only some parts are done, with
+the runs of those parts, labelled ``k/P parts``; they are written to ``figures/partial/`` by
+default, never over the figures of finished results.
 
 Figure kinds:
 
@@ -32,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -39,11 +46,27 @@ import numpy as np
 
 from experiments import checkpoint as C
 from experiments import results as R
-from experiments.specs import CONFIG_DIR, load_configs, run_config_of, stale_fields
+from experiments.specs import (
+    CONFIG_DIR,
+    arm_labels,
+    figure_arms,
+    load_configs,
+    run_config_of,
+    stale_fields,
+    why_missing,
+)
 from experiments.stats import mean_and_se
 
 FORMATS = ("png", "pdf")
+#: Exit status of ``python -m experiments.plot`` / ``report`` when results are missing or
+#: unreadable (without ``--partial``), or when there is nothing to draw.
+EXIT_MISSING = 1
 DEFAULT_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def _stderr(line: str) -> None:
+    """Print a warning line to stderr."""
+    print(line, file=sys.stderr, flush=True)
 
 
 def _plt():
@@ -119,6 +142,8 @@ def _curve_label(style: dict, r: R.Results, n: int) -> str:
     config's (:func:`mark_stale`)."""
     part = r.meta.get("partial")
     extra = f", {part[0]}/{part[1]} evals" if part else ""
+    parts = r.meta.get("partial_parts")
+    extra += f", {parts[0]}/{parts[1]} parts" if parts else ""
     stale = r.meta.get("stale")
     if stale is not None:
         extra += f", other spec: {', '.join(stale)}" if stale else ", other runs or seeds"
@@ -157,7 +182,9 @@ def mark_stale(
 # --------------------------------------------------------------------------------------------
 
 
-def draw_curves(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list[Path]:
+def draw_curves(
+    cfg: dict, run_cfg: dict, res: dict, out: Path, notes: Sequence[str] = ()
+) -> list[Path]:
     """One panel per task: ``cfg["plot"]["metric"]`` vs env steps, mean ± SE per arm."""
     plt = _plt()
     metric = cfg["plot"].get("metric", "success")
@@ -190,7 +217,11 @@ def draw_curves(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list[Path]:
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
-    _title(fig, cfg, width_in=4.2 * ncols)
+    caption = (
+        "Lines: mean over the n runs of each arm (n in the legend); shaded bands: ± one "
+        "standard error of that mean (sample standard deviation / √n)."
+    )
+    _title(fig, cfg, width_in=4.2 * ncols, notes=notes, caption=caption)
     return _save(fig, out, cfg["name"])
 
 
@@ -273,7 +304,9 @@ def _style_board(ax, shape):
     ax.set_ylim(shape[0] - 0.5, -0.5)
 
 
-def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list[Path]:
+def draw_traces_heatmaps(
+    cfg: dict, run_cfg: dict, res: dict, out: Path, notes: Sequence[str] = ()
+) -> list[Path]:
     """Fig. 4: a trace per arm (top row) and the visit heat map near ``at_steps`` (bottom)."""
     plt = _plt()
     from matplotlib import colors
@@ -286,6 +319,8 @@ def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list
         return []
     fig, axes = plt.subplots(2, len(arms), figsize=(3.6 * len(arms), 7.0), squeeze=False)
     letters = "abcdefgh"
+    shown: list[int] = []  # env steps of the evaluation drawn, per arm
+    smoke = False
     for j, a in enumerate(arms):
         r = res[(task, a["name"])]
         label = a.get("label", a["name"])
@@ -293,6 +328,8 @@ def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list
         runs = _selected_runs(r, spec.get("select", {}))
         k = nearest_eval(r.arrays["env_steps"][runs], spec.get("at_steps", np.inf))
         steps = int(np.round(r.arrays["env_steps"][runs, k].mean()))
+        shown.append(steps)
+        smoke |= bool(r.meta.get("spec", {}).get("smoke"))
         # --- trace ---
         ax = axes[0, j]
         _board_image(ax, r, shape)
@@ -347,7 +384,9 @@ def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list
             fontsize=9,
         )
         _style_board(ax, shape)
-    _title(fig, cfg, width_in=3.6 * len(arms))
+    title = cfg.get("title", cfg["name"]).replace("{at_steps}", steps_text(float(np.mean(shown))))
+    cfg = {**cfg, "title": title + (" [smoke budget]" if smoke else "")}
+    _title(fig, cfg, width_in=3.6 * len(arms), notes=notes)
     return _save(fig, out, cfg["name"])
 
 
@@ -358,13 +397,40 @@ def draw_traces_heatmaps(cfg: dict, run_cfg: dict, res: dict, out: Path) -> list
 DRAWERS: dict[str, Callable] = {"curves": draw_curves, "traces_heatmaps": draw_traces_heatmaps}
 
 
-def _title(fig, cfg: dict, width_in: float) -> None:
-    """The config's title above the panels, wrapped to the figure width, then tight layout."""
+def steps_text(steps: float) -> str:
+    """``200000`` -> ``200k``, ``3090`` -> ``3.09k``, ``1.2e6`` -> ``1.2M`` (3 significant
+    figures): the budget a title states."""
+    for scale, unit in ((1e6, "M"), (1e3, "k")):
+        if steps >= scale:
+            return f"{steps / scale:.3g}{unit}"
+    return f"{steps:.3g}"
+
+
+def _title(fig, cfg: dict, width_in: float, notes: Sequence[str] = (), caption: str = "") -> None:
+    """The config's title above the panels, wrapped to the figure width; below them the
+    ``caption`` (what the lines and bands are) and, in red, ``notes`` (e.g. the arms the
+    figure lacks); then tight layout. ``{at_steps}`` in a title is a budget the drawer fills
+    in (see :func:`draw_traces_heatmaps`)."""
     import textwrap
 
-    text = textwrap.fill(cfg.get("title", cfg["name"]), width=max(30, int(width_in * 11)))
+    width = max(30, int(width_in * 11))
+    text = textwrap.fill(cfg.get("title", cfg["name"]), width=width)
     fig.suptitle(text, fontsize=10)
-    fig.tight_layout()  # accounts for the suptitle
+
+    def wrap(lines: Sequence[str]) -> str:
+        opts = {"break_long_words": False, "break_on_hyphens": False}
+        return "\n".join(textwrap.fill(n, int(width * 1.2), **opts) for n in lines)
+
+    y, n_lines = 0.005, 0
+    for lines, color in ((notes, "tab:red"), ([caption] if caption else [], "black")):
+        if not lines:
+            continue
+        block = wrap(lines)
+        fig.text(0.01, y, block, color=color, fontsize=8, ha="left", va="bottom")
+        n_lines += block.count("\n") + 1
+        y += (block.count("\n") + 1) * 0.16 / fig.get_figheight()
+    bottom = min(0.4, y + 0.02 * (n_lines > 0))
+    fig.tight_layout(rect=(0, bottom if n_lines else 0.0, 1, 1))  # room for title and notes
 
 
 def _save(fig, out: Path, name: str) -> list[Path]:
@@ -396,6 +462,8 @@ def draw_figures(
     force: bool = False,
     partial: bool = False,
     log: Callable[[str], None] = print,
+    warn: Callable[[str], None] = _stderr,
+    missing: dict[str, list[str]] | None = None,
 ) -> dict[str, list[Path]]:
     """Draw figures ``names`` from the results under ``results_dir`` into ``out``.
 
@@ -406,14 +474,22 @@ def draw_figures(
     yet, or whose results file is of another spec than the checkpoint (the arm is being redone)
     (:func:`load_partial`; always redrawn). Returns ``{name: written paths}`` (empty list
     when skipped or up to date).
+
+    A figure that lacks some of its arms (:func:`experiments.specs.figure_arms`: no results
+    file, an unreadable one, or a run not finished) is drawn with what there is and names the
+    missing arms in red below its panels and in a warning (``warn``, stderr by default);
+    ``missing`` (when given) receives ``{name: [one line per missing arm]}`` for every such
+    figure, skipped ones included. No results or checkpoint file is changed.
     """
     results_dir, out = Path(results_dir), Path(out)
-    loaded = R.load_dir(results_dir)
+    problems: dict[Path, str] = {}
+    loaded = R.load_dir(results_dir, problems)
     partials = {}
     if partial:
+        found = {**R.load_incomplete_parts(results_dir), **load_partial(results_dir)}
         partials = {
             k: v
-            for k, v in load_partial(results_dir).items()
+            for k, v in found.items()
             if k not in loaded or v.meta["spec_hash"] not in (None, loaded[k].meta.get("spec_hash"))
         }
         force = True
@@ -426,21 +502,40 @@ def draw_figures(
             res.update(_results_for(name, cfgs, partials))
         if cfg["plot"]["kind"] == "traces_heatmaps":
             res = {k: v for k, v in res.items() if k[0] == cfg["plot"]["task"]}
+        owner = run_cfg["name"]
+        lacking = [
+            f"{arm_labels(name, cfgs, t, a)}: {why_missing(results_dir, owner, t, a, problems)}"
+            for t, a in figure_arms(name, cfgs)
+            if (t, a) not in res
+        ]
         if not res:
             log(f"[figure] {name}: skipped, no results for it under {results_dir}")
             written[name] = []
+            unreadable = [line for line in lacking if "unreadable" in line]
+            if unreadable and missing is not None:
+                missing[name] = unreadable
+            for line in unreadable:
+                warn(f"[figure] {name}: WARNING: {line}")
             continue
+        if lacking:
+            if missing is not None:
+                missing[name] = lacking
+            warn(f"[figure] {name}: WARNING: drawn without {len(lacking)} of its arms:")
+            for line in lacking:
+                warn(f"[figure] {name}:   missing {line}")
         res = mark_stale(name, cfgs, res, log)
         targets = figure_paths([name], out)
         # a config edit makes results stale without touching them: such a figure is always
         # redrawn, so that its legend says so
         stale = any("stale" in r.meta for r in res.values())
-        if not force and not stale and _up_to_date(targets, [r.path for r in res.values()]):
+        fresh = _up_to_date(targets, [r.path for r in res.values()])
+        if not force and not stale and not lacking and fresh:
             log(f"[figure] {name}: up to date")
             written[name] = []
             continue
         drawer = DRAWERS[cfg["plot"]["kind"]]
-        written[name] = drawer(cfg, run_cfg, res, out)
+        notes = [f"Missing: {line}" for line in lacking]
+        written[name] = drawer(cfg, run_cfg, res, out, notes=notes)
         log(f"[figure] {name}: wrote {', '.join(str(p) for p in written[name])}")
     return written
 
@@ -476,7 +571,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     unknown = [n for n in names if n not in cfgs]
     if unknown:
         p.error(f"--only: unknown figure(s) {unknown}; known: {sorted(cfgs)}")
-    draw_figures(args.results, out, names, cfgs, force=True, partial=args.partial)
+    missing: dict[str, list[str]] = {}
+    written = draw_figures(
+        args.results, out, names, cfgs, force=True, partial=args.partial, missing=missing
+    )
+    named = bool(args.only.strip())
+    skipped = [n for n in names if not written.get(n)]
+    if not any(written.values()):
+        _stderr(
+            f"[figure] error: no figure drawn: no readable results under {args.results} "
+            "(run `python -m experiments.sweep` first)"
+        )
+        return EXIT_MISSING
+    if named and skipped:
+        _stderr(f"[figure] error: no results for {', '.join(skipped)} under {args.results}")
+        return EXIT_MISSING
+    if missing and not args.partial:
+        _stderr(
+            f"[figure] error: {', '.join(missing)} lack some of their arms (listed above); "
+            "`--partial` draws what there is and exits 0"
+        )
+        return EXIT_MISSING
     return 0
 
 

@@ -32,7 +32,6 @@ import platform
 import re
 import subprocess
 import tempfile
-import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -299,13 +298,20 @@ def load(path: str | os.PathLike) -> Results:
             meta = json.loads(str(z[META_KEY][()]))
     except Invalid:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
-        raise Invalid(f"unreadable ({type(e).__name__}: {e})") from None
-    except Exception as e:  # zlib.error and friends
-        raise Invalid(f"unreadable ({type(e).__name__}: {e})") from None
+    except Exception as e:  # OSError, ValueError, EOFError, BadZipFile, KeyError, zlib.error ...
+        raise Invalid(_unreadable(e)) from None
     if not meta.get("complete"):
         raise Invalid("completion marker absent")
     return Results(arrays=arrays, meta=meta, path=path)
+
+
+def _unreadable(e: Exception) -> str:
+    """Why :func:`load` could not read a file, in the user's terms. ``np.load`` takes a file
+    that is not a zip for a pickle and says so with ``allow_pickle=False``; that hint is wrong
+    here (results files never hold pickles), so such a file is called "not an .npz file"."""
+    if isinstance(e, ValueError) and "pickle" in str(e):
+        return "unreadable: not an .npz file"
+    return f"unreadable ({type(e).__name__}: {e})"
 
 
 def validate(res: Results, expected_hash: str | None = None) -> None:
@@ -398,10 +404,14 @@ def merge_hosts(parts: list[Results]) -> Results:
     return Results(arrays=arrays, meta=meta, path=parts[0].path)
 
 
-def load_dir(root: str | os.PathLike) -> dict[tuple[str, str, str], Results]:
+def load_dir(
+    root: str | os.PathLike, problems: dict[Path, str] | None = None
+) -> dict[tuple[str, str, str], Results]:
     """Every valid results file under ``root``: ``{(config, task, arm): Results}``.
 
-    Invalid files are skipped (the sweep recomputes them); the keys come from the metadata,
+    Invalid files are skipped (the sweep recomputes them) and, when ``problems`` is given,
+    recorded there as ``{path: reason}`` so that a caller can say which arms it lacks and
+    why; files are never changed here. The keys come from the metadata,
     not the file names. The per-host files of a multi-host arm (``name.host{p}of{P}.npz``) are
     merged when all ``P`` are present and valid, and skipped otherwise. When an arm has several
     candidates (a single-host file and per-host sets of other host counts, left by earlier
@@ -413,7 +423,9 @@ def load_dir(root: str | os.PathLike) -> dict[tuple[str, str, str], Results]:
         try:
             res = load(p)
             validate(res)
-        except Invalid:
+        except Invalid as e:
+            if problems is not None:
+                problems[p] = str(e)
             continue
         m = _HOST_RE.match(p.stem)
         if m:
@@ -434,4 +446,42 @@ def load_dir(root: str | os.PathLike) -> dict[tuple[str, str, str], Results]:
     for _, res in sorted(found, key=lambda c: c[0]):  # newest last, so it wins
         spec = res.meta.get("spec", {})
         out[(spec.get("config"), spec.get("task"), spec.get("arm"))] = res
+    return out
+
+
+def load_incomplete_parts(root: str | os.PathLike) -> dict[tuple[str, str, str], Results]:
+    """The runs so far of every arm run in parts (``--shard``, per-host files) whose set of
+    parts is not complete yet: ``{(config, task, arm): Results}``, the valid parts' runs in
+    ``run_index`` order, ``meta["n_runs"]`` their number and ``meta["partial_parts"]``
+    ``[parts present, P]``. For previews (``python -m experiments.plot --partial``); complete
+    sets are :func:`load_dir`'s. Parts of different specs are not mixed (the set is left out).
+    """
+    sets: dict[tuple[Path, int], list[Results]] = {}
+    for p in sorted(Path(root).glob("*/*.host*of*.npz")):
+        m = _HOST_RE.match(p.stem)
+        if not m:
+            continue
+        try:
+            res = load(p)
+            validate(res)
+        except Invalid:
+            continue
+        sets.setdefault((p.with_name(m["base"]), int(m["n"])), []).append(res)
+    out = {}
+    for (_, n), parts in sets.items():
+        if len(parts) >= n or len({str(r.meta.get("spec_hash")) for r in parts}) > 1:
+            continue
+        index = np.concatenate([r.arrays["run_index"] for r in parts])
+        order = np.argsort(index, kind="stable")
+        arrays = {
+            name: first
+            if name.startswith("board_")
+            else np.concatenate([r.arrays[name] for r in parts])[order]
+            for name, first in parts[0].arrays.items()
+        }
+        meta = {**parts[0].meta, "n_runs": int(index.size), "partial_parts": [len(parts), n]}
+        spec = meta.get("spec", {})
+        out[(spec.get("config"), spec.get("task"), spec.get("arm"))] = Results(
+            arrays=arrays, meta=meta, path=parts[0].path
+        )
     return out

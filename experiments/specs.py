@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from experiments import checkpoint as C
 from experiments import results as R
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -311,3 +312,43 @@ def stale_fields(name: str, task: str, cfgs: dict, have: dict) -> dict[str, dict
             k: (was.get(k), cur.get(k)) for k in sorted({*was, *cur}) if was.get(k) != cur.get(k)
         }
     return out
+
+
+def figure_arms(name: str, cfgs: dict[str, dict]) -> list[tuple[str, str]]:
+    """The ``(task, arm)`` pairs figure ``name`` shows, in drawing order: every task and arm
+    of the config that owns its runs (a curves figure), or the arms of its one task (Fig. 4's
+    traces and heat maps)."""
+    cfg, run_cfg = cfgs[name], run_config_of(name, cfgs)
+    if cfg["plot"]["kind"] == "traces_heatmaps":
+        task = cfg["plot"]["task"]
+        return [(task, a["name"]) for a in cfg.get("arms", run_cfg["arms"])]
+    return [(t["task"], a["name"]) for t in run_cfg.get("tasks", []) for a in run_cfg["arms"]]
+
+
+def arm_labels(name: str, cfgs: dict[str, dict], task: str, arm: str) -> str:
+    """``FourRooms PE off``: the labels of a task and an arm of figure ``name``'s runs."""
+    run_cfg = run_config_of(name, cfgs)
+    t = next((t for t in run_cfg.get("tasks", []) if t["task"] == task), {})
+    a = next((a for a in run_cfg.get("arms", []) if a["name"] == arm), {})
+    return f"{t.get('label', task)} {a.get('label', arm)}"
+
+
+def why_missing(
+    results_dir: str | os.PathLike, config: str, task: str, arm: str, problems: dict[Path, str]
+) -> str:
+    """Why arm ``(config, task, arm)`` has no results to show under ``results_dir``:
+    an unreadable results file (``problems``, from :func:`experiments.results.load_dir`), a
+    run still in progress (a checkpoint or only some of its parts), or no file at all."""
+    path = Path(results_dir) / config / f"{task}__{arm}.npz"
+    hosts = sorted(path.parent.glob(f"{path.stem}.host*of*.npz"))
+    bad = [q for q in (path, *hosts) if q in problems]
+    if bad:
+        reason = problems[bad[0]]
+        if reason.startswith("unreadable"):
+            reason = reason.removeprefix("unreadable").strip(" :()")
+        return f"unreadable results file {bad[0]} ({reason})"
+    if hosts:
+        return f"only some of its parts are done ({', '.join(q.name for q in hosts)})"
+    if C.path_for(path).exists():
+        return "not finished (a checkpoint only; --partial shows it so far)"
+    return "no results file"

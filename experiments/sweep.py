@@ -49,8 +49,10 @@ once all ``P`` are done (:func:`shard_runs`, :func:`_run_one_locked`).
 
 Without ``--only`` the paper's figures run; a config marked ``"extra": true`` (``adaptive``,
 ``pacing``) runs when named. ``--total-steps N`` overrides every selected arm's budget for a
-pilot and needs ``--out``. Exit status: 0 all selected arms done, 2 a bad command line, 3 an
-arm not run (trainer unavailable, or another sweep process holds its lock), 130 interrupted.
+pilot and needs ``--out``. Exit status: 0 every selected arm is finished on disk when the sweep
+ends (arms another sweep process on the same ``--out`` ran included), 2 a bad command line,
+3 an arm left undone (trainer unavailable, or another sweep process holds its lock and has not
+finished it yet), 130 interrupted (Ctrl-C or SIGTERM).
 
 Smoke mode (``--smoke``) uses every task's ``smoke`` block and writes to ``results/smoke`` and
 ``figures/smoke`` by default, so it never overwrites the full sweep.
@@ -61,6 +63,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import signal
 import statistics
 import sys
 import time
@@ -76,6 +79,7 @@ import numpy as np
 import envs  # noqa: F401
 from experiments import checkpoint as C
 from experiments import results as R
+from experiments.progress import ArmProgress, SweepClock
 from experiments.specs import (  # noqa: F401  (the sweep's names, re-exported)
     CONFIG_DIR,
     DEFAULT_FIGURES,
@@ -339,6 +343,7 @@ def _run_one_locked(
     cli: Sequence[str] = (),
     checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
     shard: tuple[int, int] | None = None,
+    sweep: SweepClock | None = None,
 ) -> ArmOutcome:
     """Run one arm unless a finished, valid results file for the same spec exists.
 
@@ -358,6 +363,9 @@ def _run_one_locked(
     sessions or on separate machines, and merge into the arm. A part is skipped when its file
     or the whole arm is done, and a run without ``shard`` skips an arm whose parts are all
     done (``force`` recomputes it whole).
+
+    Progress (``progress``) goes to stderr (:class:`experiments.progress.ArmProgress`: a bar
+    on a terminal, else a line a minute); ``sweep`` adds the whole sweep's ETA.
     """
     from experiments import distributed
 
@@ -398,39 +406,33 @@ def _run_one_locked(
     if shard is not None:
         mine = shard_runs(arm.n_runs, shard)
         configs, keys = [configs[i] for i in mine], keys[mine]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=num_evals,
-            desc=f"{arm.config} {arm.task_label} {arm.arm_label}",
-            unit="eval",
-            leave=False,
-            file=sys.stderr,
-            disable=None,
-        )
-
+    prog = ArmProgress(
+        name,
+        f"{arm.config} {arm.task_label} {arm.arm_label}",
+        num_evals,
+        work_per_eval=float(configs[0].total_steps) * len(configs) / max(num_evals, 1),
+        sweep=sweep,
+        enabled=progress,
+    )
     chunk_ends: list[float] = []  # perf_counter at the end of each chunk (this part)
+
+    def _saved(done: int) -> None:
+        log(f"[ckpt] {name}: saved at {prog.describe()} ({ckpt_path})")
+        prog.saved()
+
     ckpt = C.ArmCheckpoint(
         path=ckpt_path,
         every_s=checkpoint_every_s if checkpoint_every_s is not None else 0.0,
         identity={"spec_hash": h},
         log=lambda line: log(f"[ckpt] {name}: {line}"),
+        on_save=_saved,
     )
 
     def _progress(done: int, total: int) -> None:
         resumed = ckpt.resumed_from > 0 and done == ckpt.resumed_from and not chunk_ends
         if not resumed:
             chunk_ends.append(time.perf_counter())
-        if bar is not None:
-            if bar.total != total:
-                bar.total = total
-            if resumed:  # start the bar (and its rate) at the evaluations already done
-                bar.n = bar.last_print_n = bar.initial = int(done)
-                bar.refresh()
-            else:
-                bar.update(max(0, int(done) - bar.n))
+        prog.update(done, total, resumed=resumed)
 
     started = R.utc_now()
     git = R.git_info()
@@ -471,8 +473,7 @@ def _run_one_locked(
             )
         raise
     finally:
-        if bar is not None:
-            bar.close()
+        prog.close()
     timing = _timing()
     wall = float(sum(timing["parts_wall_s"]))  # summed over the parts of a resumed arm
     cpu = timing["cpu_time_s"]  # CPU seconds of every thread of this process
@@ -703,6 +704,33 @@ def _partial_status(
     return status
 
 
+def redo_reason(reason: str) -> str:
+    """The ``--list`` status of an arm whose results file :func:`experiments.results.check`
+    refused with ``reason``: ``missing``, or what is wrong with the file and that the sweep
+    will compute the arm again (the file is replaced only by a finished new one)."""
+    if reason == "missing":
+        return reason
+    if reason.startswith("unreadable"):
+        return "unreadable results file, will be redone"
+    if reason.startswith("stale"):
+        return "results of another spec, will be redone"
+    return f"incomplete results file ({reason}), will be redone"
+
+
+def _ignored_checkpoint(path: Path, h: str) -> str:
+    """``--list``: why the checkpoint at ``path`` will not be resumed (unreadable, or another
+    spec's), or ``""`` when there is none."""
+    if not path.exists():
+        return ""
+    try:
+        meta = C.read_meta(path)
+    except C.Invalid:
+        return "unreadable checkpoint, will be ignored (the arm starts from zero)"
+    if (meta.get("identity") or {}).get("spec_hash") != h:
+        return "checkpoint of another spec, will be ignored (the arm starts from zero)"
+    return "unreadable checkpoint, will be ignored (the arm starts from zero)"
+
+
 def list_arms(
     arms: Sequence[ArmSpec],
     out: Path,
@@ -737,7 +765,7 @@ def list_arms(
             steps, every, evals = int(cfg.total_steps), int(cfg.eval_every), int(cfg.num_evals)
             h = R.spec_hash(arm.spec())
             ok, reason = R.check(arm.path(out), h)
-            status = "done" if ok else reason
+            status = "done" if ok else redo_reason(reason)
             hosts = None if ok else _hosts_done(arm.path(out), h)
             if hosts is not None:
                 ok, status = True, f"done ({hosts} hosts)"
@@ -750,6 +778,7 @@ def list_arms(
             mine = arm.path(out, shard_suffix(shard) if shard is not None else "")
             ckpt_path = C.path_for(mine)
             part = None if ok else C.peek(ckpt_path, h)
+            ignored = "" if ok or part is not None else _ignored_checkpoint(ckpt_path, h)
             this = ""
             if part is not None:
                 try:
@@ -764,6 +793,8 @@ def list_arms(
                 this = f"part {shard[0]}/{shard[1]} {'done' if done else this or 'missing'}"
             if this:
                 status = this if shard is None and not parts else f"{status}; {this}"
+            if ignored:
+                status = f"{status}; {ignored}"
         except Unavailable as e:
             ov = arm.overrides[0]
             steps = int(ov.get("total_steps", 0))
@@ -776,6 +807,14 @@ def list_arms(
             f"{every:>11}{evals:>7}{steps * arm.n_runs:>13}  {status}"
         )
     log(f"{len(arms)} arms, {total} env steps in all")
+
+
+def _work(arm: ArmSpec, make_config: Callable[..., Any]) -> float:
+    """An arm's share of the sweep's work for its ETA: env steps summed over its runs."""
+    try:
+        return float(make_config(arm.task, **arm.overrides[0]).total_steps) * arm.n_runs
+    except Exception:  # an unavailable trainer or a bad budget: reported when its turn comes
+        return 0.0
 
 
 def run_sweep(
@@ -795,7 +834,9 @@ def run_sweep(
     returns the outcomes (see :func:`run_one`)."""
     outcomes = []
     t0 = time.perf_counter()
-    for arm in arms:
+    clock = SweepClock([_work(arm, make_config) for arm in arms])
+    for i, arm in enumerate(arms):
+        clock.at_arm(i)
         outcomes.append(
             run_one(
                 arm,
@@ -808,6 +849,7 @@ def run_sweep(
                 cli=cli,
                 checkpoint_every_s=checkpoint_every_s,
                 shard=shard,
+                sweep=clock,
             )
         )
     n = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "unavailable")}
@@ -940,13 +982,29 @@ def with_budget(
 EXIT_INCOMPLETE = 3  # exit status when an arm was not run: trainer absent, or another process
 
 
+def _terminated(signum: int, frame: Any) -> None:
+    """SIGTERM handler while arms run: stop as Ctrl-C does (checkpoints kept, exit 130)."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _on_sigterm(handler: Any) -> Any:
+    """Install ``handler`` for SIGTERM and return the previous one (``None`` outside the main
+    thread, where handlers cannot be set; then nothing changes)."""
+    if handler is None:
+        return None
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: run the sweep, then redraw stale figures and the report.
 
-    Returns the exit status: 0 every selected arm is done, 2 a command-line error,
-    :data:`EXIT_INCOMPLETE` (3) some arm was not run because its trainer is not available or
-    another sweep process holds it (the others ran; figures and report are drawn from what
-    exists), 130 interrupted.
+    Returns the exit status: 0 every selected arm is finished on disk when the sweep ends, 2 a
+    command-line error, :data:`EXIT_INCOMPLETE` (3) some arm is left undone because its trainer
+    is not available or another sweep process holds it and has not finished it (the others
+    ran; figures and report are drawn from what exists), 130 interrupted.
     """
     args = parse_args(argv)
     if args.device is not None:
@@ -986,6 +1044,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         list_arms(arms, args.out, cpu_devices=args.cpu_devices, shard=args.shard)
         return 0
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
+    previous = _on_sigterm(_terminated)  # `kill`, a batch system's stop: as Ctrl-C
     try:
         outcomes = run_sweep(
             arms,
@@ -999,6 +1058,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         log_line("[sweep] interrupted; finished arms and checkpoints are kept: rerun to resume")
         return 130
+    finally:
+        _on_sigterm(previous)
     from experiments import distributed
 
     if distributed.process_count() > 1:
@@ -1012,14 +1073,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         names = [n for n in cfgs if run_config_of(n, cfgs)["name"] in owners]
         plot.draw_figures(args.out, args.figures, names, cfgs, log=log_line)
         report.write_report(args.out, cfgs, log=log_line)
-    # a sweep that left arms out must not look like a finished one
+    # a sweep that left arms out must not look like a finished one; an arm another process
+    # held ("busy") counts as done when that process finished it before this one ends
     status = 0
     for why, what in (("unavailable", "trainer unavailable"), ("busy", "run by another process")):
-        missing = [o.arm.name for o in outcomes if o.status == why]
+        missing = [
+            o.arm.name
+            for o in outcomes
+            if o.status == why
+            and not (why == "busy" and finished_on_disk(o.arm, args.out, args.shard))
+        ]
         if missing:
             log_line(f"[sweep] {len(missing)} arm(s) not run ({what}): {', '.join(missing)}")
             status = EXIT_INCOMPLETE
     return status
+
+
+def finished_on_disk(arm: ArmSpec, out: Path, shard: tuple[int, int] | None = None) -> bool:
+    """Whether ``arm`` (or its part ``shard``) has valid results of its current spec under
+    ``out``: its own file, every host's or every part's (written by whichever process)."""
+    h = R.spec_hash(arm.spec())
+    if shard is not None and R.check(arm.path(out, shard_suffix(shard)), h)[0]:
+        return True
+    return _whole_arm_done(arm, out, h) is not None
 
 
 if __name__ == "__main__":

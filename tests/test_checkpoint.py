@@ -638,7 +638,9 @@ def test_sweep_ignores_stale_and_damaged_checkpoints(tmp_path, walk_arm):
     _damage_truncate(ckpt)
     listed = []
     S.list_arms([walk_arm], out2, make_config=walk_config, log=listed.append)
-    assert listed[1].endswith("missing")  # not "partial": unreadable
+    assert listed[1].endswith(  # not "partial"
+        "missing; unreadable checkpoint, will be ignored (the arm starts from zero)"
+    )
     _, logs = _run_one(walk_arm, out2)
     assert any("ignored: unreadable" in line for line in logs), logs
     assert R.load(walk_arm.path(out2)).meta["resumed_from"] == 0 and not ckpt.exists()

@@ -722,3 +722,34 @@ def test_fig5_replay_keeps_every_transition_of_fetchreach_pe_off():
     # PE off's go-only episodes shorten as it learns: the ring keeps every transition
     assert pu["pe_off"].replay == "transitions" and pu["pe_off"].buffer_slack is None
     assert pu["pe_off"].buffer_transitions > pu["pe_off"].total_steps
+
+
+def test_sweep_exits_0_when_another_process_finished_its_busy_arms(tmp_path, monkeypatch):
+    """Two sweeps on one --out both exited 3 although every arm got done between them (each
+    had marked the other's arms busy); an arm held by another process now counts as done
+    when its results are on disk as the sweep ends, and as undone (3) otherwise."""
+    real = S.run_sweep
+    logs: list[str] = []
+
+    def held_elsewhere(still_running):
+        def run(arms, out, **kw):
+            kw.update(make_config=fake_make_config, run_arm=fake_run_arm, log=logs.append)
+            outcomes = real(arms, out, **kw)  # stands in for both processes' work
+            if still_running:
+                arms[1].path(out).unlink()
+            return [o._replace(status="busy") if i == 1 else o for i, o in enumerate(outcomes)]
+
+        return run
+
+    monkeypatch.setattr(S, "log_line", logs.append)
+    out = tmp_path / "r"
+    argv = ["--only", "fig3", "--smoke", "--no-progress", "--out", str(out), "--no-figures"]
+    argv += ["--tasks", "MiniGrid-LavaGapS7-v0"]
+    monkeypatch.setattr(S, "run_sweep", held_elsewhere(still_running=False))
+    assert S.main(argv) == 0
+    assert not any("not run" in line for line in logs)
+    monkeypatch.setattr(S, "run_sweep", held_elsewhere(still_running=True))
+    assert S.main([*argv, "--force"]) == S.EXIT_INCOMPLETE
+    assert logs[-1] == (
+        "[sweep] 1 arm(s) not run (run by another process): fig3/MiniGrid-LavaGapS7-v0__pe_off"
+    )
