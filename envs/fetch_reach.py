@@ -64,6 +64,7 @@ from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src.support import jac_dot
 
+from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
 
@@ -297,29 +298,38 @@ class FetchReach(Env):
     ``truncated`` and ``success`` () bool.
     """
 
+    #: ``"mjx"`` (this class) or ``"c"`` (:class:`FetchReachC`).
+    physics = "mjx"
+
     def __init__(
         self,
-        contacts: str = "reduced",
-        iterations: int = 4,
-        ls_iterations: int = 8,
+        contacts: str | None = None,
+        iterations: int | None = None,
+        ls_iterations: int | None = None,
         episode_length: int = EPISODE_LENGTH,
-        impl: str = "jax",
+        impl: str | None = None,
     ):
-        """Build the MJX model and the start state.
+        """Build the physics model and the start state.
 
         Args:
-          contacts: ``"reduced"`` (finger–table and base–floor, default), ``"none"`` or
-            ``"all"`` (see :func:`mjx_model_spec`).
-          iterations: constraint-solver iterations (reference: 100).
-          ls_iterations: line-search iterations (reference: 50).
+          contacts: ``"reduced"`` (finger–table and base–floor), ``"none"`` or ``"all"`` (see
+            :func:`mjx_model_spec`). ``None``: MJX ``"reduced"``; the C engine ``"all"``,
+            which there is the unmodified reference model.
+          iterations: constraint-solver iterations. ``None``: MJX 4, the C engine the
+            reference's 100.
+          ls_iterations: line-search iterations. ``None``: MJX 8, the C engine the
+            reference's 50.
           episode_length: steps before truncation (reference ``max_episode_steps``: 50).
-          impl: MJX implementation, ``"jax"`` (every device) or ``"warp"`` (NVIDIA GPUs).
+          impl: MJX implementation, ``"jax"`` (every device, the default) or ``"warp"``
+            (NVIDIA GPUs); MJX only.
         """
-        if int(iterations) < 1 or int(ls_iterations) < 1:
-            raise ValueError("iterations and ls_iterations must be >= 1")
+        for name, value in (("iterations", iterations), ("ls_iterations", ls_iterations)):
+            if value is not None and int(value) < 1:
+                raise ValueError(f"iterations and ls_iterations must be >= 1, got {name}={value}")
+        if contacts is not None and contacts not in CONTACT_CHOICES:
+            raise ValueError(f"contacts must be one of {CONTACT_CHOICES}, got {contacts!r}")
         if int(episode_length) < 1:
             raise ValueError(f"episode_length must be >= 1, got {episode_length}")
-        self.contacts = contacts
         self.episode_length = int(episode_length)
 
         # Start state: the unmodified reference model, plain MuJoCo.
@@ -332,26 +342,11 @@ class FetchReach(Env):
             "qvel": ref_data.qvel.copy(),
             "grip_pos": ref_data.site_xpos[site].copy(),
         }
+        self.initial_time = float(ref_data.time)
         mujoco.mj_forward(ref, ref_data)  # the contacts of the start state itself
 
-        # MJX model: the edited spec, the reference's weld reset applied to it as well.
-        spec = mjx_model_spec(contacts, base_floor_points(ref, ref_data))
-        mj_model = spec.compile()
-        reset_mocap_welds(mj_model)
-        mj_model.opt.iterations = int(iterations)
-        mj_model.opt.ls_iterations = int(ls_iterations)
+        mj_model = self._physics_model(ref, ref_data, contacts, iterations, ls_iterations)
         self.mj_model = mj_model
-        self.impl = impl
-        self.mjx_model = mjx.put_model(mj_model, impl=impl)
-        self._setup_weld(mj_model)
-
-        # Reset data: mj_resetData, start qpos/qvel, mj_forward (the reference's _reset_sim).
-        data = mujoco.MjData(mj_model)
-        data.qpos[:] = start["qpos"]
-        data.qvel[:] = start["qvel"]
-        mujoco.mj_forward(mj_model, data)
-        self._data0 = mjx.put_data(mj_model, data, impl=impl)
-
         self._site = _id(mj_model, mujoco.mjtObj.mjOBJ_SITE, GRIP_SITE)
         self._gripper = _id(mj_model, mujoco.mjtObj.mjOBJ_BODY, GRIPPER_BODY)
         self._finger_qadr = np.array(
@@ -371,7 +366,15 @@ class FetchReach(Env):
         self.initial_gripper_xpos = start["grip_pos"]
         self.start_qpos = start["qpos"]
         self.start_qvel = start["qvel"]
-        self._float = self._data0.qpos.dtype  # float32 unless jax_enable_x64
+
+        # Reset data: mj_resetData, time, start qpos/qvel, mj_forward (the reference's
+        # _reset_sim).
+        data = mujoco.MjData(mj_model)
+        data.time = self.initial_time
+        data.qpos[:] = start["qpos"]
+        data.qvel[:] = start["qvel"]
+        mujoco.mj_forward(mj_model, data)
+        self._build_physics(data, impl)
         self._obs0 = jnp.asarray(self._obs_np(data), self._float)
 
         # Static facts.
@@ -382,6 +385,32 @@ class FetchReach(Env):
         self.action_high = jnp.ones(4, jnp.float32)
         self.success_threshold = DISTANCE_THRESHOLD
         self.eval_goals = _grid_goals(self.goal_low, self.goal_high, EVAL_GRID)
+
+    def _physics_model(
+        self,
+        ref: mujoco.MjModel,
+        ref_data: mujoco.MjData,
+        contacts: str | None,
+        iterations: int | None,
+        ls_iterations: int | None,
+    ) -> mujoco.MjModel:
+        """The MJX model: the edited spec, the reference's weld reset applied to it as well."""
+        self.contacts = "reduced" if contacts is None else contacts
+        spec = mjx_model_spec(self.contacts, base_floor_points(ref, ref_data))
+        mj_model = spec.compile()
+        reset_mocap_welds(mj_model)
+        mj_model.opt.iterations = 4 if iterations is None else int(iterations)
+        mj_model.opt.ls_iterations = 8 if ls_iterations is None else int(ls_iterations)
+        return mj_model
+
+    def _build_physics(self, data: mujoco.MjData, impl: str | None) -> None:
+        """MJX model and start data on the device."""
+        impl = "jax" if impl is None else impl
+        self.impl = impl
+        self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
+        self._setup_weld(self.mj_model)
+        self._data0 = mjx.put_data(self.mj_model, data, impl=impl)
+        self._float = self._data0.qpos.dtype  # float32 unless jax_enable_x64
 
     def _setup_weld(self, mj_model: mujoco.MjModel) -> None:
         """Static facts of the single mocap weld, checked against what :func:`weld_jdotv` needs."""
@@ -411,8 +440,8 @@ class FetchReach(Env):
 
     @property
     def backend(self) -> str:
-        """``"mjx"``."""
-        return "mjx"
+        """The physics backend, ``"mjx"`` or ``"c"``."""
+        return self.physics
 
     @property
     def dt(self) -> float:
@@ -522,6 +551,36 @@ class FetchReach(Env):
             d, self._obs(d), jnp.asarray(goal, self._float), jnp.asarray(step_count, jnp.int32)
         )
 
+    def reset_to_host(
+        self,
+        qpos: Any,
+        qvel: Any,
+        goal: Any,
+        qacc_warmstart: Any = None,
+        step_count: Any = 0,
+    ) -> State:
+        """:meth:`reset_to` from NumPy values with leading batch axes (not traced; tests).
+
+        ``qpos`` ``(..., nq)``, ``qvel`` and ``qacc_warmstart`` ``(..., nv)``, ``goal``
+        ``(..., 3)``, ``step_count`` broadcast to ``(...)``. MJX holds float32; the C backend
+        (:class:`FetchReachC`) keeps float64 values exactly.
+        """
+        qpos = np.asarray(qpos, np.float64)
+        lead = qpos.shape[:-1]
+        warm = np.zeros_like(np.asarray(qvel)) if qacc_warmstart is None else qacc_warmstart
+        count = np.broadcast_to(np.asarray(step_count, np.int32), lead)
+        fn = self.reset_to
+        for _ in lead:
+            fn = jax.vmap(fn)
+        f = self._float
+        return fn(
+            jnp.asarray(qpos, f),
+            jnp.asarray(qvel, f),
+            jnp.asarray(goal, f),
+            jnp.asarray(warm, f),
+            jnp.asarray(count),
+        )
+
     def _physics_step(self, d: mjx.Data) -> mjx.Data:
         """One ``mj_step`` (Euler): MJX's ``forward`` + ``euler`` with the weld ``J̇v`` term.
 
@@ -576,7 +635,169 @@ def _grid_goals(low: jax.Array, high: jax.Array, n: int) -> jax.Array:
     return jnp.asarray(grid, jnp.float32)
 
 
-def make_fetch_reach(**opts: Any) -> FetchReach:
-    """Factory registered as ``"FetchReach-v4"``; ``opts`` are :class:`FetchReach` arguments."""
+class FetchReachC(FetchReach):
+    """:class:`FetchReach` on the MuJoCo C engine (float64), inside ``jit`` (``physics="c"``).
+
+    By default the model is the reference's own, unmodified (every contact, Newton with 100
+    iterations and 50 line-search iterations): the whole step (action clip, mocap reset and
+    update, 20 ``mj_step``, finger reset, kinematics, observation) runs on the host as
+    gymnasium-robotics does, for the whole batch, through one batched ``jax.pure_callback``
+    (:mod:`envs.mujoco_c`); ``state.pipeline_state`` is a :class:`envs.mujoco_c.CData`.
+    The reference's ``mj_forward`` after the finger reset is ``mj_kinematics`` +
+    ``mj_comPos`` here: everything the observation and the next mocap reset read, computed
+    by the same functions.
+    """
+
+    physics = "c"
+
+    def _physics_model(self, ref, ref_data, contacts, iterations, ls_iterations):
+        """The reference model itself (``contacts`` None or ``"all"``) or the edited spec."""
+        self.contacts = "all" if contacts is None else contacts
+        if self.contacts == "all":
+            mj_model = ref  # reference_start_data already applied reset_mocap_welds to it
+        else:
+            mj_model = mjx_model_spec(self.contacts, base_floor_points(ref, ref_data)).compile()
+            reset_mocap_welds(mj_model)
+        if iterations is not None:
+            mj_model.opt.iterations = int(iterations)
+        if ls_iterations is not None:
+            mj_model.opt.ls_iterations = int(ls_iterations)
+        return mj_model
+
+    def _build_physics(self, data: mujoco.MjData, impl: str | None) -> None:
+        if impl is not None:
+            raise ValueError(f"impl={impl!r} is an MJX option; it does not apply to physics='c'")
+        self.impl = None
+        self.engine = mujoco_c.HostEngine(self.mj_model)
+        self._float = jnp.float32
+        self._data0 = mujoco_c.CData(
+            state=jnp.asarray(mujoco_c.to_bits(self.engine.state_of(data))),
+            qpos=jnp.asarray(data.qpos, jnp.float32),
+            qvel=jnp.asarray(data.qvel, jnp.float32),
+        )
+
+    def _specs(self) -> list[jax.ShapeDtypeStruct]:
+        f32, m = jnp.float32, self.mj_model
+        return [
+            mujoco_c.state_spec(self.engine),
+            jax.ShapeDtypeStruct((self.observation_size,), f32),
+            jax.ShapeDtypeStruct((m.nq,), f32),
+            jax.ShapeDtypeStruct((m.nv,), f32),
+        ]
+
+    def _finish(self, d: mujoco.MjData, i: int, states, obs, qpos, qvel) -> None:
+        """Kinematics for the observation (and the next mocap reset), outputs of copy ``i``."""
+        mujoco.mj_kinematics(self.mj_model, d)
+        mujoco.mj_comPos(self.mj_model, d)
+        obs[i] = self._obs_np(d)
+        self.engine.get_state(d, states[i])
+        qpos[i], qvel[i] = d.qpos, d.qvel
+
+    def _outputs(self, b: int):
+        m = self.mj_model
+        return (
+            np.empty((b, self.engine.nstate)),
+            np.empty((b, self.observation_size)),
+            np.empty((b, m.nq)),
+            np.empty((b, m.nv)),
+        )
+
+    def _host_reset_to(self, qpos: np.ndarray, qvel: np.ndarray, warm: np.ndarray):
+        """Host: ``mj_resetData``, the reference's start time, ``qpos``, ``qvel``, warm start."""
+        m = self.mj_model
+        out = self._outputs(len(qpos))
+        with self.engine.datas(len(qpos)) as datas:
+            for i, d in enumerate(datas):
+                mujoco.mj_resetData(m, d)
+                d.time = self.initial_time
+                d.qpos[:] = qpos[i]
+                d.qvel[:] = qvel[i]
+                d.qacc_warmstart[:] = warm[i]
+                self._finish(d, i, *out)
+        return (mujoco_c.to_bits(out[0]), *out[1:])
+
+    def _host_step(self, bits: np.ndarray, action: np.ndarray):
+        """Host: one ``MujocoFetchEnv.step`` of every copy (float64)."""
+        m, eng = self.mj_model, self.engine
+        states = mujoco_c.from_bits(bits)
+        out = self._outputs(len(states))
+        act = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        rot = np.asarray(GRIPPER_ROTATION)
+        fingers = self._finger_qadr
+        with eng.datas(len(states)) as datas:
+            for i, d in enumerate(datas):
+                eng.set_state(d, states[i])
+                mujoco.mj_kinematics(m, d)  # the xpos/xquat the reference's last mj_forward left
+                d.mocap_pos[0] = d.xpos[self._gripper] + POS_CTRL_SCALE * act[i, :3]
+                d.mocap_quat[0] = d.xquat[self._gripper] + rot
+                mujoco.mj_step(m, d, nstep=N_SUBSTEPS)
+                d.qpos[fingers] = 0.0
+                self._finish(d, i, *out)
+        return (mujoco_c.to_bits(out[0]), *out[1:])
+
+    def reset_to(
+        self,
+        qpos: jax.Array,
+        qvel: jax.Array,
+        goal: jax.Array,
+        qacc_warmstart: jax.Array | None = None,
+        step_count: jax.Array | int = 0,
+    ) -> State:
+        """A state injected from reference state variables (jit-able; values pass as float32).
+
+        Args: as :meth:`FetchReach.reset_to`; :meth:`reset_to_host` keeps float64 exactly.
+        """
+        f32 = jnp.float32
+        qvel = jnp.asarray(qvel, f32)
+        warm = jnp.zeros_like(qvel) if qacc_warmstart is None else jnp.asarray(qacc_warmstart, f32)
+        bits, obs, q, v = mujoco_c.batched_callback(
+            self._host_reset_to, self._specs(), [jnp.asarray(qpos, f32), qvel, warm], [1, 1, 1]
+        )
+        data = mujoco_c.CData(state=bits, qpos=q, qvel=v)
+        return self._state(data, obs, jnp.asarray(goal, f32), jnp.asarray(step_count, jnp.int32))
+
+    def reset_to_host(self, qpos, qvel, goal, qacc_warmstart=None, step_count=0) -> State:
+        """:meth:`reset_to` on the host from float64 NumPy values, kept exactly (batch axes)."""
+        qpos = np.asarray(qpos, np.float64)
+        qvel = np.asarray(qvel, np.float64)
+        lead = qpos.shape[:-1]
+        warm = np.zeros_like(qvel) if qacc_warmstart is None else np.asarray(qacc_warmstart)
+        n = int(np.prod(lead))
+        bits, obs, q, v = self._host_reset_to(
+            qpos.reshape(n, -1), qvel.reshape(n, -1), np.asarray(warm, np.float64).reshape(n, -1)
+        )
+        data = mujoco_c.CData(
+            state=jnp.asarray(bits.reshape(*lead, -1)),
+            qpos=jnp.asarray(q.reshape(*lead, -1), jnp.float32),
+            qvel=jnp.asarray(v.reshape(*lead, -1), jnp.float32),
+        )
+        fn = self._state
+        for _ in lead:
+            fn = jax.vmap(fn)
+        count = jnp.asarray(np.broadcast_to(np.asarray(step_count, np.int32), lead))
+        goal = jnp.asarray(np.broadcast_to(goal, (*lead, 3)), jnp.float32)
+        return fn(data, jnp.asarray(obs.reshape(*lead, -1), jnp.float32), goal, count)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One FetchReach step on the MuJoCo C engine (see the class docstring)."""
+        bits, obs, q, v = mujoco_c.batched_callback(
+            self._host_step,
+            self._specs(),
+            [state.pipeline_state.state, jnp.asarray(action, jnp.float32)],
+            [1, 1],
+        )
+        data = mujoco_c.CData(state=bits, qpos=q, qvel=v)
+        step_count = state.info["step_count"] + 1
+        return self._state(data, obs, state.info["desired_goal"], step_count)
+
+
+def make_fetch_reach(physics: str = "auto", **opts: Any) -> FetchReach:
+    """Factory registered as ``"FetchReach-v4"``; ``opts`` are :class:`FetchReach` arguments.
+
+    ``physics``: ``"mjx"`` (:class:`FetchReach`), ``"c"`` (:class:`FetchReachC`, the MuJoCo C
+    engine inside ``jit``) or ``"auto"`` (C on the CPU, MJX on an accelerator; an ``impl=``
+    option picks MJX).
+    """
     check_options("FetchReach-v4", FetchReach.__init__, opts)
-    return FetchReach(**opts)
+    kind = mujoco_c.resolve_physics("FetchReach-v4", physics, opts.get("impl"))
+    return (FetchReachC if kind == "c" else FetchReach)(**opts)

@@ -89,6 +89,7 @@ import_mjx()
 from brax.envs.base import Env, State
 from mujoco import mjx
 
+from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
 
@@ -408,36 +409,42 @@ class PointUMaze(Env):
 
     observation_size_: int = 7
 
+    #: ``"mjx"`` (this class) or ``"c"`` (:class:`PointUMazeC`).
+    physics = "mjx"
+
     def __init__(
         self,
         episode_length: int = EPISODE_LENGTH,
         reset_noise: float = RESET_NOISE,
         floor_contact: bool = True,
-        solver_iterations: int = SOLVER_ITERATIONS,
-        ls_iterations: int = SOLVER_ITERATIONS,
+        solver_iterations: int | None = None,
+        ls_iterations: int | None = None,
     ):
-        """Build the MuJoCo model and its MJX copy.
+        """Build the MuJoCo model and its physics (MJX here, MuJoCo C in :class:`PointUMazeC`).
 
         Args:
           episode_length: truncation horizon (mujoco-maze: 1000).
           reset_noise: half-width of the ``qpos`` noise, width of the ``qvel`` noise.
           floor_contact: keep the sphere-floor contact of the reference (see
             :func:`maze_xml`); ``False`` drops it (a variant for experiments).
-          solver_iterations, ls_iterations: MJX Newton solver caps (MuJoCo's defaults are
-            100 and 50). With 3 dofs Newton converges in a few iterations: on the first 100
-            recorded steps of every golden episode 10/10 gives bitwise the same one-step
-            results as 100/50, at about 2-3x less run time (MJX's loop keeps iterating once
-            float32 stalls above the 1e-8 tolerance). Only the MJX model is changed.
+          solver_iterations, ls_iterations: Newton solver caps. ``None``: MJX 10 and 10, the C
+            engine MuJoCo's (and the reference's) 100 and 50. With 3 dofs Newton converges in
+            a few iterations: on the first 100 recorded steps of every golden episode 10/10
+            gives bitwise the same one-step MJX results as 100/50, at about 2-3x less run time
+            (MJX's loop keeps iterating once float32 stalls above the 1e-8 tolerance).
         """
         if int(episode_length) < 1:
             raise ValueError(f"episode_length must be >= 1, got {episode_length}")
         if not reset_noise >= 0.0:
             raise ValueError(f"reset_noise must be >= 0, got {reset_noise}")
+        for name, value in (
+            ("solver_iterations", solver_iterations),
+            ("ls_iterations", ls_iterations),
+        ):
+            if value is not None and int(value) < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
         self.mj_model = mujoco.MjModel.from_xml_string(maze_xml(floor_contact=floor_contact))
-        self.mj_model.opt.iterations = int(solver_iterations)
-        self.mj_model.opt.ls_iterations = int(ls_iterations)
-        self.mjx_model = mjx.put_model(self.mj_model)
-        self._data0 = mjx.make_data(self.mjx_model)
+        self._build_physics(solver_iterations, ls_iterations)
         self.segments = wall_segments()  # (n_seg, 2, 2) float64
         self.episode_length = int(episode_length)
         self.reset_noise = float(reset_noise)
@@ -453,6 +460,15 @@ class PointUMaze(Env):
         self.init_qpos = np.zeros(3, dtype=np.float32)
         self.init_qvel = np.zeros(3, dtype=np.float32)
 
+    def _build_physics(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
+        """The MJX model (solver caps default 10/10) and the zero state."""
+        its = SOLVER_ITERATIONS if solver_iterations is None else solver_iterations
+        ls_its = SOLVER_ITERATIONS if ls_iterations is None else ls_iterations
+        self.mj_model.opt.iterations = int(its)
+        self.mj_model.opt.ls_iterations = int(ls_its)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self._data0 = mjx.make_data(self.mjx_model)
+
     # -- Brax Env properties ---------------------------------------------------------------
     @property
     def observation_size(self) -> int:
@@ -466,8 +482,8 @@ class PointUMaze(Env):
 
     @property
     def backend(self) -> str:
-        """``"mjx"``."""
-        return "mjx"
+        """The physics backend, ``"mjx"`` or ``"c"``."""
+        return self.physics
 
     # -- task facts --------------------------------------------------------------------------
     def success(self, achieved_goal: jax.Array, goal: jax.Array) -> jax.Array:
@@ -515,6 +531,20 @@ class PointUMaze(Env):
         )
         return self._state(data, jnp.asarray(step_count, jnp.int32), jnp.float32(0.0))
 
+    def reset_to_host(self, qpos: Any, qvel: Any, step_count: Any = 0) -> State:
+        """:meth:`reset_to` from NumPy values with leading batch axes (not traced; tests).
+
+        ``qpos``, ``qvel`` ``(..., 3)``, ``step_count`` broadcast to ``(...)``. MJX holds
+        float32; the C backend (:class:`PointUMazeC`) keeps float64 values exactly.
+        """
+        qpos, qvel = np.asarray(qpos), np.asarray(qvel)
+        lead = qpos.shape[:-1]
+        fn = self.reset_to
+        for _ in lead:
+            fn = jax.vmap(fn)
+        count = np.broadcast_to(np.asarray(step_count, np.int32), lead)
+        return fn(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), count)
+
     def reset(self, rng: jax.Array) -> State:
         """``q = U(-0.1, 0.1)³``, ``q̇ = U[0, 0.1)³`` (around the zero start pose)."""
         k_pos, k_vel = jax.random.split(rng)
@@ -542,7 +572,170 @@ class PointUMaze(Env):
         return self._state(data, step_count, reward)
 
 
-def make_point_umaze(**opts: Any) -> PointUMaze:
-    """Factory registered as ``"PointUMaze-v1"`` (options: see :class:`PointUMaze`)."""
+class PointUMazeC(PointUMaze):
+    """:class:`PointUMaze` on the MuJoCo C engine (float64), inside ``jit`` (``physics="c"``).
+
+    The whole step (kinematic update, velocity clip, ``mj_step`` with RK4, manual collision)
+    runs on the host in float64 for the whole batch, through one batched
+    ``jax.pure_callback`` (:mod:`envs.mujoco_c`); ``state.pipeline_state`` is a
+    :class:`envs.mujoco_c.CData`. The collision is the vectorised float64 twin of
+    :func:`detect_crossing` (:func:`np_resolve_collision`). Solver caps default to MuJoCo's
+    own (100, 50), those of mujoco-maze.
+    """
+
+    physics = "c"
+
+    def _build_physics(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
+        if solver_iterations is not None:
+            self.mj_model.opt.iterations = int(solver_iterations)
+        if ls_iterations is not None:
+            self.mj_model.opt.ls_iterations = int(ls_iterations)
+        self.engine = mujoco_c.HostEngine(self.mj_model)
+        self._segments64 = wall_segments()
+
+    def _specs(self) -> list[jax.ShapeDtypeStruct]:
+        f32 = jnp.float32
+        return [
+            mujoco_c.state_spec(self.engine),
+            jax.ShapeDtypeStruct((3,), f32),
+            jax.ShapeDtypeStruct((3,), f32),
+        ]
+
+    def _host_reset_to(self, qpos: np.ndarray, qvel: np.ndarray):
+        """Host: states from ``qpos``, ``qvel`` (B, 3) after ``mj_resetData``."""
+        eng, m = self.engine, self.mj_model
+        out = np.empty((len(qpos), eng.nstate))
+        with eng.datas(len(qpos)) as datas:
+            for i, d in enumerate(datas):
+                mujoco.mj_resetData(m, d)
+                d.qpos[:] = qpos[i]
+                d.qvel[:] = qvel[i]
+                eng.get_state(d, out[i])
+        return mujoco_c.to_bits(out), qpos, qvel
+
+    def _host_step(self, bits: np.ndarray, action: np.ndarray):
+        """Host: one mujoco-maze step of every copy (float64), see :class:`PointUMazeC`."""
+        eng, m = self.engine, self.mj_model
+        states = mujoco_c.from_bits(bits)
+        b = len(states)
+        with eng.datas(b) as datas:
+            old = np.empty((b, 2))
+            new = np.empty((b, 2))
+            act = np.asarray(action, np.float64)
+            for i, d in enumerate(datas):
+                eng.set_state(d, states[i])
+                old[i] = d.qpos[:2]
+                q = d.qpos.copy()
+                q[2] += act[i, 1]
+                if q[2] < -np.pi:
+                    q[2] += 2 * np.pi
+                elif q[2] > np.pi:
+                    q[2] -= 2 * np.pi
+                q[0] += np.cos(q[2]) * act[i, 0]
+                q[1] += np.sin(q[2]) * act[i, 0]
+                d.qpos[:] = q
+                d.qvel[:] = np.clip(d.qvel, -VELOCITY_LIMIT, VELOCITY_LIMIT)
+                mujoco.mj_step(m, d)
+                new[i] = d.qpos[:2]
+            xy = np_resolve_collision(old, new, self._segments64)
+            qpos = np.empty((b, 3))
+            qvel = np.empty((b, 3))
+            for i, d in enumerate(datas):
+                d.qpos[:2] = xy[i]
+                eng.get_state(d, states[i])
+                qpos[i], qvel[i] = d.qpos, d.qvel
+        return mujoco_c.to_bits(states), qpos, qvel
+
+    def reset_to(self, qpos: jax.Array, qvel: jax.Array, step_count: int | jax.Array = 0) -> State:
+        """Deterministic state with the given ``qpos`` (3,) and ``qvel`` (3,) (jit-able)."""
+        f32 = jnp.float32
+        bits, q, v = mujoco_c.batched_callback(
+            self._host_reset_to,
+            self._specs(),
+            [jnp.asarray(qpos, f32), jnp.asarray(qvel, f32)],
+            [1, 1],
+        )
+        data = mujoco_c.CData(state=bits, qpos=q, qvel=v)
+        return self._state(data, jnp.asarray(step_count, jnp.int32), jnp.float32(0.0))
+
+    def reset_to_host(self, qpos: Any, qvel: Any, step_count: Any = 0) -> State:
+        """:meth:`reset_to` from NumPy values with leading batch axes, float64 kept exactly.
+
+        Runs on the host (not traced): ``qpos``, ``qvel`` ``(..., 3)`` float64 go into the
+        state vector bit for bit (through :meth:`reset_to` they pass as float32).
+        """
+        qpos = np.asarray(qpos, np.float64)
+        qvel = np.asarray(qvel, np.float64)
+        lead = qpos.shape[:-1]
+        bits, q, v = self._host_reset_to(qpos.reshape(-1, 3), qvel.reshape(-1, 3))
+        data = mujoco_c.CData(
+            state=jnp.asarray(bits.reshape(*lead, -1)),
+            qpos=jnp.asarray(q.reshape(*lead, 3), jnp.float32),
+            qvel=jnp.asarray(v.reshape(*lead, 3), jnp.float32),
+        )
+        fn = self._state
+        for _ in lead:
+            fn = jax.vmap(fn)
+        count = jnp.asarray(np.broadcast_to(np.asarray(step_count, np.int32), lead))
+        return fn(data, count, jnp.zeros(lead, jnp.float32))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One step on the MuJoCo C engine (the same rules as :meth:`PointUMaze.step`)."""
+        bits, qpos, qvel = mujoco_c.batched_callback(
+            self._host_step,
+            self._specs(),
+            [state.pipeline_state.state, jnp.asarray(action, jnp.float32)],
+            [1, 1],
+        )
+        data = mujoco_c.CData(state=bits, qpos=qpos, qvel=qvel)
+        step_count = state.info["step_count"] + 1
+        reached = self.success(qpos[:2], jnp.asarray(self.goal))
+        reward = jnp.where(reached, 1.0, PENALTY)
+        return self._state(data, step_count, reward)
+
+
+def np_resolve_collision(old: np.ndarray, new: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """float64 NumPy :func:`resolve_collision` for a batch: ``old``, ``new`` (B, 2) -> (B, 2)."""
+    hit, point, refl = _np_crossing(old, new, segments)
+    bounced = point + RESTITUTION * (refl - point)
+    again, _, _ = _np_crossing(old, bounced, segments)
+    return np.where(hit[:, None], np.where(again[:, None], old, bounced), new)
+
+
+def _np_crossing(old: np.ndarray, new: np.ndarray, segments: np.ndarray):
+    """float64 NumPy :func:`detect_crossing` for a batch: ``(hit, point, reflection)``."""
+    p1, p2 = segments[None, :, 0], segments[None, :, 1]  # (1, S, 2)
+    o, n = old[:, None], new[:, None]  # (B, 1, 2)
+    v = p2 - p1
+    m = n - o
+
+    def cross(a, b):
+        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+    moved = np.hypot(m[..., 0], m[..., 1]) > _MIN_MOVE  # (B, 1)
+    splits_move = cross(v, o - p1) * cross(v, n - p1) <= 0.0
+    splits_line = cross(m, p1 - o) * cross(m, p2 - o) <= 0.0
+    den = cross(v, m)
+    ok = den != 0.0
+    hit = moved & splits_move & splits_line & ok  # (B, S)
+    point = o + (cross(v, p2 - o) / np.where(ok, den, 1.0))[..., None] * m
+    dot_nv = (n - p1)[..., 0] * v[..., 0] + (n - p1)[..., 1] * v[..., 1]
+    dot_vv = v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1]
+    proj = p1 + v * (dot_nv / dot_vv)[..., None]
+    refl = 2.0 * proj - n
+    h = point - o
+    dist = np.where(hit, np.hypot(h[..., 0], h[..., 1]), np.inf)
+    k = np.argmin(dist, axis=1)
+    rows = np.arange(len(old))
+    return hit.any(axis=1), point[rows, k], refl[rows, k]
+
+
+def make_point_umaze(physics: str = "auto", **opts: Any) -> PointUMaze:
+    """Factory registered as ``"PointUMaze-v1"`` (options: see :class:`PointUMaze`).
+
+    ``physics``: ``"mjx"`` (:class:`PointUMaze`), ``"c"`` (:class:`PointUMazeC`, the MuJoCo C
+    engine inside ``jit``) or ``"auto"`` (C on the CPU, MJX on an accelerator).
+    """
     check_options("PointUMaze-v1", PointUMaze.__init__, opts)
-    return PointUMaze(**opts)
+    kind = mujoco_c.resolve_physics("PointUMaze-v1", physics)
+    return (PointUMazeC if kind == "c" else PointUMaze)(**opts)

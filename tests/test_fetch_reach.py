@@ -81,9 +81,15 @@ def _contact_kinds(model, data) -> set[str]:
     return kinds
 
 
+@pytest.fixture(scope="module", params=["mjx", "c"])
+def physics(request) -> str:
+    """Every task-level test runs on both physics backends, with the same bounds."""
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def task() -> FetchReach:
-    return envs.make("FetchReach-v4")
+def task(physics) -> FetchReach:
+    return envs.make("FetchReach-v4", physics=physics)
 
 
 @pytest.fixture(scope="module")
@@ -349,13 +355,13 @@ def test_desired_goal_distribution(task, reference):
     np.testing.assert_array_equal(np.asarray(task.reset(keys[0]).info["desired_goal"]), goals[0])
 
 
-def test_static_facts(task, reference):
+def test_static_facts(task, reference, physics):
     """Sizes, action box, goal box, threshold, evaluation grid, broadcasting success/reward."""
     assert task.observation_size == 10 and task.action_size == 4 and task.goal_dim == 3
     np.testing.assert_array_equal(np.asarray(task.action_low), -np.ones(4))
     np.testing.assert_array_equal(np.asarray(task.action_high), np.ones(4))
     assert task.success_threshold == 0.05 and task.episode_length == 50
-    assert task.dt == pytest.approx(0.04) and task.backend == "mjx"
+    assert task.dt == pytest.approx(0.04) and task.backend == physics
     grid = np.asarray(task.eval_goals)
     assert grid.shape == (125, 3)
     assert (grid > np.asarray(task.goal_low)).all() and (grid < np.asarray(task.goal_high)).all()
@@ -373,6 +379,26 @@ def test_static_facts(task, reference):
     np.testing.assert_array_equal(
         np.asarray(task.success(ag, g)), np.linalg.norm(ag - g, axis=-1) < 0.05
     )
+
+
+def test_physics_options():
+    """``physics=`` picks the backend; ``impl=`` is MJX's and implies it; bad values raise."""
+    from envs.fetch_reach import FetchReachC
+
+    assert isinstance(envs.make("FetchReach-v4", physics="c"), FetchReachC)
+    auto = envs.make("FetchReach-v4")  # auto: the C engine on the CPU
+    assert auto.backend == ("c" if jax.default_backend() == "cpu" else "mjx")
+    with pytest.raises(ValueError, match="physics must be one of"):
+        envs.make("FetchReach-v4", physics="gpu")
+    with pytest.raises(ValueError, match="impl='jax' is an MJX option"):
+        envs.make("FetchReach-v4", physics="c", impl="jax")
+    mjx_task = envs.make("FetchReach-v4", impl="jax")  # impl implies MJX under auto
+    assert mjx_task.backend == "mjx" and mjx_task.impl == "jax"
+    c = FetchReachC()
+    assert c.contacts == "all" and c.mj_model.opt.iterations == 100  # the reference's
+    assert c.mj_model.opt.ls_iterations == 50
+    reduced = FetchReachC(contacts="reduced", iterations=4)
+    assert reduced.mj_model.opt.iterations == 4 and reduced.contacts == "reduced"
 
 
 def test_options():

@@ -51,9 +51,15 @@ def golden():
     return {k: d[k] for k in d.files}
 
 
+@pytest.fixture(scope="module", params=["mjx", "c"])
+def physics(request):
+    """Every task-level test runs on both physics backends, with the same bounds."""
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def task():
-    return envs.make("PointUMaze-v1")
+def task(physics):
+    return envs.make("PointUMaze-v1", physics=physics)
 
 
 @pytest.fixture(scope="module")

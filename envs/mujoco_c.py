@@ -1,0 +1,171 @@
+"""The MuJoCo C engine inside ``jax.jit``: the ``physics="c"`` backend of the MuJoCo tasks.
+
+A task step of this backend is one ``jax.pure_callback`` to a host function that steps every
+copy of the batch with MuJoCo C (float64), one ``mujoco.MjData`` per copy. The callback is
+batched (``vmap_method="broadcast_all"``): under ``vmap`` (nested or not) the host function
+receives the whole batch at once, so a vmapped, scanned or while-looped task step is one host
+call per step for all copies, inside the one jitted program.
+
+State (:class:`CData`, the task state's ``pipeline_state``): the float64 vector of
+``mujoco.mj_getState(model, data, mjSTATE_INTEGRATION)`` (time, qpos, qvel, act, solver warm
+start, ctrl, applied forces, mocap poses, ...: everything MuJoCo needs to continue the
+simulation), carried bit for bit as ``uint32`` pairs so that float32 JAX (no
+``jax_enable_x64``) loses nothing, plus float32 copies of ``qpos`` and ``qvel`` for reading.
+Every host step starts with ``mj_setState`` from that vector, so its result depends on the
+inputs only, never on which cached ``MjData`` ran it or on what ran before: same inputs,
+bitwise the same outputs, and a batched call equals copies stepped one by one.
+
+Host side: one :class:`HostEngine` per task holds the ``MjModel`` (one per process and task)
+and a cache of ``MjData`` objects, grown to the largest batch seen.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+__all__ = ["STATE_SPEC", "CData", "HostEngine", "batched_callback", "from_bits", "to_bits"]
+
+#: The MuJoCo state carried between steps: the full integration state.
+STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+def to_bits(x: np.ndarray) -> np.ndarray:
+    """float64 ``(..., n)`` as its bits, uint32 ``(..., 2n)``."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    return x.view(np.uint32).reshape(*x.shape[:-1], 2 * x.shape[-1])
+
+
+def from_bits(b: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`to_bits`: uint32 ``(..., 2n)`` to float64 ``(..., n)`` (a new array)."""
+    b = np.array(b, dtype=np.uint32, order="C", copy=True)
+    return b.view(np.float64).reshape(*b.shape[:-1], b.shape[-1] // 2)
+
+
+@struct.dataclass
+class CData:
+    """Physics state of the C backend (see the module docstring).
+
+    Attributes:
+      state: ``(2·n,)`` uint32, the bits of the float64 ``mjSTATE_INTEGRATION`` vector.
+      qpos: ``(nq,)`` float32 copy of the joint positions (read only; the step uses ``state``).
+      qvel: ``(nv,)`` float32 copy of the joint velocities (read only).
+    """
+
+    state: jax.Array
+    qpos: jax.Array
+    qvel: jax.Array
+
+
+class HostEngine:
+    """One ``MjModel`` and a cache of ``MjData`` for the host functions.
+
+    Args:
+      model: the compiled model (kept for the life of the task).
+    """
+
+    def __init__(self, model: mujoco.MjModel):
+        self.model = model
+        self.nstate = int(mujoco.mj_stateSize(model, STATE_SPEC))
+        self._lock = threading.Lock()
+        self._free: list[list[mujoco.MjData]] = []
+
+    @contextlib.contextmanager
+    def datas(self, n: int) -> Iterator[list[mujoco.MjData]]:
+        """``n`` cached ``MjData`` for the duration of the block (created on first use).
+
+        A block has its ``MjData`` to itself: concurrent host calls (XLA may run two at
+        once) take different lists from the cache. (Per-thread caches are no good here:
+        XLA's callback threads are not Python threads, and their thread-local values die
+        with each call.)
+        """
+        with self._lock:
+            pool = self._free.pop() if self._free else []
+        try:
+            while len(pool) < n:
+                pool.append(mujoco.MjData(self.model))
+            yield pool[:n]
+        finally:
+            with self._lock:
+                self._free.append(pool)
+
+    def set_state(self, data: mujoco.MjData, state: np.ndarray) -> None:
+        """``mj_setState`` of the float64 state vector."""
+        mujoco.mj_setState(self.model, data, state, STATE_SPEC)
+
+    def get_state(self, data: mujoco.MjData, out: np.ndarray) -> None:
+        """``mj_getState`` into ``out`` (float64 ``(nstate,)``)."""
+        mujoco.mj_getState(self.model, data, out, STATE_SPEC)
+
+    def state_of(self, data: mujoco.MjData) -> np.ndarray:
+        """A new float64 state vector of ``data``."""
+        out = np.empty(self.nstate)
+        self.get_state(data, out)
+        return out
+
+
+def batched_callback(
+    host_fn: Callable[..., Sequence[np.ndarray]],
+    out_specs: Sequence[jax.ShapeDtypeStruct],
+    args: Sequence[Any],
+    arg_ndims: Sequence[int],
+) -> tuple[jax.Array, ...]:
+    """``jax.pure_callback`` of a host function that works on a flat batch.
+
+    ``host_fn(*flat_args)`` gets each argument as ``(B, *shape)`` (``B`` the product of the
+    batch axes that ``vmap`` added; ``B = 1`` unbatched) and returns arrays ``(B, *shape)``
+    of ``out_specs``. ``arg_ndims`` are the unbatched ranks of ``args``.
+    """
+    specs = tuple(out_specs)
+
+    def call(*xs):
+        lead = np.shape(xs[0])[: np.ndim(xs[0]) - arg_ndims[0]]
+        b = math.prod(lead)
+        flat = [np.asarray(x).reshape(b, *np.shape(x)[len(lead) :]) for x in xs]
+        outs = host_fn(*flat)
+        return tuple(
+            np.array(o, dtype=s.dtype, copy=True).reshape(*lead, *s.shape)
+            for o, s in zip(outs, specs)
+        )
+
+    return jax.pure_callback(call, specs, *args, vmap_method="broadcast_all")
+
+
+def state_spec(engine: HostEngine) -> jax.ShapeDtypeStruct:
+    """Shape and dtype of :attr:`CData.state` for ``engine``'s model."""
+    return jax.ShapeDtypeStruct((2 * engine.nstate,), jnp.uint32)
+
+
+#: ``physics=`` choices of the MuJoCo tasks.
+PHYSICS_CHOICES = ("auto", "mjx", "c")
+
+
+def resolve_physics(task: str, physics: str, impl: str | None = None) -> str:
+    """``"mjx"`` or ``"c"`` for ``physics=`` (``"auto"``: C on the CPU, MJX on accelerators).
+
+    ``impl`` (FetchReach's MJX implementation) implies MJX: with ``physics="auto"`` it picks
+    MJX, with ``physics="c"`` it is an error.
+
+    Raises:
+      ValueError: ``physics`` not in :data:`PHYSICS_CHOICES`, or ``impl`` with ``"c"``.
+    """
+    if physics not in PHYSICS_CHOICES:
+        raise ValueError(f"{task}: physics must be one of {PHYSICS_CHOICES}, got {physics!r}")
+    if impl is not None:
+        if physics == "c":
+            raise ValueError(
+                f"{task}: impl={impl!r} is an MJX option; it does not apply to physics='c'"
+            )
+        return "mjx"
+    if physics == "auto":
+        return "c" if jax.default_backend() == "cpu" else "mjx"
+    return physics
