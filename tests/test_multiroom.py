@@ -32,7 +32,7 @@ from minigrid.core.world_object import Door, Goal, Wall
 import envs
 from envs import gridworld as gw
 from envs import multiroom as mr
-from tests.test_gridworld import shortest_path
+from tests.test_gridworld import reachable_reference, shortest_path
 from tests.test_gridworld_generators import bonferroni_failures, homogeneity_pvalue
 
 TASKS = list(mr.TASKS)  # N2-S4-v0, N4-S5-v0 (six rooms), N4-S5-v1, N6-v0
@@ -448,17 +448,28 @@ def test_sampler_never_fails_many_keys(name):
 
 @pytest.mark.parametrize("name", [TASKS[0], TASKS[3]])
 def test_reachable_is_every_room(name):
-    """Reachable = the rooms' interiors and the doors (doors can be opened), nothing else."""
+    """Reachable (doors can be opened, the goal tile ends the episode) = a breadth-first
+    search with door cells passable: every door and every room but the last in full, the
+    last room up to the cells only the goal tile leads to, nothing outside the rooms."""
     task = envs.make(name)
-    b = jax_boards(name, 50, seed=9)
+    n = 200
+    b = jax_boards(name, n, seed=9)
     got = np.asarray(jax.vmap(task.reachable)(b))
     ys, xs = np.mgrid[:25, :25]
-    for i in range(50):
-        expect = np.zeros((25, 25), bool)
+    cut_off = 0
+    for i in range(n):
+        layout = jax.tree.map(lambda x, i=i: x[i], b)
+        np.testing.assert_array_equal(got[i], reachable_reference(layout))
+        rooms = []
         for (x0, y0), (w, h) in zip(b.room_top[i], b.room_size[i]):
-            expect |= (xs > x0) & (xs < x0 + w - 1) & (ys > y0) & (ys < y0 + h - 1)
-        expect[b.doors[i, :, 1], b.doors[i, :, 0]] = True
-        np.testing.assert_array_equal(got[i], expect)
+            rooms.append((xs > x0) & (xs < x0 + w - 1) & (ys > y0) & (ys < y0 + h - 1))
+        doors = np.zeros((25, 25), bool)
+        doors[b.doors[i, :, 1], b.doors[i, :, 0]] = True
+        assert (got[i] >= np.any(rooms[:-1], 0) | doors).all()
+        assert (got[i] <= np.any(rooms, 0) | doors).all()
+        cut_off += int((rooms[-1] & ~got[i]).any())
+    if name == TASKS[0]:  # 2×2 rooms: a goal beside the door hides the rest of the room
+        assert cut_off > 0
     fixed = envs.make(name, layout=jax.tree.map(lambda x: x[0], b))
     np.testing.assert_array_equal(fixed.reachable_mask, got[0])
 
