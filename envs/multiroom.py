@@ -41,15 +41,16 @@ Tabular state. The existing gridworlds' Q-table state is ``(cell, dir)`` (``cell
 absolute moves) and their goals are cells. On MultiRoom ``(cell, dir)`` is not a Markov
 state: the doors change what ``forward`` does. The full state is ``(cell, dir, door bits)``,
 :meth:`MultiRoomTask.tabular_index` ``= (cell · 4 + dir) · 2^D + Σ_k open_k 2^k`` with
-``D = num_rooms - 1`` doors, of :meth:`MultiRoomTask.n_tabular_states` values:
+``D = num_rooms - 1`` doors (inverse :meth:`MultiRoomTask.from_tabular_index`; the cell of
+index ``s`` is ``s // states_per_cell()``), of :meth:`MultiRoomTask.n_tabular_states` values:
 5,000 for N2-S4 (``D = 1``), 40,000 for N4-S5-v1 (``D = 3``) and 80,000 for N4-S5-v0 and N6
 (``D = 5``). A goal-conditioned table over the 625 goal cells with the 4 actions an agent
 needs (left, right, forward, toggle) then has 12.5 M entries (50 MB float32) for N2-S4,
-100 M (400 MB) for N4-S5-v1 and 200 M (800 MB) for N4-S5-v0 and N6: all of them fit one
-accelerator for a few seeds, the last ones not a batch of seeds on a CPU. Every door
+100 M (400 MB) for N4-S5-v1 and 200 M (800 MB) for N4-S5-v0 and N6: each fits one
+accelerator for a few seeds, the larger ones not a batch of seeds on a CPU. Every door
 configuration is reachable (an agent can close doors behind it), so no smaller exact index
 exists over these cells; the full index is the one offered. A learner that keeps the
-``(cell, dir)`` index and the actions left/right/forward sees the board with all doors
+``(cell, dir)`` index and the actions left/right/forward sees the board with every door
 closed and stays in room 0.
 """
 
@@ -504,6 +505,28 @@ class MultiRoomTask(GridTask):
             axis=-1,
         )
         return ((cell * n_dirs + d) << self.n_doors) + bits
+
+    def states_per_cell(self, n_dirs: int = 4) -> int:
+        """Tabular states of one cell, ``n_dirs · 2^n_doors``: the cell of index ``s`` is
+        ``s // states_per_cell``."""
+        return n_dirs * 2**self.n_doors
+
+    def from_tabular_index(
+        self, state: MultiRoomState, index: jax.Array, n_dirs: int = 4
+    ) -> MultiRoomState:
+        """``state`` moved to the tabular state ``index`` (position, direction and doors set;
+        the board, step count and outputs kept): the inverse of :meth:`tabular_index`.
+
+        With ``n_dirs=1`` the direction is kept.
+        """
+        index = jnp.asarray(index, jnp.int32)
+        bits = index & (2**self.n_doors - 1)
+        rest = index >> self.n_doors
+        cell = rest // n_dirs
+        pos = jnp.stack([cell % self.width, cell // self.width], axis=-1).astype(jnp.int32)
+        d = (rest % n_dirs).astype(jnp.int32) if n_dirs == 4 else state.dir
+        door_open = ((bits[..., None] >> jnp.arange(self.n_doors, dtype=jnp.int32)) & 1) > 0
+        return state.replace(pos=pos, dir=d, door_open=door_open)
 
 
 _reachable_jit = jax.jit(reachable_cells)

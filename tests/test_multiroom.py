@@ -492,8 +492,81 @@ def test_tabular_index_is_a_bijection():
     )
     idx = np.asarray(task.tabular_index(batch))
     assert sorted(idx) == list(range(n))
+    np.testing.assert_array_equal(idx // task.states_per_cell(), grid[:, 0])
+    back = task.from_tabular_index(s, jnp.asarray(idx))
+    for k in ("pos", "dir", "door_open"):
+        np.testing.assert_array_equal(np.asarray(getattr(back, k)), np.asarray(getattr(batch, k)))
     no_dir = np.asarray(task.tabular_index(batch, n_dirs=1))
     assert set(no_dir) == set(range(task.n_tabular_states(1)))
+    np.testing.assert_array_equal(no_dir // task.states_per_cell(1), grid[:, 0])
+    back = task.from_tabular_index(s, jnp.asarray(no_dir), n_dirs=1)
+    np.testing.assert_array_equal(np.asarray(back.pos), pos[grid[:, 0]])
+    np.testing.assert_array_equal(np.asarray(back.door_open), bits.astype(bool))
+
+
+@pytest.mark.parametrize("name", [TASKS[0], TASKS[2]])
+def test_tabular_state_is_markov(name):
+    """The transition table over :meth:`tabular_index` states (left, right, forward, toggle)
+    predicts every step of random episodes, and a breadth-first search over it reaches the
+    goal cell from the start; over ``(cell, dir)`` with the doors closed it does not."""
+    task = envs.make(name)
+    acts = jnp.array([0, 1, 2, mr.TOGGLE])
+    layout = task.draw_layout(jax.random.key(4))
+    s0 = task.reset_to(layout)
+
+    @jax.jit
+    def table(idx):
+        def one(i):
+            s = task.from_tabular_index(s0, i)
+            return jax.vmap(lambda a: task.tabular_index(task.step(s, a)))(acts)
+
+        return jax.vmap(one)(idx)
+
+    trans = np.asarray(table(jnp.arange(task.n_tabular_states())))
+
+    @jax.jit
+    def episodes(keys):
+        def one(key):
+            a = jax.random.randint(key, (300,), 0, 4)
+
+            def body(s, a_t):
+                s2 = task.step(s, acts[a_t])
+                return s2, task.tabular_index(s2)
+
+            _, idx = jax.lax.scan(body, s0, a)
+            return a, jnp.concatenate([task.tabular_index(s0)[None], idx])
+
+        return jax.vmap(one)(keys)
+
+    a, idx = map(np.asarray, episodes(jax.random.split(jax.random.key(5), 64)))
+    np.testing.assert_array_equal(trans[idx[:, :-1], a], idx[:, 1:])
+    assert (idx & 1).any(), "doors were opened"
+
+    def goal_reached(trans):
+        seen = np.zeros(len(trans), bool)
+        frontier = np.array([int(task.tabular_index(s0))])
+        seen[frontier] = True
+        while len(frontier):
+            nxt = np.unique(trans[frontier].ravel())
+            frontier = nxt[~seen[nxt]]
+            seen[frontier] = True
+        cells = np.flatnonzero(seen) // task.states_per_cell()
+        return int(task.cell_index(layout.goal)) in set(cells)
+
+    assert goal_reached(trans)
+    closed = trans[:, :3][:: 2**task.n_doors] >> task.n_doors  # doors closed, no toggle
+    assert not goal_reached_cells(closed, task, s0, layout)
+
+
+def goal_reached_cells(trans, task, s0, layout) -> bool:
+    """Breadth-first search over a ``(cell, dir)`` table from the start."""
+    start = int(task.cell_index(s0.pos)) * 4 + int(s0.dir)
+    seen = {start}
+    frontier = [start]
+    while frontier:
+        frontier = [int(t) for f in frontier for t in trans[f] if int(t) not in seen]
+        seen.update(frontier)
+    return int(task.cell_index(layout.goal)) in {s // 4 for s in seen}
 
 
 def test_jit_compiles_once():
