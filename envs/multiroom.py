@@ -79,6 +79,7 @@ __all__ = [
     "draw_multiroom_with_status",
     "make_multiroom",
     "multiroom_step",
+    "render_ascii",
 ]
 
 #: MiniGrid's toggle action.
@@ -289,6 +290,23 @@ def multiroom_step(state: MultiRoomState, action: jax.Array, max_steps: int) -> 
     )
 
 
+def render_ascii(layout: MultiRoomLayout, pos=None, direction=None, door_open=None) -> str:
+    """The board as text, one line per row ``y``: ``#`` wall, ``D`` closed door, ``/`` open
+    door, ``G`` goal, ``.`` floor (inside or outside the rooms), and the agent (at ``pos``,
+    default the start) as ``> v < ^``; ``door_open`` defaults to every door closed."""
+    rows = np.where(np.asarray(layout.walls), "#", ".").astype(object)
+    doors = np.asarray(layout.doors).reshape(-1, 2)
+    is_open = np.zeros(len(doors), bool) if door_open is None else np.asarray(door_open)
+    for (x, y), o in zip(doors, is_open):
+        rows[y, x] = "/" if o else "D"
+    gx, gy = (int(v) for v in np.asarray(layout.goal))
+    rows[gy, gx] = "G"
+    x, y = (int(v) for v in np.asarray(layout.start_pos if pos is None else pos))
+    d = int(np.asarray(layout.start_dir if direction is None else direction))
+    rows[y, x] = ">v<^"[d]
+    return "\n".join("".join(r) for r in rows)
+
+
 # ------------------------------------------------------------------------------------------
 # Generator
 # ------------------------------------------------------------------------------------------
@@ -450,10 +468,15 @@ class MultiRoomTask(GridTask):
     Attributes (besides :class:`~envs.gridworld.GridTask`'s):
       num_rooms: rooms of every board; ``n_doors = num_rooms - 1``.
       max_room_size: largest room side (walls included).
+      extra_actions: ``(TOGGLE,)``, the MiniGrid actions a learner needs besides
+        left/right/forward or the absolute moves.
     """
 
     num_rooms: int = 2
     max_room_size: int = 4
+    #: MiniGrid actions a learner needs besides left/right/forward (or the absolute moves):
+    #: toggle, without which no door opens.
+    extra_actions: tuple[int, ...] = (TOGGLE,)
 
     @property
     def n_doors(self) -> int:

@@ -569,6 +569,19 @@ def goal_reached_cells(trans, task, s0, layout) -> bool:
     return int(task.cell_index(layout.goal)) in {s // 4 for s in seen}
 
 
+def test_render_ascii():
+    task = envs.make(TASKS[0])
+    s = task.reset_to(jax.tree.map(np.asarray, task.draw_layout(jax.random.key(0))))
+    text = mr.render_ascii(s.layout)
+    assert text.count("D") == 1 and text.count("G") == 1
+    assert text.count("#") == int(np.asarray(s.layout.walls).sum())
+    rows = text.split("\n")
+    (x, y), (sx, sy) = np.asarray(s.layout.doors[0]), np.asarray(s.layout.start_pos)
+    assert rows[y][x] == "D" and rows[sy][sx] == ">v<^"[int(s.layout.start_dir)]
+    opened = mr.render_ascii(s.layout, door_open=[True])
+    assert opened.count("D") == 0 and opened.split("\n")[y][x] == "/"
+
+
 def test_jit_compiles_once():
     task = envs.make("MiniGrid-MultiRoom-N2-S4-v0")
     traces = {"reset": 0, "step": 0}
