@@ -31,6 +31,7 @@ from pe_jax.fields import (
 from pe_jax.rules import RULE_NAMES
 
 EVAL_SUCCESS = ("last", "any")
+GO_PHASES = ("until_reached", "full_episode")
 REPLAYS = ("slots", "transitions")  # see pe_jax.replay
 
 # Paper Table 5 plus the protocol's RAs (go limit, budgets, evaluation success rule).
@@ -113,6 +114,14 @@ class DeepConfig:
       imgep: ``True``: goals drawn from the binned goal space, go phase ends when the goal is
         reached, then post-exploration; ``False``: plain DDPG + HER on the task's own goals
         (the reference algorithm), full-length episodes.
+      go_phase: when the go phase of a goal-directed episode ends (imgep only; PROTOCOL
+        leaves it open, RA). ``"until_reached"`` (default; Fig. 5's recorded results): at the
+        first step that reaches the goal, a terminal state or ``go_limit`` steps.
+        ``"full_episode"``: the roll-out always runs ``go_limit`` steps (or until a terminal
+        state), as the reference HER roll-out does, and the goal counts as reached if any of
+        its steps reached it; post-exploration then follows it (Algorithm 1: roll-out, then
+        "if g is reached", post-explore). With ``imgep=False`` episodes are full-length either
+        way. Adaptive rules decide at the first step that reaches the goal.
       pe_rule: when/how long to post-explore; ``"fixed"``: ``n_pe`` steps every time the goal
         is reached (paper); ``"none"``: never; adaptive rules ``"quantile"``, ``"frontier"``,
         ``"novelty"`` on the bins (:func:`pe_jax.rules.decide`; RA: decided from the
@@ -197,6 +206,7 @@ class DeepConfig:
     buffer_slack: float | None = static(None, Real(0.0, lo_open=True, hi_open=True, optional=True))
     replay: str = static("slots", Choice(REPLAYS))
     imgep: bool = static(True, Bool())
+    go_phase: str = static("until_reached", Choice(GO_PHASES))
     pe_rule: str = static("fixed", Choice(RULE_NAMES))
     max_pe_len: int | None = static(None, Int(0, optional=True))
     clip_obs: float = static(200.0, Real(0.0, lo_open=True))

@@ -5,7 +5,8 @@ Outline (Algorithm 1 line -> function):
     Initialise G, n (one random episode)       first _cycle -> _rollout(random_policy=True)
     while budget left:                         run_evals -> _interval (while_loop of cycles)
       g ~ p(g)                                 _cycle -> BinnedGoalSpace.sample
-      s = Env.reset(); go until g reached      _rollout (go phase: actor + exploration noise)
+      s = Env.reset(); go until g reached      _rollout (go phase: actor + exploration noise;
+        (go_phase="full_episode": T steps)                 the phase masks of go_phase)
       post-explore n_pe random steps if
         g was reached                          _rollout (phase mask, same while loop)
       update G, n                              _add_episodes -> BinnedGoalSpace.add
@@ -160,9 +161,12 @@ def _rollout(
     """One episode in a fixed-length slot of ``slot_len`` steps, with a valid-prefix mask.
 
     Phases (masks, never Python branches):
-      go   ``alive & ~reached & t < go_limit`` (imgep; plain: ``alive & t < go_limit``):
+      go   ``alive & ~reached & t < go_limit`` (imgep with ``go_phase="until_reached"``;
+           plain, or ``go_phase="full_episode"``: ``alive & t < go_limit``):
            exploration action of the actor (uniform random for the initial episode);
-      pe   ``alive & reached & pe_steps < pe_len & post_explore``: uniform random action;
+      pe   ``alive & reached & pe_steps < pe_len & post_explore`` (with
+           ``go_phase="full_episode"`` also ``t >= go_limit``: after the whole roll-out):
+           uniform random action;
            ``pe_len = n_pe`` (``pe_rule="fixed"``) or, for the other rules, decided when the
            goal is reached by :func:`pe_jax.rules.decide` from ``counts`` (the bin
            counts before the episode) and the achieved goal (0 when the rule says no).
@@ -191,15 +195,26 @@ def _rollout(
     if not config.imgep:
         goal = s0.info["desired_goal"].astype(jnp.float32)
     stop_at_goal = config.imgep
+    full_go = config.go_phase == "full_episode"  # the go phase runs on after the goal
     pe_on = config.post_explore > 0.5
     rule_decides = stop_at_goal and config.pe_rule != "fixed"
+
+    def phases(c: _StepCarry, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+        # (go, pe) of the step at t, before ``alive``
+        if full_go:
+            go = t < config.go_limit
+            pe = c.reached & (c.pe_steps < c.pe_len) & pe_on & (t >= config.go_limit)
+        else:
+            go = ~c.reached & (t < config.go_limit)
+            pe = c.reached & (c.pe_steps < c.pe_len) & pe_on
+        return go, pe
 
     def step(c: _StepCarry, t: jax.Array):
         k, k_act, k_rand = jax.random.split(c.key, 3)
         obs = c.env_state.obs
         ag = c.env_state.info["achieved_goal"]
-        go = c.alive & ~c.reached & (t < config.go_limit)
-        pe = c.alive & c.reached & (c.pe_steps < c.pe_len) & pe_on
+        go, pe = phases(c, t)
+        go, pe = c.alive & go, c.alive & pe
         a_rand = jax.random.uniform(
             k_rand, (st.spec.action_dim,), minval=st.box.low, maxval=st.box.high
         )
@@ -244,8 +259,7 @@ def _rollout(
 
     def valid_next(c: _StepCarry, t: jax.Array) -> jax.Array:
         # the step at t is in the go or pe phase (the ``valid`` of ``step``)
-        go = ~c.reached & (t < config.go_limit)
-        pe = c.reached & (c.pe_steps < c.pe_len) & pe_on
+        go, pe = phases(c, t)
         return c.alive & (t < config.slot_len) & (go | pe)
 
     def body(c: _RolloutCarry) -> _RolloutCarry:
