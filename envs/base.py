@@ -196,15 +196,20 @@ def contract_problems(task: Any, state: Any) -> list[str]:
     return problems
 
 
-def check_options(task: str, fn: Callable[..., Any], options: Mapping[str, Any]) -> None:
+def check_options(
+    task: str, fn: Callable[..., Any], options: Mapping[str, Any], extra: tuple[str, ...] = ()
+) -> None:
     """Raise a ``ValueError`` naming ``task`` when ``options`` has a name ``fn`` does not take.
 
     For task factories that forward ``**options`` to a constructor: without the check a typo
     surfaces as Python's ``TypeError: __init__() got an unexpected keyword argument`` with
-    no hint of the task or of the options it has.
+    no hint of the task or of the options it has. ``extra`` names options the factory
+    takes itself (listed in the message as well).
     """
     params = inspect.signature(fn).parameters
-    known = sorted(n for n, p in params.items() if n != "self" and p.kind is not p.VAR_KEYWORD)
+    known = sorted(
+        {n for n, p in params.items() if n != "self" and p.kind is not p.VAR_KEYWORD} | set(extra)
+    )
     unknown = sorted(set(options) - set(known))
     if unknown:
         raise ValueError(f"{task}: unknown option(s) {unknown}; options: {known}")

@@ -798,6 +798,6 @@ def make_fetch_reach(physics: str = "auto", **opts: Any) -> FetchReach:
     engine inside ``jit``) or ``"auto"`` (C on the CPU, MJX on an accelerator; an ``impl=``
     option picks MJX).
     """
-    check_options("FetchReach-v4", FetchReach.__init__, opts)
+    check_options("FetchReach-v4", FetchReach.__init__, opts, extra=("physics",))
     kind = mujoco_c.resolve_physics("FetchReach-v4", physics, opts.get("impl"))
     return (FetchReachC if kind == "c" else FetchReach)(**opts)

@@ -736,6 +736,6 @@ def make_point_umaze(physics: str = "auto", **opts: Any) -> PointUMaze:
     ``physics``: ``"mjx"`` (:class:`PointUMaze`), ``"c"`` (:class:`PointUMazeC`, the MuJoCo C
     engine inside ``jit``) or ``"auto"`` (C on the CPU, MJX on an accelerator).
     """
-    check_options("PointUMaze-v1", PointUMaze.__init__, opts)
+    check_options("PointUMaze-v1", PointUMaze.__init__, opts, extra=("physics",))
     kind = mujoco_c.resolve_physics("PointUMaze-v1", physics)
     return (PointUMazeC if kind == "c" else PointUMaze)(**opts)

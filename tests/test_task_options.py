@@ -17,6 +17,7 @@ def test_mjx_unknown_option_is_a_value_error_naming_task_and_options(name, optio
     with pytest.raises(ValueError, match=rf"{name}: unknown option\(s\) \['{option}'\]") as e:
         envs.make(name, **{option: 1})
     assert "episode_length" in str(e.value)  # the options the task does have are listed
+    assert "'physics'" in str(e.value)
 
 
 @pytest.mark.parametrize(
@@ -38,3 +39,22 @@ def test_option_equal_to_the_fixed_value_is_accepted():
     assert (task.width, task.max_steps) == (5, 4 * 5 * 5)
     other = envs.make("MiniGrid-LavaGapS5-v0", max_steps=20)  # a free option still works
     assert other.max_steps == 20
+
+
+def test_point_umaze_physics_option():
+    from envs.point_umaze import PointUMazeC
+
+    c = envs.make("PointUMaze-v1", physics="c")
+    assert isinstance(c, PointUMazeC) and c.backend == "c"
+    assert (c.mj_model.opt.iterations, c.mj_model.opt.ls_iterations) == (100, 50)  # MuJoCo's
+    m = envs.make("PointUMaze-v1", physics="mjx", solver_iterations=7)
+    assert m.backend == "mjx" and m.mj_model.opt.iterations == 7
+    assert envs.make("PointUMaze-v1", physics="c", ls_iterations=9).mj_model.opt.ls_iterations == 9
+    auto = envs.make("PointUMaze-v1")
+    import jax
+
+    assert auto.backend == ("c" if jax.default_backend() == "cpu" else "mjx")
+    with pytest.raises(ValueError, match="physics must be one of"):
+        envs.make("PointUMaze-v1", physics="C")
+    with pytest.raises(ValueError, match="solver_iterations must be >= 1"):
+        envs.make("PointUMaze-v1", physics="c", solver_iterations=0)
