@@ -7,6 +7,11 @@ Every task has the same functional contract (see :mod:`envs.base`)::
     state = task.step(state, action) # jit-able, vmap-able over states
 
 Tasks never auto-reset. Names are MiniGrid / gymnasium ids where a reference exists.
+
+Options of every task: ``checked=True`` (a step that checks its action, :mod:`envs.checked`).
+The MuJoCo tasks (``PointUMaze-v1``, ``FetchReach-v4``) take ``physics=``: ``"mjx"`` (MuJoCo
+MJX, traced JAX), ``"c"`` (the MuJoCo C engine called from inside ``jit``, float64,
+:mod:`envs.mujoco_c`) or ``"auto"`` (the default: C on the CPU, MJX on an accelerator).
 """
 
 from __future__ import annotations

@@ -36,6 +36,13 @@ Dynamics of one environment step (the reference's ``MujocoFetchEnv.step``):
    ``r = -[‖p_grip - g‖ > 0.05]``; success ``‖p_grip - g‖ < 0.05``; never terminated;
    truncated when ``step_count >= 50``.
 
+Physics backends (``envs.make("FetchReach-v4", physics=...)``): ``"mjx"`` is the MJX port
+above (:class:`FetchReach`); ``"c"`` (:class:`FetchReachC`) runs the reference's own model,
+unmodified, on the MuJoCo C engine from inside ``jit`` (one batched ``jax.pure_callback`` per
+step, float64 state carried exactly, :mod:`envs.mujoco_c`): one step from a reference state
+gives the reference's next ``qpos`` to the last bit, contacts included; ``"auto"`` (default)
+is C on the CPU and MJX on accelerators. ``impl=`` is MJX's and implies ``physics="mjx"``.
+
 The start state is deterministic and computed once, at construction, on the CPU with plain
 MuJoCo and the unmodified reference model, exactly as the reference's ``_env_setup``: slides
 set to ``(0.4049, 0.48, 0)``, mocap welds reset, the mocap placed at

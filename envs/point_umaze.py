@@ -60,6 +60,12 @@ thread pool). Actions are not clipped (the reference does not clip either).
 ``benchmarks/reference_loops.py`` runs the same model and logic on MuJoCo C (float64) in a
 Python loop, the CPU baseline.
 
+Physics backends (``envs.make("PointUMaze-v1", physics=...)``): ``"mjx"`` is the MJX port
+(:class:`PointUMaze`); ``"c"`` (:class:`PointUMazeC`) runs the whole step on the MuJoCo C
+engine and NumPy in float64 from inside ``jit`` (one batched ``jax.pure_callback``,
+:mod:`envs.mujoco_c`), the same computation as the reference loop of
+``benchmarks/reference_loops.py``; ``"auto"`` (default) is C on the CPU, MJX on accelerators.
+
 Parity with the recording (``tests/data/point_umaze_v1.npz``, measured in
 ``tests/test_point_umaze.py``): the sphere rests exactly on the floor plane (distance 0) and
 the body has no z freedom, so the sphere-floor contact acts as a velocity damper that switches
