@@ -128,7 +128,7 @@ def test_mode_from_environment(monkeypatch):
 def test_task_step_has_no_lapack_cholesky_on_cpu(task, monkeypatch):
     """The traced physics step has no Cholesky primitive, so no LAPACK potrf (auto mode, CPU); with
     ``PE_JAX_MJX_CHOLESKY=native`` it does (checked on PointUMaze, so the check can see one)."""
-    env = envs.make(task)
+    env = envs.make(task, physics="mjx")
     state = jax.eval_shape(env.reset, jax.random.key(0))
     action = jax.ShapeDtypeStruct((env.action_size,), jnp.float32)
     batch = jax.tree.map(lambda s: jax.ShapeDtypeStruct((4, *s.shape), s.dtype), state)
