@@ -94,6 +94,28 @@ def test_relative_links_point_at_files_in_the_repository(page):
     assert not missing, f"{page.relative_to(ROOT)} links to paths that do not exist: {missing}"
 
 
+def _heading_anchors(page: Path) -> set[str]:
+    """GitHub's anchors of a Markdown page's headings (lower case, punctuation dropped, spaces
+    to hyphens)."""
+    out = set()
+    for line in page.read_text().splitlines():
+        m = re.match(r"^#+\s+(.*)", line)
+        if m:
+            out.add(re.sub(r"[^\w\- ]", "", m.group(1).strip().lower()).replace(" ", "-"))
+    return out
+
+
+@pytest.mark.parametrize("page", _pages(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_section_links_name_existing_headings(page):
+    """A link to a section (``page.md#anchor`` or ``#anchor``) names a heading of that page."""
+    bad = []
+    for target, anchor in re.findall(r"\]\(([^)#\s]*)#([^)\s]+)\)", page.read_text()):
+        linked = page.parent / target if target else page
+        if linked.suffix == ".md" and linked.exists() and anchor not in _heading_anchors(linked):
+            bad.append(f"{target}#{anchor}")
+    assert not bad, f"{page.relative_to(ROOT)} links to sections that do not exist: {bad}"
+
+
 def test_readme_shows_recorded_figures():
     links = re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", README.read_text())
     assert any(p.endswith(".png") and (ROOT / p).exists() for p in links), (
