@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -304,14 +305,62 @@ def _style_board(ax, shape):
     ax.set_ylim(shape[0] - 0.5, -0.5)
 
 
+def _draw_trace(ax, r: R.Results, i: int | None, k: int, shape: tuple[int, int]) -> None:
+    """Run ``i``'s recorded episode at evaluation ``k`` on the board: go phase solid,
+    post-exploration dashed with dots, the goal a green square, the start a triangle."""
+    from matplotlib.patches import Rectangle
+
+    _board_image(ax, r, shape)
+    if i is None:
+        return
+    pos = r.arrays["trace_pos"][i, k]  # (L, 2) (x, y)
+    phase = r.arrays["trace_phase"][i, k]  # (L,) 0 pad, 1 go, 2 post-explore
+    if "trace_goal" in r.arrays:
+        gx, gy = r.arrays["trace_goal"][i, k]
+        ax.add_patch(Rectangle((gx - 0.5, gy - 0.5), 1, 1, color="tab:green", alpha=0.9))
+    go = np.flatnonzero(phase == 1)
+    pe = np.flatnonzero(phase == 2)
+    if go.size:
+        seg = pos[go]
+        ax.plot(seg[:, 0], seg[:, 1], "-", color="tab:blue", lw=1.8, label="go")
+        ax.plot(seg[0, 0], seg[0, 1], "^", color="black", ms=7, label="start")
+    if pe.size:
+        seg = pos[np.concatenate([go[-1:], pe]) if go.size else pe]
+        ax.plot(seg[:, 0], seg[:, 1], "--o", color="tab:red", lw=1.8, ms=3,
+                label=f"post-explore ({pe.size} steps)")  # fmt: skip
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)
+
+
+def _draw_visits(fig, ax, r: R.Results, runs: np.ndarray, k: int, shape: tuple[int, int]) -> None:
+    """The per-cell visit counts up to evaluation ``k``, mean over ``runs``, on a log colour
+    scale over the board (walls grey)."""
+    from matplotlib import colors
+
+    if "visit_counts" not in r.arrays:
+        return
+    counts = r.arrays["visit_counts"][runs, k].astype(np.float64).mean(axis=0)
+    counts = counts.reshape(shape)  # cell index y * W + x
+    walls = r.arrays.get("board_walls")
+    masked = np.ma.masked_where(
+        (counts <= 0) | (walls.astype(bool) if walls is not None else False), counts
+    )
+    _board_image(ax, r, shape)
+    vmax = max(float(counts.max()), 1.0)
+    im = ax.imshow(
+        masked,
+        origin="upper",
+        cmap="viridis",
+        norm=colors.LogNorm(vmin=min(1.0, vmax), vmax=vmax),
+        interpolation="nearest",
+    )
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="visits")
+
+
 def draw_traces_heatmaps(
     cfg: dict, run_cfg: dict, res: dict, out: Path, notes: Sequence[str] = ()
 ) -> list[Path]:
     """Fig. 4: a trace per arm (top row) and the visit heat map near ``at_steps`` (bottom)."""
     plt = _plt()
-    from matplotlib import colors
-    from matplotlib.patches import Rectangle
-
     spec = cfg["plot"]
     task = spec["task"]
     arms = [a for a in cfg.get("arms", run_cfg["arms"]) if (task, a["name"]) in res]
@@ -330,55 +379,12 @@ def draw_traces_heatmaps(
         steps = int(np.round(r.arrays["env_steps"][runs, k].mean()))
         shown.append(steps)
         smoke |= bool(r.meta.get("spec", {}).get("smoke"))
-        # --- trace ---
         ax = axes[0, j]
-        _board_image(ax, r, shape)
-        i = pick_trace(r, runs, k)
-        if i is not None:
-            pos = r.arrays["trace_pos"][i, k]  # (L, 2) (x, y)
-            phase = r.arrays["trace_phase"][i, k]  # (L,) 0 pad, 1 go, 2 post-explore
-            if "trace_goal" in r.arrays:
-                gx, gy = r.arrays["trace_goal"][i, k]
-                ax.add_patch(Rectangle((gx - 0.5, gy - 0.5), 1, 1, color="tab:green", alpha=0.9))
-            go = np.flatnonzero(phase == 1)
-            pe = np.flatnonzero(phase == 2)
-            if go.size:
-                seg = pos[go]
-                ax.plot(seg[:, 0], seg[:, 1], "-", color="tab:blue", lw=1.8, label="go")
-                ax.plot(seg[0, 0], seg[0, 1], "^", color="black", ms=7, label="start")
-            if pe.size:
-                seg = pos[np.concatenate([go[-1:], pe]) if go.size else pe]
-                ax.plot(
-                    seg[:, 0],
-                    seg[:, 1],
-                    "--o",
-                    color="tab:red",
-                    lw=1.8,
-                    ms=3,
-                    label=f"post-explore ({pe.size} steps)",
-                )
-            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3)
+        _draw_trace(ax, r, pick_trace(r, runs, k), k, shape)
         ax.set_title(f"({letters[j]}) trace, {label} (≈{steps:,} steps)", fontsize=9)
         _style_board(ax, shape)
-        # --- heat map ---
         ax = axes[1, j]
-        if "visit_counts" in r.arrays:
-            counts = r.arrays["visit_counts"][runs, k].astype(np.float64).mean(axis=0)
-            counts = counts.reshape(shape)  # cell index y * W + x
-            walls = r.arrays.get("board_walls")
-            masked = np.ma.masked_where(
-                (counts <= 0) | (walls.astype(bool) if walls is not None else False), counts
-            )
-            _board_image(ax, r, shape)
-            vmax = max(float(counts.max()), 1.0)
-            im = ax.imshow(
-                masked,
-                origin="upper",
-                cmap="viridis",
-                norm=colors.LogNorm(vmin=min(1.0, vmax), vmax=vmax),
-                interpolation="nearest",
-            )
-            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="visits")
+        _draw_visits(fig, ax, r, runs, k, shape)
         ax.set_title(
             f"({letters[len(arms) + j]}) visits, {label}, {steps:,} steps (mean of {len(runs)})",
             fontsize=9,
@@ -411,8 +417,6 @@ def _title(fig, cfg: dict, width_in: float, notes: Sequence[str] = (), caption: 
     ``caption`` (what the lines and bands are) and, in red, ``notes`` (e.g. the arms the
     figure lacks); then tight layout. ``{at_steps}`` in a title is a budget the drawer fills
     in (see :func:`draw_traces_heatmaps`)."""
-    import textwrap
-
     width = max(30, int(width_in * 11))
     text = textwrap.fill(cfg.get("title", cfg["name"]), width=width)
     fig.suptitle(text, fontsize=10)
@@ -495,49 +499,77 @@ def draw_figures(
         force = True
     written: dict[str, list[Path]] = {}
     for name in names:
-        cfg = cfgs[name]
-        run_cfg = run_config_of(name, cfgs)
-        res = _results_for(name, cfgs, loaded)
-        if cfg["plot"]["kind"] == "curves":
-            res.update(_results_for(name, cfgs, partials))
-        if cfg["plot"]["kind"] == "traces_heatmaps":
-            res = {k: v for k, v in res.items() if k[0] == cfg["plot"]["task"]}
-        owner = run_cfg["name"]
-        lacking = [
-            f"{arm_labels(name, cfgs, t, a)}: {why_missing(results_dir, owner, t, a, problems)}"
-            for t, a in figure_arms(name, cfgs)
-            if (t, a) not in res
-        ]
+        res, lacking = _figure_results(name, cfgs, loaded, partials, results_dir, problems)
+        if lacking and missing is not None:
+            missing[name] = lacking
         if not res:
             log(f"[figure] {name}: skipped, no results for it under {results_dir}")
-            written[name] = []
-            unreadable = [line for line in lacking if "unreadable" in line]
-            if unreadable and missing is not None:
-                missing[name] = unreadable
-            for line in unreadable:
+            for line in lacking:
                 warn(f"[figure] {name}: WARNING: {line}")
+            written[name] = []
             continue
         if lacking:
-            if missing is not None:
-                missing[name] = lacking
             warn(f"[figure] {name}: WARNING: drawn without {len(lacking)} of its arms:")
             for line in lacking:
                 warn(f"[figure] {name}:   missing {line}")
-        res = mark_stale(name, cfgs, res, log)
-        targets = figure_paths([name], out)
-        # a config edit makes results stale without touching them: such a figure is always
-        # redrawn, so that its legend says so
-        stale = any("stale" in r.meta for r in res.values())
-        fresh = _up_to_date(targets, [r.path for r in res.values()])
-        if not force and not stale and not lacking and fresh:
-            log(f"[figure] {name}: up to date")
-            written[name] = []
-            continue
-        drawer = DRAWERS[cfg["plot"]["kind"]]
-        notes = [f"Missing: {line}" for line in lacking]
-        written[name] = drawer(cfg, run_cfg, res, out, notes=notes)
-        log(f"[figure] {name}: wrote {', '.join(str(p) for p in written[name])}")
+        written[name] = _draw_one(name, cfgs, res, out, lacking, force=force, log=log)
     return written
+
+
+def _figure_results(
+    name: str,
+    cfgs: dict,
+    loaded: dict,
+    partials: dict,
+    results_dir: Path,
+    problems: dict[Path, str],
+) -> tuple[dict[tuple[str, str], R.Results], list[str]]:
+    """The results figure ``name`` shows (``{(task, arm): Results}``, previews of unfinished
+    arms included for a curves figure) and a line per arm it lacks. A figure with no results
+    at all lacks only its unreadable arms (a figure never run is no problem)."""
+    cfg, run_cfg = cfgs[name], run_config_of(name, cfgs)
+    res = _results_for(name, cfgs, loaded)
+    if cfg["plot"]["kind"] == "curves":
+        res.update(_results_for(name, cfgs, partials))
+    if cfg["plot"]["kind"] == "traces_heatmaps":
+        res = {k: v for k, v in res.items() if k[0] == cfg["plot"]["task"]}
+    owner = run_cfg["name"]
+    lacking = [
+        f"{arm_labels(name, cfgs, t, a)}: {why_missing(results_dir, owner, t, a, problems)}"
+        for t, a in figure_arms(name, cfgs)
+        if (t, a) not in res
+    ]
+    if not res:
+        lacking = [line for line in lacking if "unreadable" in line]
+    return res, lacking
+
+
+def _draw_one(
+    name: str,
+    cfgs: dict,
+    res: dict,
+    out: Path,
+    lacking: Sequence[str],
+    *,
+    force: bool,
+    log: Callable[[str], None],
+) -> list[Path]:
+    """Draw figure ``name`` from ``res`` unless it is up to date; the paths written."""
+    cfg = cfgs[name]
+    res = mark_stale(name, cfgs, res, log)
+    targets = figure_paths([name], out)
+    # a config edit makes results stale without touching them: such a figure is always
+    # redrawn, so that its legend says so
+    stale = any("stale" in r.meta for r in res.values())
+    fresh = _up_to_date(targets, [r.path for r in res.values()])
+    if not force and not stale and not lacking and fresh:
+        log(f"[figure] {name}: up to date")
+        return []
+    drawer = DRAWERS[cfg["plot"]["kind"]]
+    notes = [f"Missing: {line}" for line in lacking]
+    paths = drawer(cfg, run_config_of(name, cfgs), res, out, notes=notes)
+    log(f"[figure] {name}: wrote {', '.join(str(p) for p in paths)}")
+    return paths
 
 
 def main(argv: Sequence[str] | None = None) -> int:

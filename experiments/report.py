@@ -344,7 +344,28 @@ def build_report(
     problems: dict[Path, str] = {}
     loaded = R.load_dir(results_dir, problems)
     missing = missing_arms(results_dir, cfgs, loaded, problems)
-    n_missing = sum(len(v) for v in missing.values())
+    lines = _preamble(results_dir, loaded, missing, n_resamples=n_resamples, seed=seed)
+    shown: list[R.Results] = []
+    for name, cfg in cfgs.items():
+        if "source" in cfg:
+            continue
+        have = {(t, a): r for (c, t, a), r in loaded.items() if c == name}
+        if not have:
+            continue
+        lines += _config_header(name, cfg, cfgs, missing)
+        labels = {a["name"]: a.get("label", a["name"]) for a in cfg["arms"]}
+        for t in cfg["tasks"]:
+            arms = [(labels[a], have[(t["task"], a)]) for a in labels if (t["task"], a) in have]
+            if arms:
+                lines += _task_section(name, t, cfgs, have, labels, arms, n_resamples, seed)
+                shown += [r for _, r in arms]
+    return "\n".join(lines + _provenance(shown))
+
+
+def _preamble(
+    results_dir: Path, loaded: dict, missing: dict[str, list[str]], *, n_resamples: int, seed: int
+) -> list[str]:
+    """The report's title, the arms it lacks, and what its numbers are."""
     lines = [
         "# pe_jax sweep report",
         "",
@@ -353,6 +374,7 @@ def build_report(
         "",
     ]
     if missing:
+        n_missing = sum(len(v) for v in missing.values())
         lines += [
             f"**Incomplete: {n_missing} arm(s) missing or unreadable**; the sections below "
             "lack them (rerun the sweep to compute them):",
@@ -374,82 +396,92 @@ def build_report(
         "`*` marks an interval that excludes 0.",
         "",
     ]
-    smoke = any(r.meta.get("spec", {}).get("smoke") for r in loaded.values())
-    if smoke:
+    if any(r.meta.get("spec", {}).get("smoke") for r in loaded.values()):
         lines += [
             "**Smoke budgets** (tiny budgets for CI): these numbers say nothing about the paper's "
             "claims.",
             "",
         ]
+    return lines
+
+
+def _config_header(name: str, cfg: dict, cfgs: dict, missing: dict[str, list[str]]) -> list[str]:
+    """A config's section heading, description, the figures drawn from it, its missing arms."""
+    lines = [f"## {name}: {cfg.get('title', name)}", ""]
+    if cfg.get("description"):
+        lines += [cfg["description"], ""]
+    drawn_by = [n for n, c in cfgs.items() if c.get("source") == name]
+    if drawn_by:
+        lines += [f"Its runs are also drawn in: {', '.join(drawn_by)}.", ""]
+    if name in missing:
+        lines += [f"**Missing here:** {'; '.join(missing[name])}.", ""]
+    return lines
+
+
+def _task_section(
+    name: str,
+    t: dict,
+    cfgs: dict,
+    have: dict,
+    labels: dict[str, str],
+    arms: list[tuple[str, R.Results]],
+    n_resamples: int,
+    seed: int,
+) -> list[str]:
+    """One task of a config: its size, the arms' table, the curves, stale notes, the
+    differences its config compares."""
+    lines = [f"### {t.get('label', t['task'])} (`{t['task']}`)", ""]
+    sizes = [
+        (r.meta["n_runs"], r.meta["num_evals"], int(np.max(r.arrays["env_steps"][:, -1])))
+        for _, r in arms
+    ]
+    if len(set(sizes)) == 1:
+        n, k, steps = sizes[0]
+        lines += [f"{n} runs per arm, {k} evaluations, {steps:,} env steps per run.", ""]
+    else:  # arms of other seeds or budgets: each its own
+        each = [
+            f"{label}: {n} runs, {k} evaluations, {steps:,} env steps per run"
+            for (label, _), (n, k, steps) in zip(arms, sizes, strict=True)
+        ]
+        lines += ["; ".join(each) + ".", ""]
+    header, rows = task_table(arms, n_resamples=n_resamples, seed=seed)
+    lines += _table(header, rows) + [""]
+    curves = curve_table(arms, curve_metrics(name, cfgs))
+    if curves is not None:
+        lines += [
+            "The curves at a few evaluations (mean over runs ± standard error, the "
+            "figures' bands; columns: env steps):",
+            "",
+            *_table(*curves),
+            "",
+        ]
+    lines += stale_notes(name, t["task"], cfgs, have, labels)
+    pairs = []
+    for a, b in cfgs[name].get("compare", []):
+        if (t["task"], a) in have and (t["task"], b) in have:
+            label = f"{labels[a]} − {labels[b]}"
+            pairs.append((label, have[(t["task"], a)], have[(t["task"], b)]))
+    if pairs:
+        header, rows = diff_rows(pairs, n_resamples=n_resamples, seed=seed)
+        lines += _table(header, rows) + [""]
+    return lines
+
+
+def _provenance(shown: Sequence[R.Results]) -> list[str]:
+    """The machines and commits of the arms in the report, and their total wall time."""
     total_wall = 0.0
     machines: dict[str, set[str]] = {}
-    for name, cfg in cfgs.items():
-        if "source" in cfg:
-            continue
-        have = {(t, a): r for (c, t, a), r in loaded.items() if c == name}
-        if not have:
-            continue
-        lines += [f"## {name}: {cfg.get('title', name)}", ""]
-        if cfg.get("description"):
-            lines += [cfg["description"], ""]
-        drawn_by = [n for n, c in cfgs.items() if c.get("source") == name]
-        if drawn_by:
-            lines += [f"Its runs are also drawn in: {', '.join(drawn_by)}.", ""]
-        if name in missing:
-            lines += [
-                f"**Missing here:** {'; '.join(missing[name])}.",
-                "",
-            ]
-        labels = {a["name"]: a.get("label", a["name"]) for a in cfg["arms"]}
-        for t in cfg["tasks"]:
-            arms = [(labels[a], have[(t["task"], a)]) for a in labels if (t["task"], a) in have]
-            if not arms:
-                continue
-            lines += [f"### {t.get('label', t['task'])} (`{t['task']}`)", ""]
-            sizes = [
-                (r.meta["n_runs"], r.meta["num_evals"], int(np.max(r.arrays["env_steps"][:, -1])))
-                for _, r in arms
-            ]
-            if len(set(sizes)) == 1:
-                n, k, steps = sizes[0]
-                lines += [f"{n} runs per arm, {k} evaluations, {steps:,} env steps per run.", ""]
-            else:  # arms of other seeds or budgets: each its own
-                each = [
-                    f"{label}: {n} runs, {k} evaluations, {steps:,} env steps per run"
-                    for (label, _), (n, k, steps) in zip(arms, sizes, strict=True)
-                ]
-                lines += ["; ".join(each) + ".", ""]
-            header, rows = task_table(arms, n_resamples=n_resamples, seed=seed)
-            lines += _table(header, rows) + [""]
-            curves = curve_table(arms, curve_metrics(name, cfgs))
-            if curves is not None:
-                lines += [
-                    "The curves at a few evaluations (mean over runs ± standard error, the "
-                    "figures' bands; columns: env steps):",
-                    "",
-                    *_table(*curves),
-                    "",
-                ]
-            lines += stale_notes(name, t["task"], cfgs, have, labels)
-            pairs = []
-            for a, b in cfg.get("compare", []):
-                if (t["task"], a) in have and (t["task"], b) in have:
-                    label = f"{labels[a]} − {labels[b]}"
-                    pairs.append((label, have[(t["task"], a)], have[(t["task"], b)]))
-            if pairs:
-                header, rows = diff_rows(pairs, n_resamples=n_resamples, seed=seed)
-                lines += _table(header, rows) + [""]
-            for _, r in arms:
-                total_wall += float(r.meta.get("wall_time_s", 0.0))
-                for part in r.meta.get("parts") or [r.meta]:  # every part of an arm run in parts
-                    dev = R.describe_device(part.get("device", {}))
-                    git = part.get("git", {})
-                    commit = git.get("commit", "?")[:10] + (" (dirty)" if git.get("dirty") else "")
-                    machines.setdefault(dev, set()).add(commit)
-    lines += ["## Machines and provenance", ""]
+    for r in shown:
+        total_wall += float(r.meta.get("wall_time_s", 0.0))
+        for part in r.meta.get("parts") or [r.meta]:  # every part of an arm run in parts
+            dev = R.describe_device(part.get("device", {}))
+            git = part.get("git", {})
+            commit = git.get("commit", "?")[:10] + (" (dirty)" if git.get("dirty") else "")
+            machines.setdefault(dev, set()).add(commit)
+    lines = ["## Machines and provenance", ""]
     for dev, commits in sorted(machines.items()):
         lines.append(f"- {dev}; git commit(s) {', '.join(sorted(commits))}")
-    lines += [
+    return lines + [
         "",
         f"Total wall time of the arms: {_fmt_wall(total_wall)} (an arm's wall time includes "
         "the compilation of its program when no earlier arm of the same run compiled it).",
@@ -457,7 +489,6 @@ def build_report(
         "timestamps (`experiments.results.load(path).meta`).",
         "",
     ]
-    return "\n".join(lines)
 
 
 def write_report(

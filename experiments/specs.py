@@ -15,6 +15,7 @@ import copy
 import itertools
 import json
 import os
+import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -78,8 +79,6 @@ def load_configs(config_dir: str | os.PathLike = CONFIG_DIR) -> dict[str, dict]:
         if p.suffix == ".json":
             cfg = json.loads(p.read_text())
         elif p.suffix == ".toml":
-            import tomllib
-
             cfg = tomllib.loads(p.read_text())
         else:
             continue
@@ -199,6 +198,19 @@ def expand(
     unknown = [n for n in names if n not in cfgs]
     if unknown:
         raise ValueError(f"unknown figure(s) {unknown}; known: {sorted(cfgs)}")
+    wanted = _wanted_tasks(names, cfgs)
+    arms: list[ArmSpec] = []
+    for owner in [c for c in cfgs if c in wanted]:
+        cfg = cfgs[owner]
+        for t in cfg["tasks"]:
+            filt = wanted[owner]
+            if filt is None or t["task"] in filt:
+                arms += _task_arms(cfg, t, smoke=smoke, seeds=seeds)
+    return arms
+
+
+def _wanted_tasks(names: Sequence[str], cfgs: dict[str, dict]) -> dict[str, set[str] | None]:
+    """``{run config: the tasks the figures need (None: all)}`` for figures ``names``."""
     wanted: dict[str, set[str] | None] = {}  # run-config -> task filter (None = all)
     for n in names:
         cfg = cfgs[n]
@@ -210,52 +222,47 @@ def expand(
             wanted[owner] = None
         else:
             wanted.setdefault(owner, set()).add(task_filter)
-    arms: list[ArmSpec] = []
-    for owner in [c for c in cfgs if c in wanted]:
-        cfg = cfgs[owner]
-        for t in cfg["tasks"]:
-            filt = wanted[owner]
-            if filt is not None and t["task"] not in filt:
-                continue
-            # with --smoke, the smoke block's fields win over the arms' task_overrides
-            smoke_keys = set((t.get("smoke") or {}).get("overrides") or {}) if smoke else set()
-            t = task_entry(t, smoke)
-            grid = t.get("grid", {}) or {}
-            fields = list(grid)
-            points = [dict(zip(fields, vals)) for vals in itertools.product(*grid.values())]
-            reps = int(seeds if seeds is not None else t.get("reps", 1))
-            for a in cfg["arms"]:
-                per_task = a.get("task_overrides", {}).get(t["task"], {})
-                per_task = {k: v for k, v in per_task.items() if k not in smoke_keys}
-                ovs, gps, groups, rep_idx = [], [], [], []
-                for g, point in enumerate(points):
-                    for r in range(reps):
-                        ovs.append(
-                            {
-                                **t.get("overrides", {}),
-                                **point,
-                                **a.get("overrides", {}),
-                                **per_task,
-                            }
-                        )
-                        gps.append(point)
-                        groups.append(g)
-                        rep_idx.append(r)
-                arms.append(
-                    ArmSpec(
-                        config=owner,
-                        task=t["task"],
-                        task_label=t.get("label", t["task"]),
-                        arm=a["name"],
-                        arm_label=a.get("label", a["name"]),
-                        seed=int(cfg.get("seed", 0)),
-                        overrides=tuple(ovs),
-                        grid=tuple(gps),
-                        group=tuple(groups),
-                        rep=tuple(rep_idx),
-                        smoke=smoke,
-                    )
+    return wanted
+
+
+def _task_arms(cfg: dict, t: dict, *, smoke: bool, seeds: int | None) -> list[ArmSpec]:
+    """The arms of task entry ``t`` of run config ``cfg``: one per arm, its runs the grid
+    points × repetitions, each run's overrides merged (task, grid point, arm, per-task)."""
+    # with --smoke, the smoke block's fields win over the arms' task_overrides
+    smoke_keys = set((t.get("smoke") or {}).get("overrides") or {}) if smoke else set()
+    t = task_entry(t, smoke)
+    grid = t.get("grid", {}) or {}
+    fields = list(grid)
+    points = [dict(zip(fields, vals)) for vals in itertools.product(*grid.values())]
+    reps = int(seeds if seeds is not None else t.get("reps", 1))
+    arms = []
+    for a in cfg["arms"]:
+        per_task = a.get("task_overrides", {}).get(t["task"], {})
+        per_task = {k: v for k, v in per_task.items() if k not in smoke_keys}
+        ovs, gps, groups, rep_idx = [], [], [], []
+        for g, point in enumerate(points):
+            for r in range(reps):
+                ovs.append(
+                    {**t.get("overrides", {}), **point, **a.get("overrides", {}), **per_task}
                 )
+                gps.append(point)
+                groups.append(g)
+                rep_idx.append(r)
+        arms.append(
+            ArmSpec(
+                config=cfg["name"],
+                task=t["task"],
+                task_label=t.get("label", t["task"]),
+                arm=a["name"],
+                arm_label=a.get("label", a["name"]),
+                seed=int(cfg.get("seed", 0)),
+                overrides=tuple(ovs),
+                grid=tuple(gps),
+                group=tuple(groups),
+                rep=tuple(rep_idx),
+                smoke=smoke,
+            )
+        )
     return arms
 
 

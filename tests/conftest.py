@@ -8,6 +8,8 @@ fresh clone starts cold. It changes compile time only, never results.
 import os
 from pathlib import Path
 
+import pytest
+
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 from envs import xla_flags  # noqa: E402
@@ -19,3 +21,12 @@ import jax  # noqa: E402
 _CACHE = Path(__file__).resolve().parents[1] / ".jax_cache"
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+
+
+@pytest.fixture
+def no_run(monkeypatch):
+    """``experiments.sweep.main`` must stop before :func:`experiments.sweep.run_sweep`."""
+    from experiments import sweep
+    from tests.sweep_fixtures import tripwire
+
+    monkeypatch.setattr(sweep, "run_sweep", tripwire)

@@ -139,3 +139,18 @@ def test_list_names_an_unreadable_results_file_and_checkpoint(results):
     ), listed
     assert not any("allow_pickle" in line for line in listed)
     assert ckpt.read_bytes() == b"PK\x03\x04 truncated"
+
+
+def test_plot_and_report_results_folder_that_does_not_exist_is_a_cli_error(tmp_path, capsys):
+    """A mistyped ``--results`` folder drew no figure / wrote an empty report and exited 0."""
+    from experiments import plot as P
+    from experiments import report as Rep
+
+    missing = str(tmp_path / "reslts")
+    for main, extra in ((P.main, ["--out", str(tmp_path / "f")]), (Rep.main, [])):
+        with pytest.raises(SystemExit) as e:
+            main(["--results", missing, *extra])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert "--results" in err and "reslts" in err
+    assert not (tmp_path / "reslts").exists() and not (tmp_path / "f").exists()

@@ -9,6 +9,7 @@ from experiments import checkpoint as C
 from experiments import plot as P
 from experiments import results as R
 from experiments import sweep as S
+from tests.sweep_fixtures import fake_sweep, one_task_cfgs, sweep_checkpoint
 
 
 def _fake_checkpoint(path, done, total, n_runs, seed):
@@ -66,3 +67,32 @@ def test_cli_partial_writes_to_its_own_folder(tmp_path, monkeypatch):
         "fig5.png",
     ]
     assert not (tmp_path / "figures" / "fig5.png").exists()
+
+
+def test_partial_preview_shows_the_running_redo_not_the_stale_results(tmp_path, monkeypatch):
+    """An arm being redone after a spec change (new seeds or budgets) has its old results file
+    and a checkpoint of the new spec; ``plot --partial`` drew the old finished curves and hid
+    the running arm. A checkpoint of the results' own spec (left by a crash between writing
+    the results and deleting it) still loses to the results."""
+    from experiments import checkpoint as C
+    from experiments import plot as P
+    from experiments import results as R
+
+    cfgs = one_task_cfgs(tmp_path, reps=2)
+    out = tmp_path / "r"
+    on, off = fake_sweep(cfgs, out)
+    sweep_checkpoint(C.path_for(on.path(out)), 2, 4, 3, "0123456789abcdef")  # a redo
+    sweep_checkpoint(C.path_for(off.path(out)), 2, 4, 2, R.spec_hash(off.spec()))  # leftover
+    seen = {}
+
+    def capture(cfg, run_cfg, res, out_dir, notes=()):
+        seen.update(res)
+        return []
+
+    monkeypatch.setitem(P.DRAWERS, "curves", capture)
+    P.draw_figures(out, tmp_path / "f", ["figr"], cfgs, partial=True, log=lambda s: None)
+    assert seen[("TaskR", "pe_on")].meta.get("partial") == [2, 4]  # the redo in progress
+    assert seen[("TaskR", "pe_off")].meta.get("partial") is None  # the finished results
+    seen.clear()
+    P.draw_figures(out, tmp_path / "f", ["figr"], cfgs, force=True, log=lambda s: None)
+    assert all(r.meta.get("partial") is None for r in seen.values())  # without --partial

@@ -12,6 +12,7 @@ from experiments import plot as P
 from experiments import report as Rep
 from experiments import stats as St
 from experiments import sweep as S
+from tests.sweep_fixtures import fake_sweep, one_task_cfgs, options
 from tests.test_sweep import _cfgs, fake_make_config, fake_run_arm
 
 
@@ -283,3 +284,115 @@ def test_figures_mark_results_of_another_spec(synthetic_results):
     assert P.draw_figures(out, figs, ["figa"], edited, log=logs.append)["figa"]
     assert sum("is drawn from results of another spec" in m for m in logs) == 2
     assert not any("up to date" in m for m in logs)
+
+
+@pytest.mark.parametrize("value", ["0", "-5"])
+def test_report_resamples_below_one_is_a_cli_error(tmp_path, value, capsys):
+    """``report --resamples 0`` crashed in ``np.quantile`` (IndexError) and ``-5`` in
+    ``rng.integers`` (negative dimensions), after loading every results file; with no results
+    it even exited 0."""
+    from experiments import report as Rep
+
+    with pytest.raises(SystemExit) as e:
+        Rep.main(["--results", str(tmp_path), "--resamples", value])
+    assert e.value.code == 2 and "--resamples" in capsys.readouterr().err
+
+
+def test_report_with_one_seed_claims_no_difference(tmp_path):
+    """``--seeds 1`` on Fig. 5 (one run per arm): REPORT.md marked the PE on − off difference
+    ``*`` and wrote "AUC: PE on higher" from a single pair of runs."""
+    from experiments import report as Rep
+
+    cfgs = one_task_cfgs(tmp_path, reps=1)
+    fake_sweep(cfgs, tmp_path / "r")
+    text = Rep.build_report(tmp_path / "r", cfgs, n_resamples=500)
+    diff = [line for line in text.splitlines() if line.startswith("| PE on − PE off |")]
+    assert len(diff) == 1, text
+    assert " *" not in diff[0] and "higher" not in diff[0] and "lower" not in diff[0], diff[0]
+    rows = [line for line in text.splitlines() if line.startswith("| PE on | 1 |")]
+    assert len(rows) == 1 and "no interval" in rows[0], text
+
+
+def test_report_task_line_with_arms_of_different_sizes(tmp_path):
+    """After ``--arms pe_off --seeds 3`` (or with arms of other budgets), the line above a
+    task's table still said "<n> runs per arm, <k> evaluations" with the first arm's numbers."""
+    from experiments import report as Rep
+
+    cfgs = one_task_cfgs(tmp_path, reps=2, arms_overrides={"pe_off": {"eval_every": 500}})
+    out = tmp_path / "r"
+    fake_sweep(cfgs, out)
+    pe_off = S.select(S.expand(cfgs, seeds=3), [], ["pe_off"])
+    fake_sweep(cfgs, out, arms=pe_off)
+    text = Rep.build_report(out, cfgs, n_resamples=500)
+    assert "runs per arm" not in text, text
+    assert "PE on: 2 runs, 4 evaluations, 1,000 env steps per run" in text, text
+    assert "PE off: 3 runs, 2 evaluations, 1,000 env steps per run" in text, text
+    assert "| PE off | 3 |" in text and "independent" in text
+    # arms of the same size keep the one-line summary
+    (tmp_path / "s").mkdir()
+    same = one_task_cfgs(tmp_path / "s", reps=2)
+    fake_sweep(same, tmp_path / "s" / "r")
+    text = Rep.build_report(tmp_path / "s" / "r", same, n_resamples=500)
+    assert "2 runs per arm, 4 evaluations, 1,000 env steps per run." in text
+
+
+def test_report_with_nan_success_when_eval_goal_set_is_off(tmp_path):
+    """Deep runs with ``eval_goal_set`` off have NaN success: its columns read n/a, the other
+    metrics (task success among them) still get intervals and differences."""
+    from experiments import report as Rep
+    from tests.test_sweep import fake_run_arm
+
+    def nan_success(configs, keys, **kw):
+        out = fake_run_arm(configs, keys, **kw)
+        out["task_success"] = out["success"].copy()
+        out["success"] = np.full_like(out["success"], np.nan)
+        return out
+
+    cfgs = one_task_cfgs(tmp_path, reps=4)
+    out = tmp_path / "r"
+    fake_sweep(cfgs, out, run_arm=nan_success)
+    text = Rep.build_report(out, cfgs, n_resamples=500)
+    (row,) = [line for line in text.splitlines() if line.startswith("| PE on | 4 |")]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2:4] == ["n/a (non-finite)", "n/a (non-finite)"]  # final success, AUC
+    assert all("[" in c for c in cells[4:7])  # coverage, entropy, task success
+    (diff,) = [line for line in text.splitlines() if line.startswith("| PE on − PE off |")]
+    cells = [c.strip() for c in diff.strip("|").split("|")]
+    assert cells[1:3] == ["n/a (non-finite)", "n/a (non-finite)"] and cells[-1] == "n/a"
+    assert "[" in cells[5]  # Δ final task success
+
+
+def test_report_preamble_does_not_call_unpaired_differences_paired(tmp_path):
+    """REPORT.md said "Differences are resampled paired (same run indices for both arms)"
+    for every difference, also above a table whose pairing column reads "independent" (arms of
+    other seeds)."""
+    from experiments import report as Rep
+
+    cfgs = one_task_cfgs(tmp_path, reps=2)
+    out = tmp_path / "r"
+    fake_sweep(cfgs, out)
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    S.run_sweep(
+        S.select(S.expand(cfgs, seeds=3), [], ["pe_off"]),
+        out,
+        make_config=fake_make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=lambda s: None,
+    )
+    text = Rep.build_report(out, cfgs, n_resamples=200)
+    assert "| independent |" in text
+    preamble = text.split("## ")[0]
+    assert "for both arms: same seeds and layouts);" not in preamble, preamble
+    assert "else each arm independently" in preamble
+
+
+def test_report_usage_docstring_lists_every_option(capsys):
+    """The usage block of the module docstring names every option of ``--help``."""
+    import importlib
+
+    mod = importlib.import_module("experiments.report")
+    opts = options(mod.main, capsys)
+    usage = mod.__doc__.split("Usage::")[1].split("\n\n")[1]
+    assert opts and not sorted(o for o in opts if o not in usage)

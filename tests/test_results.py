@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import zipfile
 
 import numpy as np
 import pytest
 
 from experiments import results as R
+from tests.sweep_fixtures import age, curves, write_host_part
 
 
 def _arrays(n_runs=3, k=4):
@@ -165,3 +167,67 @@ def test_host_parts_are_merged_in_run_order(tmp_path):
     # with one host's file missing the arm is not loaded
     (tmp_path / "figX" / "T__a.host1of2.npz").unlink()
     assert R.load_dir(tmp_path) == {}
+
+
+def test_host_parts_of_different_specs_are_not_merged(tmp_path):
+    """A host's part left from an earlier spec (e.g. before a budget change; that host then
+    crashed, or had not yet written when host 0 drew the report) was merged with the new part
+    of the other host into one arm: half its runs from another experiment."""
+    from experiments import results as R
+
+    new = {"config": "figX", "task": "T", "arm": "a", "smoke": False}
+    old = {**new, "smoke": True}
+    write_host_part(tmp_path, new, 0, 2, [0, 1], level=0.9)
+    write_host_part(tmp_path, old, 1, 2, [2, 3], level=0.1)
+    assert R.load_dir(tmp_path) == {}
+    # the same spec on both hosts merges
+    write_host_part(tmp_path, new, 1, 2, [2, 3], level=0.8)
+    got = R.load_dir(tmp_path)[("figX", "T", "a")]
+    np.testing.assert_allclose(got.arrays["success"][:, 0], [0.9, 0.9, 0.8, 0.8])
+
+
+def test_results_and_checkpoints_get_the_usual_file_mode(tmp_path):
+    """``atomic_file`` wrote through ``tempfile.mkstemp``, whose files are 0600: results files
+    and checkpoints were private to their writer (the figures and REPORT.md next to them were
+    0644), so nobody else on a shared results folder could read them."""
+    from experiments import checkpoint as C
+    from experiments import results as R
+
+    mask = os.umask(0o022)
+    try:
+        meta = {"spec": {}, "spec_hash": "h", "n_runs": 2, "num_evals": 3}
+        res = R.write(tmp_path / "c" / "T__a.npz", curves(2), meta)
+        ck = C.write(tmp_path / "c" / "T__a.npz.ckpt", [("a", lambda: np.zeros(2))], lambda d: {})
+        os.umask(0o027)
+        other = R.write(tmp_path / "c" / "T__b.npz", curves(2), meta)
+    finally:
+        os.umask(mask)
+    assert stat.S_IMODE(res.stat().st_mode) == 0o644
+    assert stat.S_IMODE(ck.stat().st_mode) == 0o644
+    assert stat.S_IMODE(other.stat().st_mode) == 0o640
+
+
+def test_newest_results_of_an_arm_win_over_older_host_parts(tmp_path):
+    """An arm run on 2 hosts, later on 1 (or on 3): its old ``.host{p}of2`` files stayed next
+    to the new file(s). ``load_dir`` let the old 2-host merge overwrite the newer single-host
+    file (the report and figures showed the old runs), and with 2- and 3-host parts side by side
+    dropped the arm altogether (5 parts, 3 expected)."""
+    from experiments import results as R
+
+    spec = {"config": "figX", "task": "T", "arm": "a"}
+    old = [
+        write_host_part(tmp_path, spec, 0, 2, [0, 1], level=0.1),
+        write_host_part(tmp_path, spec, 1, 2, [2, 3], level=0.1),
+    ]
+    age(old, 3600)
+    meta = {"spec": spec, "spec_hash": R.spec_hash(spec), "n_runs": 4, "num_evals": 3}
+    R.write(tmp_path / "figX" / "T__a.npz", curves(4, level=0.7), meta)
+    got = R.load_dir(tmp_path)[("figX", "T", "a")]
+    np.testing.assert_allclose(got.arrays["success"], 0.7)
+    # a 3-host run after the 2-host one
+    (tmp_path / "figX" / "T__a.npz").unlink()
+    for p, idx in enumerate([[0, 1], [2], [3]]):
+        write_host_part(tmp_path, spec, p, 3, idx, level=0.5)
+    got = R.load_dir(tmp_path)[("figX", "T", "a")]
+    np.testing.assert_allclose(got.arrays["success"], 0.5)
+    assert got.meta["n_runs"] == 4

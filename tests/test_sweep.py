@@ -20,6 +20,7 @@ import pytest
 from experiments import plot as P
 from experiments import results as R
 from experiments import sweep as S
+from tests.sweep_fixtures import HOLD_LOCK, curves, fake_sweep, one_task_cfgs
 
 W = H = 7  # synthetic board for the fake runner
 
@@ -532,7 +533,6 @@ def _sweep_proc(args, env_extra, cwd):
     )
 
 
-@pytest.mark.slow
 def lavagap_configs(tmp_path: Path) -> Path:
     """A configs folder holding fig3 with its LavaGap task alone, smoke grid of 3 boards."""
     cfg = json.loads((S.CONFIG_DIR / "fig3.json").read_text())
@@ -544,6 +544,7 @@ def lavagap_configs(tmp_path: Path) -> Path:
     return d
 
 
+@pytest.mark.slow  # three sweep processes, two joined by jax.distributed: ~7 min on 2 cores
 def test_two_host_sweep_writes_per_host_files_equal_to_single_host(tmp_path):
     """Two processes joined by jax.distributed run the same sweep: each writes its own runs,
     process 0 draws the figures, the merged results equal a one-process sweep bit for bit, and
@@ -753,3 +754,106 @@ def test_sweep_exits_0_when_another_process_finished_its_busy_arms(tmp_path, mon
     assert logs[-1] == (
         "[sweep] 1 arm(s) not run (run by another process): fig3/MiniGrid-LavaGapS7-v0__pe_off"
     )
+
+
+def test_list_columns_stay_apart_for_every_config_and_task(tmp_path):
+    """``--list --only adaptive`` printed ``adaptiveMiniGrid-LavaGapS7-v0``: the figure column
+    was 8 characters wide and "adaptive" has 8."""
+    cfgs = S.load_configs()
+    arms = S.expand(cfgs)
+    logs: list[str] = []
+
+    def budget_only(task, **ov):
+        raise S.Unavailable("not needed for the listing")
+
+    S.list_arms(arms, tmp_path / "none", make_config=budget_only, log=logs.append)
+    for arm, line in zip(arms, logs[1:-1], strict=True):
+        assert line.split()[:3] == [arm.config, arm.task, arm.arm], line
+
+
+def test_list_shows_an_arm_done_on_several_hosts_as_done(tmp_path):
+    """``--list`` (one process) checked only ``<task>__<arm>.npz``: an arm finished by a 2-host
+    sweep (``.host0of2.npz`` and ``.host1of2.npz``, valid, this spec) was listed "missing"."""
+    from experiments import results as R
+    from tests.test_sweep import fake_make_config
+
+    cfgs = one_task_cfgs(tmp_path, reps=2)
+    arm = S.expand(cfgs)[0]
+    out = tmp_path / "r"
+    h = R.spec_hash(arm.spec())
+    for p, idx in ((0, [0]), (1, [1])):
+        arrays = {**curves(1, k=4), "run_index": np.asarray(idx, np.int32)}
+        meta = {"spec": arm.spec(), "spec_hash": h, "n_runs": 1, "num_evals": 4}
+        R.write(arm.path(out, f".host{p}of2"), arrays, meta)
+    logs: list[str] = []
+    S.list_arms([arm], out, make_config=fake_make_config, log=logs.append)
+    assert logs[1].endswith("done (2 hosts)"), logs[1]
+    arm.path(out, ".host1of2").unlink()  # one host's part missing: not done
+    logs.clear()
+    S.list_arms([arm], out, make_config=fake_make_config, log=logs.append)
+    assert logs[1].endswith("1/2 parts done (0)"), logs[1]  # not "done"
+
+
+def test_skipped_arm_removes_a_stale_results_temporary(tmp_path):
+    """A ``--force`` rewrite killed mid-write leaves ``.<task>__<arm>.npz.<random>.tmp`` next
+    to the still valid results file; the next sweep skipped the arm and left the temporary
+    (up to a results file's size) for ever: only a re-run arm cleaned its temporaries."""
+    from tests.test_sweep import fake_make_config, fake_run_arm
+
+    cfgs = one_task_cfgs(tmp_path, reps=2)
+    out = tmp_path / "r"
+    (arm, _) = fake_sweep(cfgs, out)
+    path = arm.path(out)
+    tmp = path.with_name(f".{path.name}.k1ll3d.tmp")
+    tmp.write_bytes(b"half a results file")
+    (outcome,) = S.run_sweep(
+        [arm],
+        out,
+        make_config=fake_make_config,
+        run_arm=fake_run_arm,
+        progress=False,
+        log=lambda s: None,
+    )
+    assert outcome.status == "skipped" and not tmp.exists() and path.exists()
+
+
+def test_arm_held_by_another_process_is_left_to_it(tmp_path, monkeypatch):
+    """Two sweeps sharing a results folder ran the same arm twice and deleted each other's
+    temporaries; now an arm whose lock another process holds is skipped as "busy" (its files
+    untouched), the other arms run, and the exit status says the sweep is incomplete."""
+    import subprocess
+    import sys
+
+    from tests.test_sweep import _cfgs, fake_make_config, fake_run_arm
+
+    cfgs = S.load_configs(_cfgs(tmp_path))
+    arms = S.expand(cfgs, only=["figa"])
+    out = tmp_path / "r"
+    held = arms[1].path(out)
+    held.parent.mkdir(parents=True)
+    tmp = held.parent / f".{held.name}.123.tmp"  # the other process's write in progress
+    tmp.write_bytes(b"half")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD_LOCK, str(held.parent / f".{held.name}.lock")],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        logs: list[str] = []
+        outcomes = S.run_sweep(
+            arms, out, make_config=fake_make_config, run_arm=fake_run_arm, progress=False,
+            log=logs.append,
+        )  # fmt: skip
+        assert [o.status for o in outcomes] == ["done", "busy", "done", "done"]
+        assert tmp.exists() and not held.exists()  # the holder's files are not touched
+        assert f"[busy] {arms[1].name}: another sweep process is running this arm" in logs[1]
+        assert logs[-1].startswith("[sweep] 3 arms run, 0 already done, 0 unavailable, 1 running")
+    finally:
+        holder.communicate("")  # releases the lock and exits
+    outcomes = S.run_sweep(
+        arms, out, make_config=fake_make_config, run_arm=fake_run_arm, progress=False,
+        log=lambda s: None,
+    )  # fmt: skip
+    assert [o.status for o in outcomes] == ["skipped", "done", "skipped", "skipped"]

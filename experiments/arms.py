@@ -1,0 +1,632 @@
+"""Running the arms of a sweep: one arm at a time, skipped when done, resumed when interrupted.
+
+:func:`run_sweep` runs (or skips) every selected arm in order with :func:`run_one`, which takes
+the arm's lock (two sweeps on one results folder split the arms), skips an arm whose results
+file is valid for its spec (or whose parts are all done), builds the run configs and keys,
+runs them with :func:`experiments.runner.run_arm` (``jit(vmap(train))``, chunked, with
+checkpoints and progress), and writes the results file with its provenance
+(:mod:`experiments.results`). Run ``(g, r)`` of an arm gets the key
+``fold_in(fold_in(key(seed), g), r)`` (:func:`make_keys`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+# ``import envs`` applies envs.xla_flags. XLA reads XLA_FLAGS when its first backend starts, and
+# distributed.initialize / host_suffix query JAX before any trainer is imported; without the
+# flags vmapped MJX programs run ~100x slower on the CPU (envs/xla_flags.py).
+import envs  # noqa: F401
+from experiments import checkpoint as C
+from experiments import distributed
+from experiments import results as R
+from experiments.parts import parts_done, shard_runs, shard_suffix, whole_arm_done
+from experiments.progress import ArmProgress, SweepClock
+from experiments.specs import ArmSpec
+from experiments.stats import mean_and_se
+
+PROGRESS_UPDATES = 10  # progress-bar updates per arm (chunks of the compiled run)
+
+
+def log_line(line: str) -> None:
+    """Print one log line to stdout, flushed (logs interleave with the stderr progress bars)."""
+    print(line, flush=True)
+
+
+class Unavailable(Exception):
+    """The trainer of a task is not installed / not implemented yet: the arm is skipped."""
+
+
+def _tuples(value: Any) -> Any:
+    """JSON lists as (nested) tuples: static config fields such as ``hidden`` are tuples."""
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
+def default_make_config(task: str, **overrides: Any):
+    """``pe_jax.config(task, **overrides)``; :class:`Unavailable` if its trainer is absent."""
+    import pe_jax
+
+    if task.startswith("MiniGrid"):
+        # Import the boards outside any jit trace: envs.gridworld builds FOUR_ROOMS_PAPER with
+        # jnp ops at import time, which would leak a tracer if first imported inside a trace.
+        import envs.gridworld  # noqa: F401
+    overrides = {k: _tuples(v) for k, v in overrides.items()}
+    try:
+        cfg = pe_jax.config(task, **overrides)
+        pe_jax.trainer(cfg)  # imports the trainer module
+    except (ImportError, NotImplementedError) as e:
+        raise Unavailable(f"trainer for {task} not available ({type(e).__name__}: {e})") from e
+    return cfg
+
+
+def default_run_arm():
+    """:func:`experiments.runner.run_arm`, or :class:`Unavailable` if the runner is absent."""
+    try:
+        from experiments.runner import run_arm
+    except ImportError as e:
+        raise Unavailable(f"experiments.runner not available ({e})") from e
+    return run_arm
+
+
+def chunk_evals(num_evals: int, updates: int = PROGRESS_UPDATES) -> int:
+    """Evaluations per compiled chunk: ``ceil(num_evals / updates)``, so the bar moves about
+    ``updates`` times (at most two chunk lengths, so at most two compilations)."""
+    return max(1, -(-int(num_evals) // int(updates)))
+
+
+def make_keys(arm: ArmSpec):
+    """Run keys ``fold_in(fold_in(key(seed), g), r)``, a typed key array ``(n_runs,)``."""
+    import jax
+
+    base = jax.random.key(arm.seed)
+    fold = jax.vmap(lambda g, r: jax.random.fold_in(jax.random.fold_in(base, g), r))
+    return fold(np.asarray(arm.group, np.uint32), np.asarray(arm.rep, np.uint32))
+
+
+def board_arrays(task: str, cfg: Any) -> dict[str, np.ndarray]:
+    """Static board of a gridworld run, for the figures: walls, lava, start, task goal.
+
+    Returns ``board_walls`` / ``board_lava`` ``(H, W)`` bool (indexed ``[y, x]``) and
+    ``board_start`` / ``board_goal`` ``(2,)`` int32 ``(x, y)``. The board comes from the
+    tabular trainer's ``initial_layout(config)`` when it has one, else from the config's
+    ``layout``: the paper's fixed board, or ``task.draw_layout(key(layout_seed))`` (the rule of
+    :class:`pe_jax.config_tabular.TabularConfig`); an empty dict if that fails (figures then
+    draw counts without walls). Lava boards differ per run; this is run 0's.
+    """
+    layout = None
+    try:
+        from pe_jax import imgep
+
+        if hasattr(imgep, "initial_layout"):
+            layout = imgep.initial_layout(cfg)
+    except Exception:
+        layout = None
+    if layout is None:
+        try:
+            kind = getattr(cfg, "layout", "paper" if "FourRooms" in task else "drawn")
+            if kind == "paper":
+                layout = envs.make(task, layout="paper").layout
+            else:  # TabularConfig: layout = task.draw_layout(key(layout_seed))
+                import jax
+
+                seed = int(np.asarray(getattr(cfg, "layout_seed", 0)))
+                layout = envs.make(task).draw_layout(jax.random.key(seed))
+        except Exception:
+            layout = None
+    if layout is None:
+        return {}
+    out: dict[str, np.ndarray] = {}
+    for name, dtype in (("walls", bool), ("lava", bool), ("goal", np.int32)):
+        val = getattr(layout, name, None)
+        if val is not None:
+            out[f"board_{name}"] = np.asarray(val).astype(dtype)
+    if getattr(layout, "start_pos", None) is not None:
+        out["board_start"] = np.asarray(layout.start_pos).astype(np.int32)
+    return out
+
+
+def _per_run_arrays(metrics: dict[str, Any], n_runs: int) -> tuple[dict, dict]:
+    """Split runner output into per-run arrays (leading axis n_runs) and other values."""
+    arrays, other = {}, {}
+    for k, v in metrics.items():
+        try:
+            arr = np.asarray(v)
+        except Exception:
+            other[k] = repr(v)
+            continue
+        if arr.dtype.kind in "biuf" and arr.ndim >= 1 and arr.shape[0] == n_runs:
+            arrays[k] = arr
+        else:
+            other[k] = R.to_jsonable(arr) if arr.size <= 64 else f"array{arr.shape}"
+    return arrays, other
+
+
+class ArmOutcome(NamedTuple):
+    """What happened to one arm: ``status`` in {"done", "skipped", "unavailable", "busy"}
+    (busy: another process holds the arm's lock)."""
+
+    arm: ArmSpec
+    status: str
+    message: str
+
+
+@contextlib.contextmanager
+def arm_lock(path: Path) -> Iterator[bool]:
+    """Hold an exclusive lock on the arm whose results file is ``path`` (yields ``True``), or
+    yield ``False`` at once when another process holds it.
+
+    The lock is ``flock`` on ``.<results file>.lock`` beside it (kept afterwards; the kernel
+    releases it when the holder exits, killed or not). Two sweeps sharing a results folder
+    thereby split the arms between them instead of running one arm twice and deleting each
+    other's temporaries. Without ``fcntl`` (Windows) there is no lock (always ``True``).
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield True
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path.parent / f".{path.name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())  # who holds it, for a curious user
+            yield True
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def run_one(arm: ArmSpec, out: Path, **kwargs: Any) -> ArmOutcome:
+    """Run one arm unless it is done (see :func:`_run_one_locked` for ``kwargs``) or another
+    process is running it: then the outcome is ``"busy"`` and nothing is touched."""
+    log = kwargs.get("log", log_line)
+    shard = kwargs.get("shard")
+    suffix = shard_suffix(shard) if shard is not None else distributed.host_suffix()
+    with arm_lock(arm.path(out, suffix)) as mine:
+        if not mine:
+            log(f"[busy] {arm.name}: another sweep process is running this arm; left to it")
+            return ArmOutcome(arm, "busy", "locked by another process")
+        return _run_one_locked(arm, out, **kwargs)
+
+
+def _run_one_locked(
+    arm: ArmSpec,
+    out: Path,
+    *,
+    force: bool = False,
+    make_config: Callable[..., Any] = default_make_config,
+    run_arm: Callable[..., dict] | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = log_line,
+    cli: Sequence[str] = (),
+    checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
+    shard: tuple[int, int] | None = None,
+    sweep: SweepClock | None = None,
+) -> ArmOutcome:
+    """Run one arm unless a finished, valid results file for the same spec exists.
+
+    Returns the outcome; the results file is written atomically with provenance. In a
+    multi-host JAX cluster every host writes its own runs to ``<task>__<arm>.host{p}of{P}.npz``
+    (with their global ``run_index``); an arm is skipped only when every host has its file.
+
+    Checkpoints: the runner saves the arm's state to ``<results file>.ckpt`` after a chunk
+    whenever ``checkpoint_every_s`` seconds have passed since the last save (0: every chunk;
+    ``None``: no checkpoints) and resumes from a matching one; the results record
+    ``resumed_from`` and the wall time summed over the parts. ``force`` deletes the checkpoint;
+    it is deleted once the results file is written.
+
+    ``shard = (p, P)`` runs only part ``p`` of ``P`` of the arm's runs
+    (:func:`experiments.parts.shard_runs`), in this one process, and writes them as host ``p``
+    of ``P`` would (:func:`experiments.parts.shard_suffix`), with its own checkpoint: the
+    parts of a long arm can run one after another, in separate sessions or on separate
+    machines, and merge into the arm. A part is skipped when its file or the whole arm is done,
+    and a run without ``shard`` skips an arm whose parts are all done (``force`` recomputes it
+    whole).
+
+    Progress (``progress``) goes to stderr (:class:`experiments.progress.ArmProgress`: a bar
+    on a terminal, else a line a minute); ``sweep`` adds the whole sweep's ETA.
+    """
+    if shard is not None and distributed.process_count() > 1:
+        raise ValueError("--shard runs one part in one process; it cannot join a JAX cluster")
+    job = _Job.of(arm, out, shard, log)
+    for stale in job.path.parent.glob(f".{job.path.name}.*.tmp"):  # left by a killed write
+        stale.unlink(missing_ok=True)  # (results and checkpoint temporaries alike)
+    if force:
+        if C.remove(job.ckpt_path):
+            log(f"[force] {job.name}: checkpoint deleted ({job.ckpt_path})")
+    else:
+        skipped = _skip_if_done(job)
+        if skipped is not None:
+            return skipped
+    try:
+        configs = [make_config(arm.task, **ov) for ov in arm.overrides]
+        runner = run_arm if run_arm is not None else default_run_arm()
+    except Unavailable as e:
+        log(f"[skip] {job.name}: {e}")
+        return ArmOutcome(arm, "unavailable", str(e))
+    keys = make_keys(arm)
+    mine = None  # this part's global run indices (None: every run, or the cluster's rule)
+    if shard is not None:
+        mine = shard_runs(arm.n_runs, shard)
+        configs, keys = [configs[i] for i in mine], keys[mine]
+    metrics, timer, ckpt, mesh = _train(job, configs, keys, runner, progress,
+                                        checkpoint_every_s, sweep)  # fmt: skip
+    timing = timer()
+    idx = _local_runs(arm.n_runs) if mine is None else mine  # this host's or part's runs
+    arrays, other = _results_arrays(arm, configs, metrics, idx)
+    meta = _results_meta(job, configs, idx, mesh, other, cli, timing, ckpt.resumed_from)
+    R.write(job.path, arrays, meta)
+    C.remove(job.ckpt_path)
+    _log_finished(job, arrays, meta, timing, ckpt.resumed_from)
+    return ArmOutcome(arm, "done", f"{meta['wall_time_s']:.1f} s")
+
+
+class _Job(NamedTuple):
+    """One arm (or part of one) as :func:`run_one` runs it: its files, spec hash and name."""
+
+    arm: ArmSpec
+    out: Path
+    shard: tuple[int, int] | None
+    path: Path  # the results file this process writes
+    ckpt_path: Path
+    h: str  # spec hash
+    name: str  # for logs: the arm's, with the part
+    log: Callable[[str], None]
+
+    @classmethod
+    def of(cls, arm, out, shard, log) -> _Job:
+        """The job of ``arm`` under ``out`` (part ``shard``, or this host's runs)."""
+        suffix = shard_suffix(shard) if shard is not None else distributed.host_suffix()
+        path = arm.path(out, suffix)
+        name = arm.name if shard is None else f"{arm.name} part {shard[0]}/{shard[1]}"
+        return cls(arm, Path(out), shard, path, C.path_for(path), R.spec_hash(arm.spec()),
+                   name, log)  # fmt: skip
+
+
+def _skip_if_done(job: _Job) -> ArmOutcome | None:
+    """The ``"skipped"`` outcome when the job's results (or the whole arm's) are done, else
+    ``None`` (after logging why a file on disk is redone)."""
+    ok, reason = R.check(job.path, job.h)
+    single = distributed.process_count() == 1
+    whole = whole_arm_done(job.arm, job.out, job.h) if single else None
+    if whole is not None and not ok:
+        job.log(f"[skip] {job.name}: done ({whole})")
+        return ArmOutcome(job.arm, "skipped", "done")
+    if all_hosts(ok):
+        C.remove(job.ckpt_path)  # left behind if the process died between the two steps
+        job.log(f"[skip] {job.name}: done ({job.path})")
+        return ArmOutcome(job.arm, "skipped", "done")
+    if ok:
+        reason = "another host's results file is missing or invalid"
+    if reason != "missing":
+        job.log(f"[redo] {job.name}: {reason}")
+    return None
+
+
+class _PartTimer:
+    """Times of every part of an arm so far (earlier parts from the checkpoint it resumed),
+    saved with each checkpoint (``ArmCheckpoint.extra``) and in the results file."""
+
+    def __init__(self, ckpt: C.ArmCheckpoint):
+        self.ckpt = ckpt
+        self.started = R.utc_now()
+        self.git = R.git_info()
+        self.compiled0 = _compile_seconds()
+        self.t0, self.c0 = time.perf_counter(), time.process_time()
+        self.chunk_ends: list[float] = []  # perf_counter at the end of each chunk (this part)
+
+    def __call__(self) -> dict[str, Any]:
+        prior = self.ckpt.restored_extra
+        return {
+            "parts_wall_s": [*prior.get("parts_wall_s", []), time.perf_counter() - self.t0],
+            "cpu_time_s": prior.get("cpu_time_s", 0.0) + time.process_time() - self.c0,
+            "compile_s": prior.get("compile_s", 0.0) + _compile_seconds() - self.compiled0,
+            # first chunk of each part includes compilation (and restoring the checkpoint)
+            "chunk_wall_s": [
+                *prior.get("chunk_wall_s", []),
+                *np.diff([self.t0, *self.chunk_ends]).tolist(),
+            ],
+            "started_utc": prior.get("started_utc", self.started),
+            "git_parts": [*prior.get("git_parts", []), self.git],
+        }
+
+
+def _train(
+    job: _Job,
+    configs: list,
+    keys: Any,
+    runner: Callable[..., dict],
+    progress: bool,
+    checkpoint_every_s: float | None,
+    sweep: SweepClock | None,
+) -> tuple[dict, _PartTimer, C.ArmCheckpoint, Any]:
+    """Run the job's runs with progress and checkpoints: ``(metrics, timer, checkpoint,
+    mesh)``. An interrupted run says where its checkpoint is and re-raises."""
+    arm, num_evals = job.arm, int(configs[0].num_evals)
+    prog = ArmProgress(
+        job.name,
+        f"{arm.config} {arm.task_label} {arm.arm_label}",
+        num_evals,
+        work_per_eval=float(configs[0].total_steps) * len(configs) / max(num_evals, 1),
+        sweep=sweep,
+        enabled=progress,
+    )
+
+    def _saved(done: int) -> None:
+        job.log(f"[ckpt] {job.name}: saved at {prog.describe()} ({job.ckpt_path})")
+        prog.saved()
+
+    ckpt = C.ArmCheckpoint(
+        path=job.ckpt_path,
+        every_s=checkpoint_every_s if checkpoint_every_s is not None else 0.0,
+        identity={"spec_hash": job.h},
+        log=lambda line: job.log(f"[ckpt] {job.name}: {line}"),
+        on_save=_saved,
+    )
+    timer = _PartTimer(ckpt)
+
+    def _progress(done: int, total: int) -> None:
+        resumed = ckpt.resumed_from > 0 and done == ckpt.resumed_from and not timer.chunk_ends
+        if not resumed:
+            timer.chunk_ends.append(time.perf_counter())
+        prog.update(done, total, resumed=resumed)
+
+    ckpt.extra = timer
+    kwargs: dict[str, Any] = {"checkpoint": ckpt} if checkpoint_every_s is not None else {}
+    mesh = arm_mesh(configs)
+    if mesh is not None:
+        kwargs["mesh"] = mesh
+    try:
+        metrics = runner(
+            configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress, **kwargs
+        )
+    except BaseException:
+        part = C.peek(job.ckpt_path, job.h) if kwargs else None
+        if part is not None:
+            job.log(
+                f"[interrupted] {job.name}: checkpoint at {part[0]}/{part[1]} evaluations kept "
+                f"({job.ckpt_path}); run the sweep again to resume"
+            )
+        raise
+    finally:
+        prog.close()
+    return metrics, timer, ckpt, mesh
+
+
+def _results_arrays(
+    arm: ArmSpec, configs: list, metrics: dict, idx: np.ndarray
+) -> tuple[dict[str, np.ndarray], dict]:
+    """The arrays of the results file (the runner's per-run metrics, checked, with the runs'
+    indices and a gridworld's board) and the runner's other values."""
+    num_evals = int(configs[0].num_evals)
+    arrays, other = _per_run_arrays(dict(metrics), len(idx))
+    for key in R.REQUIRED_CURVES:
+        if key not in arrays or arrays[key].shape[:2] != (len(idx), num_evals):
+            got = arrays[key].shape if key in arrays else None
+            raise RuntimeError(
+                f"{arm.name}: runner returned {key!r} with shape {got}, "
+                f"expected ({len(idx)}, {num_evals})"
+            )
+    arrays["run_index"] = idx.astype(np.int32)
+    arrays["run_group"] = np.asarray(arm.group, np.int32)[idx]
+    arrays["run_rep"] = np.asarray(arm.rep, np.int32)[idx]
+    if arm.task.startswith("MiniGrid"):
+        arrays.update(board_arrays(arm.task, configs[0]))
+    return arrays, other
+
+
+def _results_meta(
+    job: _Job,
+    configs: list,
+    idx: np.ndarray,
+    mesh: Any,
+    other: dict,
+    cli: Sequence[str],
+    timing: dict[str, Any],
+    resumed_from: int,
+) -> dict[str, Any]:
+    """The metadata of the results file: spec, runs, host or part, configs, times, and the
+    provenance (:func:`experiments.results.provenance`)."""
+    arm, shard = job.arm, job.shard
+    wall = float(sum(timing["parts_wall_s"]))  # summed over the parts of a resumed arm
+    return {
+        "spec": arm.spec(),
+        "spec_hash": job.h,
+        "task_label": arm.task_label,
+        "arm_label": arm.arm_label,
+        "grid": list(arm.grid),
+        "n_runs": len(idx),
+        "n_runs_total": arm.n_runs,
+        "mesh_devices": (
+            int(mesh.devices.size) if mesh is not None else len(distributed.global_devices())
+        ),
+        "host": (
+            {"index": distributed.process_index(), "count": distributed.process_count()}
+            if shard is None
+            else {"index": shard[0], "count": shard[1], "shard": True}
+        ),
+        "num_evals": int(configs[0].num_evals),
+        "configs": [R.to_jsonable(c) for c in configs],
+        "runner_extra": other,
+        "command": list(cli),
+        "cpu_time_s": timing["cpu_time_s"],  # CPU seconds of every thread of this process
+        "compile_s": timing["compile_s"],
+        "chunk_wall_s": timing["chunk_wall_s"],
+        "resumed_from": int(resumed_from),
+        "wall_time_parts_s": timing["parts_wall_s"],
+        "git_parts": timing["git_parts"],
+        **R.provenance(wall, timing["started_utc"]),
+    }
+
+
+def _log_finished(
+    job: _Job, arrays: dict, meta: dict, timing: dict[str, Any], resumed_from: int
+) -> None:
+    """The ``[done]`` line of a written arm (and, for a part, which parts are left)."""
+    arm, shard, log = job.arm, job.shard, job.log
+    commits = {g.get("commit") for g in timing["git_parts"]}
+    if len(commits) > 1:
+        log(f"[ckpt] {job.name}: note: its parts ran at different commits {sorted(commits)}")
+    num_evals = meta["num_evals"]
+    resumed = f", resumed at {resumed_from}/{num_evals}" if resumed_from else ""
+    log(
+        summary_line(arm, arrays, meta["wall_time_s"], meta["device"], name=job.name)
+        + f" (CPU time {meta['cpu_time_s']:.1f} s, compilation {meta['compile_s']:.1f} s"
+        + f"{resumed})"
+    )
+    if shard is not None:
+        done = parts_done(arm.path(job.out), job.h).get(shard[1], [])
+        if len(done) == shard[1]:
+            log(f"[done] {arm.name}: all {shard[1]} parts done; figures and report merge them")
+        else:
+            left = sorted(set(range(shard[1])) - set(done))
+            log(f"[shard] {arm.name}: parts {', '.join(f'{q}/{shard[1]}' for q in left)} left")
+
+
+def arm_mesh(configs: Sequence[Any]):
+    """The mesh an arm runs on, or ``None`` for the runner's default (every device).
+
+    A tabular (gridworld) arm on a CPU split into several XLA devices (``--cpu-devices``) runs
+    on the first device alone: its steps are tiny kernels, and sharded over forced host
+    devices they ran more than 10x slower (Fig. 3's FourRooms PE on: 180 s on one device, an
+    estimated 40 min on two; results are the same bit for bit either way). Deep arms, GPUs and
+    multi-host clusters keep every device.
+    """
+    try:
+        from pe_jax.config_tabular import TabularConfig
+    except ImportError:  # pragma: no cover - the sweep without the package
+        return None
+    if not configs or not isinstance(configs[0], TabularConfig):
+        return None
+    devices = distributed.global_devices()
+    if len(devices) < 2 or distributed.process_count() > 1:
+        return None
+    if any(d.platform != "cpu" for d in devices):
+        return None
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(devices[:1]), ("runs",))
+
+
+def _compile_seconds() -> float:
+    """Seconds this process has spent tracing and compiling JAX programs (0 without the
+    runner): :func:`experiments.runner.compile_seconds`."""
+    try:
+        from experiments.runner import compile_seconds
+    except ImportError:
+        return 0.0
+    return compile_seconds()
+
+
+def all_hosts(flag: bool) -> bool:
+    """``flag`` and'ed over every host of the JAX cluster (``flag`` itself with one process).
+
+    Every host must take the same decision, since an arm's computation spans all hosts.
+    """
+    if distributed.process_count() == 1:
+        return bool(flag)
+    from jax.experimental import multihost_utils
+
+    flags = multihost_utils.process_allgather(np.asarray([bool(flag)]))
+    return bool(np.all(flags))
+
+
+def _local_runs(n_runs: int) -> np.ndarray:
+    """Global indices of the runs this host computed (``arange(n_runs)`` with one process)."""
+    if distributed.process_count() == 1:
+        return np.arange(n_runs)
+    return distributed.local_runs(n_runs)
+
+
+def summary_line(
+    arm: ArmSpec,
+    arrays: dict[str, np.ndarray],
+    wall: float,
+    device: dict,
+    name: str | None = None,
+) -> str:
+    """One line per finished arm (or part of one, named ``name``): final success (mean ± SE),
+    coverage, entropy over the runs in ``arrays``, wall time."""
+    parts = []
+    for key in ("success", "coverage", "entropy"):
+        m, se = mean_and_se(arrays[key][:, -1:])
+        parts.append(f"{key} {m[0]:.3g} ± {se[0]:.2g}")
+    steps = int(np.max(arrays["env_steps"][:, -1]))
+    nonfinite = ""
+    if "nonfinite" in arrays and np.any(np.asarray(arrays["nonfinite"]) > 0):
+        nonfinite = " [WARNING: non-finite values]"
+    return (
+        f"[done] {name or arm.name}: {len(arrays['success'])} runs × {steps} steps, "
+        f"final {', '.join(parts)}; "
+        f"wall {wall:.1f} s on {R.describe_device(device)}{nonfinite}"
+    )
+
+
+def _work(arm: ArmSpec, make_config: Callable[..., Any]) -> float:
+    """An arm's share of the sweep's work for its ETA: env steps summed over its runs."""
+    try:
+        return float(make_config(arm.task, **arm.overrides[0]).total_steps) * arm.n_runs
+    except Exception:  # an unavailable trainer or a bad budget: reported when its turn comes
+        return 0.0
+
+
+def run_sweep(
+    arms: Sequence[ArmSpec],
+    out: Path,
+    *,
+    force: bool = False,
+    make_config: Callable[..., Any] = default_make_config,
+    run_arm: Callable[..., dict] | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = log_line,
+    cli: Sequence[str] = (),
+    checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
+    shard: tuple[int, int] | None = None,
+) -> list[ArmOutcome]:
+    """Run (or skip) every arm in order (only part ``shard = (p, P)`` of each, if given);
+    returns the outcomes (see :func:`run_one`)."""
+    outcomes = []
+    t0 = time.perf_counter()
+    clock = SweepClock([_work(arm, make_config) for arm in arms])
+    for i, arm in enumerate(arms):
+        clock.at_arm(i)
+        outcomes.append(
+            run_one(
+                arm,
+                out,
+                force=force,
+                make_config=make_config,
+                run_arm=run_arm,
+                progress=progress,
+                log=log,
+                cli=cli,
+                checkpoint_every_s=checkpoint_every_s,
+                shard=shard,
+                sweep=clock,
+            )
+        )
+    n = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "unavailable")}
+    busy = sum(o.status == "busy" for o in outcomes)
+    log(
+        f"[sweep] {n['done']} arms run, {n['skipped']} already done, "
+        f"{n['unavailable']} unavailable"
+        + (f", {busy} running in another process" if busy else "")
+        + f"; {time.perf_counter() - t0:.1f} s"
+    )
+    return outcomes

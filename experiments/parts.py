@@ -1,0 +1,100 @@
+"""Arms run in parts: ``--shard p/P`` and the per-host results files of a multi-host sweep.
+
+Part ``p`` of ``P`` of an arm holds the runs :func:`shard_runs` gives it and is written as host
+``p`` of ``P`` writes its runs in a multi-host cluster, ``<task>__<arm>.host{p}of{P}.npz``
+(:func:`shard_suffix`); :func:`experiments.results.load_dir` merges a complete set. This module
+says which parts are on disk (:func:`parts_done`, :func:`hosts_done`) and whether an arm is
+finished in either form (:func:`whole_arm_done`, :func:`finished_on_disk`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from experiments import results as R
+from experiments.specs import ArmSpec
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"p/P"`` (``0 <= p < P``, ``P >= 2``) as ``(p, P)``: the ``--shard`` option.
+
+    Raises:
+      ValueError: anything else, with the rule in the message.
+    """
+    parts = str(text).split("/")
+    try:
+        p, n = (int(x) for x in parts) if len(parts) == 2 else (None, None)
+    except ValueError:
+        p = n = None
+    if p is None or n is None or n < 2 or not 0 <= p < n:
+        raise ValueError(
+            f"--shard {text!r}: expected p/P with P >= 2 parts and 0 <= p < P, e.g. 0/2 "
+            "(part 0 of 2)"
+        )
+    return p, n
+
+
+def shard_runs(n_runs: int, shard: tuple[int, int]) -> np.ndarray:
+    """Global indices of the runs of part ``p`` of ``P`` of an arm of ``n_runs`` runs.
+
+    The run axis is cut into ``P`` contiguous parts whose sizes differ by at most one
+    (``np.array_split``), so no part is empty while ``P <= n_runs``.
+
+    Raises:
+      ValueError: ``P > n_runs``.
+    """
+    p, n = shard
+    if n > n_runs:
+        raise ValueError(f"--shard {p}/{n}: the arm has only {n_runs} runs, fewer than {n} parts")
+    return np.array_split(np.arange(n_runs), n)[p]
+
+
+def shard_suffix(shard: tuple[int, int]) -> str:
+    """File-name suffix of a part's results: ``.host{p}of{P}``, the per-host file format.
+
+    A part is written exactly as host ``p`` of a ``P``-host cluster writes its runs (with
+    their global ``run_index``), so :func:`experiments.results.load_dir` merges a complete
+    set of parts into the arm, and the sweep skips an arm whose parts are all done.
+    """
+    return f".host{shard[0]}of{shard[1]}"
+
+
+def parts_done(path: Path, h: str) -> dict[int, list[int]]:
+    """``{P: [p, ...]}``: the valid per-part (per-host) files of spec hash ``h`` found beside
+    ``path``, by part count."""
+    found: dict[int, list[int]] = {}
+    for q in path.parent.glob(f"{path.stem}.host*of*.npz"):
+        m = R._HOST_RE.match(q.stem)
+        if m and m["base"] == path.stem and R.check(q, h)[0]:
+            found.setdefault(int(m["n"]), []).append(int(m["p"]))
+    return {n: sorted(ps) for n, ps in sorted(found.items())}
+
+
+def hosts_done(path: Path, h: str) -> int | None:
+    """The host count ``P`` of a complete set of valid per-host results files of spec hash
+    ``h`` (``<path stem>.host{p}of{P}.npz``, written by a multi-host sweep or ``--shard``),
+    else ``None``."""
+    for n, ps in parts_done(path, h).items():
+        if len(ps) == n:
+            return n
+    return None
+
+
+def whole_arm_done(arm: ArmSpec, out: Path, h: str) -> str | None:
+    """Where the whole arm's results are (its single file, or ``P parts``), or ``None``."""
+    path = arm.path(out)
+    if R.check(path, h)[0]:
+        return str(path)
+    n = hosts_done(path, h)
+    return None if n is None else f"{n} parts, {path.stem}.host*of{n}.npz"
+
+
+def finished_on_disk(arm: ArmSpec, out: Path, shard: tuple[int, int] | None = None) -> bool:
+    """Whether ``arm`` (or its part ``shard``) has valid results of its current spec under
+    ``out``: its own file, every host's or every part's (written by whichever process)."""
+    h = R.spec_hash(arm.spec())
+    if shard is not None and R.check(arm.path(out, shard_suffix(shard)), h)[0]:
+        return True
+    return whole_arm_done(arm, out, h) is not None

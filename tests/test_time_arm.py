@@ -1,0 +1,46 @@
+"""``python -m benchmarks.time_arm``: bad command lines fail before anything compiles."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.sweep_fixtures import Reached, options, tripwire
+
+
+@pytest.mark.parametrize(
+    "argv", [["--chunks", "0"], ["--chunk-evals", "0"], ["--chunk-evals", "-1"], ["--seeds", "0"]]
+)
+def test_time_arm_bad_counts_fail_before_compiling(monkeypatch, argv, capsys):
+    """``time_arm --chunks 0`` compiled the arm's init, then died in ``statistics.median([])``;
+    ``--chunk-evals 0`` compiled a zero-length program, then IndexError; ``--seeds 0`` built an
+    arm of no runs and died with an IndexError traceback."""
+    from benchmarks import time_arm as T
+
+    monkeypatch.setattr(T, "time_arm", tripwire)
+    with pytest.raises(SystemExit) as e:
+        T.main(argv)
+    assert e.value.code == 2 and argv[0] in capsys.readouterr().err
+
+
+def test_time_arm_unknown_figure_is_a_cli_error(monkeypatch, capsys):
+    """``time_arm --figure fig7`` died with expand's ValueError traceback."""
+    from benchmarks import time_arm as T
+
+    monkeypatch.setattr(T, "time_arm", tripwire)
+    with pytest.raises(SystemExit) as e:
+        T.main(["--figure", "fig7"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--figure" in err and "fig7" in err
+    with pytest.raises(Reached):  # a known figure goes on
+        T.main(["--figure", "fig4", "--task", "MiniGrid-FourRooms-v0"])
+
+
+def test_time_arm_usage_docstring_lists_every_option(capsys):
+    """The usage block of the module docstring names every option of ``--help``."""
+    import importlib
+
+    mod = importlib.import_module("benchmarks.time_arm")
+    opts = options(mod.main, capsys)
+    usage = mod.__doc__.split("Usage::")[1].split("\n\n")[1]
+    assert opts and not sorted(o for o in opts if o not in usage)
