@@ -629,6 +629,7 @@ def test_sweep_ignores_stale_and_damaged_checkpoints(tmp_path, walk_arm):
     _run_one(other, out, stop_at=2)
     _, logs = _run_one(walk_arm, out)
     msg = [line for line in logs if line.startswith(f"[ckpt] {walk_arm.name}: ")]
+    msg = [line for line in msg if not line.startswith(f"[ckpt] {walk_arm.name}: saved at ")]
     assert len(msg) == 1 and "ignored: written for other runs" in msg[0], logs
     _assert_same(R.load(walk_arm.path(out)).arrays, ref)
     # a truncated checkpoint
