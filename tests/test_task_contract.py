@@ -16,9 +16,17 @@ def _action(task):
     return jnp.zeros((int(task.action_size),), jnp.float32)
 
 
-@pytest.mark.parametrize("name", envs.registered())
-def test_registered_task_satisfies_the_contract(name):
-    task = envs.make(name)
+MUJOCO = ("PointUMaze-v1", "FetchReach-v4")
+CASES = [(name, {}) for name in envs.registered()] + [
+    (name, {"physics": p}) for name in MUJOCO for p in ("mjx", "c")
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "options"), CASES, ids=[n + "".join(f"-{v}" for v in o.values()) for n, o in CASES]
+)
+def test_registered_task_satisfies_the_contract(name, options):
+    task = envs.make(name, **options)
     assert isinstance(task, base.Task)
     assert isinstance(task, base.GridTaskFacts) != isinstance(task, base.GoalTaskFacts)
     # shapes only: traced, never compiled
