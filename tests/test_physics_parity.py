@@ -243,3 +243,31 @@ def test_c_backend_is_reproducible_and_batch_independent(umaze_tasks, fetch_task
     np.testing.assert_array_equal(
         np.asarray(scanned.pipeline_state.state), np.asarray(looped.pipeline_state.state)
     )
+
+
+def test_c_backend_in_a_vmapped_while_loop(umaze_tasks):
+    """Lanes of a vmapped ``while_loop`` (the trainer's early-stopping rollouts) that stop at
+    different steps equal each lane looped alone: stopped lanes keep their state."""
+    task = umaze_tasks["c"]
+    keys = jax.random.split(jax.random.key(8), 4)
+    limits = jnp.array([1, 3, 2, 5])
+    a = jnp.array([0.5, 0.1], jnp.float32)
+
+    def run(key, limit):
+        def cond(c):
+            return c[1] < limit
+
+        def body(c):
+            return task.step(c[0], a), c[1] + 1
+
+        return jax.lax.while_loop(cond, body, (task.reset(key), 0))[0]
+
+    out = jax.jit(jax.vmap(run))(keys, limits)
+    for i in range(4):
+        s = task.reset(keys[i])
+        for _ in range(int(limits[i])):
+            s = task.step(s, a)
+        np.testing.assert_array_equal(
+            np.asarray(s.pipeline_state.state), np.asarray(out.pipeline_state.state[i])
+        )
+        assert int(out.info["step_count"][i]) == int(limits[i])
