@@ -132,14 +132,15 @@ def test_budget_must_be_whole_evaluation_intervals(task):
 
 def test_paper_experiment_configs_are_whole_intervals():
     """Every run of every figure config (full and smoke budgets) builds under the check."""
-    from experiments import sweep
+    from experiments.arms import default_make_config
+    from experiments.specs import expand, load_configs
 
-    cfgs = sweep.load_configs()
+    cfgs = load_configs()
     n = 0
     for smoke in (False, True):
-        for arm in sweep.expand(cfgs, list(cfgs), smoke=smoke):
+        for arm in expand(cfgs, list(cfgs), smoke=smoke):
             for ov in arm.overrides:
-                cfg = sweep.default_make_config(arm.task, **ov)
+                cfg = default_make_config(arm.task, **ov)
                 assert cfg.total_steps % cfg.eval_every == 0
                 n += 1
     assert n >= 20
