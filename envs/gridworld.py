@@ -495,6 +495,9 @@ class GridTask:
     layout: Layout | None = None
     reachable_mask: np.ndarray | None = None
     n_actions: int = N_ACTIONS
+    #: MiniGrid actions a tabular learner needs besides left/right/forward (or the absolute
+    #: moves); none on these boards (:class:`envs.multiroom.MultiRoomTask` adds toggle).
+    extra_actions: tuple[int, ...] = ()
 
     @property
     def n_cells(self) -> int:
@@ -544,6 +547,36 @@ class GridTask:
         """Cell index ``y * width + x`` of positions ``(..., 2)``."""
         pos = jnp.asarray(pos)
         return pos[..., 1] * self.width + pos[..., 0]
+
+    # Tabular state index (the Q-table's ``s``). Here ``(cell, dir)`` is the exact state;
+    # tasks with more state (MultiRoom's doors) override these four together.
+
+    def states_per_cell(self, n_dirs: int = 4) -> int:
+        """Tabular states of one cell, ``n_dirs``: the cell of index ``s`` is
+        ``s // states_per_cell``."""
+        return n_dirs
+
+    def n_tabular_states(self, n_dirs: int = 4) -> int:
+        """Size of :meth:`tabular_index`'s range, ``n_cells · n_dirs``."""
+        return self.n_cells * self.states_per_cell(n_dirs)
+
+    def tabular_index(self, state: GridState, n_dirs: int = 4) -> jax.Array:
+        """The tabular state ``cell · n_dirs + dir`` (int32; ``cell`` alone for ``n_dirs=1``,
+        absolute moves, where the direction affects no outcome). Works on batches."""
+        cell = self.cell_index(state.pos).astype(jnp.int32)
+        if n_dirs == 1:
+            return cell
+        return cell * n_dirs + jnp.asarray(state.dir, jnp.int32)
+
+    def from_tabular_index(self, state: GridState, index: jax.Array, n_dirs: int = 4) -> GridState:
+        """``state`` moved to tabular state ``index`` (position and direction set; the board,
+        step count and outputs kept): the inverse of :meth:`tabular_index`. With ``n_dirs=1``
+        the direction is set to 0 (east)."""
+        index = jnp.asarray(index, jnp.int32)
+        cell = index // n_dirs
+        pos = jnp.stack([cell % self.width, cell // self.width], axis=-1).astype(jnp.int32)
+        d = index % n_dirs if n_dirs == 4 else jnp.zeros_like(index)
+        return state.replace(pos=pos, dir=d.astype(jnp.int32))
 
 
 def _check_layout(layout: Layout, h: int, w: int, name: str) -> None:

@@ -12,6 +12,7 @@ data); the float hyper-parameters and the on/off switch of post-exploration are 
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -63,6 +64,14 @@ def _task_defaults(task: str) -> tuple[int, int, int, str]:
     return T, total, total // 50, "drawn"
 
 
+@functools.cache
+def _extra_actions(task: str) -> tuple[int, ...]:
+    """The MiniGrid actions task ``task`` adds to the movement actions (``()`` on most)."""
+    import envs
+
+    return tuple(getattr(envs.make(task), "extra_actions", ()))
+
+
 @struct.dataclass
 class TabularConfig:
     """Tabular IMGEP with post-exploration and hindsight (the paper's Algorithm 1, tabular).
@@ -76,7 +85,10 @@ class TabularConfig:
         and of each evaluation rollout).
       actions: ``"native"`` (MiniGrid's left/right/forward, Q indexed by ``(x, y, dir)``) or
         ``"absolute"`` (four moves E/S/W/N, one env step each; Q indexed by ``(x, y)``, since
-        the direction no longer affects any outcome).
+        the direction no longer affects any outcome). Tasks with ``extra_actions`` (MultiRoom:
+        toggle) add them after these and index Q by their own tabular state
+        (``task.tabular_index``: MultiRoom's ``(x, y, dir, door bits)``); they take
+        ``"native"`` only.
       pe_rule: when and how long to post-explore (:data:`pe_jax.rules.PE_RULES`);
         ``"fixed"`` is the paper's ``ceil(p_pe · l)`` after every reached goal; ``"none"``
         never; adaptive rules ``"quantile"``, ``"frontier"``, ``"novelty"``
@@ -180,6 +192,12 @@ class TabularConfig:
                 f"config field 'layout': 'paper' exists only for MiniGrid-FourRooms-v0, "
                 f"not {self.task!r}; use 'drawn'"
             )
+        if self.actions == "absolute" and _extra_actions(self.task):
+            raise ValueError(
+                f"config field 'actions': 'absolute' is not available on {self.task!r}: its "
+                f"extra actions {_extra_actions(self.task)} act on the cell ahead, so the "
+                "direction is part of the state; use 'native'"
+            )
         fixed_len = self.pe_rule in ("fixed", "quantile", "frontier")  # n_pe = ceil(p_pe · l)
         if fixed_len and is_concrete(self.p_pe):
             need = math.ceil(float(np.max(np.asarray(self.p_pe, np.float64))) * self.go_limit)
@@ -246,9 +264,16 @@ class TabularConfig:
         return jnp.asarray(self.p_pe, jnp.float32) * jnp.asarray(go_len, jnp.float32)
 
     @property
-    def n_actions(self) -> int:
-        """Actions of the agent: 3 native (left, right, forward) or 4 absolute moves."""
+    def n_base_actions(self) -> int:
+        """Movement actions of the agent: 3 native (left, right, forward) or 4 absolute moves."""
         return 3 if self.actions == "native" else 4
+
+    @property
+    def n_actions(self) -> int:
+        """Actions of the agent: the movement actions (:attr:`n_base_actions`), then the task's
+        ``extra_actions`` (MultiRoom: toggle), agent action ``n_base_actions + i`` being
+        MiniGrid action ``extra_actions[i]``."""
+        return self.n_base_actions + len(_extra_actions(self.task))
 
     @property
     def n_dirs(self) -> int:

@@ -66,7 +66,7 @@ class Trace(NamedTuple):
 class TrainState:
     """State of one run (one seed)."""
 
-    q: jax.Array  # (n_cells, n_cells * n_dirs, n_actions) float32, Q[g, s, a]
+    q: jax.Array  # (n_cells, n_cells * states_per_cell, n_actions) float32, Q[g, s, a]
     counts: jax.Array  # (n_cells,) int32 visit counts (goal space = counts > 0)
     env_steps: jax.Array  # () int32, every env step so far
     episodes: jax.Array  # () int32, IMGEP episodes so far (initialisation excluded)
@@ -105,17 +105,22 @@ def _cell(task, pos: jax.Array) -> jax.Array:
 
 
 def _state_index(config: TabularConfig, task, env) -> jax.Array:
-    """Q-table state index ``cell · n_dirs + dir`` (``cell`` for absolute actions)."""
-    c = _cell(task, env.pos)
-    if config.n_dirs == 1:
-        return c
-    return c * 4 + env.dir
+    """Q-table state index, the task's ``tabular_index``: ``cell · n_dirs + dir`` on the
+    gridworlds (``cell`` for absolute actions), with the door bits on MultiRoom."""
+    return jnp.asarray(task.tabular_index(env, config.n_dirs), jnp.int32)
 
 
 def _env_step(config: TabularConfig, task, env, a: jax.Array):
-    """One env step with agent action ``a`` (native 0..2 or absolute move 0..3)."""
+    """One env step with agent action ``a``: native 0..2 or absolute move 0..3, then
+    ``n_base_actions + i`` for the task's extra action ``task.extra_actions[i]`` (MultiRoom:
+    toggle; native actions only, see :class:`~pe_jax.config_tabular.TabularConfig`)."""
     if config.actions == "absolute":
         return task.step_absolute(env, a)
+    extra = tuple(task.extra_actions)
+    if extra:
+        base = config.n_base_actions
+        table = jnp.asarray(extra, jnp.int32)
+        a = jnp.where(a >= base, table[jnp.clip(a - base, 0, len(extra) - 1)], a)
     return task.step(env, a)
 
 
@@ -128,25 +133,23 @@ def transition_table(config: TabularConfig, layout) -> jax.Array:
     """The env's deterministic dynamics tabulated: ``(n_states, n_actions)`` int32
     ``2 · s' + terminal`` for every Q-table state ``s`` and agent action.
 
-    Built with the task's own ``step`` / ``step_absolute`` from every ``(cell, dir)`` of
-    ``layout`` (MiniGrid's truncation is not part of it: the IMGEP ignores it, see
+    Built with the task's own ``step`` / ``step_absolute`` from every tabular state of
+    ``layout`` (``task.from_tabular_index``: ``(cell, dir)``, and the doors on MultiRoom;
+    MiniGrid's truncation is not part of it: the IMGEP ignores it, see
     :class:`~pe_jax.config_tabular.TabularConfig`).
     """
     task = make_task(config.task)
     env0 = task.reset_to(layout)
-    n_states = task.n_cells * config.n_dirs
+    n_states = task.n_cells * task.states_per_cell(config.n_dirs)
     st = jnp.arange(n_states, dtype=jnp.int32)
-    cell = st // config.n_dirs
-    d = st % config.n_dirs if config.n_dirs == 4 else jnp.zeros_like(st)
 
-    def one(c, dd, a):
-        pos = jnp.stack([c % task.width, c // task.width]).astype(jnp.int32)
-        env = _env_step(config, task, env0.replace(pos=pos, dir=dd), a)
+    def one(s, a):
+        env = _env_step(config, task, task.from_tabular_index(env0, s, config.n_dirs), a)
         return _state_index(config, task, env) * 2 + env.terminated.astype(jnp.int32)
 
     acts = jnp.arange(config.n_actions, dtype=jnp.int32)
-    per_state = jax.vmap(lambda c, dd: jax.vmap(lambda a: one(c, dd, a))(acts))
-    return per_state(cell, d).astype(jnp.int32)
+    per_state = jax.vmap(lambda s: jax.vmap(lambda a: one(s, a))(acts))
+    return per_state(st).astype(jnp.int32)
 
 
 class _RolloutCarry(NamedTuple):
@@ -187,8 +190,8 @@ def _rollout(
     task = make_task(config.task)
     env0 = task.reset_to(layout)
     s0 = _state_index(config, task, env0)
-    nd = config.n_dirs
-    counts = counts.at[s0 // nd].add(jnp.int32(config.count_start))
+    spc = task.states_per_cell(config.n_dirs)  # the cell of state s is s // spc
+    counts = counts.at[s0 // spc].add(jnp.int32(config.count_start))
     goal = jnp.asarray(goal, jnp.int32)
     q_goal = jnp.clip(goal, 0, task.n_cells - 1)
     n_a = config.n_actions
@@ -210,7 +213,7 @@ def _rollout(
         a = jnp.where(in_go, a_go, a_pe)
         x = trans[c.s, a]
         s_t, terminal = x >> 1, (x & 1) > 0
-        cell = s_t // nd
+        cell = s_t // spc
         reached = in_go & (cell == goal)
         go_len = c.go_len + (in_go & live).astype(jnp.int32)
         counts = c.counts.at[cell].add(live.astype(jnp.int32))
@@ -250,7 +253,7 @@ def _rollout(
     a_t = (code // 8) % 8
     s_t = code // 64
     s_tm1 = jnp.concatenate([s0[None], s_t[:-1]])
-    cell_t = s_t // nd
+    cell_t = s_t // spc
     tr = Transitions(
         s_tm1=s_tm1, a_tm1=a_t, s_t=s_t, cell_t=cell_t, terminal_t=terminal_t, phase=phase
     )
@@ -368,13 +371,14 @@ def evaluate(config: TabularConfig, state: TrainState, key: jax.Array) -> jax.Ar
     goals = jnp.arange(n, dtype=jnp.int32)
     u = jax.random.uniform(key, (config.go_limit, n))
     greedy = jax.vmap(lambda row, u_g: tabular_q.greedy_u(row, u_g, config.tie_break))
+    spc = task.states_per_cell(config.n_dirs)
 
     def step(c, u_t):
         s, done, hit = c  # (n,) each
         a = greedy(q[goals, s], u_t)
         x = trans[s, a]
         s2, term = x >> 1, (x & 1) > 0
-        now = ~done & (s2 // config.n_dirs == goals)
+        now = ~done & (s2 // spc == goals)
         return (s2, done | now | term, hit | now), None
 
     s0 = jnp.broadcast_to(_state_index(config, task, env0), (n,))
@@ -406,7 +410,7 @@ def init(config: TabularConfig, key: jax.Array) -> TrainState:
     start = _cell(task, jnp.asarray(layout.start_pos))
     reach = task.reachable(layout).reshape(-1)
     eval_mask = reach & (jnp.arange(task.n_cells) != start)
-    n_states = task.n_cells * config.n_dirs
+    n_states = task.n_cells * task.states_per_cell(config.n_dirs)
     return TrainState(
         q=tabular_q.init(n_states, task.n_cells, config.n_actions),
         counts=counts,
