@@ -3,12 +3,17 @@
 Usage::
 
     python -m benchmarks.bench_deep [--quick] [--seeds N [N ...]] [--epochs E] [--repeats R]
+                                     [--physics auto|mjx|c] [--impl jax|warp]
                                      [--breakdown] [--json PATH]
 
 ``--seeds 100`` on a GPU gives the issue's 100-seed row; ``--breakdown`` adds rows timing
 the pieces of one cycle separately (the vmapped rollout of the cycle's episodes, the cycle's
 gradient steps, one evaluation), to show where the time goes; ``--json`` writes the rows
-(fields of :data:`benchmarks.bench.FIELDS`) to a file.
+(fields of :data:`benchmarks.bench.FIELDS`) to a file. ``--physics`` picks the physics backend
+of the task (the config's ``task_options=(("physics", ...),)``): ``"auto"`` (the default: the
+MuJoCo C engine on the CPU, MJX on accelerators), ``"mjx"`` or ``"c"``; ``--impl`` (``"jax"`` or
+``"warp"``) is MJX's implementation and implies MJX (an error with ``--physics c``); the rows
+name both.
 
 Plain DDPG + HER (``imgep=False``) on ``FetchReach-v4`` with the reference's settings (batch
 256, random_eps 0.3, noise_eps 0.2): epochs of 1000 env steps, each
@@ -45,13 +50,44 @@ BASELINE_STEPS_PER_S = EPOCH_STEPS / REFERENCE_S_PER_EPOCH
 BASELINE_NOTE = "baseline: reference PyTorch, 5.8 s/epoch/seed on one core (issue 5; not rerun)"
 
 
-def bench_config(epochs: int):
+PHYSICS = ("auto", "mjx", "c")
+
+
+IMPLS = ("jax", "warp")
+
+
+def task_options(physics: str = "auto", impl: str | None = None) -> tuple:
+    """The config's ``task_options`` for ``physics`` and MJX's ``impl`` (``None``: the task's
+    default).
+
+    Raises:
+      ValueError: ``physics`` not one of :data:`PHYSICS`, ``impl`` not one of :data:`IMPLS`, or
+        ``impl`` with ``physics="c"``.
+    """
+    if physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
+    if impl is None:
+        return (("physics", physics),)
+    if impl not in IMPLS:
+        raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
+    if physics == "c":
+        raise ValueError(f"impl={impl!r} is an MJX option; it does not apply to physics='c'")
+    return (("physics", physics), ("impl", impl))
+
+
+def bench_config(epochs: int, physics: str = "auto", impl: str | None = None):
     """The reference's FetchReach recipe: ``epochs`` × 1000 steps, batch 256, exploration
-    ``random_eps = 0.3``, ``noise_eps = 0.2`` (the reference's defaults), evaluation set off."""
+    ``random_eps = 0.3``, ``noise_eps = 0.2`` (the reference's defaults), evaluation set off;
+    ``physics``, ``impl``: the task's physics backend (:func:`task_options`).
+
+    Raises:
+      ValueError: as :func:`task_options`.
+    """
     import pe_jax
 
     return pe_jax.config(
         TASK,
+        task_options=task_options(physics, impl),
         imgep=False,
         total_steps=epochs * EPOCH_STEPS,
         eval_every=EPOCH_STEPS,
@@ -84,7 +120,9 @@ def _time_compiled(f, args: tuple, repeats: int) -> tuple[float, float, object]:
     return compile_s, statistics.median(times), out
 
 
-def time_pieces(n_seeds: int, repeats: int = 3) -> list[dict]:
+def time_pieces(
+    n_seeds: int, repeats: int = 3, physics: str = "auto", impl: str | None = None
+) -> list[dict]:
     """Rows timing one cycle's pieces for ``n_seeds`` vmapped seeds: the rollout of the
     cycle's episodes, its ``n_batches`` gradient steps (replay sampling included), one whole
     cycle (rollout, storage, normaliser, updates), and one evaluation (``n_test_rollouts``
@@ -95,7 +133,7 @@ def time_pieces(n_seeds: int, repeats: int = 3) -> list[dict]:
 
     from pe_jax import imgep_deep
 
-    cfg = bench_config(1)
+    cfg = bench_config(1, physics, impl)
     st = imgep_deep._static(cfg)
     keys = jax.random.split(jax.random.key(0), n_seeds)
     state = jax.vmap(lambda k: imgep_deep.init(cfg, k))(keys)
@@ -147,21 +185,37 @@ def time_pieces(n_seeds: int, repeats: int = 3) -> list[dict]:
                 "steps_per_s": round(n_seeds * steps / run_s, 1),
                 "baseline_steps_per_s": None,
                 "ratio": None,
-                "note": f"{cfg.n_batches} updates of batch {cfg.batch_size} per cycle",
+                "note": (
+                    f"{cfg.n_batches} updates of batch {cfg.batch_size} per cycle;"
+                    f" physics {_physics_name(st.task, physics)}"
+                ),
             }
         )
     return rows
 
 
-def time_seeds(n_seeds: int, epochs: int, repeats: int) -> dict:
+def _physics_name(task, physics: str) -> str:
+    """``physics`` as asked, the backend it resolved to where that differs, and MJX's
+    implementation."""
+    got = getattr(task, "physics", physics)
+    name = physics if got == physics else f"{physics} ({got})"
+    impl = getattr(task, "impl", None)
+    return name if impl is None else f"{name}, impl {impl}"
+
+
+def time_seeds(
+    n_seeds: int, epochs: int, repeats: int, physics: str = "auto", impl: str | None = None
+) -> dict:
     """One benchmark row: compile and median run time of ``n_seeds`` vmapped seeds."""
     import jax
     import numpy as np
 
     import pe_jax
     from experiments import runner
+    from pe_jax import imgep_deep
 
-    cfg = bench_config(epochs)
+    cfg = bench_config(epochs, physics, impl)
+    task = imgep_deep._task(cfg.task, cfg.task_options)
     n_dev = jax.device_count()
     if n_seeds % n_dev:
         raise ValueError(f"{n_seeds} seeds cannot be split evenly over {n_dev} devices")
@@ -200,7 +254,8 @@ def time_seeds(n_seeds: int, epochs: int, repeats: int) -> dict:
         "ratio": round(sps / BASELINE_STEPS_PER_S, 3),
         "note": (
             f"{BASELINE_NOTE}; reference time for these seeds {ref_s:.0f} s;"
-            f" final task success mean {final.mean():.2f}; repeats {repeats}"
+            f" final task success mean {final.mean():.2f}; repeats {repeats};"
+            f" physics {_physics_name(task, physics)}"
         ),
     }
 
@@ -212,16 +267,21 @@ def run(
     repeats: int | None = None,
     breakdown: bool = False,
     on_row: Callable[[dict], None] | None = None,
+    physics: str = "auto",
+    impl: str | None = None,
 ) -> list[dict]:
     """Benchmark rows for ``seeds`` (default 1 and 10; quick: 1 and 2 seeds, 2 epochs); with
     ``breakdown`` also the rows of :func:`time_pieces` for each seed count. ``on_row`` is
-    called with each row as soon as it is measured."""
+    called with each row as soon as it is measured; ``physics``, ``impl`` as in
+    :func:`bench_config`."""
     seeds = list(seeds) if seeds else ([1, 2] if quick else [1, 10])
     epochs = epochs or (2 if quick else 10)
     repeats = repeats or 1
     rows = []
     for n in seeds:
-        new = (time_pieces(n) if breakdown else []) + [time_seeds(n, epochs, repeats)]
+        new = (time_pieces(n, physics=physics, impl=impl) if breakdown else []) + [
+            time_seeds(n, epochs, repeats, physics, impl)
+        ]
         for r in new:
             if on_row is not None:
                 on_row(r)
@@ -247,6 +307,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--repeats", type=int, default=None)
     p.add_argument("--breakdown", action="store_true", help="also time one cycle's pieces")
+    p.add_argument(
+        "--physics",
+        choices=PHYSICS,
+        default="auto",
+        help="physics backend of the task (auto: MuJoCo C on the CPU, MJX on accelerators)",
+    )
+    p.add_argument(
+        "--impl", choices=IMPLS, default=None, help="MJX implementation (implies MJX physics)"
+    )
     p.add_argument("--json", default=None, help="write the rows to this JSON file")
     p.add_argument(
         "--cpu-devices",
@@ -258,6 +327,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = p.parse_args(argv)
     if a.cpu_devices is not None and a.cpu_devices < 1:
         p.error("--cpu-devices must be >= 1")
+    try:
+        task_options(a.physics, a.impl)
+    except ValueError as e:
+        p.error(f"--impl: {e}")
     import envs  # noqa: F401  (XLA flags before the first JAX computation)
 
     if a.cpu_devices is not None:
@@ -273,6 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         a.repeats,
         a.breakdown,
         lambda r: print(json.dumps(r), flush=True),
+        a.physics,
+        a.impl,
     )
     print(_table(rows))
     if a.json:

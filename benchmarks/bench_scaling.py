@@ -6,11 +6,11 @@ Usage::
         [--steps S] [--repeats R] [--time-limit SECONDS] [--json PATH]
 
 Runs the tabular trainer (FourRooms, the paper's board, evaluations off so only training steps
-are timed) for ``1, 2, 4, …`` seeds through :mod:`experiments.runner` (run axis sharded over a
-``("runs",)`` mesh), compile time apart from run time, ``block_until_ready``, the median of
-repeats. Throughput = ``seeds × total_steps / run_s`` (an interval ends at the first episode
-end after its budget, so each run takes up to one episode more than ``total_steps``; the count
-uses ``total_steps``).
+are timed; ``--steps`` is rounded down to a multiple of its 5 evaluation intervals) for ``1, 2,
+4, …`` seeds through :mod:`experiments.runner` (run axis sharded over a ``("runs",)`` mesh),
+compile time apart from run time, ``block_until_ready``, the median of repeats. Throughput =
+``seeds × total_steps / run_s`` (an interval ends at the first episode end after its budget, so
+each run takes up to one episode more than ``total_steps``; the count uses ``total_steps``).
 
 On the CPU the device count is forced (``--xla_force_host_platform_device_count``, 1 and 2) in a
 subprocess per count; on accelerators all local devices are used, and with several devices also
@@ -36,6 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TASK = "MiniGrid-FourRooms-v0"
 GAIN = 1.10  # within 10 % of the peak throughput: saturated
+N_INTERVALS = 5  # evaluation intervals per run (``eval_every = total_steps / N_INTERVALS``)
 
 
 def settings(quick: bool, platform: str) -> dict:
@@ -55,14 +56,35 @@ def settings(quick: bool, platform: str) -> dict:
     )
 
 
+def run_budget(steps: int) -> int:
+    """``steps`` rounded down to a multiple of :data:`N_INTERVALS` (``total_steps`` must be a
+    multiple of ``eval_every``); the budget each run of the benchmark takes.
+
+    Raises:
+      ValueError: ``steps`` below :data:`N_INTERVALS` (no whole interval), naming ``--steps``.
+    """
+    if steps < N_INTERVALS:
+        raise ValueError(
+            f"--steps must be at least {N_INTERVALS} ({N_INTERVALS} evaluation intervals of "
+            f"steps // {N_INTERVALS} env steps each), got {steps}"
+        )
+    return steps - steps % N_INTERVALS
+
+
 def tabular_configs(n: int, steps: int) -> list:
-    """``n`` FourRooms configs of ``steps`` env steps, evaluation off, ε cycling 0/0.1/0.3."""
+    """``n`` FourRooms configs of ``run_budget(steps)`` env steps in :data:`N_INTERVALS`
+    intervals, evaluation off, ε cycling 0/0.1/0.3."""
     import pe_jax
 
+    total = run_budget(steps)
     eps = (0.0, 0.1, 0.3)
     return [
         pe_jax.config(
-            TASK, total_steps=steps, eval_every=steps // 5, evaluate=False, eps=eps[i % 3]
+            TASK,
+            total_steps=total,
+            eval_every=total // N_INTERVALS,
+            evaluate=False,
+            eps=eps[i % 3],
         )
         for i in range(n)
     ]
@@ -250,9 +272,10 @@ def local_rows(quick: bool, n_devices: int | None = None, **overrides) -> list[d
     }
     devices = distributed.global_devices()[: n_devices or None]
     mesh = Mesh(np.array(devices), ("runs",))
+    steps = run_budget(cfg["steps"])
     rows = measure(
-        lambda n: tabular_configs(n, cfg["steps"]),
-        cfg["steps"],
+        lambda n: tabular_configs(n, steps),
+        steps,
         _seed_counts(cfg, len(devices)),
         mesh=mesh,
         repeats=cfg["repeats"],
@@ -315,6 +338,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", default=None, help="also write the rows here")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.steps is not None:
+        try:
+            rounded = run_budget(args.steps)
+        except ValueError as e:
+            ap.error(str(e))
+        if rounded != args.steps and args.worker is None:
+            print(
+                f"--steps {args.steps} rounded down to {rounded}, a multiple of the "
+                f"{N_INTERVALS} evaluation intervals",
+                file=sys.stderr,
+                flush=True,
+            )
+        args.steps = rounded
     overrides = dict(
         max_seeds=args.max_seeds,
         steps=args.steps,

@@ -4,7 +4,7 @@ Usage::
 
     python -m benchmarks.profile_deep [--tasks FetchReach-v4 PointUMaze-v1] [--seeds 2]
                                        [--total-steps 3000] [--eval-every 1000]
-                                       [--reference] [--json PATH]
+                                       [--reference] [--physics auto|mjx|c] [--json PATH]
     python -m benchmarks.profile_deep --bench [--tasks ...] [--bench-seeds 2 10]
                                        [--eval-every 1000] [--pe 1 0]
 
@@ -22,7 +22,7 @@ wraps) and PE on / off (``post_explore`` 1 / 0, the same compiled program),
 
 ``--bench`` instead times one whole interval (:func:`bench_interval`), reference loops
 against early-stopping loops. ``--reference`` traces the reference fixed-length rollout / evaluation
-(``imgep_deep._EARLY_STOP = False``) instead of the early-stopping one. Timings are wall
+(config ``early_stop=False``) instead of the early-stopping one. Timings are wall
 times on whatever the machine is doing (say the load from ``uptime``).
 """
 
@@ -38,19 +38,32 @@ from pathlib import Path
 
 
 def _timed(f, args: tuple, repeats: int) -> tuple[float, float, object]:
-    """``(compile_s, median run_s, output)`` of ``jax.jit(f)(*args)``."""
+    """``(compile_s, median run_s, output)`` of ``jax.jit(f)(*args)``: the median of
+    ``repeats`` calls after a first one, or (``repeats=0``) the first call's time."""
+    compile_s, run_s, _, out = _timed_cpu(f, args, repeats)
+    return compile_s, run_s, out
+
+
+def _timed_cpu(f, args: tuple, repeats: int) -> tuple[float, float, float, object]:
+    """``(compile_s, run_s, cpu_s, output)``: as :func:`_timed`, with the process CPU time
+    (every thread) of the same call (median of the repeats), which a busy shared machine
+    inflates far less than the wall time."""
     import jax
 
     t0 = time.perf_counter()
     compiled = jax.jit(f).lower(*args).compile()
     compile_s = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
     out = jax.block_until_ready(compiled(*args))
-    times = []
+    if repeats == 0:
+        return compile_s, time.perf_counter() - t0, time.process_time() - c0, out
+    times, cpus = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = jax.block_until_ready(compiled(*args))
         times.append(time.perf_counter() - t0)
-    return compile_s, statistics.median(times), out
+        cpus.append(time.process_time() - c0)
+    return compile_s, statistics.median(times), statistics.median(cpus), out
 
 
 def episode_stats(cfg, state) -> dict:
@@ -96,15 +109,33 @@ def episode_stats(cfg, state) -> dict:
     }
 
 
-def profile_task(task: str, n_seeds: int, total_steps: int, eval_every: int, repeats: int):
-    """Rows (dicts) for ``task``: PE on and off, statistics and piece timings."""
+def profile_task(
+    task: str,
+    n_seeds: int,
+    total_steps: int,
+    eval_every: int,
+    repeats: int,
+    *,
+    reference: bool = False,
+    task_options: tuple = (),
+):
+    """Rows (dicts) for ``task``: PE on and off, statistics and piece timings.
+
+    ``reference``: the fixed-length reference loops (``early_stop=False``); ``task_options``:
+    the config's ``task_options`` (e.g. ``(("physics", "c"),)``)."""
     import jax
     import jax.numpy as jnp
 
     import pe_jax
     from pe_jax import goal_bins, imgep_deep
 
-    cfg = pe_jax.config(task, total_steps=total_steps, eval_every=eval_every)
+    cfg = pe_jax.config(
+        task,
+        total_steps=total_steps,
+        eval_every=eval_every,
+        early_stop=not reference,
+        task_options=task_options,
+    )
     # a buffer that never wraps (every episode has >= 1 step), so that it holds every episode
     cfg = cfg.replace(buffer_size=total_steps * cfg.slot_len, buffer_slack=1.0)
     st = imgep_deep._static(cfg)
@@ -170,6 +201,127 @@ def profile_task(task: str, n_seeds: int, total_steps: int, eval_every: int, rep
     return rows
 
 
+def _physics_step_s(task, lanes: int, steps: int, repeats: int) -> tuple[float, float, float]:
+    """``(compile_s, wall s, CPU s)`` per batched step: ``steps`` steps of ``task`` for
+    ``lanes`` vmapped episodes (uniform random actions in the action box), from ``reset``."""
+    import jax
+    import jax.numpy as jnp
+
+    low = jnp.asarray(task.action_low, jnp.float32)
+    high = jnp.asarray(task.action_high, jnp.float32)
+
+    def run(keys):
+        s0 = jax.vmap(task.reset)(keys)
+
+        def body(s, k):
+            a = jax.random.uniform(k, (lanes, low.shape[-1]), jnp.float32, low, high)
+            return jax.vmap(task.step)(s, a), None
+
+        s, _ = jax.lax.scan(body, s0, jax.random.split(keys[0], steps))
+        return s.obs
+
+    keys = jax.random.split(jax.random.key(1), lanes)
+    comp_s, run_s, cpu_s, _ = _timed_cpu(run, (keys,), repeats)
+    # the reset is part of the timed call; it is one step's order of cost, spread over ``steps``
+    return comp_s, run_s / steps, cpu_s / steps
+
+
+def arm_pieces(cfg, state, repeats: int = 0) -> dict:
+    """Wall times of the pieces of one evaluation interval at ``state`` (leaves with a leading
+    run axis, every run with the one config ``cfg``), all runs vmapped.
+
+    Returns seconds (and the loop trip counts) of: one cycle's goal-directed rollouts
+    (``rollout_s``; ``rollout_trip``: steps of the vmapped loop, the longest episode over all
+    runs); one cycle's ``n_batches`` updates with their replay / HER sampling (``learn_s``);
+    the sampling and batch preparation alone (``sample_s``); one evaluation (``eval_s``); the
+    physics alone, per batched step, at the training shape (runs × ``n_rollouts_per_cycle``
+    lanes, ``train_step_s``) and at the evaluation shape (runs × evaluation episodes,
+    ``eval_step_s``); the goal space's sampling and counts (``goal_space_s``, one cycle).
+    Each ``*_s`` wall time has its process CPU time beside it (``*_cpu_s``).
+    ``repeats``: as in :func:`_timed` (0: each piece's first call after compilation)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from pe_jax import imgep_deep, replay
+    from pe_jax.agents import ddpg
+
+    st = imgep_deep._static(cfg)
+    n_roll = cfg.n_rollouts_per_cycle
+    n_runs = int(np.asarray(state.env_steps).shape[0])
+
+    def goals_of(c, s):
+        space = imgep_deep._space(c, st, s.counts)
+        k_goal, _ = jax.random.split(s.key)
+        return jax.vmap(lambda k: space.sample(k, c.tau))(jax.random.split(k_goal, n_roll))
+
+    def goal_space(c, ss):
+        def one(s):
+            g = goals_of(c, s)
+            sp = imgep_deep._space(c, st, s.counts)
+            return g, sp.coverage(), sp.entropy()
+
+        return jax.vmap(one)(ss)
+
+    def rollout(c, ss):
+        def one(s):
+            goals = goals_of(c, s) if c.imgep else jnp.zeros((n_roll, st.spec.goal_dim))
+            _, k_roll = jax.random.split(s.key)
+            off = jnp.zeros((n_roll,), bool)
+            return jax.vmap(
+                lambda k, g, r, a: imgep_deep._rollout(c, st, s.agent, k, g, r, a, s.counts)
+            )(jax.random.split(k_roll, n_roll), goals, off, ~off)
+
+        return jax.vmap(one)(ss)
+
+    def learn(c, ss):
+        return jax.vmap(lambda s: imgep_deep._learn(c, st, s.agent, s.buffer, s.key))(ss)
+
+    def sample(c, ss):
+        def one(s):
+            draw = replay.batch_sampler(s.buffer, c.batch_size, c.future_p, st.task.success)
+
+            def body(acc, k):
+                b = ddpg.make_batch(st.spec, s.agent, draw(k))
+                return acc + jax.tree.reduce(lambda a, x: a + jnp.sum(x), b, 0.0), None
+
+            acc, _ = jax.lax.scan(body, 0.0, jax.random.split(s.key, c.n_batches))
+            return acc
+
+        return jax.vmap(one)(ss)
+
+    def evaluate(c, ss):
+        return jax.vmap(lambda s: imgep_deep._evaluate(c, st, s.agent, s.key))(ss)
+
+    out = {"runs": n_runs}
+    for name, f in (
+        ("goal_space", goal_space),
+        ("rollout", rollout),
+        ("learn", learn),
+        ("sample", sample),
+        ("evaluate", evaluate),
+    ):
+        comp_s, run_s, cpu_s, res = _timed_cpu(f, (cfg, state), repeats)
+        out[f"{name}_s"] = run_s
+        out[f"{name}_cpu_s"] = cpu_s
+        out[f"{name}_compile_s"] = comp_s
+        if name == "rollout":
+            out["rollout_trip"] = int(np.asarray(res.length).max())
+            out["rollout_valid_mean"] = float(np.asarray(res.length).mean())
+    n_eval = (
+        int(np.asarray(st.task.eval_goals).reshape(-1, st.spec.goal_dim).shape[0])
+        if cfg.eval_goal_set
+        else 0
+    ) + cfg.n_test_rollouts
+    out["eval_episodes"] = n_eval
+    for name, lanes in (("train", n_runs * n_roll), ("eval", n_runs * n_eval)):
+        comp_s, per_step, per_step_cpu = _physics_step_s(st.task, lanes, 10, repeats)
+        out[f"{name}_step_s"] = per_step
+        out[f"{name}_step_cpu_s"] = per_step_cpu
+        out[f"{name}_lanes"] = lanes
+    return out
+
+
 def bench_interval(
     task: str,
     n_seeds: int,
@@ -177,6 +329,7 @@ def bench_interval(
     pe_values: Sequence[float],
     warm: int = 0,
     impls: Sequence[str] = ("reference", "early-stop"),
+    task_options: tuple = (),
 ) -> list[dict]:
     """Wall time of one evaluation interval (``run_evals(., ., 1)``, training cycles and the
     evaluation) for ``n_seeds`` vmapped seeds: the reference loops and the early-stopping
@@ -184,7 +337,8 @@ def bench_interval(
 
     The task's full defaults (``total_steps`` too, so the replay buffer has its real size)
     with ``eval_every`` replaced; ``warm`` intervals are run first (untimed, same compiled
-    program), then one interval is timed, for each ``post_explore`` in ``pe_values``. The two
+    program), then one interval is timed, for each ``post_explore`` in ``pe_values``; the
+    reference loops are the config's ``early_stop=False``. The two
     implementations' metrics of the timed interval are compared (``same``)."""
     import jax
     import numpy as np
@@ -192,13 +346,13 @@ def bench_interval(
     import pe_jax
     from pe_jax import imgep_deep
 
-    cfg = pe_jax.config(task, eval_every=eval_every)
+    base = pe_jax.config(task, eval_every=eval_every, task_options=task_options)
     keys = jax.random.split(jax.random.key(0), n_seeds)
     out = {}
     rows = []
     for impl in impls:
         early = impl != "reference"
-        imgep_deep._EARLY_STOP = early
+        cfg = base.replace(early_stop=early)
         init = jax.jit(lambda c, k: jax.vmap(lambda k: imgep_deep.init(c, k))(k))
         step = jax.jit(lambda c, s: jax.vmap(lambda s: imgep_deep.run_evals(c, s, 1))(s))
         t0 = time.perf_counter()
@@ -234,7 +388,6 @@ def bench_interval(
                 row["speedup"] = round(base["interval_s"] / run_s, 2)
             rows.append(row)
             print(json.dumps(row), flush=True)
-    imgep_deep._EARLY_STOP = True  # the default
     return rows
 
 
@@ -253,20 +406,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--pe", type=float, nargs="+", default=[1.0, 0.0])
     p.add_argument("--warm", type=int, default=0, help="untimed intervals first")
     p.add_argument("--impls", nargs="+", default=["reference", "early-stop"])
+    p.add_argument(
+        "--physics",
+        choices=["auto", "mjx", "c"],
+        default=None,
+        help="physics backend of the MuJoCo tasks (task_options; default: the config's)",
+    )
     a = p.parse_args(argv)
     import envs  # noqa: F401  (XLA flags before the first JAX computation)
-    from pe_jax import imgep_deep
 
-    if a.reference:
-        imgep_deep._EARLY_STOP = False
-    print(json.dumps({"uptime": os.getloadavg(), "reference": a.reference}), flush=True)
+    opts = () if a.physics is None else (("physics", a.physics),)
+    print(
+        json.dumps({"uptime": os.getloadavg(), "reference": a.reference, "physics": a.physics}),
+        flush=True,
+    )
     rows = []
     for task in a.tasks:
         if a.bench:
             for n in a.bench_seeds:
-                rows += bench_interval(task, n, a.eval_every, a.pe, a.warm, a.impls)
+                rows += bench_interval(task, n, a.eval_every, a.pe, a.warm, a.impls, opts)
         else:
-            rows += profile_task(task, a.seeds, a.total_steps, a.eval_every, a.repeats)
+            rows += profile_task(
+                task,
+                a.seeds,
+                a.total_steps,
+                a.eval_every,
+                a.repeats,
+                reference=a.reference,
+                task_options=opts,
+            )
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")

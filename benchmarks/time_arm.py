@@ -4,6 +4,7 @@ Usage::
 
     python -m benchmarks.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on]
                                    [--chunks 2] [--chunk-evals 1] [--seeds N] [--smoke]
+                                   [--physics auto|mjx|c] [--breakdown]
 
 Builds the arm exactly as ``python -m experiments.sweep`` does (same configs, keys, runner), then
 runs ``init`` and ``--chunks`` chunks of ``--chunk-evals`` evaluation intervals each and prints:
@@ -16,16 +17,28 @@ the estimate for the whole arm,
 which assumes every interval costs the same (for the deep agent the evaluation of a fixed goal
 set dominates and is the same every interval; training grows slightly as episodes shorten when
 goals are reached). Nothing is written; the results are not those of the sweep.
+
+``--physics`` sets the MuJoCo tasks' physics backend (``task_options``; default the config's,
+``"auto"``: the C engine on the CPU). ``--breakdown`` then times the pieces of one interval at
+the state after the last chunk (:func:`benchmarks.profile_deep.arm_pieces`, every run vmapped)
+and splits the interval into training physics, training rollouts' policy and bookkeeping,
+gradient steps, replay / HER sampling, evaluation physics and the rest of the evaluation, goal
+space, and what is left (the interval's loop, storage, normaliser): a cycle's piece times the
+cycles of the interval (the most of any run: the vmapped loop runs until the last run is done),
+physics as the loop's batched steps times the time of one batched step at that shape.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
 import time
 from collections.abc import Sequence
 
 import jax
+import numpy as np
 
 import envs  # noqa: F401  (XLA CPU flags before JAX starts)
 from experiments import runner as RU
@@ -41,8 +54,13 @@ def time_arm(
     chunk_evals: int = 1,
     seeds: int | None = None,
     smoke: bool = False,
+    physics: str | None = None,
+    breakdown: bool = False,
 ) -> dict:
-    """Run the first ``chunks`` chunks of an arm; timings and the whole-arm estimate (s)."""
+    """Run the first ``chunks`` chunks of an arm; timings and the whole-arm estimate (s).
+
+    ``physics``: the task's physics backend (``None``: the config's); ``breakdown``: also the
+    split of one interval (:func:`interval_breakdown`) under ``"breakdown"``."""
     cfgs = S.load_configs()
     arms = [
         a
@@ -52,22 +70,26 @@ def time_arm(
     if not arms:
         raise SystemExit(f"no arm {arm!r} of task {task!r} in {figure}")
     spec = arms[0]
-    configs = [S.default_make_config(spec.task, **ov) for ov in spec.overrides]
+    extra = {} if physics is None else {"task_options": (("physics", physics),)}
+    configs = [S.default_make_config(spec.task, **ov, **extra) for ov in spec.overrides]
     num_evals = int(configs[0].num_evals)
     t0 = time.perf_counter()
     c0 = RU.compile_seconds()
     plan = RU.plan_arm(configs, S.make_keys(spec))
     state = jax.block_until_ready(RU.init_arm(plan))
-    walls, steps = [], []
+    walls, cpus, steps, grads = [], [], [], []
     for _ in range(chunks):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         state, metrics = RU.run_chunk(plan, state, chunk_evals)
         metrics = jax.block_until_ready(metrics)
         walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
         steps.append(int(jax.numpy.max(metrics["env_steps"][:, -1])))
+        grads.append(np.asarray(metrics["grad_steps"])[: plan.n_runs, -1])
     compile_s = RU.compile_seconds() - c0
     steady = walls[1:] or walls
     per_eval = statistics.median(steady) / chunk_evals
+    per_eval_cpu = statistics.median(cpus[1:] or cpus) / chunk_evals
     return {
         "arm": spec.name,
         "runs": spec.n_runs,
@@ -78,8 +100,85 @@ def time_arm(
         "chunk_wall_s": walls,
         "env_steps_after_chunk": steps,
         "per_eval_s": per_eval,
+        "chunk_cpu_s": cpus,
+        "per_eval_cpu_s": per_eval_cpu,
+        "estimate_arm_cpu_s": num_evals * per_eval_cpu,
         "estimate_arm_s": compile_s + num_evals * per_eval,
         "measured_s": time.perf_counter() - t0,
+        "physics": getattr(_task_of(configs[0]), "physics", None),
+        "load": [round(x, 2) for x in os.getloadavg()],
+    } | (
+        {
+            "breakdown": interval_breakdown(
+                configs[0],
+                state,
+                plan.n_runs,
+                (grads[-1] - (grads[-2] if len(grads) > 1 else 0)) / chunk_evals,
+                per_eval,
+                per_eval_cpu,
+            )
+        }
+        if breakdown
+        else {}
+    )
+
+
+def _task_of(config):
+    """The task object the config's trainer steps (``None`` for trainers without one)."""
+    from pe_jax import imgep_deep
+
+    if not hasattr(config, "task_options"):
+        return None
+    return imgep_deep._task(config.task, config.task_options)
+
+
+def interval_breakdown(
+    config, state, n_runs: int, grad_steps, interval_s: float, interval_cpu_s: float
+) -> dict:
+    """Split of one interval's ``interval_s`` into its parts, from the pieces of
+    :func:`benchmarks.profile_deep.arm_pieces` at ``state`` (first ``n_runs`` runs);
+    ``grad_steps``: each run's gradient steps in the interval.
+
+    Seconds per interval: ``train_physics`` (the rollout loop's batched steps of every cycle),
+    ``train_rollout_other`` (the rest of the cycle's rollouts: policy, noise, phases, post-
+    exploration targets), ``updates`` (gradient steps without sampling), ``sampling`` (replay /
+    HER sampling and batch normalisation), ``eval_physics`` (``go_limit`` batched steps: an
+    upper bound where the evaluation stops at the first hit), ``eval_other``, ``goal_space``
+    and ``rest`` (``interval_s`` less the others: the loops, storage, normaliser statistics).
+    The same split of process CPU time (``interval_cpu_s``) is under ``"parts_cpu_s"``.
+    """
+    from benchmarks import profile_deep
+
+    state = jax.tree.map(lambda x: x[:n_runs], state)
+    p = profile_deep.arm_pieces(config, state)
+    cycles = float(np.max(grad_steps)) / config.n_batches  # one learning block per cycle
+
+    def split(total: float, cpu: bool) -> dict:
+        k = "_cpu_s" if cpu else "_s"
+        rollout, learn, sample = p["rollout" + k], p["learn" + k], p["sample" + k]
+        evaluate = p["evaluate" + k]
+        train_physics = cycles * p["rollout_trip"] * p["train_step" + k]
+        eval_physics = min(config.go_limit * p["eval_step" + k], evaluate)
+        parts = {
+            "train_physics": train_physics,
+            "train_rollout_other": max(cycles * rollout - train_physics, 0.0),
+            "updates": cycles * max(learn - sample, 0.0),
+            "sampling": cycles * sample,
+            "eval_physics": eval_physics,
+            "eval_other": evaluate - eval_physics,
+            "goal_space": cycles * p["goal_space" + k],
+        }
+        parts["rest"] = total - sum(parts.values())
+        return parts
+
+    return {
+        "interval_s": interval_s,
+        "interval_cpu_s": interval_cpu_s,
+        "cycles": cycles,
+        "grad_steps_per_run": float(np.mean(grad_steps)),
+        "parts_s": split(interval_s, False),
+        "parts_cpu_s": split(interval_cpu_s, True),
+        "pieces": p,
     }
 
 
@@ -93,6 +192,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--chunk-evals", type=int, default=1)
     p.add_argument("--seeds", type=int, default=None)
     p.add_argument("--smoke", action="store_true")
+    p.add_argument("--physics", choices=["auto", "mjx", "c"], default=None)
+    p.add_argument("--breakdown", action="store_true", help="split one interval into its parts")
     a = p.parse_args(argv)
     for opt, value in (
         ("--chunks", a.chunks),
@@ -112,15 +213,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         chunk_evals=a.chunk_evals,
         seeds=a.seeds,
         smoke=a.smoke,
+        physics=a.physics,
+        breakdown=a.breakdown,
     )
     print(
         f"{r['arm']}: {r['runs']} runs × {r['total_steps']} steps, {r['num_evals']} evals "
         f"(every {r['eval_every']}); compile {r['compile_s']:.1f} s; chunks "
         + ", ".join(f"{w:.1f} s" for w in r["chunk_wall_s"])
         + f" (env steps {r['env_steps_after_chunk']}); per eval interval {r['per_eval_s']:.1f} s;"
-        f" whole arm ≈ {r['estimate_arm_s'] / 60:.1f} min (measured {r['measured_s']:.0f} s)",
+        f" whole arm ≈ {r['estimate_arm_s'] / 60:.1f} min (measured {r['measured_s']:.0f} s);"
+        f" CPU per interval {r['per_eval_cpu_s']:.1f} s (whole arm"
+        f" {r['estimate_arm_cpu_s'] / 60:.1f} CPU min);"
+        f" physics {r['physics']}; load {r['load']}",
         flush=True,
     )
+    if a.breakdown:
+        b = r["breakdown"]
+        for kind in ("", "_cpu"):
+            print(
+                f"interval{kind} {b[f'interval{kind}_s']:.2f} s, {b['cycles']:.0f} cycles: "
+                + ", ".join(f"{k} {v:.2f} s" for k, v in b[f"parts{kind}_s"].items()),
+                flush=True,
+            )
+        print(json.dumps(r, default=float), flush=True)
     return 0
 
 

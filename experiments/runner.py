@@ -104,34 +104,19 @@ def run_axis_sharding(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, P(AXIS))
 
 
-def _canonical(x) -> np.ndarray:
-    """``x`` as a NumPy array of the dtype JAX would give it (float32/int32 with x64 off)."""
-    arr = np.asarray(x)
-    return arr.astype(jax.dtypes.canonicalize_dtype(arr.dtype), copy=False)
-
-
 def stack_configs(configs: Sequence[Any]):
     """Stack per-run configs into one config whose array leaves have a leading run axis.
 
-    ``stacked.leaf[i] == configs[i].leaf``; static (aux-data) fields must be equal across runs.
+    The public :func:`pe_jax.stack_configs` (one implementation): ``stacked.leaf[i] ==
+    configs[i].leaf``; static fields must be equal across runs.
 
     Raises:
-      ValueError: empty list, or configs with different static fields / structure.
+      ValueError: an empty list, or configs whose static fields differ (the message names the
+        field and both values).
     """
-    if not configs:
-        raise ValueError("configs must hold at least one config")
-    leaves0, treedef = jax.tree.flatten(configs[0])
-    for i, cfg in enumerate(configs[1:], start=1):
-        if jax.tree.structure(cfg) != treedef:
-            raise ValueError(
-                f"configs[{i}] differs from configs[0] in a static field or structure; "
-                "runs of one arm may differ only in array leaves"
-            )
-    columns = zip(*(jax.tree.leaves(c) for c in configs))
-    stacked = [np.stack([_canonical(x) for x in col]) for col in columns]
-    if len(stacked) != len(leaves0):  # pragma: no cover (structure already checked)
-        raise ValueError("configs have different numbers of leaves")
-    return jax.tree.unflatten(treedef, stacked)
+    import pe_jax
+
+    return pe_jax.stack_configs(configs)
 
 
 def _pad_rows(x: np.ndarray, n_pad: int) -> np.ndarray:

@@ -109,7 +109,7 @@ def test_stack_configs_and_errors():
     stacked = runner.stack_configs(configs)
     assert stacked.drift.shape == (3,) and stacked.drift.dtype == np.float32
     assert stacked.layout_seed.dtype == np.int32 and stacked.num_evals == configs[0].num_evals
-    with pytest.raises(ValueError, match="static"):
+    with pytest.raises(ValueError, match=r"'num_evals' differs.*= 7.*= 3.*static"):
         runner.stack_configs([configs[0], configs[1].replace(num_evals=3)])
     with pytest.raises(ValueError):
         runner.stack_configs([])
@@ -172,6 +172,85 @@ def test_scaling_saturation_and_baseline():
     assert [x["ratio"] for x in r] == [1.0, 2.0, 4.0]
     assert bs._seed_counts({"max_seeds": 20}, 2) == [2, 4, 8, 16]
     assert bs._seed_counts({"max_seeds": 20, "seeds": "1,64"}, 2) == [1, 64]
+
+
+def test_runner_stacks_configs_as_the_public_stack_configs():
+    """One implementation: the runner's stacking is :func:`pe_jax.stack_configs` (the runner's
+    own copy named no field in its error)."""
+    import pe_jax
+
+    configs = [pe_jax.config("MiniGrid-FourRooms-v0", eps=e) for e in (0.0, 0.3)]
+    a, b = runner.stack_configs(configs), pe_jax.stack_configs(configs)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        assert x.dtype == y.dtype
+        np.testing.assert_array_equal(x, y)
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+
+
+def test_scaling_budget_is_a_multiple_of_its_intervals(capsys):
+    """``--steps 1003`` built configs with ``eval_every = 200`` and ``total_steps = 1003``,
+    which the config refuses (not a multiple): the budget is rounded down and said so."""
+    from benchmarks import bench_scaling as bs
+
+    assert [bs.run_budget(s) for s in (5, 1003, 20_000)] == [5, 1000, 20_000]
+    cfgs = bs.tabular_configs(2, 1003)
+    assert [(c.total_steps, c.eval_every, c.num_evals) for c in cfgs] == [(1000, 200, 5)] * 2
+    with pytest.raises(ValueError, match="--steps must be at least 5"):
+        bs.run_budget(4)
+    with pytest.raises(SystemExit) as e:
+        bs.main(["--steps", "3"])
+    assert e.value.code == 2 and "--steps must be at least 5" in capsys.readouterr().err
+
+
+def test_bench_deep_physics_options(capsys):
+    """``--physics`` / ``--impl`` reach the config's ``task_options``; MJX's ``impl`` with the
+    C engine is a command-line error before anything compiles."""
+    from benchmarks import bench_deep as bd
+
+    assert bd.bench_config(1).task_options == (("physics", "auto"),)
+    assert bd.bench_config(1, "c").task_options == (("physics", "c"),)
+    assert bd.bench_config(1, "mjx", "warp").task_options == (
+        ("physics", "mjx"),
+        ("impl", "warp"),
+    )
+    with pytest.raises(ValueError, match="physics must be one of"):
+        bd.bench_config(1, "gpu")
+    with pytest.raises(ValueError, match="does not apply to physics='c'"):
+        bd.task_options("c", "jax")
+    with pytest.raises(SystemExit) as e:
+        bd.main(["--physics", "c", "--impl", "warp"])
+    assert e.value.code == 2 and "--impl" in capsys.readouterr().err
+
+
+def test_profile_deep_reference_loops_are_the_config_field(monkeypatch):
+    """The reference loops are ``early_stop=False`` in the traced config (the module global
+    the profile used to set no longer exists, so its reference rows timed the early-stopping
+    loops)."""
+    from benchmarks import profile_deep as pd
+    from pe_jax import imgep_deep
+
+    seen = []
+
+    def init(c, k):
+        seen.append(("init", c.early_stop, c.task_options))
+        return {"x": jnp.zeros(())}
+
+    def run_evals(c, s, n):
+        seen.append(("run", c.early_stop, c.task_options))
+        return s, {"env_steps": jnp.zeros((n,), jnp.int32)}
+
+    monkeypatch.setattr(imgep_deep, "init", init)
+    monkeypatch.setattr(imgep_deep, "run_evals", run_evals)
+    rows = pd.bench_interval("PointUMaze-v1", 1, 1000, [1.0], task_options=(("physics", "c"),))
+    assert {r["impl"] for r in rows} == {"reference", "early-stop"}
+    assert {(w, e) for w, e, _ in seen} == {
+        ("init", False),
+        ("run", False),
+        ("init", True),
+        ("run", True),
+    }
+    assert {o for *_, o in seen} == {(("physics", "c"),)}
+    assert not hasattr(imgep_deep, "_EARLY_STOP")
 
 
 def test_to_host_without_a_cpu_backend(monkeypatch):

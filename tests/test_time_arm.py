@@ -44,3 +44,23 @@ def test_time_arm_usage_docstring_lists_every_option(capsys):
     opts = options(mod.main, capsys)
     usage = mod.__doc__.split("Usage::")[1].split("\n\n")[1]
     assert opts and not sorted(o for o in opts if o not in usage)
+
+
+def test_time_arm_physics_is_a_choice(monkeypatch, capsys):
+    """``--physics`` takes the MuJoCo tasks' backends only, and reaches :func:`time_arm`."""
+    from benchmarks import time_arm as T
+
+    monkeypatch.setattr(T, "time_arm", tripwire)
+    with pytest.raises(SystemExit) as e:
+        T.main(["--physics", "gpu"])
+    assert e.value.code == 2 and "--physics" in capsys.readouterr().err
+    got = {}
+
+    def record(*args, **kwargs):
+        got.update(kwargs)
+        raise Reached
+
+    monkeypatch.setattr(T, "time_arm", record)
+    with pytest.raises(Reached):
+        T.main(["--physics", "c", "--breakdown"])
+    assert got["physics"] == "c" and got["breakdown"] is True
