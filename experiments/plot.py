@@ -32,6 +32,10 @@ Figure kinds:
   board (go phase solid, post-exploration dashed, the episode's goal a green square, the start
   a triangle), below the per-cell visit counts accumulated up to the evaluation point nearest
   ``at_steps`` env steps (mean over the selected runs, log colour scale, walls grey).
+* ``effect_vs_size``: four panels (Δ AUC, Δ final success, Δ final coverage, Δ final
+  entropy), each the paired difference of the config's first ``compare`` pair per task with
+  its 95% bootstrap interval, the tasks ordered by their ``bottlenecks`` then ``cells`` (task
+  entry fields; :func:`experiments.report.task_effects`).
 """
 
 from __future__ import annotations
@@ -400,7 +404,71 @@ def draw_traces_heatmaps(
 # Driver
 # --------------------------------------------------------------------------------------------
 
-DRAWERS: dict[str, Callable] = {"curves": draw_curves, "traces_heatmaps": draw_traces_heatmaps}
+# --------------------------------------------------------------------------------------------
+# The effect of an arm against the task size (bottlenecks)
+# --------------------------------------------------------------------------------------------
+
+
+def draw_effect_vs_size(
+    cfg: dict, run_cfg: dict, res: dict, out: Path, notes: Sequence[str] = ()
+) -> list[Path]:
+    """One panel per metric of :data:`experiments.report.EFFECT_METRICS`: the paired
+    difference of the config's first ``compare`` pair (PE on − PE off) per task, with its 95%
+    bootstrap interval, the tasks ordered by bottlenecks then reachable cells."""
+    from experiments import report
+
+    plt = _plt()
+    effects = report.task_effects(run_cfg, res)
+    if not effects:
+        return []
+    effects = sorted(effects, key=lambda e: (e[0].get("bottlenecks", 0), e[0].get("cells", 0)))
+    labels = {a["name"]: a.get("label", a["name"]) for a in run_cfg["arms"]}
+    first, second = (labels[x] for x in run_cfg["compare"][0])
+    smoke = any(bool(r.meta.get("spec", {}).get("smoke")) for r in res.values())
+    n = len(effects)
+    x = np.arange(n)
+    ticks = [
+        f"{t.get('label', t['task'])}\nb={t.get('bottlenecks', '?')}, {t.get('cells', '?')} cells"
+        for t, _ in effects
+    ]
+    width = max(8.0, 1.1 * n + 2.0)
+    fig, axes = plt.subplots(2, 2, figsize=(width, 7.2), squeeze=False)
+    colors = ["tab:green" if "MultiRoom" in t["task"] else "tab:blue" for t, _ in effects]
+    for ax, metric in zip(axes.flat, report.EFFECT_METRICS):
+        for i, (_, ivs) in enumerate(effects):
+            iv = ivs.get(metric)
+            if iv is None:
+                continue
+            lo, hi = (iv.lo, iv.hi) if np.isfinite(iv.lo) else (iv.mean, iv.mean)
+            ax.errorbar(
+                x[i],
+                iv.mean,
+                yerr=[[iv.mean - lo], [hi - iv.mean]],
+                fmt="o",
+                color=colors[i],
+                capsize=4,
+                lw=1.4,
+            )
+        ax.axhline(0.0, color="black", lw=0.8)
+        ax.set_xticks(x, ticks, fontsize=7)
+        ax.set_xlim(-0.6, n - 0.4)
+        ax.set_ylabel(f"Δ {metric}")
+        ax.set_title(f"{first} − {second}: {metric}" + (" [smoke]" if smoke else ""), fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    caption = (
+        f"Points: mean over runs of the paired difference {first} − {second} (same seeds and "
+        "boards); bars: 95% percentile-bootstrap interval over runs. b = bottlenecks (doors or "
+        "wall gaps on the way across the board), cells = reachable cells; MultiRoom green."
+    )
+    _title(fig, cfg, width_in=width, notes=notes, caption=caption)
+    return _save(fig, out, cfg["name"])
+
+
+DRAWERS: dict[str, Callable] = {
+    "curves": draw_curves,
+    "traces_heatmaps": draw_traces_heatmaps,
+    "effect_vs_size": draw_effect_vs_size,
+}
 
 
 def steps_text(steps: float) -> str:

@@ -72,6 +72,137 @@ OPTIONAL_METRICS: tuple[tuple[str, Callable[[dict], np.ndarray]], ...] = (
 )
 
 
+#: The paired differences that an ``effect_vs_size`` figure and its report section show.
+EFFECT_METRICS = ("AUC (success)", "final success", "final coverage", "final entropy")
+
+
+def task_effects(
+    run_cfg: dict, res: dict, *, n_resamples: int = S.DEFAULT_RESAMPLES, seed: int = S.DEFAULT_SEED
+) -> list[tuple[dict, dict[str, S.Interval]]]:
+    """The differences ``first − second`` of the config's first ``compare`` pair, per task.
+
+    One entry per task of ``run_cfg`` (config order) whose two arms are both in ``res``
+    (``{(task, arm): Results}``): the task entry and ``{metric: Interval}`` for
+    :data:`EFFECT_METRICS` (bootstrap over runs, paired when both arms ran the same runs, as
+    in :func:`diff_rows`); a metric an arm lacks, or with a non-finite value, is left out.
+    """
+    if not run_cfg.get("compare"):
+        return []
+    a, b = run_cfg["compare"][0]
+    fns = dict(METRICS)
+    out = []
+    for t in run_cfg["tasks"]:
+        ra, rb = res.get((t["task"], a)), res.get((t["task"], b))
+        if ra is None or rb is None:
+            continue
+        paired = _paired(ra, rb)
+        ivs: dict[str, S.Interval] = {}
+        for name in EFFECT_METRICS:
+            if not (_has_inputs(name, ra.arrays) and _has_inputs(name, rb.arrays)):
+                continue
+            va, vb = _finite(fns[name](ra.arrays)), _finite(fns[name](rb.arrays))
+            if not (np.all(np.isfinite(va)) and np.all(np.isfinite(vb))):
+                continue
+            if paired and va.shape != vb.shape:
+                continue
+            ivs[name] = S.bootstrap_diff(
+                va,
+                vb,
+                ra.arrays.get("run_group") if paired else None,
+                paired=paired,
+                n_resamples=n_resamples,
+                seed=seed,
+            )
+        out.append((t, ivs))
+    return out
+
+
+def _sign(iv: S.Interval | None) -> int:
+    """+1 / -1 when the interval lies above / below 0, else 0 (also for no interval)."""
+    if iv is None or not (np.isfinite(iv.lo) and np.isfinite(iv.hi)):
+        return 0
+    return 1 if iv.lo > 0 else -1 if iv.hi < 0 else 0
+
+
+def effect_verdict(effects: list[tuple[dict, dict[str, S.Interval]]], first: str) -> str:
+    """Plain words on the prediction that ``first``'s benefit fades on tasks with few
+    bottlenecks and persists on those with many, from the AUC differences per task.
+
+    The tasks of the fewest and of the most ``bottlenecks`` are compared: the prediction
+    *holds* when every task of the most has an AUC interval above 0 and their mean difference
+    exceeds that of the fewest; it *does not hold* when no task of the most has one; else it
+    holds *partly*.
+    """
+    rows = [(t, ivs["AUC (success)"]) for t, ivs in effects if "AUC (success)" in ivs]
+    rows = [(t, iv) for t, iv in rows if isinstance(t.get("bottlenecks"), int)]
+    if len({t["bottlenecks"] for t, _ in rows}) < 2:
+        return "Too few task sizes with results to judge the prediction."
+    lo_b = min(t["bottlenecks"] for t, _ in rows)
+    hi_b = max(t["bottlenecks"] for t, _ in rows)
+    few = [iv for t, iv in rows if t["bottlenecks"] == lo_b]
+    many = [(t, iv) for t, iv in rows if t["bottlenecks"] == hi_b]
+    mean_few = float(np.mean([iv.mean for iv in few]))
+    mean_many = float(np.mean([iv.mean for _, iv in many]))
+    above = [t.get("label", t["task"]) for t, iv in many if _sign(iv) > 0]
+    n_pos = sum(_sign(iv) > 0 for _, iv in rows)
+    n_neg = sum(_sign(iv) < 0 for _, iv in rows)
+    if len(above) == len(many) and mean_many > mean_few:
+        word = "holds"
+    elif not above:
+        word = "does not hold"
+    else:
+        word = "holds partly"
+    return (
+        f"Prediction (the benefit of {first} persists where there are many bottlenecks and "
+        f"fades where the baseline also covers the state space): **{word}** on these runs. "
+        f"Mean Δ AUC {mean_few:+.3g} on the tasks with the fewest bottlenecks ({lo_b}), "
+        f"{mean_many:+.3g} on those with the most ({hi_b}; interval above 0: "
+        f"{', '.join(above) if above else 'none'}); over all {len(rows)} tasks the AUC "
+        f"interval is above 0 on {n_pos}, below 0 on {n_neg}."
+    )
+
+
+def effect_section(name: str, cfgs: dict, have: dict, *, n_resamples: int, seed: int) -> list[str]:
+    """The summary of an ``effect_vs_size`` config: one row per task (bottlenecks, cells,
+    budget, the paired differences of :data:`EFFECT_METRICS`) and :func:`effect_verdict`."""
+    cfg = cfgs[name]
+    effects = task_effects(cfg, have, n_resamples=n_resamples, seed=seed)
+    if not effects:
+        return []
+    labels = {a["name"]: a.get("label", a["name"]) for a in cfg["arms"]}
+    first, second = (labels[x] for x in cfg["compare"][0])
+    header = ["task", "bottlenecks", "cells", "env steps", *(f"Δ {m}" for m in EFFECT_METRICS)]
+    rows = []
+    for t, ivs in effects:
+        r = have[(t["task"], cfg["compare"][0][0])]
+        steps = int(np.max(r.arrays["env_steps"][:, -1]))
+        cells = [
+            _fmt(ivs[m]) + (" *" if _sign(ivs[m]) else "") if m in ivs else "n/a"
+            for m in EFFECT_METRICS
+        ]
+        rows.append(
+            [
+                t.get("label", t["task"]),
+                str(t.get("bottlenecks", "?")),
+                str(t.get("cells", "?")),
+                f"{steps:,}",
+                *cells,
+            ]
+        )
+    return [
+        f"### The effect of {first} against the number of bottlenecks",
+        "",
+        f"Paired differences {first} − {second} per task (mean over runs, 95% bootstrap "
+        "interval; `*`: excludes 0); *bottlenecks* = doors or wall gaps between the start and "
+        "the far end of the board, *cells* = reachable cells (mean over the task's boards).",
+        "",
+        *_table(header, rows),
+        "",
+        effect_verdict(effects, first),
+        "",
+    ]
+
+
 def _fmt(iv: S.Interval, digits: int = 3) -> str:
     if not (np.isfinite(iv.lo) and np.isfinite(iv.hi)):  # a single run: no interval
         return f"{iv.mean:.{digits}g} (n={iv.n}, no interval)"
@@ -353,6 +484,8 @@ def build_report(
         if not have:
             continue
         lines += _config_header(name, cfg, cfgs, missing)
+        if cfg["plot"]["kind"] == "effect_vs_size":
+            lines += effect_section(name, cfgs, have, n_resamples=n_resamples, seed=seed)
         labels = {a["name"]: a.get("label", a["name"]) for a in cfg["arms"]}
         for t in cfg["tasks"]:
             arms = [(labels[a], have[(t["task"], a)]) for a in labels if (t["task"], a) in have]

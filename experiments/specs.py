@@ -127,6 +127,16 @@ def _check_config(cfg: dict, all_cfgs: dict[str, dict]) -> None:
     for a, b in cfg.get("compare", []):
         if a not in arm_names or b not in arm_names:
             raise ValueError(f"config {name!r}: compare [{a!r}, {b!r}] names an unknown arm")
+    if cfg["plot"]["kind"] == "effect_vs_size":
+        if not cfg.get("compare"):
+            raise ValueError(f"config {name!r}: an effect_vs_size plot needs a 'compare' pair")
+        for t in cfg["tasks"]:
+            b = t.get("bottlenecks")
+            if isinstance(b, bool) or not isinstance(b, int) or b < 0:
+                raise ValueError(
+                    f"config {name!r}, task {t.get('task')}: an effect_vs_size plot needs "
+                    f"'bottlenecks' (an int >= 0) in every task entry, got {b!r}"
+                )
     seen: set[str] = set()
     for t in cfg["tasks"]:
         if "task" not in t:
