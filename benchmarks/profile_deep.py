@@ -109,6 +109,68 @@ def episode_stats(cfg, state) -> dict:
     }
 
 
+def _pieces(st, n_roll: int) -> dict:
+    """The separately timed pieces of an interval, each ``f(config, states)`` over states with
+    a leading run axis (``st``: the trainer's ``_static`` of the config): the goal space's
+    sampling and counts, one cycle's goal-directed rollouts, its ``n_batches`` updates (replay
+    sampling included), the sampling and batch preparation alone, one evaluation."""
+    import jax
+    import jax.numpy as jnp
+
+    from pe_jax import imgep_deep, replay
+    from pe_jax.agents import ddpg
+
+    def goals_of(c, s):
+        space = imgep_deep._space(c, st, s.counts)
+        k_goal, _ = jax.random.split(s.key)
+        return jax.vmap(lambda k: space.sample(k, c.tau))(jax.random.split(k_goal, n_roll))
+
+    def goal_space(c, ss):
+        def one(s):
+            sp = imgep_deep._space(c, st, s.counts)
+            return goals_of(c, s), sp.coverage(), sp.entropy()
+
+        return jax.vmap(one)(ss)
+
+    def rollout(c, ss):
+        def one(s):
+            goals = goals_of(c, s) if c.imgep else jnp.zeros((n_roll, st.spec.goal_dim))
+            _, k_roll = jax.random.split(s.key)
+            off = jnp.zeros((n_roll,), bool)
+            return jax.vmap(
+                lambda k, g, r, a: imgep_deep._rollout(c, st, s.agent, k, g, r, a, s.counts)
+            )(jax.random.split(k_roll, n_roll), goals, off, ~off)
+
+        return jax.vmap(one)(ss)
+
+    def learn(c, ss):
+        return jax.vmap(lambda s: imgep_deep._learn(c, st, s.agent, s.buffer, s.key))(ss)
+
+    def sample(c, ss):
+        def one(s):
+            draw = replay.batch_sampler(s.buffer, c.batch_size, c.future_p, st.task.success)
+
+            def body(acc, k):
+                b = ddpg.make_batch(st.spec, s.agent, draw(k))
+                return acc + jax.tree.reduce(lambda a, x: a + jnp.sum(x), b, 0.0), None
+
+            acc, _ = jax.lax.scan(body, 0.0, jax.random.split(s.key, c.n_batches))
+            return acc
+
+        return jax.vmap(one)(ss)
+
+    def evaluate(c, ss):
+        return jax.vmap(lambda s: imgep_deep._evaluate(c, st, s.agent, s.key))(ss)
+
+    return {
+        "goal_space": goal_space,
+        "rollout": rollout,
+        "learn": learn,
+        "sample": sample,
+        "evaluate": evaluate,
+    }
+
+
 def profile_task(
     task: str,
     n_seeds: int,
@@ -127,7 +189,7 @@ def profile_task(
     import jax.numpy as jnp
 
     import pe_jax
-    from pe_jax import goal_bins, imgep_deep
+    from pe_jax import imgep_deep
 
     cfg = pe_jax.config(
         task,
@@ -144,26 +206,8 @@ def profile_task(
     def train(c, keys):
         return jax.vmap(lambda k: imgep_deep.run_evals(c, imgep_deep.init(c, k), c.num_evals))(keys)
 
-    def rollout(c, s):
-        def one(s):
-            k_goal, k_roll = jax.random.split(s.key)
-            goals = jax.vmap(
-                lambda k: goal_bins.sample_goal(
-                    k, s.counts, c.tau, st.goal_low, st.goal_high, c.n_bins
-                )
-            )(jax.random.split(k_goal, n_roll))
-            off = jnp.zeros((n_roll,), bool)
-            return jax.vmap(
-                lambda k, g, r, a: imgep_deep._rollout(c, st, s.agent, k, g, r, a, s.counts)
-            )(jax.random.split(k_roll, n_roll), goals, off, ~off)
-
-        return jax.vmap(one)(s)
-
-    def learn(c, s):
-        return jax.vmap(lambda s: imgep_deep._learn(c, st, s.agent, s.buffer, s.key))(s)
-
-    def evaluate(c, s):
-        return jax.vmap(lambda s: imgep_deep._evaluate(c, st, s.agent, s.key))(s)
+    pieces = _pieces(st, n_roll)
+    rollout, learn, evaluate = pieces["rollout"], pieces["learn"], pieces["evaluate"]
 
     keys = jax.random.split(jax.random.key(0), n_seeds)
     rows = []
@@ -233,74 +277,24 @@ def arm_pieces(cfg, state, repeats: int = 0) -> dict:
     Returns seconds (and the loop trip counts) of: one cycle's goal-directed rollouts
     (``rollout_s``; ``rollout_trip``: steps of the vmapped loop, the longest episode over all
     runs); one cycle's ``n_batches`` updates with their replay / HER sampling (``learn_s``);
-    the sampling and batch preparation alone (``sample_s``); one evaluation (``eval_s``); the
+    the sampling and batch preparation alone (``sample_s``); one evaluation (``evaluate_s``); the
     physics alone, per batched step, at the training shape (runs × ``n_rollouts_per_cycle``
     lanes, ``train_step_s``) and at the evaluation shape (runs × evaluation episodes,
     ``eval_step_s``); the goal space's sampling and counts (``goal_space_s``, one cycle).
     Each ``*_s`` wall time has its process CPU time beside it (``*_cpu_s``).
     ``repeats``: as in :func:`_timed` (0: each piece's first call after compilation)."""
-    import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    from pe_jax import imgep_deep, replay
-    from pe_jax.agents import ddpg
+    from pe_jax import imgep_deep
 
     st = imgep_deep._static(cfg)
     n_roll = cfg.n_rollouts_per_cycle
     n_runs = int(np.asarray(state.env_steps).shape[0])
 
-    def goals_of(c, s):
-        space = imgep_deep._space(c, st, s.counts)
-        k_goal, _ = jax.random.split(s.key)
-        return jax.vmap(lambda k: space.sample(k, c.tau))(jax.random.split(k_goal, n_roll))
-
-    def goal_space(c, ss):
-        def one(s):
-            g = goals_of(c, s)
-            sp = imgep_deep._space(c, st, s.counts)
-            return g, sp.coverage(), sp.entropy()
-
-        return jax.vmap(one)(ss)
-
-    def rollout(c, ss):
-        def one(s):
-            goals = goals_of(c, s) if c.imgep else jnp.zeros((n_roll, st.spec.goal_dim))
-            _, k_roll = jax.random.split(s.key)
-            off = jnp.zeros((n_roll,), bool)
-            return jax.vmap(
-                lambda k, g, r, a: imgep_deep._rollout(c, st, s.agent, k, g, r, a, s.counts)
-            )(jax.random.split(k_roll, n_roll), goals, off, ~off)
-
-        return jax.vmap(one)(ss)
-
-    def learn(c, ss):
-        return jax.vmap(lambda s: imgep_deep._learn(c, st, s.agent, s.buffer, s.key))(ss)
-
-    def sample(c, ss):
-        def one(s):
-            draw = replay.batch_sampler(s.buffer, c.batch_size, c.future_p, st.task.success)
-
-            def body(acc, k):
-                b = ddpg.make_batch(st.spec, s.agent, draw(k))
-                return acc + jax.tree.reduce(lambda a, x: a + jnp.sum(x), b, 0.0), None
-
-            acc, _ = jax.lax.scan(body, 0.0, jax.random.split(s.key, c.n_batches))
-            return acc
-
-        return jax.vmap(one)(ss)
-
-    def evaluate(c, ss):
-        return jax.vmap(lambda s: imgep_deep._evaluate(c, st, s.agent, s.key))(ss)
+    pieces = _pieces(st, n_roll)
 
     out = {"runs": n_runs}
-    for name, f in (
-        ("goal_space", goal_space),
-        ("rollout", rollout),
-        ("learn", learn),
-        ("sample", sample),
-        ("evaluate", evaluate),
-    ):
+    for name, f in pieces.items():
         comp_s, run_s, cpu_s, res = _timed_cpu(f, (cfg, state), repeats)
         out[f"{name}_s"] = run_s
         out[f"{name}_cpu_s"] = cpu_s
