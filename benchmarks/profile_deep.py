@@ -270,7 +270,7 @@ def _physics_step_s(task, lanes: int, steps: int, repeats: int) -> tuple[float, 
     return comp_s, run_s / steps, cpu_s / steps
 
 
-def arm_pieces(cfg, state, repeats: int = 0) -> dict:
+def arm_pieces(cfg, state, repeats: int = 1) -> dict:
     """Wall times of the pieces of one evaluation interval at ``state`` (leaves with a leading
     run axis, every run with the one config ``cfg``), all runs vmapped.
 
@@ -282,7 +282,8 @@ def arm_pieces(cfg, state, repeats: int = 0) -> dict:
     lanes, ``train_step_s``) and at the evaluation shape (runs × evaluation episodes,
     ``eval_step_s``); the goal space's sampling and counts (``goal_space_s``, one cycle).
     Each ``*_s`` wall time has its process CPU time beside it (``*_cpu_s``).
-    ``repeats``: as in :func:`_timed` (0: each piece's first call after compilation)."""
+    ``repeats``: as in :func:`_timed` (after one untimed call; 0: time the first call, which
+    also pays one-time costs such as the C engine growing its cache of ``MjData``)."""
     import numpy as np
 
     from pe_jax import imgep_deep
