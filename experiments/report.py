@@ -157,7 +157,8 @@ def effect_verdict(effects: list[tuple[dict, dict[str, S.Interval]]], first: str
         f"fades where the baseline also covers the state space): **{word}** on these runs. "
         f"Mean Δ AUC {mean_few:+.3g} on the tasks with the fewest bottlenecks ({lo_b}), "
         f"{mean_many:+.3g} on those with the most ({hi_b}; interval above 0: "
-        f"{', '.join(above) if above else 'none'}); over all {len(rows)} tasks the AUC "
+        f"{', '.join(above) if above else 'none'}; the two means are compared as they are, "
+        f"without an interval of their difference); over all {len(rows)} tasks the AUC "
         f"interval is above 0 on {n_pos}, below 0 on {n_neg}."
     )
 
@@ -171,11 +172,22 @@ def effect_section(name: str, cfgs: dict, have: dict, *, n_resamples: int, seed:
         return []
     labels = {a["name"]: a.get("label", a["name"]) for a in cfg["arms"]}
     first, second = (labels[x] for x in cfg["compare"][0])
-    header = ["task", "bottlenecks", "cells", "env steps", *(f"Δ {m}" for m in EFFECT_METRICS)]
+    header = [
+        "task",
+        "bottlenecks",
+        "cells",
+        "env steps",
+        f"{second} coverage / cells",
+        *(f"Δ {m}" for m in EFFECT_METRICS),
+    ]
     rows = []
     for t, ivs in effects:
         r = have[(t["task"], cfg["compare"][0][0])]
+        r_off = have[(t["task"], cfg["compare"][0][1])]
         steps = int(np.max(r.arrays["env_steps"][:, -1]))
+        share = "n/a"
+        if "coverage" in r_off.arrays and isinstance(t.get("cells"), int | float) and t["cells"]:
+            share = f"{float(np.mean(S.final_value(r_off.arrays['coverage']))) / t['cells']:.2f}"
         cells = [
             _fmt(ivs[m]) + (" *" if _sign(ivs[m]) else "") if m in ivs else "n/a"
             for m in EFFECT_METRICS
@@ -186,20 +198,33 @@ def effect_section(name: str, cfgs: dict, have: dict, *, n_resamples: int, seed:
                 str(t.get("bottlenecks", "?")),
                 str(t.get("cells", "?")),
                 f"{steps:,}",
+                share,
                 *cells,
             ]
         )
+    families: dict[str, list] = {}
+    for e in effects:
+        if e[0].get("family"):
+            families.setdefault(e[0]["family"], []).append(e)
+    per_family = [
+        f"- {fam}: " + effect_verdict(fx, first)
+        for fam, fx in families.items()
+        if len({t.get("bottlenecks") for t, _ in fx}) >= 2
+    ]
     return [
         f"### The effect of {first} against the number of bottlenecks",
         "",
         f"Paired differences {first} − {second} per task (mean over runs, 95% bootstrap "
         "interval; `*`: excludes 0); *bottlenecks* = doors or wall gaps between the start and "
-        "the far end of the board, *cells* = reachable cells (mean over the task's boards).",
+        f"the far end of the board, *cells* = reachable cells (mean over the task's boards), "
+        f"*{second} coverage / cells* = {second}'s mean final coverage over *cells* (near 1: "
+        f"{second} has visited about every reachable cell).",
         "",
         *_table(header, rows),
         "",
-        effect_verdict(effects, first),
+        "All tasks: " + effect_verdict(effects, first),
         "",
+        *(["Within a family of tasks:", "", *per_family, ""] if per_family else []),
     ]
 
 
