@@ -42,7 +42,7 @@ def test_bottlenecks_config_runs_paired_arms_of_at_least_20_runs():
 def test_effect_vs_size_needs_bottlenecks_per_task(tmp_path):
     """A task entry without an int ``bottlenecks`` is refused, naming the task."""
     cfg = copy.deepcopy(S.load_configs()["bottlenecks"])
-    del cfg["tasks"][2]["bottlenecks"]
+    next(t for t in cfg["tasks"] if t["task"] == "MiniGrid-LavaGapS6-v0").pop("bottlenecks")
     (tmp_path / "bottlenecks.json").write_text(__import__("json").dumps(cfg))
     with pytest.raises(ValueError, match="MiniGrid-LavaGapS6-v0: an effect_vs_size plot needs"):
         S.load_configs(tmp_path)
