@@ -431,8 +431,8 @@ def draw_effect_vs_size(
         f"{t.get('label', t['task'])}\nb={t.get('bottlenecks', '?')}, {t.get('cells', '?')} cells"
         for t, _ in effects
     ]
-    width = max(8.0, 1.1 * n + 2.0)
-    fig, axes = plt.subplots(2, 2, figsize=(width, 7.2), squeeze=False)
+    width = max(8.0, 1.25 * n + 1.5)
+    fig, axes = plt.subplots(4, 1, figsize=(width, 10.5), squeeze=False, sharex=True)
     colors = ["tab:green" if "MultiRoom" in t["task"] else "tab:blue" for t, _ in effects]
     for ax, metric in zip(axes.flat, report.EFFECT_METRICS):
         for i, (_, ivs) in enumerate(effects):
@@ -450,9 +450,10 @@ def draw_effect_vs_size(
                 lw=1.4,
             )
         ax.axhline(0.0, color="black", lw=0.8)
-        ax.set_xticks(x, ticks, fontsize=7)
+        ax.set_xticks(x, ticks, fontsize=8)
+        ax.tick_params(axis="x", labelbottom=ax is axes.flat[-1])
         ax.set_xlim(-0.6, n - 0.4)
-        ax.set_ylabel(f"Δ {metric}")
+        ax.set_ylabel(f"Δ {metric}", fontsize=9)
         ax.set_title(f"{first} − {second}: {metric}" + (" [smoke]" if smoke else ""), fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     caption = (
