@@ -2,7 +2,7 @@
 
 The task is rebuilt from the facts of mujoco-maze (``kngwyu/mujoco-maze``: ``point.py``,
 ``maze_env.py``, ``maze_env_utils.py``, ``maze_task.py``, ``assets/point.xml``); see
-PROTOCOL §3. Nothing of the package is imported (it needs ``mujoco-py``).
+replication §3. Nothing of the package is imported (it needs ``mujoco-py``).
 
 Maze
     U layout (row ``i`` = y, column ``j`` = x, ``B`` block, ``R`` robot start, ``E`` empty)::
@@ -47,7 +47,7 @@ else ``-0.0001``; that event also terminates. mujoco-maze registers the task wit
 ``q̇ = U[0, 0.1)³`` (the distribution of the recorded reference resets; mujoco-maze's source
 draws ``0.1·N(0, 1)`` for ``q̇``, see :data:`RESET_QVEL_NOTE`).
 
-Evaluation goals (PROTOCOL §3, RA): :func:`evaluation_goals`, the 112 centres of the 1 × 1
+Evaluation goals (replication §3, RA): :func:`evaluation_goals`, the 112 centres of the 1 × 1
 cells of ``[-2, 10]²`` that lie in a free maze cell and outside every block grown by 0.4.
 
 MJX port (choices that keep the MuJoCo C dynamics but make MJX cheaper): the arrow-floor pair
@@ -122,7 +122,7 @@ RESET_NOISE = 0.1
 RESET_QVEL_NOTE = (
     "mujoco-maze's PointEnv.reset_model draws qvel = 0.1*randn; the recorded reference resets "
     "(tests/data/point_umaze_v1.npz) all lie in [0, 0.1), i.e. 0.1*U[0, 1): we follow the "
-    "recording and PROTOCOL §3."
+    "recording and replication §3."
 )
 #: MJX ``max_geom_pairs``: collision pairs per collision function (see :func:`maze_xml`).
 MAX_GEOM_PAIRS = 4
@@ -253,7 +253,7 @@ def evaluation_goals(
     radius: float = COLLISION_RADIUS,
     spacing: float = 1.0,
 ) -> np.ndarray:
-    """Evaluation goals ``(n, 2)`` (PROTOCOL §3, RA): centres of a ``spacing`` grid.
+    """Evaluation goals ``(n, 2)`` (replication §3, RA): centres of a ``spacing`` grid.
 
     The grid tiles the bounding box of the free cells (for the U maze ``[-2, 10]²``, 12 × 12
     cells of 1 × 1, centres at ``-1.5, -0.5, …, 9.5``). A centre is kept iff it lies in a free

@@ -1,9 +1,9 @@
-"""The README's table of config fields and their defaults, generated from the configs.
+"""The table of config fields and their defaults, generated from the configs.
 
 ``python -m experiments.config_table`` prints a Markdown table with one row per config field
-and one column per paper task, holding the default of ``pe_jax.config(task)``. The README
-carries this table (a test checks it is current), so every replication assumption of
-PROTOCOL.md — each one a config field — is visible with its default. The meaning of each
+and one column per paper task, holding the default of ``pe_jax.config(task)``.
+``docs/replication.md`` carries this table (a test checks it is current), so every replication
+assumption — each one a config field — is visible with its default. The meaning of each
 field is in the docstrings of :class:`pe_jax.config_tabular.TabularConfig` and
 :class:`pe_jax.config_deep.DeepConfig`.
 """

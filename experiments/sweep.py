@@ -39,7 +39,7 @@ incomplete or stale ones, and ``--force`` recomputes everything selected.
 
 While an arm runs, its state is checkpointed to ``<task>__<arm>.npz.ckpt`` after a chunk
 whenever ``--checkpoint-every`` seconds (default 120; 0 = every chunk) have passed since the
-last save (:mod:`experiments.checkpoint`). An interrupted arm (Ctrl-C, killed, session over)
+last save (:mod:`experiments.checkpoint`). An interrupted arm (Ctrl-C, killed, machine shut down)
 resumes from its last checkpoint when the sweep is run again, with results bit for bit those of
 an uninterrupted run; a checkpoint of another spec, machine or package versions, or a damaged
 one, is reported and ignored. The checkpoint is deleted once the results file is written;
@@ -51,7 +51,7 @@ results files whenever they are older than the results they show.
 
 ``--shard p/P`` runs only part ``p`` of ``P`` of each selected arm's runs, written as host ``p``
 of ``P`` writes its runs in a multi-host cluster (``<task>__<arm>.host{p}of{P}.npz``, own
-checkpoint); parts run one after another (other sessions, other machines) merge into the arm
+checkpoint); parts run one after another (later runs, other machines) merge into the arm
 once all ``P`` are done (:mod:`experiments.parts`, :func:`experiments.arms.run_one`).
 
 Without ``--only`` the paper's figures run; a config marked ``"extra": true`` (``adaptive``,
@@ -187,7 +187,7 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         metavar="p/P",
         help="run only part p of P of every selected arm's runs (0 <= p < P), written as "
         "<task>__<arm>.host{p}of{P}.npz with its own checkpoint; the figures and report merge "
-        "an arm once all P parts are done, so a long arm can be split over sessions or machines",
+        "an arm once all P parts are done, so a long arm can be split over runs or machines",
     )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument(

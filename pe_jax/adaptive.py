@@ -1,4 +1,4 @@
-"""Adaptive post-exploration: *when* and *for how long*, from the goal-space state (PROTOCOL §5).
+"""Adaptive post-exploration: *when* and *for how long*, from the goal-space state (replication §5).
 
 The paper's conclusion asks for post-exploration "only from goals that are new or at the border
 of the known region, and longer from more novel ones". These rules are ours (no rule or number

@@ -1,10 +1,11 @@
 """Config construction and validation shared by every agent.
 
 ``pe_jax.config(task_name, **overrides)`` returns a frozen config with the paper's defaults for
-that task (``../shared/PROTOCOL.md``): a :class:`pe_jax.config_tabular.TabularConfig` for the
+that task (``docs/replication.md``): a :class:`pe_jax.config_tabular.TabularConfig` for the
 MiniGrid tasks and a :class:`pe_jax.config_deep.DeepConfig` for the MuJoCo tasks. Every value is
 validated when the config is built, before anything compiles; a bad value raises ``ValueError``
-naming the field.
+naming the field. Throughout the package, "replication §N" names section N of
+``docs/replication.md``, where every replication assumption (RA) is written out.
 
 Config fields that set shapes or loop lengths are static (pytree aux data); float
 hyper-parameters are array leaves, so ``jax.vmap`` can sweep them (:func:`stack_configs`).

@@ -1,4 +1,4 @@
-"""Config of the deep-RL agent: DDPG + HER ('future') inside the IMGEP loop (PROTOCOL §3).
+"""Config of the deep-RL agent: DDPG + HER ('future') inside the IMGEP loop (replication §3).
 
 ``pe_jax.config("FetchReach-v4", **overrides)`` builds a :class:`DeepConfig` through
 :meth:`DeepConfig.for_task`. Shapes, loop lengths and switches that change the program are
@@ -114,7 +114,7 @@ class DeepConfig:
       imgep: ``True``: goals drawn from the binned goal space, go phase ends when the goal is
         reached, then post-exploration; ``False``: plain DDPG + HER on the task's own goals
         (the reference algorithm), full-length episodes.
-      go_phase: when the go phase of a goal-directed episode ends (imgep only; PROTOCOL
+      go_phase: when the go phase of a goal-directed episode ends (imgep only; the protocol
         leaves it open, RA). ``"until_reached"`` (default; Fig. 5's recorded results): at the
         first step that reaches the goal, a terminal state or ``go_limit`` steps.
         ``"full_episode"``: the roll-out always runs ``go_limit`` steps (or until a terminal
@@ -134,7 +134,7 @@ class DeepConfig:
       norm_eps: normaliser's minimum std (reference 0.01).
       eval_success: ``"last"``: an evaluation episode succeeds if the goal is within the
         threshold at its last step (FetchReach, as the reference); ``"any"``: at any step
-        (PointUMaze, where reaching ends the episode). RA (PROTOCOL §3).
+        (PointUMaze, where reaching ends the episode). RA (replication §3).
       n_test_rollouts: episodes on the task's own goal distribution per evaluation
         (reference: 10).
       eval_goal_set: evaluate on the task's ``eval_goals`` (RA: default on; the benchmark
@@ -162,7 +162,7 @@ class DeepConfig:
         :class:`pe_jax.config_tabular.TabularConfig` (defaults 0.5, 1, 0.5, 2; the fixed
         length is ``n_pe``; a bin has ``2 · goal_dim`` neighbour bins).
 
-    RAs not tied to a single field (see the README list):
+    RAs not tied to a single field (see docs/replication.md):
       * Goal-space initialisation (imgep only): one episode of the uniform random policy of
         length ``go_limit`` (the first cycle, whose other episode slots stay empty), counted
         in the budget, its states counted in the bins, stored in the replay with its last
@@ -236,7 +236,7 @@ class DeepConfig:
 
     @classmethod
     def for_task(cls, task_name: str, **overrides: Any) -> DeepConfig:
-        """The paper's config for ``task_name`` (Table 5 + PROTOCOL §3), with overrides.
+        """The paper's config for ``task_name`` (Table 5 + replication §3), with overrides.
 
         Tasks without a defaults row (e.g. a test task) take FetchReach's values.
         """

@@ -1,4 +1,4 @@
-"""Binned goal space for continuous tasks (paper §3.1, PROTOCOL §3 'Goal space').
+"""Binned goal space for continuous tasks (paper §3.1, replication §3 'Goal space').
 
 The goal box ``[low, high]`` (``goal_dim`` dimensions) is cut into ``n_bins`` equal bins per
 dimension; bins are numbered in C order (``np.ravel_multi_index``). The goal space is the set

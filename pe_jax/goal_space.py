@@ -1,6 +1,6 @@
 """The tabular goal space: visited cells, visit counts, goal sampling and visitation entropy.
 
-The goal space ``G`` is the set of cells visited so far (PROTOCOL §1); it is stored as the
+The goal space ``G`` is the set of cells visited so far (replication §1); it is stored as the
 per-cell visit counts ``n`` (``G = {g : n(g) > 0}``). Goals are drawn with
 
     p(g) ∝ (1 / n(g))^τ   for g ∈ G,       0 otherwise           (paper, Eq. 3)

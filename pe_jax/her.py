@@ -1,4 +1,4 @@
-"""Tabular hindsight relabelling (paper, Sec. 4.2; PROTOCOL §2).
+"""Tabular hindsight relabelling (paper, Sec. 4.2; replication §2).
 
 After an episode of ``L`` steps (go + post-exploration), ``K = round(her_fraction · L)`` of its
 states (the states *after* each step, ``s_1 .. s_L``) are relabelled as goals: all

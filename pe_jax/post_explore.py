@@ -1,4 +1,4 @@
-"""When and how long to post-explore (PROTOCOL §1 step 5), as data, never a Python branch.
+"""When and how long to post-explore (replication §1 step 5), as data, never a Python branch.
 
 A *rule* maps ``(goal-space state, goal, go length, config)`` to a decision
 ``(do_pe, n_pe)``; :func:`pe_jax.rules.decide` applies the rule named by ``config.pe_rule``

@@ -736,7 +736,7 @@ class zipfile_names:
 
 
 def test_time_left_of_a_checkpointed_arm():
-    # the meta of the PointUMaze PE-on checkpoint at 20/50 (session 7): 4 chunks of 5
+    # the meta of the PointUMaze PE-on checkpoint at 20/50: 4 chunks of 5
     # evaluations, the first with the compilation, the others under varying load
     meta = {"done": 20, "num_evals": 50, "extra": {"chunk_wall_s": [854.2, 681.4, 744.3, 753.5]}}
     left = S.checkpoint_left_s(meta)

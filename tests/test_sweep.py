@@ -701,7 +701,7 @@ def test_total_steps_pilot_budget(tmp_path, capsys):
 
 
 def test_fig5_replay_keeps_every_transition_of_fetchreach_pe_off():
-    # PROTOCOL: a 1e6-transition replay, i.e. nothing is dropped in a 50k-step run. Episode
+    # replication doc: a 1e6-transition replay, i.e. nothing is dropped in a 50k-step run. Episode
     # slots hold slot_len steps each; PE off's 2-4-step episodes (measured in the sweep's
     # checkpoint: 1250 slots held 3.0k of 45k transitions) use the flat transition ring
     cfgs = S.load_configs()

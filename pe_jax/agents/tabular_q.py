@@ -2,9 +2,9 @@
 
 The table is ``Q[g, s, a]`` (goal-major, so one goal's slice is contiguous and a sweep stays in
 cache) with ``s`` the state index (``cell · n_dirs + dir``), ``g`` the goal
-cell and ``a`` the action; float32, zeros at start (PROTOCOL §2).
+cell and ``a`` the action; float32, zeros at start (replication §2).
 
-Update (paper, Eq. 1; PROTOCOL §2, RA), one chronological sweep over a trajectory prefix for a
+Update (paper, Eq. 1; replication §2, RA), one chronological sweep over a trajectory prefix for a
 goal ``g``::
 
     Q(s_{t-1}, g, a_{t-1}) += α [r_t + γ (1 - d_t) max_a' Q(s_t, g, a') - Q(s_{t-1}, g, a_{t-1})]
