@@ -428,7 +428,8 @@ def draw_effect_vs_size(
     n = len(effects)
     x = np.arange(n)
     ticks = [
-        f"{t.get('label', t['task'])}\nb={t.get('bottlenecks', '?')}, {t.get('cells', '?')} cells"
+        textwrap.fill(t.get("label", t["task"]), 15, break_long_words=False)
+        + f"\nb={t.get('bottlenecks', '?')}, {t.get('cells', '?')} cells"
         for t, _ in effects
     ]
     width = max(8.0, 1.25 * n + 1.5)
