@@ -22,7 +22,8 @@ name in the same folder, ``fsync``-ed and moved into place with :func:`os.replac
   (e.g. wall time so far), ``written_utc``, ``git``.
 
 Identity: a checkpoint is used only when its ``identity`` equals the current one: the caller's
-entries (the sweep gives the spec hash of its results file) and the runner's (a hash of every
+entries (the sweep gives the spec hash of its results file and, for a MuJoCo task, the
+resolved physics backend: :attr:`ArmCheckpoint.physics`) and the runner's (a hash of every
 run's config leaves, static fields and key; ``n_runs``, ``n_pad``, ``num_evals``, the chunk
 plan, the mesh's devices, the host index and count, package versions, x64 and ``XLA_FLAGS``).
 A checkpoint that does not match, or is truncated or corrupt (zip CRC), is ignored with a
@@ -74,6 +75,12 @@ Invalid = R.Invalid
 class ArmCheckpoint:
     """Where and how often :func:`experiments.runner.run_arm` checkpoints one arm.
 
+    ``physics``: the resolved physics backend of the arm's task in this run
+    (:func:`experiments.results.task_physics`; ``None`` for tasks without one); when given it
+    joins ``identity`` under :data:`experiments.results.PHYSICS_KEY`, so a checkpoint made on
+    the other backend is reported and ignored (:func:`diff_identity`), as one of another
+    machine is.
+
     The runner fills in ``resumed_from`` (evaluations already done when it resumed; 0 for a
     fresh start), ``restored_extra`` (the ``extra`` dict saved with the resumed checkpoint; ``{}``
     for a fresh start) and ``saves`` (checkpoints written in this call).
@@ -85,12 +92,15 @@ class ArmCheckpoint:
     extra: Callable[[], dict] | None = None  # JSON-able data saved with each checkpoint
     log: Callable[[str], None] | None = None  # one-line messages (resume / ignored)
     on_save: Callable[[int], Any] | None = None  # called with the done count after each save
+    physics: str | None = None  # the task's resolved physics backend ("mjx" / "c"), if any
     resumed_from: int = 0
     restored_extra: dict = dataclasses.field(default_factory=dict)
     saves: int = 0
 
     def __post_init__(self):
         self.path = Path(self.path)
+        if self.physics is not None:
+            self.identity = {**self.identity, R.PHYSICS_KEY: str(self.physics)}
 
     def say(self, line: str) -> None:
         """Send ``line`` to ``log`` (if any)."""
@@ -111,13 +121,24 @@ def _jsonable(x: Any) -> Any:
 
 def diff_identity(saved: dict, current: dict) -> str | None:
     """The first entry in which two identities differ, as ``"name: saved != current"``, or
-    ``None`` when they are equal."""
+    ``None`` when they are equal.
+
+    A ``saved`` identity without :data:`experiments.results.PHYSICS_KEY` compared with a
+    ``current`` one that has it was written before the MuJoCo tasks had the ``physics=``
+    option, on MJX: it counts as :data:`experiments.results.LEGACY_PHYSICS`."""
     saved, current = _jsonable(saved), _jsonable(current)
+    if R.PHYSICS_KEY in current and R.PHYSICS_KEY not in saved:
+        saved[R.PHYSICS_KEY] = R.LEGACY_PHYSICS  # made when MJX was the only MuJoCo engine
+    return _diff(saved, current)
+
+
+def _diff(saved: dict, current: dict) -> str | None:
+    """:func:`diff_identity` of two JSON-normalised identities."""
     for name in sorted(set(saved) | set(current)):
         a, b = saved.get(name, "<absent>"), current.get(name, "<absent>")
         if a != b:
             if isinstance(a, dict) and isinstance(b, dict):
-                sub = diff_identity(a, b)
+                sub = _diff(a, b)
                 return f"{name}.{sub}"
             a_s, b_s = json.dumps(a), json.dumps(b)
             if len(a_s) > 40 or len(b_s) > 40:

@@ -3,8 +3,10 @@
 The status of an arm says what a sweep would do with it: ``done`` (skipped), ``missing``, an
 unreadable or stale results file that will be redone, the parts of an arm run in parts
 (``--shard``), or a checkpoint it resumes from (``partial k/n`` with the devices it resumes on
-and the time left at its pace so far) or ignores (unreadable, another spec's). Nothing runs
-and nothing is written.
+and the time left at its pace so far) or ignores (unreadable, another spec's). The results of
+a MuJoCo arm say which physics backend made them (``physics mjx``; files without the entry
+predate the ``physics=`` option and count as MJX), and parts of one arm made on different
+backends are flagged (they are not merged). Nothing runs and nothing is written.
 """
 
 from __future__ import annotations
@@ -100,6 +102,33 @@ def _ignored_checkpoint(path: Path, h: str) -> str:
     return "unreadable checkpoint, will be ignored (the arm starts from zero)"
 
 
+def _physics_of_files(arm: ArmSpec, out: Path, h: str, n_parts: int | None) -> str:
+    """``--list``: the physics backend of the arm's valid results (its single file, or its
+    parts of ``n_parts``), e.g. ``"physics mjx"``; with parts of different backends, which
+    ran on which and that they will not be merged; ``""`` for tasks without a backend."""
+    path = arm.path(out)
+    if n_parts is None:
+        files = [path]
+    else:
+        ps = parts_done(path, h).get(n_parts, [])
+        files = [path.with_name(f"{path.stem}{shard_suffix((p, n_parts))}.npz") for p in ps]
+    loaded = []
+    for q in files:
+        try:
+            loaded.append(R.load(q))
+        except R.Invalid:
+            continue
+    by_part = R.physics_by_part(loaded)
+    if not by_part or set(by_part) == {None}:
+        return ""
+    if len(by_part) == 1:
+        return f"physics {next(iter(by_part))}"
+    return (
+        f"MIXED PHYSICS ({R.describe_physics_mix(by_part, n_parts)}): the parts are not "
+        "merged; run the odd parts again on one backend or redo the arm"
+    )
+
+
 def list_arms(
     arms: Sequence[ArmSpec],
     out: Path,
@@ -158,14 +187,20 @@ def arm_status(
     h = R.spec_hash(arm.spec())
     ok, reason = R.check(arm.path(out), h)
     status = "done" if ok else redo_reason(reason)
+    physics = _physics_of_files(arm, out, h, None) if ok else ""
     hosts = None if ok else hosts_done(arm.path(out), h)
     if hosts is not None:
         ok, status = True, f"done ({hosts} hosts)"
+        physics = _physics_of_files(arm, out, h, hosts)
     parts = {} if ok else parts_done(arm.path(out), h)
     if parts:
         status = "; ".join(
-            f"{len(ps)}/{n} parts done ({', '.join(map(str, ps))})" for n, ps in parts.items()
+            f"{len(ps)}/{n} parts done ({', '.join(map(str, ps))})"
+            + (f", {note}" if (note := _physics_of_files(arm, out, h, n)) else "")
+            for n, ps in parts.items()
         )
+    elif physics:
+        status = f"{status}, {physics}"
     mine = arm.path(out, shard_suffix(shard) if shard is not None else "")
     ckpt_path = C.path_for(mine)
     part = None if ok else C.peek(ckpt_path, h)
@@ -177,6 +212,9 @@ def arm_status(
         except C.Invalid:
             meta = {}
         this = _partial_status(part, checkpoint_devices(meta), cpu_devices, checkpoint_left_s(meta))
+        ck_physics = (meta.get("identity") or {}).get(R.PHYSICS_KEY)
+        if ck_physics is not None:
+            this += f", physics {ck_physics}"
     if shard is not None and not ok:
         done = R.check(mine, h)[0]
         this = f"part {shard[0]}/{shard[1]} {'done' if done else this or 'missing'}"

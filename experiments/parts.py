@@ -3,8 +3,10 @@
 Part ``p`` of ``P`` of an arm holds the runs :func:`shard_runs` gives it and is written as host
 ``p`` of ``P`` writes its runs in a multi-host cluster, ``<task>__<arm>.host{p}of{P}.npz``
 (:func:`shard_suffix`); :func:`experiments.results.load_dir` merges a complete set. This module
-says which parts are on disk (:func:`parts_done`, :func:`hosts_done`) and whether an arm is
-finished in either form (:func:`whole_arm_done`, :func:`finished_on_disk`).
+says which parts are on disk (:func:`parts_done`, :func:`hosts_done`), whether an arm is
+finished in either form (:func:`whole_arm_done`, :func:`finished_on_disk`), and whether a part
+about to run would have another physics backend than the arm's parts on disk
+(:func:`physics_clash`; such parts are not merged).
 """
 
 from __future__ import annotations
@@ -98,3 +100,32 @@ def finished_on_disk(arm: ArmSpec, out: Path, shard: tuple[int, int] | None = No
     if shard is not None and R.check(arm.path(out, shard_suffix(shard)), h)[0]:
         return True
     return whole_arm_done(arm, out, h) is not None
+
+
+def physics_clash(arm: ArmSpec, out: Path, physics: str | None) -> str | None:
+    """Why a part of ``arm`` run with physics backend ``physics`` (this run's,
+    :func:`experiments.results.task_physics`) would not merge with the parts of the arm's
+    current spec under ``out``, or ``None``: the parts made on another backend
+    (:func:`experiments.results.recorded_physics`; MuJoCo parts without the entry are MJX)."""
+    path = arm.path(out)
+    h = R.spec_hash(arm.spec())
+    others: list[R.Results] = []
+    count = None
+    for n, ps in parts_done(path, h).items():
+        for p in ps:
+            try:
+                res = R.load(path.with_name(f"{path.stem}{shard_suffix((p, n))}.npz"))
+            except R.Invalid:
+                continue
+            if R.recorded_physics(res.meta) != physics:
+                others.append(res)
+                count = n
+    if not others:
+        return None
+    mix = R.describe_physics_mix(R.physics_by_part(others), count)
+    return (
+        f"{arm.name}: {mix} on disk, but this run's physics is {physics!r}; parts of "
+        "different physics are not merged into one arm. Run this part where the physics "
+        "resolves as theirs (physics='auto' is MJX on an accelerator, the C engine on a CPU), "
+        "or redo the arm with the physics fixed in its config (task_options)"
+    )

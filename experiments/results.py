@@ -8,6 +8,11 @@ second axis of length ``num_evals``) and one JSON document under the key ``__met
 * ``configs``: every run's full config (``dataclasses.fields``, arrays as lists).
 * ``versions``: package versions; ``device``: JAX backend, devices, CPU, host;
   ``git``: commit and whether the tracked tree was dirty; ``wall_time_s``, start/finish (UTC).
+* ``physics``: the physics backend the arm's task resolved to (``"mjx"`` or ``"c"`` for the
+  MuJoCo tasks, whose default ``physics="auto"`` is the C engine on a CPU and MJX on an
+  accelerator; ``None`` for the others); not part of the spec hash. A MuJoCo file without it
+  predates the ``physics=`` option and was made with MJX (:func:`recorded_physics`). Parts of
+  one arm made on different backends are not merged (:func:`merge_hosts`).
 * ``complete``: ``True``; written only after every array is in place.
 * written by the sweep: ``resumed_from`` (evaluations already done when the arm was resumed
   from a checkpoint, 0 if it ran in one go), ``wall_time_parts_s`` (the wall time of each
@@ -24,8 +29,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as _dt
+import functools
 import hashlib
+import importlib
 import importlib.metadata
+import inspect
 import json
 import os
 import platform
@@ -211,6 +219,85 @@ def provenance(wall_time_s: float, started: str, **extra: Any) -> dict[str, Any]
 
 
 # --------------------------------------------------------------------------------------------
+# Physics backend of an arm's task
+# --------------------------------------------------------------------------------------------
+
+#: Metadata key of the resolved physics backend of the arm's task (``"mjx"`` or ``"c"`` for
+#: the MuJoCo tasks, ``None`` for tasks without one).
+PHYSICS_KEY = "physics"
+#: The physics of a MuJoCo results file or checkpoint without :data:`PHYSICS_KEY`: those were
+#: written before the MuJoCo tasks had the ``physics=`` option, when MJX was their only engine.
+LEGACY_PHYSICS = "mjx"
+
+
+@functools.cache
+def _takes_physics(task: str) -> bool:
+    """Whether the registered factory of ``task`` has a ``physics=`` option (asked of
+    :mod:`envs` without building the task; ``False`` for names it does not know)."""
+    import envs
+
+    entry = envs._REGISTRY.get(task)
+    if entry is None:
+        return False
+    module, factory, _ = entry
+    fn = getattr(importlib.import_module(module), factory)
+    return "physics" in inspect.signature(fn).parameters
+
+
+@functools.cache
+def _built_physics(task: str, options: tuple) -> str | None:
+    import envs
+
+    return getattr(envs.make(task, **dict(options)), "physics", None)
+
+
+def _options_key(options: Any) -> tuple:
+    """``task_options`` (pairs, as in a config or its JSON lists) as a hashable tuple."""
+    return tuple((str(k), tuple(v) if isinstance(v, list) else v) for k, v in (options or ()))
+
+
+def task_physics(task: str, task_options: Any = ()) -> str | None:
+    """The physics backend that ``envs.make(task, **dict(task_options))`` resolves to here:
+    ``"mjx"`` or ``"c"`` (``physics="auto"`` depends on the JAX backend of this process), or
+    ``None`` for a task without a ``physics=`` option. The task is built to ask it (once per
+    task and options in a process)."""
+    if not _takes_physics(task):
+        return None
+    return _built_physics(task, _options_key(task_options))
+
+
+def run_physics(meta: dict[str, Any]) -> str | None:
+    """The physics of the arm described by results ``meta`` (its ``spec.task`` and its runs'
+    ``configs[*].task_options``), resolved in this process: :func:`task_physics`; runs whose
+    options resolve to different backends give them joined by ``+`` (e.g. ``"c+mjx"``)."""
+    task = (meta.get("spec") or {}).get("task")
+    if not isinstance(task, str) or not _takes_physics(task):
+        return None
+    configs = meta.get("configs") or [{}]
+    kinds = sorted(
+        {
+            str(task_physics(task, c.get("task_options") if isinstance(c, dict) else ()))
+            for c in configs
+        }
+    )
+    return "+".join(kinds)
+
+
+def recorded_physics(meta: dict[str, Any]) -> str | None:
+    """The physics a results file, part or checkpoint (its ``meta``) was made with:
+    its :data:`PHYSICS_KEY`; without it, :data:`LEGACY_PHYSICS` for a MuJoCo task (such files
+    predate the ``physics=`` option, when every MuJoCo task ran on MJX) and ``None`` for
+    others. The task is ``meta["spec"]["task"]`` (results) or ``meta["task"]``."""
+    if PHYSICS_KEY in meta:
+        value = meta[PHYSICS_KEY]
+        return None if value is None else str(value)
+    task = (meta.get("spec") or {}).get("task", meta.get("task"))
+    if isinstance(task, str) and _takes_physics(task):
+        return LEGACY_PHYSICS  # written before the physics= option: MJX was the only engine
+    return None
+
+
+# --------------------------------------------------------------------------------------------
 # Writing, loading, checking
 # --------------------------------------------------------------------------------------------
 
@@ -268,12 +355,17 @@ def atomic_file(path: str | os.PathLike) -> Iterator[Any]:
 def write(path: str | os.PathLike, arrays: dict[str, Any], meta: dict[str, Any]) -> Path:
     """Write ``arrays`` and ``meta`` to ``path`` atomically (:func:`atomic_file`).
 
-    ``meta`` gets ``complete: True`` and ``format_version``; the folder is created if needed.
-    Returns the final path.
+    ``meta`` gets ``complete: True``, ``format_version`` and, unless it has one,
+    :data:`PHYSICS_KEY`: the physics backend of its ``spec.task`` with its runs'
+    ``task_options`` as resolved in this process (:func:`run_physics`; ``None`` for tasks
+    without one). The folder is created if needed. Returns the final path.
     """
     path = Path(path)
     payload = _as_saveable(arrays)
-    meta = {**to_jsonable(meta), "format_version": FORMAT_VERSION, "complete": True}
+    meta = to_jsonable(meta)
+    if PHYSICS_KEY not in meta:
+        meta[PHYSICS_KEY] = run_physics(meta)
+    meta = {**meta, "format_version": FORMAT_VERSION, "complete": True}
     payload[META_KEY] = np.array(json.dumps(meta, sort_keys=True))
     with atomic_file(path) as f:
         np.savez_compressed(f, **payload)
@@ -355,6 +447,55 @@ def check(path: str | os.PathLike, expected_hash: str | None = None) -> tuple[bo
 _HOST_RE = re.compile(r"^(?P<base>.+)\.host(?P<p>\d+)of(?P<n>\d+)$")
 
 
+def arm_name(meta: dict[str, Any]) -> str:
+    """``config/task__arm`` of results ``meta`` (its ``spec``), for messages."""
+    spec = meta.get("spec") or {}
+    return f"{spec.get('config')}/{spec.get('task')}__{spec.get('arm')}"
+
+
+def physics_by_part(parts: list[Results]) -> dict[str | None, list[int]]:
+    """``{physics: [part index, ...]}`` of an arm's parts (:func:`recorded_physics` of each,
+    the part index from its ``host`` entry)."""
+    out: dict[str | None, list[int]] = {}
+    for i, r in enumerate(parts):
+        out.setdefault(recorded_physics(r.meta), []).append(
+            int(r.meta.get("host", {}).get("index", i))
+        )
+    return {k: sorted(v) for k, v in sorted(out.items(), key=lambda kv: min(kv[1]))}
+
+
+def describe_physics_mix(by_part: dict[str | None, list[int]], n_parts: int | None = None) -> str:
+    """``parts 0, 1 on mjx, parts 2, 3 on c`` (of ``n_parts``, when given)."""
+    of = f" of {n_parts}" if n_parts else ""
+    return ", ".join(
+        f"part{'s' * (len(ps) > 1)} {', '.join(map(str, ps))}{of} on {k}"
+        for k, ps in by_part.items()
+    )
+
+
+def check_same_physics(parts: list[Results]) -> str | None:
+    """The physics backend shared by the parts of one arm (:func:`recorded_physics`).
+
+    Raises:
+      Invalid: the parts were made with different backends; the message names the arm, which
+        parts ran on which backend, and how to get one consistent arm. Nothing is changed.
+    """
+    by_part = physics_by_part(parts)
+    if len(by_part) <= 1:
+        return next(iter(by_part), None)
+    n = parts[0].meta.get("host", {}).get("count")
+    first = next(iter(by_part))
+    raise Invalid(
+        f"{arm_name(parts[0].meta)}: its parts were made with different physics backends "
+        f"({describe_physics_mix(by_part, n)}); they are not merged into one arm (no file is "
+        "changed). For one consistent arm, run the other parts again where the task's "
+        f"physics resolves to {first!r} (physics='auto' is MJX on an accelerator, the C "
+        "engine on a CPU) and move the others' files away, or redo the arm with the physics "
+        'fixed in its config (overrides task_options [["physics", "mjx"]] or '
+        '[["physics", "c"]]: a new spec, so every part is computed again)'
+    )
+
+
 def merge_hosts(parts: list[Results]) -> Results:
     """One :class:`Results` from the per-host files of a multi-host arm, runs in global order.
 
@@ -364,13 +505,17 @@ def merge_hosts(parts: list[Results]) -> Results:
     compilation times), ``hosts`` every host's
     device block and ``parts`` each part's index, runs, wall time, device and git commit.
 
+    ``physics`` is the parts' common :func:`recorded_physics`.
+
     Raises:
-      Invalid: the parts do not hold every run exactly once, or have different spec hashes.
+      Invalid: the parts do not hold every run exactly once, have different spec hashes, or
+        were made with different physics backends (:func:`check_same_physics`).
     """
     parts = sorted(parts, key=lambda r: r.meta.get("host", {}).get("index", 0))
     hashes = sorted({str(r.meta.get("spec_hash")) for r in parts})
     if len(hashes) > 1:
         raise Invalid(f"host parts written for different specs (spec hashes {hashes})")
+    physics = check_same_physics(parts)
     index = np.concatenate([r.arrays["run_index"] for r in parts])
     order = np.argsort(index, kind="stable")
     if not np.array_equal(index[order], np.arange(index.size)):
@@ -383,6 +528,7 @@ def merge_hosts(parts: list[Results]) -> Results:
             arrays[name] = np.concatenate([r.arrays[name] for r in parts])[order]
     meta = dict(parts[0].meta)
     meta["n_runs"] = int(index.size)
+    meta[PHYSICS_KEY] = physics
     walls = [float(r.meta.get("wall_time_s", 0.0)) for r in parts]
     shards = all(r.meta.get("host", {}).get("shard") for r in parts)
     meta["wall_time_s"] = sum(walls) if shards else max(walls)
@@ -398,6 +544,7 @@ def merge_hosts(parts: list[Results]) -> Results:
             "wall_time_s": w,
             "device": r.meta.get("device", {}),
             "git": r.meta.get("git", {}),
+            PHYSICS_KEY: recorded_physics(r.meta),
         }
         for i, (r, w) in enumerate(zip(parts, walls, strict=True))
     ]
@@ -413,7 +560,9 @@ def load_dir(
     recorded there as ``{path: reason}`` so that a caller can say which arms it lacks and
     why; files are never changed here. The keys come from the metadata,
     not the file names. The per-host files of a multi-host arm (``name.host{p}of{P}.npz``) are
-    merged when all ``P`` are present and valid, and skipped otherwise. When an arm has several
+    merged when all ``P`` are present, valid, of one spec and of one physics backend
+    (:func:`merge_hosts`), and skipped otherwise (a refused set's reason goes to ``problems``
+    under each of its parts). When an arm has several
     candidates (a single-host file and per-host sets of other host counts, left by earlier
     runs), the most recently written one wins (file modification time; a set's newest part).
     """
@@ -439,7 +588,10 @@ def load_dir(
             continue
         try:
             res = merge_hosts([r for _, r in parts])
-        except Invalid:
+        except Invalid as e:
+            if problems is not None:
+                for _, r in parts:
+                    problems[r.path] = str(e)
             continue
         found.append((max(t for t, _ in parts), res))
     out = {}
@@ -454,7 +606,8 @@ def load_incomplete_parts(root: str | os.PathLike) -> dict[tuple[str, str, str],
     parts is not complete yet: ``{(config, task, arm): Results}``, the valid parts' runs in
     ``run_index`` order, ``meta["n_runs"]`` their number and ``meta["partial_parts"]``
     ``[parts present, P]``. For previews (``python -m experiments.plot --partial``); complete
-    sets are :func:`load_dir`'s. Parts of different specs are not mixed (the set is left out).
+    sets are :func:`load_dir`'s. Parts of different specs or physics backends are not mixed (the
+    set is left out).
     """
     sets: dict[tuple[Path, int], list[Results]] = {}
     for p in sorted(Path(root).glob("*/*.host*of*.npz")):
@@ -470,6 +623,8 @@ def load_incomplete_parts(root: str | os.PathLike) -> dict[tuple[str, str, str],
     out = {}
     for (_, n), parts in sets.items():
         if len(parts) >= n or len({str(r.meta.get("spec_hash")) for r in parts}) > 1:
+            continue
+        if len(physics_by_part(parts)) > 1:
             continue
         index = np.concatenate([r.arrays["run_index"] for r in parts])
         order = np.argsort(index, kind="stable")

@@ -1,0 +1,206 @@
+"""The physics backend of a MuJoCo arm in its results files, parts and checkpoints.
+
+``physics="auto"`` makes a MuJoCo task run on the C engine on a CPU and on MJX on an
+accelerator, and the arm's spec hash does not say which: results files record it, parts of one
+arm made on different backends are not merged, ``--list`` flags them, and a checkpoint of the
+other backend is not resumed. Files without the entry predate the option: MuJoCo ones are MJX.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+from experiments import checkpoint as C
+from experiments import results as R
+from experiments import runner
+from experiments.listing import arm_status
+from experiments.specs import ArmSpec
+from tests import toy_trainer as toy
+from tests.sweep_fixtures import curves
+
+MAZE = "PointUMaze-v1"
+
+
+def _arm(task=MAZE, n_runs=4) -> ArmSpec:
+    return ArmSpec(
+        config="figX",
+        task=task,
+        task_label=task,
+        arm="a",
+        arm_label="a",
+        seed=0,
+        overrides=({},) * n_runs,
+        grid=({},) * n_runs,
+        group=(0,) * n_runs,
+        rep=tuple(range(n_runs)),
+        smoke=False,
+    )
+
+
+def _part_meta(arm: ArmSpec, p: int, count: int, idx, physics="absent") -> dict:
+    meta = {
+        "spec": arm.spec(),
+        "spec_hash": R.spec_hash(arm.spec()),
+        "n_runs": len(idx),
+        "num_evals": 3,
+        "host": {"index": p, "count": count, "shard": True},
+        "configs": [{"task": arm.task, "task_options": []} for _ in idx],
+    }
+    if physics != "absent":
+        meta[R.PHYSICS_KEY] = physics
+    return meta
+
+
+def _arrays(idx, level):
+    return {**curves(len(idx), level=level), "run_index": np.asarray(idx, np.int32)}
+
+
+def _write_legacy(path, arrays, meta):
+    """A results file as written before the ``physics=`` option: no physics entry."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {**meta, "format_version": R.FORMAT_VERSION, "complete": True}
+    np.savez_compressed(path, **arrays, **{R.META_KEY: np.array(json.dumps(doc))})
+    return path
+
+
+def _write_part(out, arm, p, count, idx, physics, level=0.0):
+    path = arm.path(out, f".host{p}of{count}")
+    if physics == "absent":
+        return _write_legacy(path, _arrays(idx, level), _part_meta(arm, p, count, idx))
+    return R.write(path, _arrays(idx, level), _part_meta(arm, p, count, idx, physics))
+
+
+def test_results_file_records_the_physics_its_task_resolves_to(tmp_path):
+    arm = _arm(n_runs=2)
+    meta = _part_meta(arm, 0, 1, [0, 1])
+    meta["configs"] = [{"task": MAZE, "task_options": [["physics", "mjx"]]}] * 2
+    got = R.load(R.write(tmp_path / "mjx.npz", curves(2), meta)).meta
+    assert got[R.PHYSICS_KEY] == "mjx"
+    # default options: what envs.make resolves "auto" to on this machine
+    meta["configs"] = [{"task": MAZE, "task_options": []}] * 2
+    got = R.load(R.write(tmp_path / "auto.npz", curves(2), meta)).meta
+    assert got[R.PHYSICS_KEY] == envs.make(MAZE).physics
+    assert got[R.PHYSICS_KEY] == ("c" if jax.default_backend() == "cpu" else "mjx")
+    # a task without a physics backend records none
+    grid = _arm("MiniGrid-LavaGapS5-v0", n_runs=2)
+    got = R.load(R.write(tmp_path / "grid.npz", curves(2), _part_meta(grid, 0, 1, [0, 1]))).meta
+    assert R.PHYSICS_KEY in got and got[R.PHYSICS_KEY] is None
+    assert R.recorded_physics(got) is None
+
+
+def test_files_without_the_entry_count_as_mjx_on_mujoco_tasks_only():
+    assert R.recorded_physics({"spec": {"task": MAZE}}) == "mjx"
+    assert R.recorded_physics({"spec": {"task": "FetchReach-v4"}}) == "mjx"
+    assert R.recorded_physics({"spec": {"task": "MiniGrid-FourRooms-v0"}}) is None
+    assert R.recorded_physics({"spec": {"task": MAZE}, R.PHYSICS_KEY: "c"}) == "c"
+
+
+def test_parts_made_on_different_physics_are_not_merged(tmp_path):
+    """The recorded MJX parts 0-3 of an arm and parts 4-5 run later on a CPU (C engine) were
+    merged into one arm of mixed physics."""
+    arm = _arm(n_runs=6)
+    legacy = [_write_part(tmp_path, arm, p, 6, [p], "absent", level=0.9) for p in range(4)]
+    new = [_write_part(tmp_path, arm, p, 6, [p], "c", level=0.1) for p in (4, 5)]
+    before = {p: p.read_bytes() for p in legacy + new}
+    problems: dict = {}
+    assert R.load_dir(tmp_path, problems) == {}
+    assert sorted(problems) == sorted(legacy + new)
+    msg = problems[new[0]]
+    assert "figX/PointUMaze-v1__a" in msg
+    assert "parts 0, 1, 2, 3 of 6 on mjx, parts 4, 5 of 6 on c" in msg
+    assert "task_options" in msg and "redo the arm" in msg
+    assert {p: p.read_bytes() for p in before} == before  # nothing on disk changed
+    assert R.load_incomplete_parts(tmp_path) == {}
+    # parts 4-5 redone on MJX: one arm, recorded (and legacy) parts all MJX
+    for p in (4, 5):
+        _write_part(tmp_path, arm, p, 6, [p], "mjx", level=0.5)
+    got = R.load_dir(tmp_path)[("figX", MAZE, "a")]
+    assert got.meta[R.PHYSICS_KEY] == "mjx"
+    assert [q[R.PHYSICS_KEY] for q in got.meta["parts"]] == ["mjx"] * 6
+    np.testing.assert_allclose(got.arrays["success"][:, 0], [0.9] * 4 + [0.5] * 2)
+
+
+def test_list_shows_the_physics_and_flags_a_mix(tmp_path):
+    arm = _arm(n_runs=4)
+    for p in (0, 1):
+        _write_part(tmp_path, arm, p, 4, [p], "absent")
+    assert arm_status(arm, tmp_path) == "2/4 parts done (0, 1), physics mjx"
+    _write_part(tmp_path, arm, 2, 4, [2], "c")
+    status = arm_status(arm, tmp_path)
+    assert status.startswith("3/4 parts done (0, 1, 2), MIXED PHYSICS (")
+    assert "parts 0, 1 of 4 on mjx, part 2 of 4 on c" in status and "not merged" in status
+    _write_part(tmp_path, arm, 3, 4, [3], "c")
+    assert arm_status(arm, tmp_path).startswith("done (4 hosts), MIXED PHYSICS (")
+    whole = _arm(n_runs=2)._replace(arm="b")
+    meta = _part_meta(whole, 0, 1, [0, 1], physics="c")
+    del meta["host"]
+    R.write(whole.path(tmp_path), curves(2), meta)
+    assert arm_status(whole, tmp_path) == "done, physics c"
+    grid = _arm("MiniGrid-LavaGapS5-v0", n_runs=2)
+    R.write(grid.path(tmp_path), curves(2), {**_part_meta(grid, 0, 1, [0, 1]), "host": {}})
+    assert arm_status(grid, tmp_path) == "done"
+
+
+class Stop(Exception):
+    """Raised by a test hook to interrupt an arm."""
+
+
+def _saved_at_2(path, configs, keys, **ck):
+    def stop(done):
+        if done == 2:
+            raise Stop
+
+    save = C.ArmCheckpoint(path, every_s=0, identity={"spec_hash": "a"}, on_save=stop, **ck)
+    with pytest.raises(Stop):
+        runner.run_arm(configs, keys, trainer=toy, chunk_evals=1, checkpoint=save)
+
+
+def _rerun(path, configs, keys, physics):
+    logs: list[str] = []
+    ck = C.ArmCheckpoint(
+        path, every_s=1e9, identity={"spec_hash": "a"}, log=logs.append, physics=physics
+    )
+    runner.run_arm(configs, keys, trainer=toy, chunk_evals=1, checkpoint=ck)
+    return ck, logs
+
+
+@pytest.mark.parametrize(
+    "saved, current, resumed",
+    [
+        ("mjx", "c", False),
+        ("c", "mjx", False),
+        ("c", "c", True),
+        (None, "c", False),
+        (None, "mjx", True),
+    ],  # fmt: skip
+)
+def test_checkpoint_of_the_other_physics_is_ignored(tmp_path, saved, current, resumed):
+    """A checkpoint made on MJX was resumed by a run on the C engine (and the other way) when
+    nothing else differed; one without the entry predates the option and is an MJX one."""
+    configs = toy.make_configs(2, num_evals=4, steps_per_eval=3)
+    keys = jax.random.split(jax.random.key(3), 2)
+    path = tmp_path / "m.ckpt"
+    _saved_at_2(path, configs, keys, physics=saved)
+    ck, logs = _rerun(path, configs, keys, current)
+    assert ck.resumed_from == (2 if resumed else 0), logs
+    if not resumed:
+        shown = json.dumps(saved or "mjx")
+        assert f'physics: {shown} != "{current}"' in logs[0] and "ignored" in logs[0], logs
+
+
+def test_a_part_about_to_run_on_the_other_physics_is_named(tmp_path):
+    from experiments.parts import physics_clash
+
+    arm = _arm(n_runs=4)
+    assert physics_clash(arm, tmp_path, "c") is None  # no parts yet
+    for p in (0, 1):
+        _write_part(tmp_path, arm, p, 4, [p], "absent")
+    assert physics_clash(arm, tmp_path, "mjx") is None
+    msg = physics_clash(arm, tmp_path, "c")
+    assert msg.startswith("figX/PointUMaze-v1__a: parts 0, 1 of 4 on mjx on disk"), msg
+    assert "'c'" in msg and "not merged" in msg
