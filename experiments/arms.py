@@ -27,7 +27,7 @@ import envs  # noqa: F401
 from experiments import checkpoint as C
 from experiments import distributed
 from experiments import results as R
-from experiments.parts import parts_done, shard_runs, shard_suffix, whole_arm_done
+from experiments.parts import parts_done, physics_clash, shard_runs, shard_suffix, whole_arm_done
 from experiments.progress import ArmProgress, SweepClock
 from experiments.specs import ArmSpec
 from experiments.stats import mean_and_se
@@ -263,6 +263,10 @@ def _run_one_locked(
     keys = make_keys(arm)
     mine = None  # this part's global run indices (None: every run, or the cluster's rule)
     if shard is not None:
+        clash = physics_clash(arm, out, _physics(arm, configs))
+        if clash is not None:  # its results would never merge with the parts on disk
+            log(f"[skip] {job.name}: {clash}")
+            return ArmOutcome(arm, "unavailable", clash)
         mine = shard_runs(arm.n_runs, shard)
         configs, keys = [configs[i] for i in mine], keys[mine]
     metrics, timer, ckpt, mesh = _train(job, configs, keys, runner, progress,
@@ -275,6 +279,12 @@ def _run_one_locked(
     C.remove(job.ckpt_path)
     _log_finished(job, arrays, meta, timing, ckpt.resumed_from)
     return ArmOutcome(arm, "done", f"{meta['wall_time_s']:.1f} s")
+
+
+def _physics(arm: ArmSpec, configs: Sequence[Any]) -> str | None:
+    """The physics backend the arm's task resolves to in this process (``None``: no such
+    option), from its first run's ``task_options``."""
+    return R.task_physics(arm.task, getattr(configs[0], "task_options", ()) if configs else ())
 
 
 class _Job(NamedTuple):
@@ -376,6 +386,7 @@ def _train(
         path=job.ckpt_path,
         every_s=checkpoint_every_s if checkpoint_every_s is not None else 0.0,
         identity={"spec_hash": job.h},
+        physics=_physics(arm, configs),
         log=lambda line: job.log(f"[ckpt] {job.name}: {line}"),
         on_save=_saved,
     )

@@ -100,8 +100,13 @@ def _umaze_one_step(task, step, qpos, qvel, action):
 # --- FetchReach: contact states of the real FetchReach-v4 --------------------------------------
 
 
+# MJX's side of these two tests is an expected failure that documents the gap it has on such
+# states; it costs a minute of MJX compilation, so it runs in the slow tier.
+_C_AND_MJX = ["c", pytest.param("mjx", marks=pytest.mark.slow)]
+
+
 @pytest.mark.parametrize("kind", ["table", "self"])
-@pytest.mark.parametrize("physics", ["c", "mjx"])
+@pytest.mark.parametrize("physics", _C_AND_MJX)
 def test_fetch_reach_contact_states(physics, kind, fetch_data, fetch_tasks, fetch_steps):
     """One step from reference states whose step ends in contact: grip within 1e-4 m."""
     sel = fetch_data["kind"] == kind
@@ -127,7 +132,7 @@ def test_fetch_reach_contact_states(physics, kind, fetch_data, fetch_tasks, fetc
 # --- PointUMaze: corner bounces of the MuJoCo C reference loop --------------------------------
 
 
-@pytest.mark.parametrize("physics", ["c", "mjx"])
+@pytest.mark.parametrize("physics", _C_AND_MJX)
 def test_point_umaze_corner_states(physics, umaze_data, umaze_tasks, umaze_steps):
     """One step from corner states where the collision fires: the reference's next position."""
     d = umaze_data

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import envs
+import pe_jax
 from experiments import checkpoint as C
 from experiments import results as R
 from experiments import runner
@@ -204,3 +205,36 @@ def test_a_part_about_to_run_on_the_other_physics_is_named(tmp_path):
     msg = physics_clash(arm, tmp_path, "c")
     assert msg.startswith("figX/PointUMaze-v1__a: parts 0, 1 of 4 on mjx on disk"), msg
     assert "'c'" in msg and "not merged" in msg
+
+
+def test_sweep_skips_a_part_that_would_not_merge_with_the_parts_on_disk(tmp_path):
+    """``run_one`` with ``--shard`` does not compute a part whose physics differs from the
+    parts already done (its results could never be merged), and changes nothing on disk."""
+    from experiments import arms as A
+
+    arm = _arm(n_runs=4)
+    for p in (0, 1):
+        _write_part(tmp_path, arm, p, 4, [p], "absent")  # recorded on MJX
+    before = {f: f.read_bytes() for f in tmp_path.rglob("*.npz")}
+    ran, lines = [], []
+
+    def run_arm(*a, **k):  # never reached
+        ran.append(1)
+        raise AssertionError("the part was computed")
+
+    out = A.run_one(
+        arm,
+        tmp_path,
+        shard=(2, 4),
+        make_config=lambda task, **ov: pe_jax.config(
+            task, total_steps=2000, eval_every=1000, task_options=(("physics", "c"),)
+        ),
+        run_arm=run_arm,
+        progress=False,
+        log=lines.append,
+    )
+    assert out.status == "unavailable" and not ran
+    assert "not merged" in out.message and "parts 0, 1 of 4 on mjx" in out.message
+    assert any(line.startswith("[skip] figX/PointUMaze-v1__a part 2/4") for line in lines)
+    after = {f: f.read_bytes() for f in tmp_path.rglob("*.npz*") if f.suffix != ".lock"}
+    assert after == before  # no results file changed, no checkpoint written

@@ -430,8 +430,13 @@ def _smoke_budget(cfg: dict, task: str) -> tuple[int, int]:
     return int(ov["total_steps"]), int(ov["eval_every"])
 
 
-def _report_rows(report: str, task_label: str) -> list[str]:
-    """The table rows of a task's section of REPORT.md."""
+def _report_rows(report: str, task_label: str, config: str | None = None) -> list[str]:
+    """The table rows of a task's section of REPORT.md (within figure ``config``'s section,
+    if given: several figures can hold a task of the same label)."""
+    if config is not None:
+        m = re.search(rf"^## {re.escape(config)}: .*?(?=^## |\Z)", report, flags=re.M | re.S)
+        assert m, f"REPORT.md has no section for {config}"
+        report = m.group(0)
     m = re.search(rf"^### {re.escape(task_label)} \(.*?(?=^##|\Z)", report, flags=re.M | re.S)
     assert m, f"REPORT.md has no section for {task_label}"
     return [line for line in m.group(0).splitlines() if line.startswith("| ")]
@@ -460,10 +465,13 @@ def _check_smoke(names, out, figs, log):
         steps = res.arrays["env_steps"]
         assert np.all(np.diff(steps, axis=1) > 0) and np.all(steps[:, -1] >= total), arm.name
         assert np.all((res.arrays["success"] >= 0) & (res.arrays["success"] <= 1)), arm.name
-        # the report has a row for the arm (its run count) and the PE on − off difference
-        rows = _report_rows(report, arm.task_label)
+        # the report has a row for the arm (its run count) and the config's first difference
+        rows = _report_rows(report, arm.task_label, arm.config)
         assert any(r.startswith(f"| {arm.arm_label} | {arm.n_runs} |") for r in rows), arm.name
-        assert any(r.startswith("| PE on − PE off |") for r in rows), arm.task_label
+        first, second = cfgs[arm.config]["compare"][0]
+        labels = {a.arm: a.arm_label for a in arms if (a.config, a.task) == (arm.config, arm.task)}
+        diff = f"| {labels[first]} − {labels[second]} |"
+        assert any(r.startswith(diff) for r in rows), (arm.config, arm.task_label, diff)
     for p in P.figure_paths(names, figs):
         assert p.stat().st_size > 1000, p
     return arms
