@@ -81,7 +81,10 @@ def _contact_kinds(model, data) -> set[str]:
     return kinds
 
 
-@pytest.fixture(scope="module", params=["mjx", "c"])
+# MJX is the accelerator's backend (the CPU default is the C engine): its compilation costs
+# this CPU minutes, so its side of these tests runs in the slow tier (`make test-all`);
+# tests/test_physics_parity.py keeps the two backends side by side in the default tier.
+@pytest.fixture(scope="module", params=[pytest.param("mjx", marks=pytest.mark.slow), "c"])
 def physics(request) -> str:
     """Every task-level test runs on both physics backends, with the same bounds."""
     return request.param
