@@ -160,6 +160,8 @@ def test_point_umaze_corner_states(physics, umaze_data, umaze_tasks, umaze_steps
 # --- the two backends on the same actions ------------------------------------------------------
 
 
+# compiles FetchReach on MJX (about a minute on a 2-core CPU): slow tier
+@pytest.mark.slow
 def test_fetch_reach_backends_agree_on_episodes(fetch_tasks, fetch_steps):
     """From the start state, the same 3 × 50 random actions: grip positions within 1e-4 m.
 

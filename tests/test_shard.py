@@ -134,6 +134,8 @@ def test_cli_shard_errors(capsys):
     )
 
 
+# three sweeps of a real arm: slow tier
+@pytest.mark.slow
 def test_real_arm_in_two_parts_equals_the_whole_arm(tmp_path):
     """A tabular smoke arm (LavaGap, 3 boards) run whole and as parts 0/2 then 1/2 in this
     process: the merged parts equal the whole arm bit for bit, and the report reads them."""

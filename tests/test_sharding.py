@@ -49,6 +49,8 @@ def test_toy_sharded_bitwise_equal_unsharded_4_devices():
     assert "ok toy" in out and "ok toy_placement" in out
 
 
+# a subprocess with 4 forced CPU devices: slow tier
+@pytest.mark.slow
 def test_tabular_sharded_bitwise_equal_unsharded_4_devices():
     """The real tabular trainer: 6 runs (not a multiple of 4) sharded == unsharded, bitwise;
     state, metrics and final metrics split over the 4 devices."""
