@@ -234,7 +234,7 @@ def _run_one_locked(
     ``shard = (p, P)`` runs only part ``p`` of ``P`` of the arm's runs
     (:func:`experiments.parts.shard_runs`), in this one process, and writes them as host ``p``
     of ``P`` would (:func:`experiments.parts.shard_suffix`), with its own checkpoint: the
-    parts of a long arm can run one after another, in separate sessions or on separate
+    parts of a long arm can run one after another, in separate runs or on separate
     machines, and merge into the arm. A part is skipped when its file or the whole arm is done,
     and a run without ``shard`` skips an arm whose parts are all done (``force`` recomputes it
     whole).

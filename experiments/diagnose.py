@@ -223,7 +223,8 @@ def run(args) -> None:
             flush=True,
         )
         if (i + 1) * config.eval_every in stops:
-            p = jax.device_get(probe(state, jax.random.split(jax.random.key(1), args.seeds)))
+            probe_keys = jax.random.split(jax.random.key(args.probe_seed), args.seeds)
+            p = jax.device_get(probe(state, probe_keys))
             buf = jax.device_get(state.buffer)
             n = int(np.max(np.asarray(buf.size)))
             rec = {f"m_{k}": np.stack(v, 1) for k, v in curves.items()}
@@ -232,7 +233,7 @@ def run(args) -> None:
                 rec[f"buf_{f}"] = np.asarray(getattr(buf.data, f))[:, :n]
             rec["buf_size"] = np.asarray(buf.size)
             rec["counts"] = np.asarray(state.counts)
-            rec["start_ag"] = np.asarray(_start_ag(config))
+            rec["start_ag"] = np.asarray(_start_ag(config, probe_keys[0]))
             rec["goal_low"] = np.asarray(_task_attr(config, "goal_low"))
             rec["goal_high"] = np.asarray(_task_attr(config, "goal_high"))
             meta = dict(
@@ -256,13 +257,12 @@ def _task_attr(config, attr):
     return getattr(envs.make(config.task, **dict(config.task_options)), attr)
 
 
-def _start_ag(config):
-    import jax
-
+def _start_ag(config, key):
+    """The achieved goal at reset (FetchReach's gripper start: the same for every key)."""
     import envs
 
     task = envs.make(config.task, **dict(config.task_options))
-    return task.reset(jax.random.key(0)).info["achieved_goal"]
+    return task.reset(key).info["achieved_goal"]
 
 
 # --- analysis (numpy only) ----------------------------------------------------------------
@@ -664,6 +664,9 @@ def main(argv: list[str] | None = None) -> None:
     r = sub.add_parser("run", help="train and probe")
     r.add_argument("--arm", default="pe_off", choices=sorted(ARMS))
     r.add_argument("--seeds", type=int, default=3)
+    r.add_argument(
+        "--probe-seed", type=int, default=1, help="seed of the probes' evaluation episodes"
+    )
     r.add_argument("--stops", type=int, nargs="+", default=[3000, 10000, 20000])
     r.add_argument("--out", default="diag_out")
     r.add_argument("--name", default=None, help="file prefix (default: the arm)")

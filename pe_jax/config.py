@@ -136,7 +136,7 @@ def stack_configs(configs: Sequence[Any]) -> Any:
         values = [0.0, 0.1, 0.3]
         cfgs = pe_jax.stack_configs([pe_jax.config("MiniGrid-FourRooms-v0", eps=e)
                                      for e in values])
-        keys = jax.random.split(jax.random.key(0), len(values))
+        keys = jax.random.split(jax.random.key(seed), len(values))  # seed: yours
         state, metrics = jax.jit(jax.vmap(pe_jax.train))(cfgs, keys)
         # metrics["success"][i] is the run of eps = values[i], bit for bit
 

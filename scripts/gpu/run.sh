@@ -1,7 +1,7 @@
 #!/bin/bash
 # GPU driver for pe_jax: carries the Python packages a GPU machine lacks as wheel bundles,
 # installs them there, and runs named benchmarks with their logs written to $OUT.
-# See scripts/gpu/README.md for the wheels and a whole session.
+# See scripts/gpu/README.md for the wheels and the calls of a whole GPU run.
 #
 # Usage:  scripts/gpu/run.sh COMMAND [ARGS...]
 #
