@@ -176,7 +176,14 @@ def reset_to(layout: Layout) -> GridState:
     )
 
 
-def grid_step(state: GridState, action: jax.Array, max_steps: int) -> GridState:
+def cell_ahead(state: GridState) -> jax.Array:
+    """``(2,)`` int32, the cell ``clip(pos + e_dir)`` the agent faces."""
+    h, w = state.layout.walls.shape
+    dvec = jnp.asarray(DIR_VEC)[state.dir]
+    return jnp.clip(state.pos + dvec, 0, jnp.array([w - 1, h - 1], jnp.int32))
+
+
+def grid_step(state: GridState, action: jax.Array, max_steps: int, blocked=False) -> GridState:
     """One MiniGrid step (see the module docstring for the rules).
 
     With ``t = step_count + 1`` and ``f = clip(pos + e_dir)`` the cell ahead::
@@ -191,19 +198,22 @@ def grid_step(state: GridState, action: jax.Array, max_steps: int) -> GridState:
       state: the current state (unbatched; vmap for batches).
       action: ``()`` int, MiniGrid action in ``0..6``; other values are no-ops.
       max_steps: the episode length (static).
+      blocked: ``()`` bool, the cell ahead is closed for another cause than a wall (a closed
+        door of :mod:`envs.multiroom`).
+
+    Returns the state with the step's fields replaced (its other fields, e.g. a task's door
+    states, are carried).
     """
     layout = state.layout
-    h, w = layout.walls.shape
     action = jnp.asarray(action, jnp.int32)
     t = state.step_count + 1
-    dvec = jnp.asarray(DIR_VEC)[state.dir]
-    fwd = jnp.clip(state.pos + dvec, 0, jnp.array([w - 1, h - 1], jnp.int32))
+    fwd = cell_ahead(state)
     fx, fy = fwd[0], fwd[1]
     wall_ahead = layout.walls[fy, fx]
     lava_ahead = layout.lava[fy, fx]
     goal_ahead = (fx == layout.goal[0]) & (fy == layout.goal[1])
     forward = action == FORWARD
-    moved = forward & ~wall_ahead
+    moved = forward & ~wall_ahead & ~blocked
     pos = jnp.where(moved, fwd, state.pos)
     turn = jnp.where(action == LEFT, 3, jnp.where(action == RIGHT, 1, 0))
     new_dir = (state.dir + turn) % 4
@@ -211,14 +221,13 @@ def grid_step(state: GridState, action: jax.Array, max_steps: int) -> GridState:
     reward = jnp.where(
         reached, 1.0 - 0.9 * (t.astype(jnp.float32) / jnp.float32(max_steps)), 0.0
     ).astype(jnp.float32)
-    return GridState(
+    return state.replace(
         pos=pos,
         dir=new_dir.astype(jnp.int32),
         step_count=t,
         reward=reward,
         terminated=reached | (forward & lava_ahead),
         truncated=t >= max_steps,
-        layout=layout,
     )
 
 

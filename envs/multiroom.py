@@ -65,7 +65,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.gridworld import DIR_VEC, FORWARD, LEFT, RIGHT, GridTask, reachable_cells
+from envs.gridworld import (
+    FORWARD,
+    GridTask,
+    cell_ahead,
+    grid_step,
+    reachable_cells,
+)
 
 __all__ = [
     "MAX_ATTEMPTS",
@@ -262,32 +268,11 @@ def multiroom_step(state: MultiRoomState, action: jax.Array, max_steps: int) -> 
       max_steps: the episode length (static).
     """
     layout = state.layout
-    h, w = layout.walls.shape
     action = jnp.asarray(action, jnp.int32)
-    t = state.step_count + 1
-    dvec = jnp.asarray(DIR_VEC)[state.dir]
-    fwd = jnp.clip(state.pos + dvec, 0, jnp.array([w - 1, h - 1], jnp.int32))
-    fx, fy = fwd[0], fwd[1]
-    door_ahead = jnp.all(layout.doors == fwd[None, :], axis=-1)  # (D,)
+    door_ahead = jnp.all(layout.doors == cell_ahead(state)[None, :], axis=-1)  # (D,)
     closed_ahead = jnp.any(door_ahead & ~state.door_open)
-    goal_ahead = (fx == layout.goal[0]) & (fy == layout.goal[1])
-    forward = action == FORWARD
-    moved = forward & ~layout.walls[fy, fx] & ~closed_ahead
-    turn = jnp.where(action == LEFT, 3, jnp.where(action == RIGHT, 1, 0))
-    reached = forward & goal_ahead
-    reward = jnp.where(
-        reached, 1.0 - 0.9 * (t.astype(jnp.float32) / jnp.float32(max_steps)), 0.0
-    ).astype(jnp.float32)
-    return MultiRoomState(
-        pos=jnp.where(moved, fwd, state.pos),
-        dir=((state.dir + turn) % 4).astype(jnp.int32),
-        step_count=t,
-        reward=reward,
-        terminated=reached | (forward & layout.lava[fy, fx]),
-        truncated=t >= max_steps,
-        layout=layout,
-        door_open=state.door_open ^ ((action == TOGGLE) & door_ahead),
-    )
+    stepped = grid_step(state, action, max_steps, blocked=closed_ahead)
+    return stepped.replace(door_open=state.door_open ^ ((action == TOGGLE) & door_ahead))
 
 
 def render_ascii(layout: MultiRoomLayout, pos=None, direction=None, door_open=None) -> str:
