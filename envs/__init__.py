@@ -17,6 +17,7 @@ MJX, traced JAX), ``"c"`` (the MuJoCo C engine called from inside ``jit``, float
 from __future__ import annotations
 
 import importlib
+import inspect
 from typing import Any
 
 from envs import xla_flags
@@ -35,6 +36,16 @@ def register(name: str, module: str, factory: str, **options: Any) -> None:
 def registered() -> list[str]:
     """All task names that :func:`make` accepts, sorted."""
     return sorted(_REGISTRY)
+
+
+def takes_option(name: str, option: str) -> bool:
+    """Whether the task registered as ``name`` has the option ``option`` (e.g. ``"physics"``),
+    read from its factory's signature without building it; ``False`` for an unknown name."""
+    if name not in _REGISTRY:
+        return False
+    module, factory, _ = _REGISTRY[name]
+    fn = getattr(importlib.import_module(module), factory)
+    return option in inspect.signature(fn).parameters
 
 
 def make(name: str, checked: bool = False, **options: Any):

@@ -33,7 +33,6 @@ import functools
 import hashlib
 import importlib
 import importlib.metadata
-import inspect
 import json
 import os
 import platform
@@ -232,16 +231,10 @@ LEGACY_PHYSICS = "mjx"
 
 @functools.cache
 def _takes_physics(task: str) -> bool:
-    """Whether the registered factory of ``task`` has a ``physics=`` option (asked of
-    :mod:`envs` without building the task; ``False`` for names it does not know)."""
+    """Whether ``task`` has a ``physics=`` option (:func:`envs.takes_option`)."""
     import envs
 
-    entry = envs._REGISTRY.get(task)
-    if entry is None:
-        return False
-    module, factory, _ = entry
-    fn = getattr(importlib.import_module(module), factory)
-    return "physics" in inspect.signature(fn).parameters
+    return envs.takes_option(task, "physics")
 
 
 @functools.cache

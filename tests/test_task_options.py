@@ -58,3 +58,12 @@ def test_point_umaze_physics_option():
         envs.make("PointUMaze-v1", physics="C")
     with pytest.raises(ValueError, match="solver_iterations must be >= 1"):
         envs.make("PointUMaze-v1", physics="c", solver_iterations=0)
+
+
+def test_takes_option_reads_the_factory_without_building_the_task():
+    import envs
+
+    assert envs.takes_option("PointUMaze-v1", "physics")
+    assert envs.takes_option("FetchReach-v4", "physics")
+    assert not envs.takes_option("MiniGrid-FourRooms-v0", "physics")
+    assert not envs.takes_option("NoSuchTask-v0", "physics")
