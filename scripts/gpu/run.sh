@@ -85,11 +85,13 @@ snapshot() {
 }
 
 check() {
-  local rc=0
+  local rc=0 py="${CHECK_PY:-$PY}"
+  # A relative CHECK_PY names a file under the repository root (the check runs from $SRC).
+  case "$py" in */*) [ "${py#/}" = "$py" ] && py="$ROOT/$py" ;; esac
   bash -n "$0" && echo "syntax: ok" || rc=1
   [ -d "$ROOT/.wheels" ] && du -sm "$ROOT"/.wheels/c* 2> /dev/null | sed 's|'"$ROOT"'/||'
   if [ -d "$SRC" ]; then
-    (cd "$SRC" && PYTHONPATH="$SRC" "${CHECK_PY:-$PY}" -c "import envs, pe_jax, envs.fetch_reach, benchmarks.bench_mjx, benchmarks.bench_deep" \
+    (cd "$SRC" && PYTHONPATH="$SRC" "$py" -c "import envs, pe_jax, envs.fetch_reach, benchmarks.bench_mjx, benchmarks.bench_deep" \
       && echo "imports from $SRC: ok") || rc=1
   fi
   return $rc
@@ -184,10 +186,11 @@ bench_cmd() {
     deep2-jax)    echo "-m benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --json $OUT/deep2-jax.json" ;;
     deep2-warp)   echo "$w benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --json $OUT/deep2-warp.json" ;;
     tests-fetch)  echo "-m pytest tests/test_fetch_reach.py -q -x -p no:cacheprovider" ;;
+    tests-fetch-warp) echo "scripts/gpu/with_options.py --option FetchReach-v4:impl=warp -m pytest tests/test_fetch_reach.py -q -rA -p no:cacheprovider" ;;
     *) return 1 ;;
   esac
 }
-NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch"
+NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp"
 
 bench() {
   local name="${1:-}"; shift || true
