@@ -21,6 +21,7 @@ import inspect
 from typing import Any
 
 from envs import xla_flags
+from envs.base import step_where as step_where
 
 xla_flags.apply()
 

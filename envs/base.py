@@ -29,6 +29,13 @@ Actions
 
 No task auto-resets, does I/O or prints.
 
+Masked steps
+    :func:`step_where` is ``step`` for the copies of a batch that are still live: the others
+    keep their state. Loops whose copies finish at different times (episodes that stop at
+    their goal, evaluation episodes that stop at a hit) step through it, so that a task that
+    can skip a copy (the C backend's ``step_live``: dead copies are not simulated) does so;
+    for any other task it is ``step`` followed by a select.
+
 The contract as code: :class:`Task` (``reset``/``step``), :class:`GridTaskFacts` and
 :class:`GoalTaskFacts` (the static facts of each family), :class:`GridStateFields` and
 :class:`GoalStateFields` (the fields of their states, achieved goal, termination and truncation
@@ -53,6 +60,23 @@ GOAL_INFO_KEYS = (
     "truncated",
     "success",
 )
+
+
+def step_where(task: Any, state: Any, action: Any, live: Any) -> Any:
+    """``task.step(state, action)`` where ``live``, ``state`` unchanged elsewhere.
+
+    ``live`` is a bool scalar per copy (vmap it with the state). Tasks with a
+    ``step_live(state, action, live)`` method (the MuJoCo tasks' C backend) are asked to skip
+    the dead copies (their outputs there are unspecified); the select then puts the input
+    state back. The live copies' results are bitwise those of ``task.step``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    fn = getattr(task, "step_live", None)
+    nxt = task.step(state, action) if fn is None else fn(state, action, live)
+    live = jnp.asarray(live, bool)
+    return jax.tree.map(lambda n, o: jnp.where(live, n, o), nxt, state)
 
 
 @runtime_checkable

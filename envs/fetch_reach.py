@@ -700,13 +700,13 @@ class FetchReachC(FetchReach):
         self.engine.get_state(d, states[i])
         qpos[i], qvel[i] = d.qpos, d.qvel
 
-    def _outputs(self, b: int):
-        m = self.mj_model
+    def _outputs(self, b: int, zero: bool = False):
+        m, new = self.mj_model, (np.zeros if zero else np.empty)
         return (
-            np.empty((b, self.engine.nstate)),
-            np.empty((b, self.observation_size)),
-            np.empty((b, m.nq)),
-            np.empty((b, m.nv)),
+            new((b, self.engine.nstate)),
+            new((b, self.observation_size)),
+            new((b, m.nq)),
+            new((b, m.nv)),
         )
 
     def _host_reset_to(self, qpos: np.ndarray, qvel: np.ndarray, warm: np.ndarray):
@@ -723,23 +723,28 @@ class FetchReachC(FetchReach):
                 self._finish(d, i, *out)
         return (mujoco_c.to_bits(out[0]), *out[1:])
 
-    def _host_step(self, bits: np.ndarray, action: np.ndarray):
-        """Host: one ``MujocoFetchEnv.step`` of every copy (float64)."""
+    def _host_step(self, bits: np.ndarray, action: np.ndarray, live: np.ndarray | None = None):
+        """Host: one ``MujocoFetchEnv.step`` of every copy (float64); with ``live`` (B,) bool
+        only of the live copies (the others' outputs are zeros, see :func:`envs.step_where`)."""
         m, eng = self.mj_model, self.engine
         states = mujoco_c.from_bits(bits)
-        out = self._outputs(len(states))
+        out = self._outputs(len(states), zero=live is not None)
         act = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
         rot = np.asarray(GRIPPER_ROTATION)
         fingers = self._finger_qadr
-        with eng.datas(len(states)) as datas:
-            for i, d in enumerate(datas):
-                eng.set_state(d, states[i])
-                mujoco.mj_kinematics(m, d)  # the xpos/xquat the reference's last mj_forward left
-                d.mocap_pos[0] = d.xpos[self._gripper] + POS_CTRL_SCALE * act[i, :3]
-                d.mocap_quat[0] = d.xquat[self._gripper] + rot
-                mujoco.mj_step(m, d, nstep=N_SUBSTEPS)
-                d.qpos[fingers] = 0.0
-                self._finish(d, i, *out)
+        rows = mujoco_c.live_rows(len(states), live)
+
+        def one(i: int, d: mujoco.MjData) -> None:
+            eng.set_state(d, states[i])
+            mujoco.mj_kinematics(m, d)  # the xpos/xquat the reference's last mj_forward left
+            d.mocap_pos[0] = d.xpos[self._gripper] + POS_CTRL_SCALE * act[i, :3]
+            d.mocap_quat[0] = d.xquat[self._gripper] + rot
+            mujoco.mj_step(m, d, nstep=N_SUBSTEPS)
+            d.qpos[fingers] = 0.0
+            self._finish(d, i, *out)
+
+        with eng.datas(len(rows)) as datas:
+            eng.for_each(rows, datas, one)  # copies split over threads (envs.mujoco_c)
         return (mujoco_c.to_bits(out[0]), *out[1:])
 
     def reset_to(
@@ -793,6 +798,20 @@ class FetchReachC(FetchReach):
             [state.pipeline_state.state, jnp.asarray(action, jnp.float32)],
             [1, 1],
         )
+        return self._stepped(state, bits, obs, q, v)
+
+    def step_live(self, state: State, action: jax.Array, live: jax.Array) -> State:
+        """:meth:`step` of the copies where ``live``; the others are not simulated and their
+        outputs are unspecified (use through :func:`envs.step_where`)."""
+        bits, obs, q, v = mujoco_c.batched_callback(
+            self._host_step,
+            self._specs(),
+            [state.pipeline_state.state, jnp.asarray(action, jnp.float32), live],
+            [1, 1, 0],
+        )
+        return self._stepped(state, bits, obs, q, v)
+
+    def _stepped(self, state: State, bits, obs, q, v) -> State:
         data = mujoco_c.CData(state=bits, qpos=q, qvel=v)
         step_count = state.info["step_count"] + 1
         return self._state(data, obs, state.info["desired_goal"], step_count)

@@ -16,15 +16,21 @@ inputs only, never on which cached ``MjData`` ran it or on what ran before: same
 bitwise the same outputs, and a batched call equals copies stepped one by one.
 
 Host side: one :class:`HostEngine` per task holds the ``MjModel`` (one per process and task)
-and a cache of ``MjData`` objects, grown to the largest batch seen.
+and a cache of ``MjData`` objects, grown to the largest batch seen. It can split a batch over
+threads (:meth:`HostEngine.for_each`; MuJoCo's functions release Python's GIL): while the host
+function runs, XLA waits for it, so the cores the process may use are free. The number of
+threads is :func:`host_threads` (the CPUs this process may run on; ``PE_JAX_C_THREADS``
+overrides it). Each copy is computed the same way whatever thread runs it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import os
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -33,7 +39,16 @@ import mujoco
 import numpy as np
 from flax import struct
 
-__all__ = ["STATE_SPEC", "CData", "HostEngine", "batched_callback", "from_bits", "to_bits"]
+__all__ = [
+    "STATE_SPEC",
+    "CData",
+    "HostEngine",
+    "batched_callback",
+    "from_bits",
+    "host_threads",
+    "live_rows",
+    "to_bits",
+]
 
 #: The MuJoCo state carried between steps: the full integration state.
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -66,6 +81,32 @@ class CData:
     qvel: jax.Array
 
 
+#: Environment variable: number of host threads of the C backend (default :func:`host_threads`).
+THREADS_ENV = "PE_JAX_C_THREADS"
+
+
+def host_threads() -> int:
+    """Threads for a host batch: ``PE_JAX_C_THREADS`` if set (>= 1), else the number of CPUs
+    this process may run on (``os.sched_getaffinity``; ``taskset -c 1`` gives one).
+
+    Raises:
+      ValueError: ``PE_JAX_C_THREADS`` is not an integer >= 1.
+    """
+    env = os.environ.get(THREADS_ENV)
+    if env is not None:
+        try:
+            n = int(env)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise ValueError(f"{THREADS_ENV} must be an integer >= 1, got {env!r}")
+        return n
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 class HostEngine:
     """One ``MjModel`` and a cache of ``MjData`` for the host functions.
 
@@ -78,6 +119,8 @@ class HostEngine:
         self.nstate = int(mujoco.mj_stateSize(model, STATE_SPEC))
         self._lock = threading.Lock()
         self._free: list[list[mujoco.MjData]] = []
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_size = 0
 
     @contextlib.contextmanager
     def datas(self, n: int) -> Iterator[list[mujoco.MjData]]:
@@ -97,6 +140,37 @@ class HostEngine:
         finally:
             with self._lock:
                 self._free.append(pool)
+
+    def for_each(
+        self,
+        rows: Sequence[int],
+        datas: Sequence[mujoco.MjData],
+        fn: Callable[[int, mujoco.MjData], None],
+        min_rows: int = 2,
+    ) -> None:
+        """``fn(row, data)`` for each pair of ``zip(rows, datas)``, split into contiguous runs
+        over :func:`host_threads` threads (inline with one thread or fewer than
+        ``min_rows`` rows per thread). ``fn`` must write only its own row's outputs."""
+        pairs = list(zip(rows, datas))
+        n = min(host_threads(), len(pairs) // max(1, min_rows))
+        if n <= 1:
+            for r, d in pairs:
+                fn(r, d)
+            return
+        if self._pool is None or self._pool_size != n:
+            if self._pool is not None:
+                self._pool.shutdown(wait=False)
+            self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="mujoco-c")
+            self._pool_size = n
+
+        def run(part):
+            for r, d in part:
+                fn(r, d)
+
+        cuts = np.linspace(0, len(pairs), n + 1).astype(int)
+        futures = [self._pool.submit(run, pairs[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+        for f in futures:
+            f.result()
 
     def set_state(self, data: mujoco.MjData, state: np.ndarray) -> None:
         """``mj_setState`` of the float64 state vector."""
@@ -138,6 +212,13 @@ def batched_callback(
         )
 
     return jax.pure_callback(call, specs, *args, vmap_method="broadcast_all")
+
+
+def live_rows(b: int, live: np.ndarray | None) -> np.ndarray:
+    """The rows of a host batch of ``b`` copies to step: all, or those where ``live``."""
+    if live is None:
+        return np.arange(b)
+    return np.flatnonzero(np.asarray(live, bool).reshape(b))
 
 
 def state_spec(engine: HostEngine) -> jax.ShapeDtypeStruct:

@@ -619,17 +619,20 @@ class PointUMazeC(PointUMaze):
                 eng.get_state(d, out[i])
         return mujoco_c.to_bits(out), qpos, qvel
 
-    def _host_step(self, bits: np.ndarray, action: np.ndarray):
-        """Host: one mujoco-maze step of every copy (float64), see :class:`PointUMazeC`."""
+    def _host_step(self, bits: np.ndarray, action: np.ndarray, live: np.ndarray | None = None):
+        """Host: one mujoco-maze step of every copy (float64), see :class:`PointUMazeC`; with
+        ``live`` (B,) bool only of the live copies (the others' outputs are zeros, see
+        :func:`envs.step_where`)."""
         eng, m = self.engine, self.mj_model
         states = mujoco_c.from_bits(bits)
-        b = len(states)
+        rows = mujoco_c.live_rows(len(states), live)
+        b = len(rows)
         with eng.datas(b) as datas:
             old = np.empty((b, 2))
             new = np.empty((b, 2))
-            act = np.asarray(action, np.float64)
+            act = np.asarray(action, np.float64)[rows]
             for i, d in enumerate(datas):
-                eng.set_state(d, states[i])
+                eng.set_state(d, states[rows[i]])
                 old[i] = d.qpos[:2]
                 q = d.qpos.copy()
                 q[2] += act[i, 1]
@@ -644,13 +647,16 @@ class PointUMazeC(PointUMaze):
                 mujoco.mj_step(m, d)
                 new[i] = d.qpos[:2]
             xy = np_resolve_collision(old, new, self._segments64)
-            qpos = np.empty((b, 3))
-            qvel = np.empty((b, 3))
+            n = len(states)
+            out = states if b == n else np.zeros_like(states)
+            qpos = np.zeros((n, 3))
+            qvel = np.zeros((n, 3))
             for i, d in enumerate(datas):
+                r = rows[i]
                 d.qpos[:2] = xy[i]
-                eng.get_state(d, states[i])
-                qpos[i], qvel[i] = d.qpos, d.qvel
-        return mujoco_c.to_bits(states), qpos, qvel
+                eng.get_state(d, out[r])
+                qpos[r], qvel[r] = d.qpos, d.qvel
+        return mujoco_c.to_bits(out), qpos, qvel
 
     def reset_to(self, qpos: jax.Array, qvel: jax.Array, step_count: int | jax.Array = 0) -> State:
         """Deterministic state with the given ``qpos`` (3,) and ``qvel`` (3,) (jit-able)."""
@@ -693,6 +699,20 @@ class PointUMazeC(PointUMaze):
             [state.pipeline_state.state, jnp.asarray(action, jnp.float32)],
             [1, 1],
         )
+        return self._stepped(state, bits, qpos, qvel)
+
+    def step_live(self, state: State, action: jax.Array, live: jax.Array) -> State:
+        """:meth:`step` of the copies where ``live``; the others are not simulated and their
+        outputs are unspecified (use through :func:`envs.step_where`)."""
+        bits, qpos, qvel = mujoco_c.batched_callback(
+            self._host_step,
+            self._specs(),
+            [state.pipeline_state.state, jnp.asarray(action, jnp.float32), live],
+            [1, 1, 0],
+        )
+        return self._stepped(state, bits, qpos, qvel)
+
+    def _stepped(self, state: State, bits, qpos, qvel) -> State:
         data = mujoco_c.CData(state=bits, qpos=qpos, qvel=qvel)
         step_count = state.info["step_count"] + 1
         reached = self.success(qpos[:2], jnp.asarray(self.goal))

@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+import envs
 from pe_jax import goal_bins, replay, rules
 from pe_jax.agents import ddpg
 from pe_jax.config import check_scalar_leaves
@@ -209,7 +210,8 @@ def _rollout(
             pe = c.reached & (c.pe_steps < c.pe_len) & pe_on
         return go, pe
 
-    def step(c: _StepCarry, t: jax.Array):
+    def step(c: _StepCarry, t: jax.Array, masked: bool = False):
+        # masked (the early-stopping loop): only valid steps are simulated (envs.step_where)
         k, k_act, k_rand = jax.random.split(c.key, 3)
         obs = c.env_state.obs
         ag = c.env_state.info["achieved_goal"]
@@ -221,9 +223,9 @@ def _rollout(
         pi = ddpg.act_deterministic(st.spec, agent, obs, goal, st.box)
         a_go = ddpg.explore_action(k_act, pi, st.box, config.noise_eps, config.random_eps)
         a = jnp.where(pe | random_policy, a_rand, a_go)
-        nxt = task.step(c.env_state, a)
-        ag_next = nxt.info["achieved_goal"]
         valid = go | pe
+        nxt = envs.step_where(task, c.env_state, a, valid) if masked else task.step(c.env_state, a)
+        ag_next = nxt.info["achieved_goal"]
         if stop_at_goal:
             reached = c.reached | (go & ~random_policy & task.success(ag_next, goal))
         else:
@@ -263,7 +265,7 @@ def _rollout(
         return c.alive & (t < config.slot_len) & (go | pe)
 
     def body(c: _RolloutCarry) -> _RolloutCarry:
-        step_c, out = step(c.step, c.t)
+        step_c, out = step(c.step, c.t, masked=True)
         return _RolloutCarry(
             step=step_c,
             t=c.t + 1,
@@ -453,15 +455,16 @@ def _eval_episode(
     s0 = st.task.reset(key)
     g = jnp.where(own_goal, s0.info["desired_goal"].astype(jnp.float32), goal)
 
-    def step(s, _):
+    def step(s, live=None):
         a = ddpg.act_deterministic(st.spec, agent, s.obs, g, st.box)
-        nxt = st.task.step(s, a)
+        nxt = st.task.step(s, a) if live is None else envs.step_where(st.task, s, a, live)
         return nxt, st.task.success(nxt.info["achieved_goal"], g)
 
     if config.eval_success == "any" and config.early_stop:
 
         def body(c: _EvalCarry) -> _EvalCarry:
-            nxt, hit = step(c.env_state, None)
+            # only the episodes still running are simulated (envs.step_where)
+            nxt, hit = step(c.env_state, ~c.hit & (c.t < config.go_limit))
             return _EvalCarry(nxt, c.t + 1, c.hit | hit)
 
         c0 = _EvalCarry(s0, jnp.zeros((), jnp.int32), jnp.zeros((), bool))

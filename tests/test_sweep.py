@@ -688,6 +688,26 @@ def test_pacing_config_paces_both_arms_with_fig5s_seeds():
             assert S.make_keys(a).shape == S.make_keys(r).shape
 
 
+def test_go_phase_config_runs_fig5_with_full_rollouts():
+    cfgs = S.load_configs()
+    for smoke in (False, True):
+        full = S.expand(cfgs, ["go_phase"], smoke=smoke)
+        ref = {(a.task, a.arm): a for a in S.expand(cfgs, ["fig5"], smoke=smoke)}
+        assert len(full) == 4 and cfgs["go_phase"]["extra"] is True
+        for a in full:
+            cfg = S.default_make_config(a.task, **a.overrides[0])
+            r = ref[(a.task, a.arm)]
+            fig5 = S.default_make_config(r.task, **r.overrides[0])
+            assert cfg.go_phase == "full_episode" and fig5.go_phase == "until_reached"
+            assert cfg.updates_per_step is None  # the reference's block per cycle
+            assert cfg.post_explore == fig5.post_explore
+            # paired with Fig. 5's runs: same seeds and budgets; every transition kept
+            assert (a.seed, a.group, a.rep) == (r.seed, r.group, r.rep)
+            assert cfg.total_steps == fig5.total_steps and cfg.eval_every == fig5.eval_every
+            assert cfg.replay == "transitions" and cfg.buffer_transitions >= cfg.total_steps
+            assert S.make_keys(a).shape == S.make_keys(r).shape
+
+
 def test_total_steps_pilot_budget(tmp_path, capsys):
     arms = S.expand(S.load_configs(), ["fig5"])
     short = S.with_budget(arms, 20000)
