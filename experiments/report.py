@@ -374,6 +374,77 @@ def curve_table(
     return (header, rows) if rows else None
 
 
+#: The paper's claims on Figs. 5–6 that :func:`readings_section` checks: (claim, metric,
+#: what supports it). ``"above"``: the first arm's interval above 0; ``"zero"``: an interval
+#: that includes 0 (the arms end close together).
+READING_CLAIMS: tuple[tuple[str, str, str], ...] = (
+    ("PE on reaches more goals (success AUC)", "AUC (success)", "above"),
+    ("the arms end close together (final success)", "final success", "zero"),
+    ("PE on explores more (final entropy)", "final entropy", "above"),
+)
+
+
+def claim_word(iv: S.Interval | None, rule: str) -> str:
+    """``"supports"``, ``"contradicts"`` or ``"undecided"`` for one paired difference
+    (PE on − PE off) and the rule of :data:`READING_CLAIMS`; ``"n/a"`` without an interval."""
+    if iv is None or not (np.isfinite(iv.lo) and np.isfinite(iv.hi)):
+        return "n/a"
+    sign = _sign(iv)
+    if rule == "zero":
+        return "supports" if sign == 0 else "contradicts"
+    return "supports" if sign > 0 else "contradicts" if sign < 0 else "undecided"
+
+
+def readings_section(cfgs: dict, loaded: dict, *, n_resamples: int, seed: int) -> list[str]:
+    """The paper's Fig. 5–6 claims under each reading of the replication: one row per task and
+    config with a ``"reading"`` (a short description of the reading it runs), the paired
+    differences of its ``compare`` pair and, per claim of :data:`READING_CLAIMS`, whether the
+    difference supports it. ``loaded``: ``{(config, task, arm): Results}``. Empty when no
+    config with a reading has both arms of a task."""
+    rows = []
+    for name, cfg in cfgs.items():
+        if "reading" not in cfg or "source" in cfg:
+            continue
+        have = {(t, a): r for (c, t, a), r in loaded.items() if c == name}
+        for t, ivs in task_effects(cfg, have, n_resamples=n_resamples, seed=seed):
+            runs = len(have[(t["task"], cfg["compare"][0][0])].arrays["success"])
+            cells = [
+                _fmt(ivs[m]) + (" *" if _sign(ivs[m]) else "") if m in ivs else "n/a"
+                for _, m, _ in READING_CLAIMS
+            ]
+            words = [claim_word(ivs.get(m), rule) for _, m, rule in READING_CLAIMS]
+            rows.append(
+                [
+                    t.get("label", t["task"]),
+                    f"{cfg['reading']} (`{name}`)",
+                    str(runs),
+                    *cells,
+                    *words,
+                ]
+            )
+    if not rows:
+        return []
+    header = [
+        "task",
+        "reading (config)",
+        "runs",
+        *(f"Δ {m}" for _, m, _ in READING_CLAIMS),
+        *(c for c, _, _ in READING_CLAIMS),
+    ]
+    return [
+        "## The paper's MuJoCo claims under each reading",
+        "",
+        "Each row is one reading of the replication (how the go phase ends, how learning is "
+        "paced) run as its own config; Δ = PE on − PE off, paired over the same seeds (mean, "
+        "95% bootstrap interval; `*`: excludes 0). A claim is *supported* when the interval "
+        "lies on its side of 0 (for the arms ending close together: when it includes 0), "
+        "*contradicted* when it lies on the other side, else *undecided*.",
+        "",
+        *_table(header, rows),
+        "",
+    ]
+
+
 def _paired(a: R.Results, b: R.Results) -> bool:
     keys = ("run_group", "run_rep")
     return all(k in a.arrays and k in b.arrays for k in keys) and all(
@@ -517,6 +588,7 @@ def build_report(
             if arms:
                 lines += _task_section(name, t, cfgs, have, labels, arms, n_resamples, seed)
                 shown += [r for _, r in arms]
+    lines += readings_section(cfgs, loaded, n_resamples=n_resamples, seed=seed)
     return "\n".join(lines + _provenance(shown))
 
 

@@ -396,3 +396,66 @@ def test_report_usage_docstring_lists_every_option(capsys):
     opts = options(mod.main, capsys)
     usage = mod.__doc__.split("Usage::")[1].split("\n\n")[1]
     assert opts and not sorted(o for o in opts if o not in usage)
+
+
+def _reading_results(on_end: float, off_end: float, on_entropy: float, n: int = 10, seed: int = 0):
+    from pathlib import Path
+
+    from experiments import results as R
+
+    rng = np.random.default_rng(seed)
+    steps = np.tile(np.arange(1, 6) * 100.0, (n, 1))
+    out = {}
+    for arm, end, ent in (("pe_on", on_end, on_entropy), ("pe_off", off_end, 1.0)):
+        e = np.clip(end + 0.01 * rng.standard_normal(n), 0, 1)
+        out[arm] = R.Results(
+            {
+                "env_steps": steps,
+                "success": e[:, None] * np.linspace(0.2, 1.0, 5)[None],
+                "coverage": np.ones((n, 5)),
+                "entropy": np.full((n, 5), ent) + 0.01 * rng.standard_normal((n, 1)),
+                "run_group": np.zeros(n, np.int32),
+                "run_rep": np.arange(n, dtype=np.int32),
+            },
+            {"n_runs": n, "num_evals": 5},
+            Path(f"{arm}.npz"),
+        )
+    return out
+
+
+def test_readings_section_judges_each_claim_per_reading():
+    """One row per task and config with a reading: PE on far above PE off in success and
+    entropy supports the first and third claims and contradicts the second (the arms do not end
+    close together); equal arms leave the first undecided and support the second."""
+    arms = [{"name": "pe_on", "label": "PE on"}, {"name": "pe_off", "label": "PE off"}]
+    task = {"task": "T", "label": "Task T"}
+    cfgs = {
+        "a": {"reading": "stop at goal", "compare": [["pe_on", "pe_off"]], "arms": arms,
+              "tasks": [task]},
+        "b": {"reading": "full roll-outs", "compare": [["pe_on", "pe_off"]], "arms": arms,
+              "tasks": [task]},
+        "c": {"compare": [["pe_on", "pe_off"]], "arms": arms, "tasks": [task]},  # no reading
+    }  # fmt: skip
+    far = _reading_results(0.9, 0.3, 3.0, seed=1)
+    same = _reading_results(0.6, 0.6, 1.0, seed=2)
+    loaded = {("a", "T", k): v for k, v in far.items()}
+    loaded |= {("b", "T", k): v for k, v in same.items()}
+    loaded |= {("c", "T", k): v for k, v in far.items()}
+    lines = Rep.readings_section(cfgs, loaded, n_resamples=500, seed=0)
+    rows = [line for line in lines if line.startswith("| Task T |")]
+    assert len(rows) == 2, lines
+    a, b = rows
+    assert "stop at goal (`a`)" in a and "full roll-outs (`b`)" in b
+    assert a.rstrip(" |").split(" | ")[-3:] == ["supports", "contradicts", "supports"], a
+    assert b.rstrip(" |").split(" | ")[-3:][:2] == ["undecided", "supports"], b
+    assert Rep.readings_section({"c": cfgs["c"]}, loaded, n_resamples=100, seed=0) == []
+
+
+def test_claim_word_rules():
+    iv = St.Interval
+    assert Rep.claim_word(iv(0.1, 0.05, 0.2, 10), "above") == "supports"
+    assert Rep.claim_word(iv(-0.1, -0.2, -0.05, 10), "above") == "contradicts"
+    assert Rep.claim_word(iv(0.0, -0.1, 0.1, 10), "above") == "undecided"
+    assert Rep.claim_word(iv(0.0, -0.1, 0.1, 10), "zero") == "supports"
+    assert Rep.claim_word(iv(0.3, 0.1, 0.5, 10), "zero") == "contradicts"
+    assert Rep.claim_word(None, "above") == "n/a"
