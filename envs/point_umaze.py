@@ -60,6 +60,13 @@ thread pool). Actions are not clipped (the reference does not clip either).
 ``benchmarks/reference_loops.py`` runs the same model and logic on MuJoCo C (float64) in a
 Python loop, the CPU baseline.
 
+Other layouts: everything that depends on the maze (blocks of the model, wall segments, goal,
+goal box, evaluation goals, threshold, penalty, episode length) is read from a
+:class:`MazeSpec`; :data:`U_MAZE` is the U maze above. :class:`PointMaze` / :class:`PointMazeC`
+build the task of any spec, :class:`PointUMaze` / :class:`PointUMazeC` are those of
+:data:`U_MAZE`; :mod:`envs.point_maze` holds mujoco-maze's other static point mazes
+(``Point4Rooms-v1``, ``PointLongCorridor-v1``).
+
 Physics backends (``envs.make("PointUMaze-v1", physics=...)``): ``"mjx"`` is the MJX port
 (:class:`PointUMaze`); ``"c"`` (:class:`PointUMazeC`) runs the whole step on the MuJoCo C
 engine and NumPy in float64 from inside ``jit`` (one batched ``jax.pure_callback``,
@@ -81,6 +88,7 @@ manual collision, observation, reward and done are exact (reward and done match 
 # ruff: noqa: E402  (mujoco.mjx is imported after envs.mjx_import silences its Warp notices)
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, NamedTuple
 
 import jax
@@ -145,6 +153,7 @@ def maze_xml(
     solver: str = "Newton",
     floor_contact: bool = True,
     floor_height: float = 0.0,
+    model_name: str = "point_umaze",
 ) -> str:
     """MJCF of the point robot in the maze (physics facts of ``point.xml`` + ``MazeEnv``).
 
@@ -165,7 +174,8 @@ def maze_xml(
     plane (the reference: contact on, height 0); both are knobs for experiments only. Measured:
     raising the floor by 2e-7 (a contact that is always on in float32) moves the MJX one-step
     error against the recording from a median of 1.4e-4 to 1.4e-3, and dropping the floor
-    shortens the replays (within 1e-3: median 3 instead of 4.5 steps).
+    shortens the replays (within 1e-3: median 3 instead of 4.5 steps). ``model_name`` only
+    names the model.
     """
     half = 0.5 * scaling
     hz = 0.5 * MAZE_HEIGHT * scaling
@@ -184,7 +194,7 @@ def maze_xml(
         if max_geom_pairs >= 0
         else ""
     )
-    return f"""<mujoco model="point_umaze">
+    return f"""<mujoco model="{model_name}">
   <compiler inertiafromgeom="true" angle="degree" coordinate="local"/>
   <option timestep="0.02" integrator="RK4" solver="{solver}"/>
   {custom}
@@ -288,6 +298,107 @@ def evaluation_goals(
             if in_free and not in_wall:
                 goals.append((x, y))
     return np.asarray(goals, dtype=np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class MazeSpec:
+    """One static mujoco-maze point-robot maze: its cell grid and the facts of its ``MazeTask``.
+
+    Attributes:
+      name: mujoco-maze's maze id (``TaskRegistry`` key), e.g. ``"UMaze"``, ``"4Rooms"``.
+      task_class: the ``maze_task.py`` class the facts come from, e.g. ``"GoalRewardUMaze"``.
+      version: its index in ``TaskRegistry.REGISTRY[name]``: the task id is
+        ``f"Point{name}-v{version}"`` (:attr:`task_id`), as mujoco-maze's ``__init__``
+        registers it.
+      layout: ``create_maze()`` as strings, row ``i`` = y, column ``j`` = x: ``B`` block
+        (``MazeCell.BLOCK``), ``E`` empty, ``R`` the robot's start (``MazeCell.ROBOT``, one).
+        Only static cells: movable blocks, chasms and balls change the model and are not
+        supported.
+      goal: the goal in units of the scaling (``MazeGoal(np.array(goal) * scale)``).
+      scaling: ``MAZE_SIZE_SCALING.point``.
+      threshold: ``MazeGoal.threshold`` (success radius).
+      penalty: ``PENALTY``, the reward of a step that does not reach the goal (reaching gives
+        the goal's ``reward_scale`` 1).
+      episode_length: ``max_episode_steps`` of the gym registration.
+    """
+
+    name: str
+    task_class: str
+    version: int
+    layout: tuple[str, ...]
+    goal: tuple[float, float]
+    scaling: float = MAZE_SCALING
+    threshold: float = SUCCESS_THRESHOLD
+    penalty: float = PENALTY
+    episode_length: int = EPISODE_LENGTH
+
+    def __post_init__(self) -> None:
+        rows = self.layout
+        if not rows or any(len(r) != len(rows[0]) for r in rows):
+            raise ValueError(f"{self.name}: the layout must be a non-empty rectangle of cells")
+        bad = sorted({c for r in rows for c in r} - set("BER"))
+        if bad:
+            raise ValueError(f"{self.name}: cells {bad} are not static cells B, E, R")
+        if sum(r.count("R") for r in rows) != 1:
+            raise ValueError(f"{self.name}: the layout needs exactly one robot start R")
+        if not self.in_free_cell(self.goal_xy):
+            raise ValueError(f"{self.name}: the goal {self.goal_xy} is not in a free cell")
+
+    @property
+    def task_id(self) -> str:
+        """mujoco-maze's gym id of the point-robot task, e.g. ``"PointUMaze-v1"``."""
+        return f"Point{self.name}-v{self.version}"
+
+    @property
+    def goal_xy(self) -> tuple[float, float]:
+        """The goal position ``goal · scaling``."""
+        return (self.goal[0] * self.scaling, self.goal[1] * self.scaling)
+
+    def cell_centre(self, i: int, j: int) -> tuple[float, float]:
+        """Centre ``(x, y)`` of cell ``(i, j)`` (the start cell at the origin)."""
+        return _cell_centre(i, j, self.layout, self.scaling)
+
+    def cells(self, kinds: str) -> list[tuple[int, int]]:
+        """The cells ``(i, j)`` whose letter is in ``kinds`` (row-major)."""
+        return [(i, j) for i, r in enumerate(self.layout) for j, c in enumerate(r) if c in kinds]
+
+    def in_free_cell(self, xy: tuple[float, float]) -> bool:
+        """Whether ``xy`` lies inside (or on the edge of) a free cell."""
+        half = 0.5 * self.scaling
+        return any(
+            abs(xy[0] - x) <= half and abs(xy[1] - y) <= half
+            for x, y in (self.cell_centre(i, j) for i, j in self.cells("RE"))
+        )
+
+    def goal_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(low, high)`` of the free cells' bounding box (``MazeEnv._xy_limits``), float32.
+
+        U maze: ``[-2, -2]``, ``[10, 10]``.
+        """
+        free = np.array([self.cell_centre(i, j) for i, j in self.cells("RE")])
+        half = 0.5 * self.scaling
+        low, high = free.min(0) - half, free.max(0) + half
+        return low.astype(np.float32), high.astype(np.float32)
+
+    def segments(self, radius: float = COLLISION_RADIUS) -> np.ndarray:
+        """:func:`wall_segments` of this maze."""
+        return wall_segments(self.layout, self.scaling, radius)
+
+    def eval_goals(self) -> np.ndarray:
+        """:func:`evaluation_goals` of this maze (the U maze's rule: 1 × 1 cells)."""
+        return evaluation_goals(self.layout, self.scaling)
+
+    def xml(self, **options: Any) -> str:
+        """:func:`maze_xml` of this maze (``options``: its keyword options), named
+        ``point_<name>`` (U maze: ``point_umaze``)."""
+        options.setdefault("model_name", f"point_{self.name.lower()}")
+        return maze_xml(self.layout, self.scaling, **options)
+
+
+#: ``GoalRewardUMaze`` (``TaskRegistry["UMaze"][1]``): the maze of ``PointUMaze-v1``.
+U_MAZE = MazeSpec(
+    name="UMaze", task_class="GoalRewardUMaze", version=1, layout=U_LAYOUT, goal=(0.0, 2.0)
+)
 
 
 # --- manual segment collision (MazeEnv.step + CollisionDetector) -----------------------------
@@ -406,8 +517,9 @@ def rk4_step(model: mjx.Model, data: mjx.Data) -> mjx.Data:
     )
 
 
-class PointUMaze(Env):
-    """mujoco-maze ``PointUMaze-v1`` on MJX, following Brax's ``Env`` (see :mod:`envs.base`).
+class PointMaze(Env):
+    """A mujoco-maze point-robot maze task (:class:`MazeSpec`) on MJX, following Brax's ``Env``
+    (see :mod:`envs.base`); :class:`PointUMaze` is the U maze's.
 
     ``state.pipeline_state`` is the ``mjx.Data``; ``state.info`` holds ``achieved_goal`` (2,),
     ``desired_goal`` (2,), ``step_count`` int32, ``terminated``/``truncated``/``success`` bool.
@@ -415,21 +527,23 @@ class PointUMaze(Env):
 
     observation_size_: int = 7
 
-    #: ``"mjx"`` (this class) or ``"c"`` (:class:`PointUMazeC`).
+    #: ``"mjx"`` (this class) or ``"c"`` (:class:`PointMazeC`).
     physics = "mjx"
 
     def __init__(
         self,
-        episode_length: int = EPISODE_LENGTH,
+        maze: MazeSpec = U_MAZE,
+        episode_length: int | None = None,
         reset_noise: float = RESET_NOISE,
         floor_contact: bool = True,
         solver_iterations: int | None = None,
         ls_iterations: int | None = None,
     ):
-        """Build the MuJoCo model and its physics (MJX here, MuJoCo C in :class:`PointUMazeC`).
+        """Build the MuJoCo model and its physics (MJX here, MuJoCo C in :class:`PointMazeC`).
 
         Args:
-          episode_length: truncation horizon (mujoco-maze: 1000).
+          maze: the maze (layout, goal, threshold, penalty, episode length).
+          episode_length: truncation horizon (``None``: the maze's, mujoco-maze's 1000).
           reset_noise: half-width of the ``qpos`` noise, width of the ``qvel`` noise.
           floor_contact: keep the sphere-floor contact of the reference (see
             :func:`maze_xml`); ``False`` drops it (a variant for experiments).
@@ -439,6 +553,11 @@ class PointUMaze(Env):
             gives bitwise the same one-step MJX results as 100/50, at about 2-3x less run time
             (MJX's loop keeps iterating once float32 stalls above the 1e-8 tolerance).
         """
+        if not isinstance(maze, MazeSpec):
+            raise ValueError(f"maze must be a MazeSpec, got {maze!r}")
+        self.maze = maze
+        if episode_length is None:
+            episode_length = maze.episode_length
         if int(episode_length) < 1:
             raise ValueError(f"episode_length must be >= 1, got {episode_length}")
         if not reset_noise >= 0.0:
@@ -449,20 +568,19 @@ class PointUMaze(Env):
         ):
             if value is not None and int(value) < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
-        self.mj_model = mujoco.MjModel.from_xml_string(maze_xml(floor_contact=floor_contact))
+        self.mj_model = mujoco.MjModel.from_xml_string(maze.xml(floor_contact=floor_contact))
         self._build_physics(solver_iterations, ls_iterations)
-        self.segments = wall_segments()  # (n_seg, 2, 2) float64
+        self.segments = maze.segments()  # (n_seg, 2, 2) float64
         self.episode_length = int(episode_length)
         self.reset_noise = float(reset_noise)
         # static task facts (envs.base)
         self.action_low = np.array([-1.0, -0.25], dtype=np.float32)
         self.action_high = np.array([1.0, 0.25], dtype=np.float32)
         self.goal_dim = 2
-        self.goal_low = np.array([-2.0, -2.0], dtype=np.float32)
-        self.goal_high = np.array([10.0, 10.0], dtype=np.float32)
-        self.success_threshold = SUCCESS_THRESHOLD
-        self.goal = np.array(GOAL, dtype=np.float32)
-        self.eval_goals = evaluation_goals()
+        self.goal_low, self.goal_high = maze.goal_box()
+        self.success_threshold = maze.threshold
+        self.goal = np.array(maze.goal_xy, dtype=np.float32)
+        self.eval_goals = maze.eval_goals()
         self.init_qpos = np.zeros(3, dtype=np.float32)
         self.init_qvel = np.zeros(3, dtype=np.float32)
 
@@ -493,7 +611,7 @@ class PointUMaze(Env):
 
     # -- task facts --------------------------------------------------------------------------
     def success(self, achieved_goal: jax.Array, goal: jax.Array) -> jax.Array:
-        """``‖achieved_goal - goal‖₂ ≤ 0.6`` over the last axis (broadcasting)."""
+        """``‖achieved_goal - goal‖₂ ≤ threshold`` (0.6) over the last axis (broadcasting)."""
         d = jnp.asarray(achieved_goal) - jnp.asarray(goal)
         return jnp.sqrt(jnp.sum(d * d, axis=-1)) <= self.success_threshold
 
@@ -541,7 +659,7 @@ class PointUMaze(Env):
         """:meth:`reset_to` from NumPy values with leading batch axes (not traced; tests).
 
         ``qpos``, ``qvel`` ``(..., 3)``, ``step_count`` broadcast to ``(...)``. MJX holds
-        float32; the C backend (:class:`PointUMazeC`) keeps float64 values exactly.
+        float32; the C backend (:class:`PointMazeC`) keeps float64 values exactly.
         """
         qpos, qvel = np.asarray(qpos), np.asarray(qvel)
         lead = qpos.shape[:-1]
@@ -562,7 +680,8 @@ class PointUMaze(Env):
     def step(self, state: State, action: jax.Array) -> State:
         """Kinematic update, velocity clip, one MJX step, manual collision, reward, flags.
 
-        ``r = 1`` if ``‖xy - (0, 8)‖ ≤ 0.6`` (and ``terminated``), else ``-0.0001``;
+        ``r = 1`` if ``‖xy - goal‖ ≤ threshold`` (and ``terminated``), else the penalty
+        ``-0.0001`` (U maze: goal ``(0, 8)``, threshold 0.6);
         ``truncated = t ≥ episode_length``. No auto-reset.
         """
         data = state.pipeline_state
@@ -574,12 +693,12 @@ class PointUMaze(Env):
         data = data.replace(qpos=data.qpos.at[:2].set(xy))
         step_count = state.info["step_count"] + 1
         reached = self.success(xy, jnp.asarray(self.goal))
-        reward = jnp.where(reached, 1.0, PENALTY)
+        reward = jnp.where(reached, 1.0, self.maze.penalty)
         return self._state(data, step_count, reward)
 
 
-class PointUMazeC(PointUMaze):
-    """:class:`PointUMaze` on the MuJoCo C engine (float64), inside ``jit`` (``physics="c"``).
+class PointMazeC(PointMaze):
+    """:class:`PointMaze` on the MuJoCo C engine (float64), inside ``jit`` (``physics="c"``).
 
     The whole step (kinematic update, velocity clip, ``mj_step`` with RK4, manual collision)
     runs on the host in float64 for the whole batch, through one batched
@@ -597,7 +716,7 @@ class PointUMazeC(PointUMaze):
         if ls_iterations is not None:
             self.mj_model.opt.ls_iterations = int(ls_iterations)
         self.engine = mujoco_c.HostEngine(self.mj_model)
-        self._segments64 = wall_segments()
+        self._segments64 = self.maze.segments()
 
     def _specs(self) -> list[jax.ShapeDtypeStruct]:
         f32 = jnp.float32
@@ -620,7 +739,7 @@ class PointUMazeC(PointUMaze):
         return mujoco_c.to_bits(out), qpos, qvel
 
     def _host_step(self, bits: np.ndarray, action: np.ndarray, live: np.ndarray | None = None):
-        """Host: one mujoco-maze step of every copy (float64), see :class:`PointUMazeC`; with
+        """Host: one mujoco-maze step of every copy (float64), see :class:`PointMazeC`; with
         ``live`` (B,) bool only of the live copies (the others' outputs are zeros, see
         :func:`envs.step_where`)."""
         eng, m = self.engine, self.mj_model
@@ -692,7 +811,7 @@ class PointUMazeC(PointUMaze):
         return fn(data, count, jnp.zeros(lead, jnp.float32))
 
     def step(self, state: State, action: jax.Array) -> State:
-        """One step on the MuJoCo C engine (the same rules as :meth:`PointUMaze.step`)."""
+        """One step on the MuJoCo C engine (the same rules as :meth:`PointMaze.step`)."""
         bits, qpos, qvel = mujoco_c.batched_callback(
             self._host_step,
             self._specs(),
@@ -716,8 +835,35 @@ class PointUMazeC(PointUMaze):
         data = mujoco_c.CData(state=bits, qpos=qpos, qvel=qvel)
         step_count = state.info["step_count"] + 1
         reached = self.success(qpos[:2], jnp.asarray(self.goal))
-        reward = jnp.where(reached, 1.0, PENALTY)
+        reward = jnp.where(reached, 1.0, self.maze.penalty)
         return self._state(data, step_count, reward)
+
+
+class PointUMaze(PointMaze):
+    """mujoco-maze ``PointUMaze-v1`` on MJX: :class:`PointMaze` of :data:`U_MAZE`."""
+
+    def __init__(
+        self,
+        episode_length: int = EPISODE_LENGTH,
+        reset_noise: float = RESET_NOISE,
+        floor_contact: bool = True,
+        solver_iterations: int | None = None,
+        ls_iterations: int | None = None,
+    ):
+        """The U maze's task; the options are those of :class:`PointMaze`."""
+        super().__init__(
+            U_MAZE,
+            episode_length=episode_length,
+            reset_noise=reset_noise,
+            floor_contact=floor_contact,
+            solver_iterations=solver_iterations,
+            ls_iterations=ls_iterations,
+        )
+
+
+class PointUMazeC(PointMazeC, PointUMaze):
+    """``PointUMaze-v1`` on the MuJoCo C engine: :class:`PointMazeC` of :data:`U_MAZE` (and a
+    :class:`PointUMaze`)."""
 
 
 def np_resolve_collision(old: np.ndarray, new: np.ndarray, segments: np.ndarray) -> np.ndarray:
