@@ -127,3 +127,7 @@ for _id, _n, _size in (
 # --- MuJoCo MJX tasks ------------------------------------------------------------------
 register("PointUMaze-v1", "envs.point_umaze", "make_point_umaze")
 register("FetchReach-v4", "envs.fetch_reach", "make_fetch_reach")
+
+# --- mujoco-maze's other static point mazes (envs/point_maze.py) ----------------------
+for _maze in ("4Rooms", "LongCorridor"):
+    register(f"Point{_maze}-v1", "envs.point_maze", "make_point_maze", maze=_maze)
