@@ -23,8 +23,10 @@ Point robot (``point.xml``)
     hinge ``θ`` about z (no limits, damping or armature); geoms ``pointbody`` (sphere r 0.5 at
     height 0.5) and ``pointarrow`` (box half-size ``(0.5, 0.1, 0.1)`` at ``(0.6, 0, 0.5)``),
     density 100, friction ``(1, 0.5, 0.5)``, condim 3, ``conaffinity = 0`` (they collide with
-    the floor plane and the blocks). Two motors exist only to carry the action ranges
-    ``a ∈ [-1, 1] × [-0.25, 0.25]``; their controls stay zero.
+    the floor plane and the blocks), ``solimp = (0.9, 0.99, 0.001)`` ("modified from rllab to
+    prevent the point from going through the wall"; the other geoms keep MuJoCo's default;
+    ``geom_solimp="mujoco_default"`` leaves it out). Two motors exist only to carry the action
+    ranges ``a ∈ [-1, 1] × [-0.25, 0.25]``; their controls stay zero.
 
 Step (``PointEnv.step`` inside ``MazeEnv.step``), for the action ``a = (a₀, a₁)``::
 
@@ -74,15 +76,23 @@ engine and NumPy in float64 from inside ``jit`` (one batched ``jax.pure_callback
 ``benchmarks/reference_loops.py``; ``"auto"`` (default) is C on the CPU, MJX on accelerators.
 
 Parity with the recording (``tests/data/point_umaze_v1.npz``, measured in
-``tests/test_point_umaze.py``): the sphere rests exactly on the floor plane (distance 0) and
-the body has no z freedom, so the sphere-floor contact acts as a velocity damper that switches
-on or off with the round-off of each RK4 stage, and the box-box (arrow-wall) contacts differ
-between MuJoCo builds. The recording's MuJoCo build therefore is not reproduced bit for bit,
-not even by MuJoCo C 4.0 in float64 on this model: one-step position error vs the recording
-median 1.2e-6, 90 % 3.4e-4 (MuJoCo C) and 1.4e-4, 6.3e-3 (this MJX port, float32); whole
-episodes stay within 1e-3 of the recorded xy for a median of 6 (C) and 4 (MJX) steps, within
-0.1 for 25.5 and 24 steps, the best episode 91 / 53 steps within 1e-3. Kinematics, clip,
-manual collision, observation, reward and done are exact (reward and done match everywhere).
+``tests/test_point_umaze.py``): with ``point.xml``'s ``solimp="0.9 0.99 0.001"`` on the robot
+geoms (the default, ``geom_solimp="reference"``), MuJoCo C 4.0 in float64 on this model, from
+the recorded states with the recorded float64 actions, reproduces 4792 of the 4800 recorded
+steps to 1e-9 (99.8 %), and whole episodes stay within 1e-9 of the recorded xy for a median of
+30.5 steps (one for all 300). Without the attribute (``geom_solimp="mujoco_default"``, the
+model of the runs recorded before it was added) it reproduced 31.9 % of the steps, a gap that
+this docstring used to put down to the recording's "other MuJoCo build"; it was the missing
+``solimp``. What is left is round-off: the sphere rests exactly on the floor plane (distance
+0) and the body has no z freedom, so the sphere-floor contact acts as a velocity damper that
+switches on or off with the last bits of each RK4 stage, and now and then the recording's
+arithmetic differs from this build's in the last bit (a 1e-16 difference, then a contact
+switch). Through the task's float32 interface (states and actions rounded; the recorded
+actions are float64) one-step position errors vs the recording are median 1.1e-5, 90 %
+5.2e-3 (C backend) and 7.5e-5, 6.2e-3 (this MJX port, float32; 1.4e-4, 6.3e-3 without the
+attribute); whole episodes stay within 1e-3 for a median of 7 (C) and 4 (MJX) steps, within
+0.1 for 21 and 25.5. Kinematics, clip, manual collision, observation, reward and done are
+exact (reward and done match everywhere).
 """
 
 # ruff: noqa: E402  (mujoco.mjx is imported after envs.mjx_import silences its Warp notices)
@@ -138,6 +148,12 @@ MAX_GEOM_PAIRS = 4
 SOLVER_ITERATIONS = 10
 #: Moves shorter than this are no moves (``CollisionDetector.detect``).
 _MIN_MOVE = 1e-8
+#: ``solimp`` of the robot's geoms (``pointbody``, ``pointarrow``) by ``geom_solimp`` option:
+#: ``"reference"`` is ``point.xml``'s (mujoco-maze: "modified from rllab to prevent the point
+#: from going through the wall"); ``"mujoco_default"`` leaves the attribute out (MuJoCo's
+#: default ``0.9 0.95 0.001 0.5 2``), the model of every PointUMaze run recorded before the
+#: attribute was added (``docs/recorded/``).
+GEOM_SOLIMP: dict[str, str | None] = {"reference": "0.9 0.99 0.001", "mujoco_default": None}
 
 
 def _cell_centre(i: int, j: int, layout: tuple[str, ...], scaling: float) -> tuple[float, float]:
@@ -154,6 +170,7 @@ def maze_xml(
     floor_contact: bool = True,
     floor_height: float = 0.0,
     model_name: str = "point_umaze",
+    geom_solimp: str = "reference",
 ) -> str:
     """MJCF of the point robot in the maze (physics facts of ``point.xml`` + ``MazeEnv``).
 
@@ -171,12 +188,21 @@ def maze_xml(
       once (a corner), so 4 loses nothing.
 
     ``floor_contact=False`` drops the sphere-floor contact and ``floor_height`` moves the floor
-    plane (the reference: contact on, height 0); both are knobs for experiments only. Measured:
+    plane (the reference: contact on, height 0); both are knobs for experiments only. Measured
+    (on the model without the robot's ``solimp``):
     raising the floor by 2e-7 (a contact that is always on in float32) moves the MJX one-step
     error against the recording from a median of 1.4e-4 to 1.4e-3, and dropping the floor
     shortens the replays (within 1e-3: median 3 instead of 4.5 steps). ``model_name`` only
     names the model.
+
+    ``geom_solimp`` (:data:`GEOM_SOLIMP`): ``"reference"`` (default) sets ``point.xml``'s
+    ``solimp="0.9 0.99 0.001"`` on both robot geoms; ``"mujoco_default"`` leaves it out, which
+    gives the model (the same XML text) of the recorded runs made before it was added.
     """
+    if geom_solimp not in GEOM_SOLIMP:
+        raise ValueError(f"geom_solimp must be one of {tuple(GEOM_SOLIMP)}, got {geom_solimp!r}")
+    solimp = GEOM_SOLIMP[geom_solimp]
+    robot_imp = "" if solimp is None else f' solimp="{solimp}"'
     half = 0.5 * scaling
     hz = 0.5 * MAZE_HEIGHT * scaling
     blocks = []
@@ -206,8 +232,8 @@ def maze_xml(
     <geom name="floor" type="plane" pos="0 0 {floor_height!r}" size="40 40 40" {floor_bits}
           condim="3"/>
     <body name="torso" pos="0 0 0">
-      <geom name="pointbody" type="sphere" contype="3" size="0.5" pos="0 0 0.5"/>
-      <geom name="pointarrow" type="box" size="0.5 0.1 0.1" pos="0.6 0 0.5"/>
+      <geom name="pointbody" type="sphere" contype="3" size="0.5" pos="0 0 0.5"{robot_imp}/>
+      <geom name="pointarrow" type="box" size="0.5 0.1 0.1" pos="0.6 0 0.5"{robot_imp}/>
       <joint name="ballx" type="slide" axis="1 0 0" pos="0 0 0"/>
       <joint name="bally" type="slide" axis="0 1 0" pos="0 0 0"/>
       <joint name="rot" type="hinge" axis="0 0 1" pos="0 0 0" limited="false"/>
@@ -538,6 +564,7 @@ class PointMaze(Env):
         floor_contact: bool = True,
         solver_iterations: int | None = None,
         ls_iterations: int | None = None,
+        geom_solimp: str = "reference",
     ):
         """Build the MuJoCo model and its physics (MJX here, MuJoCo C in :class:`PointMazeC`).
 
@@ -550,8 +577,13 @@ class PointMaze(Env):
           solver_iterations, ls_iterations: Newton solver caps. ``None``: MJX 10 and 10, the C
             engine MuJoCo's (and the reference's) 100 and 50. With 3 dofs Newton converges in
             a few iterations: on the first 100 recorded steps of every golden episode 10/10
-            gives bitwise the same one-step MJX results as 100/50, at about 2-3x less run time
+            gives bitwise the same one-step MJX results as 100/50 (measured on the model
+            without the robot's ``solimp``), at about 2-3x less run time
             (MJX's loop keeps iterating once float32 stalls above the 1e-8 tolerance).
+          geom_solimp: the robot geoms' ``solimp`` (:data:`GEOM_SOLIMP`, :func:`maze_xml`):
+            ``"reference"`` (default) is ``point.xml``'s ``0.9 0.99 0.001``;
+            ``"mujoco_default"`` leaves it out, the model of the PointUMaze runs recorded
+            before it was added (``docs/recorded/``): with it they are reproduced bit for bit.
         """
         if not isinstance(maze, MazeSpec):
             raise ValueError(f"maze must be a MazeSpec, got {maze!r}")
@@ -568,7 +600,14 @@ class PointMaze(Env):
         ):
             if value is not None and int(value) < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
-        self.mj_model = mujoco.MjModel.from_xml_string(maze.xml(floor_contact=floor_contact))
+        if geom_solimp not in GEOM_SOLIMP:
+            raise ValueError(
+                f"geom_solimp must be one of {tuple(GEOM_SOLIMP)}, got {geom_solimp!r}"
+            )
+        self.geom_solimp = geom_solimp
+        self.mj_model = mujoco.MjModel.from_xml_string(
+            maze.xml(floor_contact=floor_contact, geom_solimp=geom_solimp)
+        )
         self._build_physics(solver_iterations, ls_iterations)
         self.segments = maze.segments()  # (n_seg, 2, 2) float64
         self.episode_length = int(episode_length)
@@ -849,6 +888,7 @@ class PointUMaze(PointMaze):
         floor_contact: bool = True,
         solver_iterations: int | None = None,
         ls_iterations: int | None = None,
+        geom_solimp: str = "reference",
     ):
         """The U maze's task; the options are those of :class:`PointMaze`."""
         super().__init__(
@@ -858,6 +898,7 @@ class PointUMaze(PointMaze):
             floor_contact=floor_contact,
             solver_iterations=solver_iterations,
             ls_iterations=ls_iterations,
+            geom_solimp=geom_solimp,
         )
 
 

@@ -14,7 +14,10 @@ This module finds such states by stepping the references, and stores them small:
   reference's next ``qpos``/``qvel``; ``flip`` marks the states where the MJX port's physics
   step makes the other bounce-or-stay choice (found by stepping MJX beside the reference).
 
-Run ``python -m tests.parity_states`` to rebuild both files (minutes on a CPU).
+Run ``python -m tests.parity_states`` to rebuild both files (minutes on a CPU), or
+``python -m tests.parity_states fetch`` / ``umaze`` to rebuild one. The PointUMaze states
+depend on the model: they are those of the default ``maze_xml()`` (the reference's robot
+``solimp``, see :data:`envs.point_umaze.GEOM_SOLIMP`).
 """
 
 from __future__ import annotations
@@ -122,14 +125,22 @@ def point_umaze_corner_states(n_each: int = 6, seed: int = 3) -> dict:
     return res
 
 
-def main() -> None:
-    """Rebuild both data files."""
-    fetch = fetch_reach_contact_states()
-    np.savez_compressed(FETCH_FILE, **fetch)
-    print(f"{FETCH_FILE.name}: {len(fetch['kind'])} states {list(fetch['kind'])}")
-    umaze = point_umaze_corner_states()
-    np.savez_compressed(UMAZE_FILE, **umaze)
-    print(f"{UMAZE_FILE.name}: {len(umaze['flip'])} states, MJX errors {umaze['mjx_error']}")
+def main(argv: list[str] | None = None) -> None:
+    """Rebuild the data files named in ``argv`` (``fetch``, ``umaze``; none: both)."""
+    import sys
+
+    which = (sys.argv[1:] if argv is None else argv) or ["fetch", "umaze"]
+    unknown = sorted(set(which) - {"fetch", "umaze"})
+    if unknown:
+        raise SystemExit(f"unknown data files {unknown}; choose from fetch, umaze")
+    if "fetch" in which:
+        fetch = fetch_reach_contact_states()
+        np.savez_compressed(FETCH_FILE, **fetch)
+        print(f"{FETCH_FILE.name}: {len(fetch['kind'])} states {list(fetch['kind'])}")
+    if "umaze" in which:
+        umaze = point_umaze_corner_states()
+        np.savez_compressed(UMAZE_FILE, **umaze)
+        print(f"{UMAZE_FILE.name}: {len(umaze['flip'])} states, MJX errors {umaze['mjx_error']}")
 
 
 if __name__ == "__main__":

@@ -8,8 +8,9 @@ tests.parity_states`` rebuilds them):
   the step ends with the fingers on the table (8) or an arm-body contact (4), with the
   reference's next observation and ``qpos``;
 * ``point_umaze_corners.npz``: corner states of the MuJoCo C reference loop
-  (``benchmarks.reference_loops.reference_step``) where the manual collision fires, 6 of them
-  where the MJX port makes the other bounce-or-stay choice, with the reference's next state.
+  (``benchmarks.reference_loops.reference_step``, the default model: the robot geoms carry
+  ``point.xml``'s ``solimp``) where the manual collision fires, 6 of them where the MJX port
+  makes the other bounce-or-stay choice, with the reference's next state.
 
 The C backend must pass them with the tests' bounds (it reproduces the references to the
 last bit: the whole step runs on MuJoCo C in float64 from the exact state); the MJX port
@@ -134,7 +135,12 @@ def test_fetch_reach_contact_states(physics, kind, fetch_data, fetch_tasks, fetc
 
 @pytest.mark.parametrize("physics", _C_AND_MJX)
 def test_point_umaze_corner_states(physics, umaze_data, umaze_tasks, umaze_steps):
-    """One step from corner states where the collision fires: the reference's next position."""
+    """One step from corner states where the collision fires: the reference's next position.
+
+    Measured: C max 4.6e-7 (the float32 observation's rounding; the float64 state agrees to
+    1e-12); MJX on the 6 ``flip`` states 0.47 to 0.55 (the states built on the model before
+    the reference ``solimp``: 0.44 to 0.79), an expected failure.
+    """
     d = umaze_data
     s, n = _umaze_one_step(
         umaze_tasks[physics], umaze_steps[physics], d["qpos"], d["qvel"], d["action"]
@@ -199,7 +205,8 @@ def test_point_umaze_backends_agree_one_step(umaze_tasks, umaze_steps):
 
     The MJX port against MuJoCo C: median and 90 % of the one-step position difference within
     the bounds the recording test sets for the port (5e-4, 1.5e-2), reward and done equal where
-    both are clear of the goal threshold.
+    both are clear of the goal threshold. Measured: median 4.9e-5, 90 % 5.1e-3, max 2.3e-2
+    (before the robot geoms carried the reference ``solimp``: 1.7e-4, 5.1e-3, 2.4e-2).
     """
     g = np.load(DATA / "point_umaze_v1.npz")
     obs = g["obs"][:, 20:24].reshape(-1, 7)

@@ -479,9 +479,11 @@ def test_mjx_agrees_with_c_one_step_away_from_corners(name, c_tasks, c_steps):
     threshold.
 
     The states are those of random walks (as the U maze's recorded states at steps 20-23):
-    20 uniform random C steps from states spread over the maze. Measured (CPU):
-    Point4Rooms-v1 median 3.8e-6, 90 % 4.7e-3, max 2.5e-2; PointLongCorridor-v1 8.2e-6,
-    5.8e-3, 1.7e-2; PointUMaze-v1 on 64 such states 5.7e-6, 6.3e-3, 2.3e-2. The differences
+    20 uniform random C steps from states spread over the maze. Measured (CPU, the robot
+    geoms with the reference ``solimp``): Point4Rooms-v1 median 1.9e-6, 90 % 1.9e-3, max
+    3.4e-2; PointLongCorridor-v1 2.9e-6, 7.0e-3, 2.5e-2; PointUMaze-v1 on 42 such states
+    7.3e-6, 1.0e-2, 3.0e-2 (without it: 3.8e-6, 4.7e-3, 2.5e-2; 8.2e-6, 5.8e-3, 1.7e-2; on
+    43 U maze states 2.8e-6, 5.6e-3, 4.1e-2). The differences
     are bimodal (about 1e-6, or 1e-3 to 1e-2 where the sphere-floor contact switches
     differently in float32, see :mod:`envs.point_umaze`), on all three mazes alike. States
     drawn with velocities uniform in ±2 put about half of them in the upper mode, so the

@@ -8,18 +8,28 @@ mujoco-maze itself): ``init_qpos``/``init_qvel`` (16, 3), ``actions`` (16, 300, 
 
 What can be matched, and why not more (measured, see the module docstring's numbers):
 
-* The recorded physics comes from another MuJoCo build. Its zero-distance sphere-floor contact
-  (the sphere rests exactly on the plane, the body has no z freedom) switches on and off from
-  round-off in each RK4 stage, and its box-box contacts differ from MJX's; so even MuJoCo C 4.0
-  in float64 (``benchmarks.reference_loops.reference_step``, same model) matches only part of
-  the recorded steps exactly.
-  The parity tests therefore assert quantiles of the one-step error and how many steps whole
-  episodes stay within a tolerance, with the numbers measured here.
+* The model carries ``point.xml``'s ``solimp="0.9 0.99 0.001"`` on the robot geoms (the
+  default ``geom_solimp="reference"``). With it MuJoCo C 4.0 in float64
+  (``benchmarks.reference_loops.reference_step``) reproduces 4792 of the 4800 recorded steps
+  to 1e-9 from the recorded states with the recorded float64 actions (99.8 %; without the
+  attribute 31.9 %, a gap once put down to "another MuJoCo build": it was the missing
+  attribute). The rest is round-off: the sphere rests exactly on the floor plane (distance 0,
+  no z freedom), so its contact switches on or off with the last bits of each RK4 stage; the
+  recording's arithmetic differs from this build's in the last bit now and then (float64
+  replays meet a 1e-16 difference after a median of 30.5 steps, and the next contact switch
+  parts them).
+* Through the task interface states and actions are float32 (the recorded actions are
+  float64, 3e-8 from float32), so both backends' task-level tests assert quantiles of the
+  one-step error and how many steps whole episodes stay within a tolerance, with the numbers
+  measured here; the C backend's host step is also checked in float64 against the recording.
 * The kinematic step, the velocity clip, the manual segment collision with restitution, obs,
   reward and done are exact: checked on the recorded steps where MuJoCo C reproduces the
-  recording to 1e-9 (a few of them with the manual collision firing; the collision code is
+  recording to 1e-9 (1499 of them with the manual collision firing; the collision code is
   also checked against an independent complex-number version of mujoco-maze's
   ``CollisionDetector``).
+* ``geom_solimp="mujoco_default"`` builds the model of the PointUMaze runs recorded before the
+  attribute was added: its XML, compiled model, traced MJX step and rollouts are pinned to
+  the values the model had then.
 
 Compile budget: the default tier compiles one batched (64) ``step`` (about a minute on the
 slow shared CPU); the unbatched jit, full-length replays and the gymnasium check are ``slow``.
@@ -27,7 +37,9 @@ slow shared CPU); the unbatched jit, full-length replays and the gymnasium check
 
 from __future__ import annotations
 
+import hashlib
 import pathlib
+import platform
 
 import jax
 import jax.numpy as jnp
@@ -39,10 +51,14 @@ from scipy import stats
 import envs
 from benchmarks.reference_loops import np_detect, reference_mujoco_loop, reference_step
 from envs import point_umaze as pu
+from envs.mujoco_c import from_bits
 
 DATA = pathlib.Path(__file__).parent / "data" / "point_umaze_v1.npz"
 BATCH = 64
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
+#: Bound on the longest replay within 1e-3 through float32 (see
+#: ``_check_episodes_follow_recording``): MJX measured 94 steps, C 22.
+LONGEST_1E3 = {"mjx": 40, "c": 15}
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +69,8 @@ def golden():
 
 @pytest.fixture(scope="module", params=["mjx", "c"])
 def physics(request):
-    """Every task-level test runs on both physics backends, with the same bounds."""
+    """Every task-level test runs on both physics backends, with the same bounds (but
+    :data:`LONGEST_1E3`)."""
     return request.param
 
 
@@ -160,21 +177,175 @@ def _c_one_step(golden, xml=None):
 def test_reference_logic_exact_where_physics_agrees(golden):
     """Kinematics, clip, manual collision, obs: exact on the steps where MuJoCo C agrees.
 
-    MuJoCo C 4.0 float64 (this model, ``reference_step``) reproduces 1532 of the 4800
-    recorded steps to 1e-9 in every observation entry (measured: 31.9 %), among them 4 of the
-    1507 steps where the manual collision fires (near a wall the contact forces differ: the
-    recording's MuJoCo build; see the module docstring).
+    MuJoCo C 4.0 float64 (this model, ``reference_step``, the recorded float64 actions)
+    reproduces 4792 of the 4800 recorded steps to 1e-9 in every observation entry (measured:
+    99.8 %), among them 1499 of the 1506 steps where the manual collision fires; the one-step
+    position error is 0 at the 99 % quantile, max 1.0e-2 (8 steps part, each where a contact
+    switches on round-off). Before the robot geoms carried ``point.xml``'s ``solimp`` (the
+    model of ``geom_solimp="mujoco_default"``, checked here too): 1532 steps (31.9 %), 4 of
+    1507 with the collision firing, position median 1.2e-6, 90 % 3.4e-4, max 5.9e-2.
     """
     out, fired = _c_one_step(golden)
     err = np.abs(out - golden["obs"][:, 1:, :6]).max(-1)
     exact = err < 1e-9
-    assert exact.mean() > 0.30  # measured 0.319
-    assert fired.sum() > 1000  # measured 1507: the random walk hits the walls a lot
-    assert (exact & fired).sum() >= 3  # measured 4
-    # the physics-level agreement of MuJoCo C with the recording (float64, same model)
+    assert exact.sum() >= 4785, exact.sum()  # measured 4792 of 4800 (99.8 %)
+    assert fired.sum() > 1000  # measured 1506: the random walk hits the walls a lot
+    assert (exact & fired).sum() >= 1490  # measured 1499
     pos = np.abs(out[..., :2] - golden["xy"]).max(-1)
-    assert np.quantile(pos, 0.5) < 1e-5  # measured 1.2e-6
-    assert np.quantile(pos, 0.9) < 1e-3  # measured 3.4e-4
+    assert (pos > 1e-9).sum() <= 12, (pos > 1e-9).sum()  # measured 8
+    assert pos.max() < 0.05  # measured 1.0e-2
+    # the model of the runs recorded before the attribute: 31.9 % (1532 steps)
+    old, _ = _c_one_step(golden, pu.maze_xml(geom_solimp="mujoco_default"))
+    old_exact = np.abs(old - golden["obs"][:, 1:, :6]).max(-1) < 1e-9
+    assert 0.30 < old_exact.mean() < 0.34, old_exact.mean()
+
+
+def test_reference_replays_the_recorded_episodes(golden):
+    """Whole episodes in float64 from the recorded initial states with the recorded actions.
+
+    Measured (``reference_step``; per episode, the leading steps within the tolerance of the
+    recorded xy): 1e-9 ``[126 31 300 12 54 93 17 12 37 59 30 14 14 76 18 22]`` (median 30.5;
+    episode 2 all 300 steps), 1e-3 median 33, 1e-1 median 63.5, 1.0 median 111. The first
+    difference is 1e-16 (a last-bit difference of the recording's arithmetic), which the
+    round-off switching of the sphere-floor contact turns into 1e-3 to 1 one step later.
+    Without the reference ``solimp``: 1e-9 median 1 (max 3), 1e-3 median 6 (max 91), 1e-1
+    median 25.5, 1.0 median 87.
+    """
+    model = mujoco.MjModel.from_xml_string(pu.maze_xml())
+    xy = np.zeros((16, 300, 2))
+    for e in range(16):
+        data = mujoco.MjData(model)
+        data.qpos[:], data.qvel[:] = golden["init_qpos"][e], golden["init_qvel"][e]
+        for t in range(300):
+            reference_step(model, data, golden["actions"][e, t])
+            xy[e, t] = data.qpos[:2]
+    err = np.abs(xy - golden["xy"]).max(-1)
+    k9 = _steps_within(err, 1e-9)
+    assert k9.max() == 300 and np.median(k9) >= 25, k9  # measured max 300, median 30.5
+    assert np.median(_steps_within(err, 1e-3)) >= 28  # measured 33
+    assert np.median(_steps_within(err, 1e-1)) >= 50  # measured 63.5
+
+
+def test_c_backend_host_step_reproduces_recording_in_float64(golden):
+    """The C backend's host step (``PointUMazeC._host_step``) on float64 states and the
+    recorded float64 actions: the reference's numbers (it is the same computation), here
+    through the task's own code. One step from every recorded state: the position to 1e-9 in
+    4791 of 4800 steps, every entry in 4763 (the states start with a zero solver warm start,
+    where the reference loop above carries the previous step's, which moves velocities within
+    the solver's tolerance); whole episodes, where the warm start is carried: exactly the
+    reference loop's numbers (within 1e-9 for a median of 30.5 steps, episode 2 all 300).
+
+    Through ``jit`` the task takes float32 states and actions; the task-level tests below
+    measure that path.
+    """
+    task = envs.make("PointUMaze-v1", physics="c")
+    obs = golden["obs"][:, :300].reshape(-1, 7)
+    bits, _, _ = task._host_reset_to(obs[:, :3], obs[:, 3:6])
+    bits, qpos, qvel = task._host_step(bits, golden["actions"].reshape(-1, 2))
+    err = np.abs(np.c_[qpos, qvel] - golden["obs"][:, 1:, :6].reshape(-1, 6)).max(1)
+    pos = np.abs(qpos[:, :2] - golden["xy"].reshape(-1, 2)).max(1)
+    assert (pos > 1e-9).sum() <= 12, (pos > 1e-9).sum()  # measured 9
+    assert (err < 1e-9).sum() >= 4750, (err < 1e-9).sum()  # measured 4763
+    np.testing.assert_array_equal(from_bits(bits)[:, 1:7], np.c_[qpos, qvel])
+    bits, _, _ = task._host_reset_to(golden["init_qpos"], golden["init_qvel"])
+    xy = np.zeros((16, 300, 2))
+    for t in range(300):
+        bits, qpos, _ = task._host_step(bits, golden["actions"][:, t])
+        xy[:, t] = qpos[:, :2]
+    k9 = _steps_within(np.abs(xy - golden["xy"]).max(-1), 1e-9)
+    assert k9.max() == 300 and np.median(k9) >= 25, k9  # measured max 300, median 30.5
+
+
+# --- the model of the runs recorded before the reference solimp ------------------------------
+
+#: sha256 (first 16 hex digits) of what ``PointUMaze-v1`` was before the robot geoms carried
+#: ``point.xml``'s ``solimp``, with mujoco 4.0.0, jax 0.10.2, numpy 2.4 on an x86-64 CPU:
+#: the XML text, the compiled model (``mj_saveModel``), the traced batched MJX step (jaxpr
+#: text and its constants), 100 C steps and 30 MJX steps of 16 copies (:func:`_pin_hashes`).
+#: ``geom_solimp="mujoco_default"`` must give them all: the recorded runs then rerun bit for
+#: bit.
+MUJOCO_DEFAULT_PINS = {
+    "xml": "eff93b069222c7bb",
+    "mjb": "62f17442552bc7b4",
+    "mjx_jaxpr": "59b258cbbb5312d2",
+    "mjx_consts": "165ae4bfe391e37d",
+    "c_rollout": "79169a3c8880f704",
+    "mjx_rollout": "489ec7bd3d433675",
+}
+
+
+def _sha(*blobs: bytes) -> str:
+    h = hashlib.sha256()
+    for b in blobs:
+        h.update(b)
+    return h.hexdigest()[:16]
+
+
+def _pin_hashes(rollout_mjx: bool = False, **options) -> dict:
+    """The hashes of :data:`MUJOCO_DEFAULT_PINS` for ``PointUMaze-v1`` with ``options``."""
+    out = {}
+    xml = pu.maze_xml(**options)
+    out["xml"] = _sha(xml.encode())
+    model = mujoco.MjModel.from_xml_string(xml)
+    buf = np.zeros(mujoco.mj_sizeModel(model), np.uint8)
+    mujoco.mj_saveModel(model, None, buf)
+    out["mjb"] = _sha(buf.tobytes())
+    task = envs.make("PointUMaze-v1", physics="mjx", **options)
+    s = jax.vmap(task.reset)(jax.random.split(jax.random.key(0), 8))
+    closed = jax.make_jaxpr(jax.vmap(task.step))(s, jnp.zeros((8, 2), jnp.float32))
+    out["mjx_jaxpr"] = _sha(str(closed.jaxpr).encode())
+    out["mjx_consts"] = _sha(*(np.asarray(c).tobytes() for c in closed.consts))
+    acts = np.random.default_rng(0).uniform([-1, -0.25], [1, 0.25], (100, 16, 2))
+    acts = jnp.asarray(acts.astype(np.float32))
+    keys = jax.random.split(jax.random.key(1), 16)
+    task_c = envs.make("PointUMaze-v1", physics="c", **options)
+    step = jax.jit(jax.vmap(task_c.step))
+    s, blobs = jax.jit(jax.vmap(task_c.reset))(keys), []
+    for a in acts:
+        s = step(s, a)
+        blobs += [np.asarray(s.pipeline_state.state).tobytes(), np.asarray(s.obs).tobytes()]
+    out["c_rollout"] = _sha(*blobs)
+    if rollout_mjx:
+        step = jax.jit(jax.vmap(task.step), compiler_options=FAST_COMPILE)
+        s, blobs = jax.jit(jax.vmap(task.reset))(keys), []
+        for a in acts[:30]:
+            s = step(s, a)
+            blobs.append(np.asarray(s.obs).tobytes())
+        out["mjx_rollout"] = _sha(*blobs)
+    return out
+
+
+def _pinned_platform() -> bool:
+    return (
+        mujoco.__version__ == "4.0.0"
+        and jax.__version__ == "0.10.2"
+        and jax.default_backend() == "cpu"
+        and platform.machine() == "x86_64"
+    )
+
+
+@pytest.mark.parametrize("rollout_mjx", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_mujoco_default_solimp_is_the_model_of_the_recorded_runs(rollout_mjx):
+    """``geom_solimp="mujoco_default"``: the XML, model, traced MJX step and rollouts of the
+    runs recorded before the reference ``solimp`` (:data:`MUJOCO_DEFAULT_PINS`); the default
+    model differs from it in the robot geoms' ``solimp`` only (the traced program is the
+    same, its constants are not)."""
+    if not _pinned_platform():
+        pytest.skip("pins of mujoco 4.0.0 / jax 0.10.2 on an x86-64 CPU")
+    old = _pin_hashes(rollout_mjx, geom_solimp="mujoco_default")
+    want = {k: v for k, v in MUJOCO_DEFAULT_PINS.items() if k in old}
+    assert old == want
+    new = pu.maze_xml()
+    assert new.count('solimp="0.9 0.99 0.001"') == 2
+    assert new.replace(' solimp="0.9 0.99 0.001"', "") == pu.maze_xml(geom_solimp="mujoco_default")
+    m_new = mujoco.MjModel.from_xml_string(new)
+    robot = [m_new.geom(n).id for n in ("pointbody", "pointarrow")]
+    np.testing.assert_array_equal(m_new.geom_solimp[robot, :3], [[0.9, 0.99, 0.001]] * 2)
+    floor = m_new.geom("floor").id
+    np.testing.assert_allclose(m_new.geom_solimp[floor], [0.9, 0.95, 0.001, 0.5, 2.0])
+    assert envs.make("PointUMaze-v1", physics="c").geom_solimp == "reference"
+    with pytest.raises(ValueError, match="geom_solimp"):
+        envs.make("PointUMaze-v1", physics="c", geom_solimp="rllab")
 
 
 # --- manual collision, against an independent complex-number version --------------------
@@ -264,12 +435,16 @@ def _np_bounce(old, hit, segs):
 def _check_one_step_parity_first_60_steps(fns, golden):
     """One step from every recorded state of the first 60 steps (960 transitions).
 
-    Measured (float32 MJX vs the recording; position = max over x, y):
-    first 60 steps: position median 9.4e-5, 90 % 4.5e-3, max 0.029; all 4800 transitions
-    (slow test below): position median 1.4e-4, 90 % 6.3e-3, 99 % 2.2e-2, max 0.23; θ median
-    1.1e-4, 90 % 5.1e-3; velocity median 0.044, 90 % 0.73, max 9.9. MuJoCo C float64 on the
-    same model: position median 1.2e-6, 90 % 3.4e-4, max 0.059. The time entry is exact
-    (2.8e-8, float32) and reward/done are equal everywhere.
+    Measured (float32 states and actions through the task vs the recording; position = max
+    over x, y; the bounds are those set before the reference ``solimp``, whose numbers follow
+    in brackets). MJX: first 60 steps: position median 5.3e-5 (9.4e-5), 90 % 4.4e-3 (4.5e-3),
+    max 0.036 (0.029), θ 90 % 3.3e-3 (3.6e-3); all 4800 transitions (slow test below):
+    position median 7.5e-5 (1.4e-4), 90 % 6.2e-3 (6.3e-3), 99 % 2.3e-2 (2.2e-2), max 0.23
+    (0.23); θ median 8.5e-5 (1.1e-4), 90 % 4.8e-3 (5.1e-3); velocity median 0.039 (0.044),
+    90 % 0.73 (0.73), max 10.3 (9.9). C backend (float32 inputs): first 60 median 1.7e-5,
+    90 % 4.2e-3, max 0.029; all 4800 median 1.1e-5, 90 % 5.2e-3, max 0.056 (its float64
+    numbers: the tests above). The time entry is exact (2.8e-8, float32) and reward/done are
+    equal everywhere.
     """
     n = 60
     obs = golden["obs"][:, :n].reshape(-1, 7)
@@ -279,45 +454,50 @@ def _check_one_step_parity_first_60_steps(fns, golden):
     np.testing.assert_allclose(out[:, 6], ref[:, 6], atol=1e-7)  # t ↦ 0.001·t
     pos = np.abs(out[:, :2] - ref[:, :2]).max(1)
     theta = np.abs(out[:, 2] - ref[:, 2])
-    assert np.quantile(pos, 0.5) < 5e-4, np.quantile(pos, 0.5)  # measured 9.4e-5
-    assert np.quantile(pos, 0.9) < 1.5e-2, np.quantile(pos, 0.9)  # measured 4.5e-3
-    assert pos.max() < 0.1, pos.max()  # measured 0.029
-    assert np.quantile(theta, 0.9) < 1.5e-2  # measured 3.6e-3
+    assert np.quantile(pos, 0.5) < 5e-4, np.quantile(pos, 0.5)  # measured MJX 5.3e-5
+    assert np.quantile(pos, 0.9) < 1.5e-2, np.quantile(pos, 0.9)  # measured MJX 4.4e-3
+    assert pos.max() < 0.1, pos.max()  # measured MJX 0.036
+    assert np.quantile(theta, 0.9) < 1.5e-2  # measured MJX 3.3e-3
     np.testing.assert_allclose(rew, golden["reward"][:, :n].reshape(-1))
     np.testing.assert_array_equal(done.astype(bool), golden["done"][:, :n].reshape(-1))
 
 
-def _check_episodes_follow_recording(fns, golden):
+def _check_episodes_follow_recording(fns, golden, backend):
     """Whole episodes from the recorded initial states, first 40 steps (300 in the slow tier).
 
-    Measured over 300 steps (float32 MJX; per episode, the number of leading steps within the
-    tolerance of the recorded xy): 1e-3: ``[53 4 4 4 2 4 1 10 3 3 3 4 4 1 4 11]`` (median 4,
-    max 53); 1e-2: median 11, max 95; 1e-1: median 24, max 113; 1.0: median 94, max 182.
-    MuJoCo C float64 on the same model does no better (1e-3: median 6, max 91; 1e-1: median
-    25.5, max 108): the divergence comes from the contacts of the recording's MuJoCo build
-    (chaotic near walls), not from float32.
+    Measured over 300 steps (float32 states and actions through the task; per episode, the
+    number of leading steps within the tolerance of the recorded xy). MJX: 1e-3:
+    ``[94 4 4 5 4 6 1 10 3 22 4 5 2 1 2 10]`` (median 4, max 94; before the reference
+    ``solimp`` median 4, max 53); 1e-2: median 12.5, max 95; 1e-1: median 25.5 (23), max
+    107; 1.0: median 83 (85.5), max 244. C backend: 1e-3: median 7, max 22 (before: median 5,
+    max 42); 1e-1: median 21 (24); 1.0: median 84.5 (106.5). Float64 replays of the C engine
+    (tests above) stay within 1e-9 for a median of 30.5 steps; through float32 the inputs are
+    off by up to 3e-8 (the recorded actions are float64) and the round-off-switched floor
+    contact parts the replays within a few steps, so the longest C replay within 1e-3 is an
+    accident of those last bits: its bound is :data:`LONGEST_1E3` (was 40 for both backends,
+    which the C backend met with 42 steps before the reference ``solimp`` and 22 after).
     """
     n = 40
     xy, rew, done = _replay(fns, golden, n)
     err = np.abs(xy - golden["xy"][:, :n]).max(-1)
     k3 = _steps_within(err, 1e-3)
     k1 = _steps_within(err, 1e-1)
-    assert k3.max() == n, k3  # episode 0 stays within 1e-3 for 53 steps
-    assert np.median(k3) >= 2, k3  # measured 4
-    assert np.median(k1) >= 12, k1  # measured 24
+    assert k3.max() >= min(n, LONGEST_1E3[backend]), k3  # measured MJX 94, C 22
+    assert np.median(k3) >= 2, k3  # measured MJX 4, C 7
+    assert np.median(k1) >= 12, k1  # measured MJX 25.5, C 21
     np.testing.assert_allclose(rew, golden["reward"][:, :n])
     np.testing.assert_array_equal(done.astype(bool), golden["done"][:, :n])
     _assert_in_free_area(xy)
 
 
-def test_mjx_step(fns, golden):
+def test_mjx_step(fns, golden, task):
     """Every default-tier check of the compiled MJX step, in one test.
 
     One test so that ``pytest -n 2`` compiles the batched step once, on one worker (the
     compile is the expensive part); each check is its own function below.
     """
     _check_one_step_parity_first_60_steps(fns, golden)
-    _check_episodes_follow_recording(fns, golden)
+    _check_episodes_follow_recording(fns, golden, task.backend)
     _check_vmap_equals_loop_and_compiles_once(fns)
     _check_goal_reward_and_truncation(fns)
 
@@ -449,21 +629,22 @@ def test_one_step_parity_all(fns, golden):
     ref = golden["obs"][:, 1:].reshape(-1, 7)
     pos = np.abs(out[:, :2] - ref[:, :2]).max(1)
     vel = np.abs(out[:, 3:6] - ref[:, 3:6]).max(1)
-    assert np.quantile(pos, 0.5) < 5e-4  # measured 1.4e-4
-    assert np.quantile(pos, 0.9) < 1.5e-2  # measured 6.3e-3
-    assert pos.max() < 0.5  # measured 0.23
-    assert np.quantile(vel, 0.5) < 0.2  # measured 0.044
+    assert np.quantile(pos, 0.5) < 5e-4  # measured MJX 7.5e-5, C 1.1e-5
+    assert np.quantile(pos, 0.9) < 1.5e-2  # measured MJX 6.2e-3, C 5.2e-3
+    assert pos.max() < 0.5  # measured MJX 0.23, C 0.056
+    assert np.quantile(vel, 0.5) < 0.2  # measured MJX 0.039, C 9.6e-3
     np.testing.assert_allclose(rew, golden["reward"].reshape(-1))
 
 
 @pytest.mark.slow
-def test_episodes_full_length(fns, golden):
+def test_episodes_full_length(fns, golden, task):
     xy, rew, done = _replay(fns, golden, 300)
     err = np.abs(xy - golden["xy"]).max(-1)
     k3 = _steps_within(err, 1e-3)
-    assert k3.max() >= 40 and np.median(k3) >= 2, k3  # measured max 53, median 4
-    assert np.median(_steps_within(err, 1e-1)) >= 12  # measured 24
-    assert np.median(_steps_within(err, 1.0)) >= 50  # measured 94
+    assert k3.max() >= LONGEST_1E3[task.backend], k3  # measured max MJX 94, C 22
+    assert np.median(k3) >= 2, k3  # measured median MJX 4, C 7
+    assert np.median(_steps_within(err, 1e-1)) >= 12  # measured MJX 25.5, C 21
+    assert np.median(_steps_within(err, 1.0)) >= 50  # measured MJX 83, C 84.5
     np.testing.assert_allclose(rew, golden["reward"])
     np.testing.assert_array_equal(done.astype(bool), golden["done"])
     _assert_in_free_area(xy)
