@@ -9,9 +9,13 @@ Every task has the same functional contract (see :mod:`envs.base`)::
 Tasks never auto-reset. Names are MiniGrid / gymnasium ids where a reference exists.
 
 Options of every task: ``checked=True`` (a step that checks its action, :mod:`envs.checked`).
-The MuJoCo tasks (``PointUMaze-v1``, ``FetchReach-v4``) take ``physics=``: ``"mjx"`` (MuJoCo
-MJX, traced JAX), ``"c"`` (the MuJoCo C engine called from inside ``jit``, float64,
-:mod:`envs.mujoco_c`) or ``"auto"`` (the default: C on the CPU, MJX on an accelerator).
+The MuJoCo tasks (``PointUMaze-v1``, ``Point4Rooms-v1``, ``PointLongCorridor-v1``,
+``FetchReach-v4``) take ``physics=``: ``"mjx"`` (MuJoCo MJX, traced JAX), ``"c"`` (the MuJoCo C
+engine called from inside ``jit``, float64, :mod:`envs.mujoco_c`) or ``"auto"`` (the default: C
+on the CPU, MJX on an accelerator); that option is what makes a task a deep-agent task
+(``pe_jax.task_kind``). The point mazes also take ``geom_solimp=``: ``"reference"`` (default,
+``point.xml``'s ``solimp`` on the robot geoms) or ``"mujoco_default"`` (without it, the model
+of the PointUMaze runs recorded before it was added; :mod:`envs.point_umaze`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """The table of config fields and their defaults, generated from the configs.
 
 ``python -m experiments.config_table`` prints a Markdown table with one row per config field
-and one column per paper task, holding the default of ``pe_jax.config(task)``.
+and one column per task (the paper's, and the deep agent's other point mazes), holding the
+default of ``pe_jax.config(task)``.
 ``docs/replication.md`` carries this table (a test checks it is current), so every replication
 assumption — each one a config field — is visible with its default. The meaning of each
 field is in the docstrings of :class:`pe_jax.config_tabular.TabularConfig` and
@@ -17,7 +18,7 @@ TABULAR_TASKS = (
     "MiniGrid-LavaCrossingS9N1-v0",
     "MiniGrid-LavaGapS7-v0",
 )
-DEEP_TASKS = ("FetchReach-v4", "PointUMaze-v1")
+DEEP_TASKS = ("FetchReach-v4", "PointUMaze-v1", "Point4Rooms-v1", "PointLongCorridor-v1")
 BEGIN = "<!-- config-table:begin -->"
 END = "<!-- config-table:end -->"
 

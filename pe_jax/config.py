@@ -23,11 +23,14 @@ import numpy as np
 from pe_jax.config_deep import DeepConfig
 from pe_jax.config_tabular import TabularConfig
 
-DEEP_TASKS = ("FetchReach-v4", "PointUMaze-v1")
+#: The deep-agent tasks: the registered MuJoCo tasks (those with a ``physics=`` option), each
+#: with a defaults row in :mod:`pe_jax.config_deep`.
+DEEP_TASKS = ("FetchReach-v4", "PointUMaze-v1", "Point4Rooms-v1", "PointLongCorridor-v1")
 
 
 def task_kind(task_name: str) -> str:
-    """``"tabular"`` for MiniGrid ids, ``"deep"`` for the MuJoCo tasks.
+    """``"tabular"`` for MiniGrid ids, ``"deep"`` for the MuJoCo tasks: those whose factory
+    takes ``physics=`` (``envs.takes_option``; the tasks of :data:`DEEP_TASKS`).
 
     Raises:
       ValueError: the name is not a registered task.
@@ -39,7 +42,7 @@ def task_kind(task_name: str) -> str:
             f"config field 'task': unknown task {task_name!r}; "
             f"known: {', '.join(envs.registered())}"
         )
-    return "deep" if task_name in DEEP_TASKS else "tabular"
+    return "deep" if envs.takes_option(task_name, "physics") else "tabular"
 
 
 def config(task_name: str, **overrides: Any):

@@ -60,6 +60,32 @@ _TASK_DEFAULTS: dict[str, dict[str, Any]] = {
         eval_every=10_000,
         eval_success="any",
     ),
+    # beyond the paper: the other point mazes with PointUMaze's Table 5 values; n_bins, go_limit
+    # and the budget scaled from the U maze's (see the fields n_bins, go_limit, total_steps)
+    "Point4Rooms-v1": dict(
+        tau=0.01,
+        random_eps=0.1,
+        noise_eps=0.1,
+        n_pe=50,
+        n_bins=233,
+        batch_size=2,
+        go_limit=200,
+        total_steps=3_000_000,
+        eval_every=60_000,
+        eval_success="any",
+    ),
+    "PointLongCorridor-v1": dict(
+        tau=0.01,
+        random_eps=0.1,
+        noise_eps=0.1,
+        n_pe=50,
+        n_bins=233,
+        batch_size=2,
+        go_limit=300,
+        total_steps=1_500_000,
+        eval_every=30_000,
+        eval_success="any",
+    ),
 }
 
 
@@ -68,18 +94,31 @@ class DeepConfig:
     """DDPG + HER ('future') with goal exploration and post-exploration.
 
     Static fields (set shapes or loop lengths; changing one recompiles):
-      task: task id (``"FetchReach-v4"``, ``"PointUMaze-v1"``, or any registered continuous
-        task with the :mod:`envs.base` contract).
+      task: task id (``"FetchReach-v4"``, ``"PointUMaze-v1"``, ``"Point4Rooms-v1"``,
+        ``"PointLongCorridor-v1"``, or any registered continuous task with the
+        :mod:`envs.base` contract).
       total_steps: budget of environment steps; every step counts (go, post-exploration,
-        goal-space initialisation episode).
+        goal-space initialisation episode). RA: FetchReach 50k, PointUMaze 500k (every 10k).
+        Point4Rooms 3M (every 60k) and PointLongCorridor 1.5M (every 30k), beyond the paper:
+        the U maze's 500k per 7 free cells scaled to their 40 and 19 free cells (2.86M,
+        1.36M), rounded up to 50 evaluations as the U maze's.
       eval_every: evaluation interval in environment steps; training runs whole cycles until
         ``env_steps >= (i + 1) * eval_every``, then evaluates (RA: a cycle is never split, so
         an evaluation point can be passed by less than one cycle; ``env_steps`` records the
         actual count).
       go_limit: go time limit ``T`` (RA: 50 FetchReach, 100 PointUMaze). With ``imgep=False``
         it is the episode length (every episode runs ``go_limit`` steps, as the reference).
+        Point4Rooms 200, PointLongCorridor 300 (beyond the paper): the travel distance sets
+        it, the U maze's 100 steps for the 6 cells (24 units) of the shortest path from the
+        start to its farthest free cell, scaled to their farthest cells, 12 and 18 cells away
+        (the evaluation goals fill every free cell, so the farthest one must be reachable).
       n_pe: post-exploration steps after the goal is reached (paper Table 5).
-      n_bins: bins per goal dimension over the task's goal box (paper Table 5).
+      n_bins: bins per goal dimension over the task's goal box (paper Table 5: 20 FetchReach,
+        100 PointUMaze, bins 0.12 wide over its 12 × 12 box). Point4Rooms and
+        PointLongCorridor 233 (beyond the paper): the U maze's bin width over their 28-unit x
+        extent (28/233 = 0.1202; 28/0.12 is no integer); Point4Rooms' box is square, so its
+        bins are 0.1202 in y too, PointLongCorridor's y extent of 16 gets bins of 0.069 (one
+        ``n_bins`` for both dimensions).
       batch_size: transitions per gradient step (paper Table 5, RA: taken literally; the
         reference default, used by the benchmark, is 256).
       replay_k: 'future' relabelling ratio, relabel probability ``1 - 1/(1 + k)``.
@@ -134,7 +173,8 @@ class DeepConfig:
       norm_eps: normaliser's minimum std (reference 0.01).
       eval_success: ``"last"``: an evaluation episode succeeds if the goal is within the
         threshold at its last step (FetchReach, as the reference); ``"any"``: at any step
-        (PointUMaze, where reaching ends the episode). RA (replication §3).
+        (PointUMaze and the other point mazes, where reaching ends the episode). RA
+        (replication §3).
       n_test_rollouts: episodes on the task's own goal distribution per evaluation
         (reference: 10).
       eval_goal_set: evaluate on the task's ``eval_goals`` (RA: default on; the benchmark

@@ -527,3 +527,72 @@ def test_mjx_agrees_with_c_one_step_away_from_corners(name, c_tasks, c_steps):
     assert np.quantile(diff, 0.9) < 1.5e-2
     assert diff.max() < 0.5
     assert all(equal)
+
+
+# --- the deep trainer on the new mazes ------------------------------------------------------
+
+#: A tiny budget: short episodes, small networks, few gradient steps.
+TINY = dict(
+    total_steps=200, eval_every=100, go_limit=20, n_pe=5, hidden=(16, 16), n_batches=2,
+    n_test_rollouts=2,
+)  # fmt: skip
+#: The MJX side traces and compiles the MJX step inside every loop of the trainer: about 100 s
+#: a run on a loaded 2-core CPU (C: 22 s), so it runs in the slow tier.
+_C_AND_MJX = ["c", pytest.param("mjx", marks=pytest.mark.slow)]
+
+
+def test_mazes_are_deep_tasks_with_scaled_defaults(name):
+    """The deep agent takes the mazes (a ``physics=`` option makes a task a MuJoCo task) with
+    PointUMaze's Table 5 values, its bin width, its go limit per path length and its budget
+    per free cell."""
+    import pe_jax
+    from pe_jax.config import DEEP_TASKS
+    from pe_jax.config_deep import _TASK_DEFAULTS
+
+    assert pe_jax.task_kind(name) == "deep"
+    mujoco_tasks = {t for t in envs.registered() if envs.takes_option(t, "physics")}
+    assert mujoco_tasks == set(DEEP_TASKS) == set(_TASK_DEFAULTS)
+    minigrid = {t for t in envs.registered() if t.startswith("MiniGrid-")}
+    assert {pe_jax.task_kind(t) for t in minigrid} == {"tabular"}
+    cfg, umaze = pe_jax.config(name), pe_jax.config("PointUMaze-v1")
+    for f in ("tau", "random_eps", "noise_eps", "n_pe", "batch_size", "eval_success"):
+        assert np.all(np.asarray(getattr(cfg, f)) == np.asarray(getattr(umaze, f))), f
+    ref = REFERENCE[name]
+    low, high = ref["spec"].goal_box()
+    extent = float((high - low).max())  # 28: the x extent of both mazes
+    assert extent / (cfg.n_bins + 1) < 0.12 <= extent / cfg.n_bins < 0.1203  # U maze: 12/100
+    start = next((i, j) for i, row in enumerate(ref["maze"]) for j, c in enumerate(row) if c == R)
+    farthest = max(_bfs(ref["maze"], start).values())  # 12, 18 cells (U maze: 6)
+    assert cfg.go_limit == 100 * farthest // 6
+    cells = len(_free(ref["maze"]))  # 40, 19 (U maze: 7)
+    assert 500_000 * cells / 7 <= cfg.total_steps <= 1.15 * 500_000 * cells / 7
+    assert cfg.total_steps == 50 * cfg.eval_every
+
+
+def test_train_traces_with_the_defaults(name):
+    """``pe_jax.train`` with the task defaults traces on the maze (shapes only, C backend)."""
+    import pe_jax
+
+    cfg = pe_jax.config(name, task_options=(("physics", "c"),))
+    _, m = jax.eval_shape(pe_jax.train, cfg, jax.random.key(0))
+    assert m["visit_counts"].shape[-2:] == (233, 233) and m["success"].shape == (50,)
+
+
+@pytest.mark.parametrize("physics", _C_AND_MJX)
+def test_train_runs_a_tiny_budget(name, physics):
+    """``pe_jax.train`` on a tiny budget (:data:`TINY`) on both backends: the budget is spent,
+    metrics are finite, visits are counted in the 233 × 233 bins of the goal box, the backend
+    is the one asked for (measured, compile included, on a loaded 2-core CPU: 22 s per maze
+    on C, 100 s on MJX)."""
+    import pe_jax
+
+    cfg = pe_jax.config(name, task_options=(("physics", physics),), **TINY)
+    assert envs.make(name, **dict(cfg.task_options)).backend == physics
+    state, m = jax.jit(pe_jax.train)(cfg, jax.random.key(0))
+    m = jax.device_get(m)
+    assert np.asarray(m["env_steps"])[-1] >= TINY["total_steps"]
+    assert m["visit_counts"].shape == (233, 233)
+    assert int(np.asarray(m["coverage"])[-1]) > 1
+    for k in ("success", "task_success", "entropy", "actor_loss", "critic_loss"):
+        assert np.all(np.isfinite(np.asarray(m[k]))), k
+    assert not np.any(np.asarray(m["nonfinite"]))

@@ -16,7 +16,7 @@ def _action(task):
     return jnp.zeros((int(task.action_size),), jnp.float32)
 
 
-MUJOCO = ("PointUMaze-v1", "FetchReach-v4")
+MUJOCO = ("PointUMaze-v1", "Point4Rooms-v1", "PointLongCorridor-v1", "FetchReach-v4")
 CASES = [(name, {}) for name in envs.registered()] + [
     (name, {"physics": p}) for name in MUJOCO for p in ("mjx", "c")
 ]
