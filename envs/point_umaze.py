@@ -756,6 +756,7 @@ class PointMazeC(PointMaze):
             self.mj_model.opt.ls_iterations = int(ls_iterations)
         self.engine = mujoco_c.HostEngine(self.mj_model)
         self._segments64 = self.maze.segments()
+        self._qpos_at, self._qvel_at = state_offsets(self.mj_model)
 
     def _specs(self) -> list[jax.ShapeDtypeStruct]:
         f32 = jnp.float32
@@ -780,41 +781,44 @@ class PointMazeC(PointMaze):
     def _host_step(self, bits: np.ndarray, action: np.ndarray, live: np.ndarray | None = None):
         """Host: one mujoco-maze step of every copy (float64), see :class:`PointMazeC`; with
         ``live`` (B,) bool only of the live copies (the others' outputs are zeros, see
-        :func:`envs.step_where`)."""
+        :func:`envs.step_where`).
+
+        The kinematic update, the velocity clip and the collision's write-back of ``xy`` work
+        on the float64 state rows of the whole batch at once (NumPy, elementwise: each copy
+        gets the same floats as alone, ``cos``/``sin`` included); per copy only
+        ``mj_setState``, ``mj_step``, ``mj_getState`` run.
+        """
         eng, m = self.engine, self.mj_model
         states = mujoco_c.from_bits(bits)
-        rows = mujoco_c.live_rows(len(states), live)
+        n = len(states)
+        rows = mujoco_c.live_rows(n, live)
         b = len(rows)
+        p, v = self._qpos_at, self._qvel_at
+        rs = states if b == n else states[rows]  # the rows to step (a copy if some are dead)
+        act = np.asarray(action, np.float64)[rows]
+        old = rs[:, p : p + 2].copy()
+        theta = rs[:, p + 2] + act[:, 1]
+        theta = np.where(
+            theta < -np.pi, theta + 2 * np.pi, np.where(theta > np.pi, theta - 2 * np.pi, theta)
+        )
+        rs[:, p + 2] = theta
+        rs[:, p] += np.cos(theta) * act[:, 0]
+        rs[:, p + 1] += np.sin(theta) * act[:, 0]
+        np.clip(rs[:, v : v + 3], -VELOCITY_LIMIT, VELOCITY_LIMIT, out=rs[:, v : v + 3])
+        set_state, step, get_state = mujoco.mj_setState, mujoco.mj_step, mujoco.mj_getState
+        spec = mujoco_c.STATE_SPEC
         with eng.datas(b) as datas:
-            old = np.empty((b, 2))
-            new = np.empty((b, 2))
-            act = np.asarray(action, np.float64)[rows]
-            for i, d in enumerate(datas):
-                eng.set_state(d, states[rows[i]])
-                old[i] = d.qpos[:2]
-                q = d.qpos.copy()
-                q[2] += act[i, 1]
-                if q[2] < -np.pi:
-                    q[2] += 2 * np.pi
-                elif q[2] > np.pi:
-                    q[2] -= 2 * np.pi
-                q[0] += np.cos(q[2]) * act[i, 0]
-                q[1] += np.sin(q[2]) * act[i, 0]
-                d.qpos[:] = q
-                d.qvel[:] = np.clip(d.qvel, -VELOCITY_LIMIT, VELOCITY_LIMIT)
-                mujoco.mj_step(m, d)
-                new[i] = d.qpos[:2]
-            xy = np_resolve_collision(old, new, self._segments64)
-            n = len(states)
-            out = states if b == n else np.zeros_like(states)
-            qpos = np.zeros((n, 3))
-            qvel = np.zeros((n, 3))
-            for i, d in enumerate(datas):
-                r = rows[i]
-                d.qpos[:2] = xy[i]
-                eng.get_state(d, out[r])
-                qpos[r], qvel[r] = d.qpos, d.qvel
-        return mujoco_c.to_bits(out), qpos, qvel
+            for r, d in zip(rs, datas):
+                set_state(m, d, r, spec)
+                step(m, d)
+                get_state(m, d, r, spec)
+        rs[:, p : p + 2] = np_resolve_collision(old, rs[:, p : p + 2], self._segments64)
+        if b == n:
+            out = rs
+        else:
+            out = np.zeros_like(states)
+            out[rows] = rs
+        return mujoco_c.to_bits(out), out[:, p : p + 3], out[:, v : v + 3]
 
     def reset_to(self, qpos: jax.Array, qvel: jax.Array, step_count: int | jax.Array = 0) -> State:
         """Deterministic state with the given ``qpos`` (3,) and ``qvel`` (3,) (jit-able)."""
@@ -907,40 +911,58 @@ class PointUMazeC(PointMazeC, PointUMaze):
     :class:`PointUMaze`)."""
 
 
+def state_offsets(model: mujoco.MjModel) -> tuple[int, int]:
+    """Where ``qpos`` and ``qvel`` start in ``model``'s ``mjSTATE_INTEGRATION`` vector: after
+    the components of lower bits (``mj_stateSize`` of time, and of time and qpos)."""
+    t = mujoco.mjtState
+    qpos = int(mujoco.mj_stateSize(model, t.mjSTATE_TIME))
+    qvel = int(mujoco.mj_stateSize(model, t.mjSTATE_TIME | t.mjSTATE_QPOS))
+    return qpos, qvel
+
+
 def np_resolve_collision(old: np.ndarray, new: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """float64 NumPy :func:`resolve_collision` for a batch: ``old``, ``new`` (B, 2) -> (B, 2)."""
+    """float64 NumPy :func:`resolve_collision` for a batch: ``old``, ``new`` (B, 2) -> (B, 2).
+
+    Row by row (each row's floats are those of the row alone); the bounce is tested again only
+    on the rows whose move crosses a wall.
+    """
     hit, point, refl = _np_crossing(old, new, segments)
-    bounced = point + RESTITUTION * (refl - point)
-    again, _, _ = _np_crossing(old, bounced, segments)
-    return np.where(hit[:, None], np.where(again[:, None], old, bounced), new)
+    out = np.array(new, dtype=np.float64, copy=True)
+    k = np.flatnonzero(hit)
+    if len(k):
+        bounced = point[k] + RESTITUTION * (refl[k] - point[k])
+        again, _, _ = _np_crossing(old[k], bounced, segments)
+        out[k] = np.where(again[:, None], old[k], bounced)
+    return out
 
 
 def _np_crossing(old: np.ndarray, new: np.ndarray, segments: np.ndarray):
-    """float64 NumPy :func:`detect_crossing` for a batch: ``(hit, point, reflection)``."""
-    p1, p2 = segments[None, :, 0], segments[None, :, 1]  # (1, S, 2)
-    o, n = old[:, None], new[:, None]  # (B, 1, 2)
-    v = p2 - p1
-    m = n - o
+    """float64 NumPy :func:`detect_crossing` for a batch: ``(hit, point, reflection)``.
 
-    def cross(a, b):
-        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-    moved = np.hypot(m[..., 0], m[..., 1]) > _MIN_MOVE  # (B, 1)
-    splits_move = cross(v, o - p1) * cross(v, n - p1) <= 0.0
-    splits_line = cross(m, p1 - o) * cross(m, p2 - o) <= 0.0
-    den = cross(v, m)
+    On the x and y coordinates apart, with :func:`detect_crossing`'s float operations in its
+    order (so bitwise what the same formulas give on ``(..., 2)`` arrays); the reflection only
+    of the nearest crossing's segment.
+    """
+    p1x, p1y, p2x, p2y = segments[:, 0, 0], segments[:, 0, 1], segments[:, 1, 0], segments[:, 1, 1]
+    vx, vy = p2x - p1x, p2y - p1y  # (S,)
+    ox, oy, nx, ny = old[:, 0:1], old[:, 1:2], new[:, 0:1], new[:, 1:2]  # (B, 1)
+    mx, my = nx - ox, ny - oy
+    moved = np.hypot(mx, my) > _MIN_MOVE  # (B, 1)
+    splits_move = (vx * (oy - p1y) - vy * (ox - p1x)) * (vx * (ny - p1y) - vy * (nx - p1x)) <= 0.0
+    splits_line = (mx * (p1y - oy) - my * (p1x - ox)) * (mx * (p2y - oy) - my * (p2x - ox)) <= 0.0
+    den = vx * my - vy * mx
     ok = den != 0.0
     hit = moved & splits_move & splits_line & ok  # (B, S)
-    point = o + (cross(v, p2 - o) / np.where(ok, den, 1.0))[..., None] * m
-    dot_nv = (n - p1)[..., 0] * v[..., 0] + (n - p1)[..., 1] * v[..., 1]
-    dot_vv = v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1]
-    proj = p1 + v * (dot_nv / dot_vv)[..., None]
-    refl = 2.0 * proj - n
-    h = point - o
-    dist = np.where(hit, np.hypot(h[..., 0], h[..., 1]), np.inf)
+    t = (vx * (p2y - oy) - vy * (p2x - ox)) / np.where(ok, den, 1.0)
+    px, py = ox + t * mx, oy + t * my
+    dist = np.where(hit, np.hypot(px - ox, py - oy), np.inf)
     k = np.argmin(dist, axis=1)
     rows = np.arange(len(old))
-    return hit.any(axis=1), point[rows, k], refl[rows, k]
+    ax, ay, wx, wy = p1x[k], p1y[k], vx[k], vy[k]  # the nearest crossing's segment (B,)
+    n0, n1 = new[:, 0], new[:, 1]
+    scale = ((n0 - ax) * wx + (n1 - ay) * wy) / (wx * wx + wy * wy)
+    refl = np.stack([2.0 * (ax + wx * scale) - n0, 2.0 * (ay + wy * scale) - n1], axis=-1)
+    return hit.any(axis=1), np.stack([px[rows, k], py[rows, k]], axis=-1), refl
 
 
 def make_point_umaze(physics: str = "auto", **opts: Any) -> PointUMaze:

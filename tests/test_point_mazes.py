@@ -384,6 +384,20 @@ def test_c_backend_equals_plain_mujoco_loop_bitwise(name, c_tasks, c_steps):
     assert np.all(np.asarray(s.info["step_count"]) == len(actions))
 
 
+def test_state_offsets_locate_qpos_and_qvel(name, c_tasks):
+    """The C host step edits ``qpos``/``qvel`` inside the ``mjSTATE_INTEGRATION`` rows at the
+    offsets :func:`envs.point_umaze.state_offsets` finds (after time; after time and qpos)."""
+    task = c_tasks[name]
+    m = task.mj_model
+    p, v = pu.state_offsets(m)
+    assert (p, v) == (1, 1 + m.nq)
+    d = mujoco.MjData(m)
+    state = np.random.default_rng(0).normal(size=task.engine.nstate)
+    mujoco.mj_setState(m, d, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+    np.testing.assert_array_equal(d.qpos, state[p : p + m.nq])
+    np.testing.assert_array_equal(d.qvel, state[v : v + m.nv])
+
+
 # --- the task contract, jit and vmap, reward, walls -----------------------------------------
 
 
