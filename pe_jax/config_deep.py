@@ -60,33 +60,17 @@ _TASK_DEFAULTS: dict[str, dict[str, Any]] = {
         eval_every=10_000,
         eval_success="any",
     ),
-    # beyond the paper: the other point mazes with PointUMaze's Table 5 values; n_bins, go_limit
-    # and the budget scaled from the U maze's (see the fields n_bins, go_limit, total_steps)
-    "Point4Rooms-v1": dict(
-        tau=0.01,
-        random_eps=0.1,
-        noise_eps=0.1,
-        n_pe=50,
-        n_bins=233,
-        batch_size=2,
-        go_limit=200,
-        total_steps=3_000_000,
-        eval_every=60_000,
-        eval_success="any",
-    ),
+}
+# beyond the paper: the other point mazes with PointUMaze's Table 5 values; n_bins, go_limit
+# and the budget scaled from the U maze's (see the fields n_bins, go_limit, total_steps)
+_MAZE_SCALED = {
+    "Point4Rooms-v1": dict(n_bins=233, go_limit=200, total_steps=3_000_000, eval_every=60_000),
     "PointLongCorridor-v1": dict(
-        tau=0.01,
-        random_eps=0.1,
-        noise_eps=0.1,
-        n_pe=50,
-        n_bins=233,
-        batch_size=2,
-        go_limit=300,
-        total_steps=1_500_000,
-        eval_every=30_000,
-        eval_success="any",
+        n_bins=233, go_limit=300, total_steps=1_500_000, eval_every=30_000
     ),
 }
+for _name, _scaled in _MAZE_SCALED.items():
+    _TASK_DEFAULTS[_name] = {**_TASK_DEFAULTS["PointUMaze-v1"], **_scaled}
 
 
 @struct.dataclass
