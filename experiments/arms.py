@@ -263,7 +263,7 @@ def _run_one_locked(
     keys = make_keys(arm)
     mine = None  # this part's global run indices (None: every run, or the cluster's rule)
     if shard is not None:
-        clash = physics_clash(arm, out, _physics(arm, configs))
+        clash = physics_clash(arm, out, _engine(arm, configs))
         if clash is not None:  # its results would never merge with the parts on disk
             log(f"[skip] {job.name}: {clash}")
             return ArmOutcome(arm, "unavailable", clash)
@@ -281,10 +281,26 @@ def _run_one_locked(
     return ArmOutcome(arm, "done", f"{meta['wall_time_s']:.1f} s")
 
 
+def _options(configs: Sequence[Any]) -> Any:
+    """The first run's ``task_options`` (``()`` for none)."""
+    return getattr(configs[0], "task_options", ()) if configs else ()
+
+
 def _physics(arm: ArmSpec, configs: Sequence[Any]) -> str | None:
     """The physics backend the arm's task resolves to in this process (``None``: no such
     option), from its first run's ``task_options``."""
-    return R.task_physics(arm.task, getattr(configs[0], "task_options", ()) if configs else ())
+    return R.task_physics(arm.task, _options(configs))
+
+
+def _model(arm: ArmSpec, configs: Sequence[Any]) -> str | None:
+    """The fingerprint of the model the arm's task builds in this process
+    (:func:`experiments.results.task_model`), from its first run's ``task_options``."""
+    return R.task_model(arm.task, _options(configs))
+
+
+def _engine(arm: ArmSpec, configs: Sequence[Any]) -> str | None:
+    """:func:`experiments.results.engine_label` of :func:`_physics` and :func:`_model`."""
+    return R.engine_label(_physics(arm, configs), _model(arm, configs))
 
 
 class _Job(NamedTuple):
@@ -387,6 +403,8 @@ def _train(
         every_s=checkpoint_every_s if checkpoint_every_s is not None else 0.0,
         identity={"spec_hash": job.h},
         physics=_physics(arm, configs),
+        model=_model(arm, configs),
+        legacy_model=R.legacy_model(arm.task, _options(configs), _physics(arm, configs)),
         log=lambda line: job.log(f"[ckpt] {job.name}: {line}"),
         on_save=_saved,
     )

@@ -79,7 +79,9 @@ class ArmCheckpoint:
     (:func:`experiments.results.task_physics`; ``None`` for tasks without one); when given it
     joins ``identity`` under :data:`experiments.results.PHYSICS_KEY`, so a checkpoint made on
     the other backend is reported and ignored (:func:`diff_identity`), as one of another
-    machine is.
+    machine is. ``model`` (the task's :func:`experiments.results.task_model`) joins it under
+    :data:`experiments.results.MODEL_KEY` likewise; a checkpoint saved without that entry
+    counts as made with ``legacy_model`` (:func:`experiments.results.legacy_model`).
 
     The runner fills in ``resumed_from`` (evaluations already done when it resumed; 0 for a
     fresh start), ``restored_extra`` (the ``extra`` dict saved with the resumed checkpoint; ``{}``
@@ -93,6 +95,8 @@ class ArmCheckpoint:
     log: Callable[[str], None] | None = None  # one-line messages (resume / ignored)
     on_save: Callable[[int], Any] | None = None  # called with the done count after each save
     physics: str | None = None  # the task's resolved physics backend ("mjx" / "c"), if any
+    model: str | None = None  # the fingerprint of the task's MuJoCo model, if any
+    legacy_model: str | None = None  # the model of a checkpoint saved without one
     resumed_from: int = 0
     restored_extra: dict = dataclasses.field(default_factory=dict)
     saves: int = 0
@@ -101,6 +105,14 @@ class ArmCheckpoint:
         self.path = Path(self.path)
         if self.physics is not None:
             self.identity = {**self.identity, R.PHYSICS_KEY: str(self.physics)}
+        if self.model is not None:
+            self.identity = {**self.identity, R.MODEL_KEY: str(self.model)}
+
+    @property
+    def legacy(self) -> dict:
+        """What a saved identity without an entry had (:func:`diff_identity`): the model of a
+        checkpoint written before the model fingerprint (``legacy_model``)."""
+        return {} if self.legacy_model is None else {R.MODEL_KEY: str(self.legacy_model)}
 
     def say(self, line: str) -> None:
         """Send ``line`` to ``log`` (if any)."""
@@ -119,16 +131,21 @@ def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(R.to_jsonable(x), sort_keys=True))
 
 
-def diff_identity(saved: dict, current: dict) -> str | None:
+def diff_identity(saved: dict, current: dict, legacy: dict | None = None) -> str | None:
     """The first entry in which two identities differ, as ``"name: saved != current"``, or
     ``None`` when they are equal.
 
     A ``saved`` identity without :data:`experiments.results.PHYSICS_KEY` compared with a
     ``current`` one that has it was written before the MuJoCo tasks had the ``physics=``
-    option, on MJX: it counts as :data:`experiments.results.LEGACY_PHYSICS`."""
+    option, on MJX: it counts as :data:`experiments.results.LEGACY_PHYSICS`. Likewise an entry
+    of ``legacy`` (``{name: value}``, e.g. :attr:`ArmCheckpoint.legacy`) that ``current`` has
+    and ``saved`` lacks counts as that value."""
     saved, current = _jsonable(saved), _jsonable(current)
     if R.PHYSICS_KEY in current and R.PHYSICS_KEY not in saved:
         saved[R.PHYSICS_KEY] = R.LEGACY_PHYSICS  # made when MJX was the only MuJoCo engine
+    for name, value in _jsonable(legacy or {}).items():
+        if name in current and name not in saved:
+            saved[name] = value
     return _diff(saved, current)
 
 

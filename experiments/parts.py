@@ -103,10 +103,11 @@ def finished_on_disk(arm: ArmSpec, out: Path, shard: tuple[int, int] | None = No
 
 
 def physics_clash(arm: ArmSpec, out: Path, physics: str | None) -> str | None:
-    """Why a part of ``arm`` run with physics backend ``physics`` (this run's,
-    :func:`experiments.results.task_physics`) would not merge with the parts of the arm's
-    current spec under ``out``, or ``None``: the parts made on another backend
-    (:func:`experiments.results.recorded_physics`; MuJoCo parts without the entry are MJX)."""
+    """Why a part of ``arm`` run with physics ``physics`` (this run's backend and model,
+    :func:`experiments.results.engine_label`) would not merge with the parts of the arm's
+    current spec under ``out``, or ``None``: the parts made on another backend or model
+    (:func:`experiments.results.recorded_engine`; MuJoCo parts without the entries are MJX
+    with the model of :func:`experiments.results.legacy_model`)."""
     path = arm.path(out)
     h = R.spec_hash(arm.spec())
     others: list[R.Results] = []
@@ -117,7 +118,7 @@ def physics_clash(arm: ArmSpec, out: Path, physics: str | None) -> str | None:
                 res = R.load(path.with_name(f"{path.stem}{shard_suffix((p, n))}.npz"))
             except R.Invalid:
                 continue
-            if R.recorded_physics(res.meta) != physics:
+            if R.recorded_engine(res.meta) != physics:
                 others.append(res)
                 count = n
     if not others:
@@ -125,7 +126,7 @@ def physics_clash(arm: ArmSpec, out: Path, physics: str | None) -> str | None:
     mix = R.describe_physics_mix(R.physics_by_part(others), count)
     return (
         f"{arm.name}: {mix} on disk, but this run's physics is {physics!r}; parts of "
-        "different physics are not merged into one arm. Run this part where the physics "
-        "resolves as theirs (physics='auto' is MJX on an accelerator, the C engine on a CPU), "
-        "or redo the arm with the physics fixed in its config (task_options)"
+        "different physics (backend or model) are not merged into one arm. Run this part "
+        "where the physics resolves as theirs (physics='auto' is MJX on an accelerator, the C "
+        "engine on a CPU), or redo the arm with the physics fixed in its config (task_options)"
     )

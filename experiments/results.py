@@ -11,8 +11,11 @@ second axis of length ``num_evals``) and one JSON document under the key ``__met
 * ``physics``: the physics backend the arm's task resolved to (``"mjx"`` or ``"c"`` for the
   MuJoCo tasks, whose default ``physics="auto"`` is the C engine on a CPU and MJX on an
   accelerator; ``None`` for the others); not part of the spec hash. A MuJoCo file without it
-  predates the ``physics=`` option and was made with MJX (:func:`recorded_physics`). Parts of
-  one arm made on different backends are not merged (:func:`merge_hosts`).
+  predates the ``physics=`` option and was made with MJX (:func:`recorded_physics`).
+* ``model``: the fingerprint of the task's compiled MuJoCo model (:func:`model_fingerprint`;
+  ``None`` for the others); not part of the spec hash. A MuJoCo file without it predates the
+  fingerprint (:func:`recorded_model`). Parts of one arm made on different backends or models
+  are not merged (:func:`merge_hosts`).
 * ``complete``: ``True``; written only after every array is in place.
 * written by the sweep: ``resumed_from`` (evaluations already done when the arm was resumed
   from a checkpoint, 0 if it ran in one go), ``wall_time_parts_s`` (the wall time of each
@@ -291,6 +294,145 @@ def recorded_physics(meta: dict[str, Any]) -> str | None:
 
 
 # --------------------------------------------------------------------------------------------
+# Physics model of an arm's task
+# --------------------------------------------------------------------------------------------
+
+#: Metadata key of the fingerprint of the arm's task's compiled MuJoCo model
+#: (:func:`model_fingerprint`; ``None`` for tasks without one). Not part of the spec hash: a
+#: change of the model (a task's default option, an asset) leaves the spec as it was, so the
+#: fingerprint is what keeps parts of two models apart (:func:`merge_hosts`).
+MODEL_KEY = "model"
+#: The task options a MuJoCo results file or checkpoint without :data:`MODEL_KEY` was made
+#: with, beyond its runs' own: such files predate the fingerprint, when the point robot's
+#: geoms had MuJoCo's default ``solimp`` (``geom_solimp="mujoco_default"``; a task without that
+#: option had the model it has now).
+LEGACY_MODEL_OPTIONS = (("geom_solimp", "mujoco_default"),)
+#: ``mujoco.MjModel`` fields (``opt.*``: its options) that make a task's physics: the bodies,
+#: joints, DOFs, geoms, sites, actuators, equality constraints and solver options. Their
+#: values, in this order, are what :func:`model_fingerprint` hashes.
+MODEL_FIELDS = (
+    "qpos0", "body_parentid", "body_pos", "body_quat", "body_ipos", "body_iquat", "body_mass",
+    "body_inertia", "body_mocapid", "jnt_type", "jnt_bodyid", "jnt_pos", "jnt_axis",
+    "jnt_range", "jnt_limited", "jnt_stiffness", "jnt_solref", "jnt_solimp", "dof_damping",
+    "dof_armature", "dof_frictionloss", "geom_type", "geom_bodyid", "geom_size", "geom_pos",
+    "geom_quat", "geom_contype", "geom_conaffinity", "geom_condim", "geom_friction",
+    "geom_solref", "geom_solimp", "geom_solmix", "geom_margin", "geom_gap", "site_bodyid",
+    "site_pos", "site_quat", "actuator_trntype", "actuator_trnid", "actuator_gear",
+    "actuator_ctrlrange", "actuator_ctrllimited", "actuator_gainprm", "actuator_biasprm",
+    "actuator_dyntype", "actuator_dynprm", "eq_type", "eq_obj1id", "eq_obj2id", "eq_data",
+    "eq_solref", "eq_solimp", "opt.timestep", "opt.gravity", "opt.wind", "opt.density",
+    "opt.viscosity", "opt.impratio", "opt.tolerance", "opt.integrator", "opt.cone",
+    "opt.solver", "opt.iterations", "opt.ls_iterations", "opt.noslip_iterations",
+    "opt.disableflags", "opt.enableflags",
+)  # fmt: skip
+
+
+def model_fingerprint(mj_model: Any) -> str:
+    """A 16-hex-digit SHA-256 fingerprint of a compiled ``mujoco.MjModel``'s physics: the
+    dtype, shape and bytes of each of :data:`MODEL_FIELDS`. Two models with the same bodies,
+    joints, geoms, actuators, constraints and options have the same fingerprint; a change of
+    any of those values (e.g. one geom's ``solimp``) changes it."""
+    h = hashlib.sha256()
+    for name in MODEL_FIELDS:
+        owner, attr = (mj_model.opt, name[4:]) if name.startswith("opt.") else (mj_model, name)
+        value = np.ascontiguousarray(np.asarray(getattr(owner, attr)))
+        h.update(f"{name}:{value.dtype.str}:{value.shape};".encode())
+        h.update(value.tobytes())
+    return h.hexdigest()[:16]
+
+
+@functools.cache
+def _built_model(task: str, options: tuple) -> str | None:
+    import envs
+
+    mj_model = getattr(envs.make(task, **dict(options)), "mj_model", None)
+    return None if mj_model is None else model_fingerprint(mj_model)
+
+
+def task_model(task: str, task_options: Any = ()) -> str | None:
+    """The :func:`model_fingerprint` of the MuJoCo model that
+    ``envs.make(task, **dict(task_options))`` builds here, or ``None`` for a task without a
+    ``physics=`` option (no MuJoCo model). Built once per task and options in a process."""
+    if not _takes_physics(task):
+        return None
+    return _built_model(task, _options_key(task_options))
+
+
+def run_model(meta: dict[str, Any]) -> str | None:
+    """The model fingerprint of the arm described by results ``meta`` (its ``spec.task`` and
+    its runs' ``configs[*].task_options``, with the backend of its :data:`PHYSICS_KEY` where
+    the options leave it to ``"auto"``) as built in this process (:func:`task_model`); runs
+    whose options build different models give them joined by ``+``."""
+    task = (meta.get("spec") or {}).get("task")
+    if not isinstance(task, str) or not _takes_physics(task):
+        return None
+    physics = meta.get(PHYSICS_KEY)
+    configs = meta.get("configs") or [{}]
+    found = set()
+    for c in configs:
+        opts = dict(_options_key(c.get("task_options") if isinstance(c, dict) else ()))
+        if opts.get("physics", "auto") == "auto" and physics in ("c", "mjx"):
+            opts["physics"] = physics
+        found.add(str(task_model(task, tuple(sorted(opts.items())))))
+    return "+".join(sorted(found))
+
+
+def legacy_model(task: str, task_options: Any = (), physics: str | None = None) -> str | None:
+    """The model fingerprint of a file of ``task`` written without :data:`MODEL_KEY`: the
+    model of its runs' ``task_options`` with :data:`LEGACY_MODEL_OPTIONS` (those the task
+    takes and the runs do not set) and its ``physics``; ``None`` for tasks without a model."""
+    if not _takes_physics(task):
+        return None
+    return _legacy_model(task, _options_key(task_options), physics)
+
+
+@functools.cache
+def _legacy_model(task: str, options: tuple, physics: str | None) -> str | None:
+    opts = dict(options)
+    if physics is not None:
+        opts["physics"] = physics
+    for name, value in LEGACY_MODEL_OPTIONS:
+        trial = {**opts, name: value}
+        if name in opts:
+            continue
+        try:  # which options a task takes is its builder's to say
+            task_model(task, tuple(sorted(trial.items())))
+        except (TypeError, ValueError):
+            continue
+        opts = trial
+    return task_model(task, tuple(sorted(opts.items())))
+
+
+def recorded_model(meta: dict[str, Any]) -> str | None:
+    """The model fingerprint a results file or part (its ``meta``) was made with: its
+    :data:`MODEL_KEY`; without it, :func:`legacy_model` of its task, first run's
+    ``task_options`` and :func:`recorded_physics`."""
+    if MODEL_KEY in meta:
+        value = meta[MODEL_KEY]
+        return None if value is None else str(value)
+    task = (meta.get("spec") or {}).get("task", meta.get("task"))
+    if not isinstance(task, str):
+        return None
+    configs = meta.get("configs") or [{}]
+    first = configs[0] if isinstance(configs[0], dict) else {}
+    return legacy_model(task, first.get("task_options") or (), recorded_physics(meta))
+
+
+def engine_label(physics: str | None, model: str | None) -> str | None:
+    """How messages and ``--list`` name a physics backend with its model:
+    ``"c (model 0123456789abcdef)"`` (``None`` for tasks without either)."""
+    if physics is None and model is None:
+        return None
+    return f"{physics} (model {model})" if model is not None else str(physics)
+
+
+def recorded_engine(meta: dict[str, Any]) -> str | None:
+    """:func:`engine_label` of a file's :func:`recorded_physics` and :func:`recorded_model`:
+    parts of one arm merge only when theirs are equal."""
+    return engine_label(recorded_physics(meta), recorded_model(meta))
+
+
+# --------------------------------------------------------------------------------------------
 # Writing, loading, checking
 # --------------------------------------------------------------------------------------------
 
@@ -351,13 +493,16 @@ def write(path: str | os.PathLike, arrays: dict[str, Any], meta: dict[str, Any])
     ``meta`` gets ``complete: True``, ``format_version`` and, unless it has one,
     :data:`PHYSICS_KEY`: the physics backend of its ``spec.task`` with its runs'
     ``task_options`` as resolved in this process (:func:`run_physics`; ``None`` for tasks
-    without one). The folder is created if needed. Returns the final path.
+    without one) and, likewise, :data:`MODEL_KEY` (:func:`run_model`). The folder is created
+    if needed. Returns the final path.
     """
     path = Path(path)
     payload = _as_saveable(arrays)
     meta = to_jsonable(meta)
     if PHYSICS_KEY not in meta:
         meta[PHYSICS_KEY] = run_physics(meta)
+    if MODEL_KEY not in meta:
+        meta[MODEL_KEY] = run_model(meta)
     meta = {**meta, "format_version": FORMAT_VERSION, "complete": True}
     payload[META_KEY] = np.array(json.dumps(meta, sort_keys=True))
     with atomic_file(path) as f:
@@ -447,11 +592,11 @@ def arm_name(meta: dict[str, Any]) -> str:
 
 
 def physics_by_part(parts: list[Results]) -> dict[str | None, list[int]]:
-    """``{physics: [part index, ...]}`` of an arm's parts (:func:`recorded_physics` of each,
-    the part index from its ``host`` entry)."""
+    """``{engine: [part index, ...]}`` of an arm's parts (:func:`recorded_engine` of each:
+    backend and model; the part index from its ``host`` entry)."""
     out: dict[str | None, list[int]] = {}
     for i, r in enumerate(parts):
-        out.setdefault(recorded_physics(r.meta), []).append(
+        out.setdefault(recorded_engine(r.meta), []).append(
             int(r.meta.get("host", {}).get("index", i))
         )
     return {k: sorted(v) for k, v in sorted(out.items(), key=lambda kv: min(kv[1]))}
@@ -466,26 +611,29 @@ def describe_physics_mix(by_part: dict[str | None, list[int]], n_parts: int | No
     )
 
 
-def check_same_physics(parts: list[Results]) -> str | None:
-    """The physics backend shared by the parts of one arm (:func:`recorded_physics`).
+def check_same_physics(parts: list[Results]) -> tuple[str | None, str | None]:
+    """The physics backend and model shared by the parts of one arm
+    (:func:`recorded_physics`, :func:`recorded_model`).
 
     Raises:
-      Invalid: the parts were made with different backends; the message names the arm, which
-        parts ran on which backend, and how to get one consistent arm. Nothing is changed.
+      Invalid: the parts were made with different backends or models; the message names the
+        arm, which parts ran on which, and how to get one consistent arm. Nothing is changed.
     """
     by_part = physics_by_part(parts)
     if len(by_part) <= 1:
-        return next(iter(by_part), None)
+        return (recorded_physics(parts[0].meta), recorded_model(parts[0].meta)) if parts else (
+            None, None)  # fmt: skip
     n = parts[0].meta.get("host", {}).get("count")
     first = next(iter(by_part))
     raise Invalid(
-        f"{arm_name(parts[0].meta)}: its parts were made with different physics backends "
-        f"({describe_physics_mix(by_part, n)}); they are not merged into one arm (no file is "
-        "changed). For one consistent arm, run the other parts again where the task's "
+        f"{arm_name(parts[0].meta)}: its parts were made with different physics (backend, "
+        f"model: {describe_physics_mix(by_part, n)}); they are not merged into one arm (no "
+        "file is changed). For one consistent arm, run the other parts again where the task's "
         f"physics resolves to {first!r} (physics='auto' is MJX on an accelerator, the C "
-        "engine on a CPU) and move the others' files away, or redo the arm with the physics "
-        'fixed in its config (overrides task_options [["physics", "mjx"]] or '
-        '[["physics", "c"]]: a new spec, so every part is computed again)'
+        "engine on a CPU; the model follows the task's options) and move the others' files "
+        "away, or redo the arm with the physics fixed in its config (overrides task_options "
+        '[["physics", "mjx"]] or [["physics", "c"]]: a new spec, so every part is computed '
+        "again)"
     )
 
 
@@ -498,17 +646,18 @@ def merge_hosts(parts: list[Results]) -> Results:
     compilation times), ``hosts`` every host's
     device block and ``parts`` each part's index, runs, wall time, device and git commit.
 
-    ``physics`` is the parts' common :func:`recorded_physics`.
+    ``physics`` and ``model`` are the parts' common :func:`recorded_physics` and
+    :func:`recorded_model`.
 
     Raises:
       Invalid: the parts do not hold every run exactly once, have different spec hashes, or
-        were made with different physics backends (:func:`check_same_physics`).
+        were made with different physics backends or models (:func:`check_same_physics`).
     """
     parts = sorted(parts, key=lambda r: r.meta.get("host", {}).get("index", 0))
     hashes = sorted({str(r.meta.get("spec_hash")) for r in parts})
     if len(hashes) > 1:
         raise Invalid(f"host parts written for different specs (spec hashes {hashes})")
-    physics = check_same_physics(parts)
+    physics, model = check_same_physics(parts)
     index = np.concatenate([r.arrays["run_index"] for r in parts])
     order = np.argsort(index, kind="stable")
     if not np.array_equal(index[order], np.arange(index.size)):
@@ -522,6 +671,7 @@ def merge_hosts(parts: list[Results]) -> Results:
     meta = dict(parts[0].meta)
     meta["n_runs"] = int(index.size)
     meta[PHYSICS_KEY] = physics
+    meta[MODEL_KEY] = model
     walls = [float(r.meta.get("wall_time_s", 0.0)) for r in parts]
     shards = all(r.meta.get("host", {}).get("shard") for r in parts)
     meta["wall_time_s"] = sum(walls) if shards else max(walls)
@@ -538,6 +688,7 @@ def merge_hosts(parts: list[Results]) -> Results:
             "device": r.meta.get("device", {}),
             "git": r.meta.get("git", {}),
             PHYSICS_KEY: recorded_physics(r.meta),
+            MODEL_KEY: recorded_model(r.meta),
         }
         for i, (r, w) in enumerate(zip(parts, walls, strict=True))
     ]

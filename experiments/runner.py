@@ -512,7 +512,7 @@ def restore_checkpoint(
     bounds = np.cumsum(chunks).tolist()
     with C.open_checkpoint(ckpt.path) as ck:
         meta = ck.meta
-        why = C.diff_identity(meta.get("identity", {}), identity)
+        why = C.diff_identity(meta.get("identity", {}), identity, ckpt.legacy)
         if why is not None:
             raise C.Invalid(f"written for other runs ({why})")
         done = int(meta.get("done", -1))

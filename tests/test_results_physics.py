@@ -4,6 +4,8 @@
 accelerator, and the arm's spec hash does not say which: results files record it, parts of one
 arm made on different backends are not merged, ``--list`` flags them, and a checkpoint of the
 other backend is not resumed. Files without the entry predate the option: MuJoCo ones are MJX.
+The same holds for the fingerprint of the task's compiled MuJoCo model: files without it
+predate it and were made with the point robot's earlier geoms (``geom_solimp="mujoco_default"``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,13 @@ from tests import toy_trainer as toy
 from tests.sweep_fixtures import curves
 
 MAZE = "PointUMaze-v1"
+#: The models of the maze: as built now on each backend, and as files without the entry had it.
+NOW = {p: R.task_model(MAZE, (("physics", p),)) for p in ("c", "mjx")}
+OLD = {p: R.legacy_model(MAZE, (), p) for p in ("c", "mjx")}
+
+
+def _label(physics: str, model: dict) -> str:
+    return R.engine_label(physics, model[physics])
 
 
 def _arm(task=MAZE, n_runs=4) -> ArmSpec:
@@ -43,7 +52,7 @@ def _arm(task=MAZE, n_runs=4) -> ArmSpec:
     )
 
 
-def _part_meta(arm: ArmSpec, p: int, count: int, idx, physics="absent") -> dict:
+def _part_meta(arm: ArmSpec, p: int, count: int, idx, physics="absent", model="absent") -> dict:
     meta = {
         "spec": arm.spec(),
         "spec_hash": R.spec_hash(arm.spec()),
@@ -54,6 +63,8 @@ def _part_meta(arm: ArmSpec, p: int, count: int, idx, physics="absent") -> dict:
     }
     if physics != "absent":
         meta[R.PHYSICS_KEY] = physics
+    if model != "absent":
+        meta[R.MODEL_KEY] = model
     return meta
 
 
@@ -69,11 +80,14 @@ def _write_legacy(path, arrays, meta):
     return path
 
 
-def _write_part(out, arm, p, count, idx, physics, level=0.0):
+def _write_part(out, arm, p, count, idx, physics, level=0.0, model="absent"):
+    """A part as the sweep writes it (``R.write``: the model it builds now, unless ``model``
+    says another), or with ``physics="absent"`` as written before both entries existed."""
     path = arm.path(out, f".host{p}of{count}")
     if physics == "absent":
         return _write_legacy(path, _arrays(idx, level), _part_meta(arm, p, count, idx))
-    return R.write(path, _arrays(idx, level), _part_meta(arm, p, count, idx, physics))
+    meta = _part_meta(arm, p, count, idx, physics, model)
+    return R.write(path, _arrays(idx, level), meta)
 
 
 def test_results_file_records_the_physics_its_task_resolves_to(tmp_path):
@@ -113,16 +127,18 @@ def test_parts_made_on_different_physics_are_not_merged(tmp_path):
     assert sorted(problems) == sorted(legacy + new)
     msg = problems[new[0]]
     assert "figX/PointUMaze-v1__a" in msg
-    assert "parts 0, 1, 2, 3 of 6 on mjx, parts 4, 5 of 6 on c" in msg
+    mix = f"parts 0, 1, 2, 3 of 6 on {_label('mjx', OLD)}, parts 4, 5 of 6 on {_label('c', NOW)}"
+    assert mix in msg, msg
     assert "task_options" in msg and "redo the arm" in msg
     assert {p: p.read_bytes() for p in before} == before  # nothing on disk changed
     assert R.load_incomplete_parts(tmp_path) == {}
-    # parts 4-5 redone on MJX: one arm, recorded (and legacy) parts all MJX
+    # parts 4-5 redone on MJX with the recorded parts' model: one arm, all MJX, that model
     for p in (4, 5):
-        _write_part(tmp_path, arm, p, 6, [p], "mjx", level=0.5)
+        _write_part(tmp_path, arm, p, 6, [p], "mjx", level=0.5, model=OLD["mjx"])
     got = R.load_dir(tmp_path)[("figX", MAZE, "a")]
-    assert got.meta[R.PHYSICS_KEY] == "mjx"
+    assert got.meta[R.PHYSICS_KEY] == "mjx" and got.meta[R.MODEL_KEY] == OLD["mjx"]
     assert [q[R.PHYSICS_KEY] for q in got.meta["parts"]] == ["mjx"] * 6
+    assert [q[R.MODEL_KEY] for q in got.meta["parts"]] == [OLD["mjx"]] * 6
     np.testing.assert_allclose(got.arrays["success"][:, 0], [0.9] * 4 + [0.5] * 2)
 
 
@@ -130,18 +146,19 @@ def test_list_shows_the_physics_and_flags_a_mix(tmp_path):
     arm = _arm(n_runs=4)
     for p in (0, 1):
         _write_part(tmp_path, arm, p, 4, [p], "absent")
-    assert arm_status(arm, tmp_path) == "2/4 parts done (0, 1), physics mjx"
+    assert arm_status(arm, tmp_path) == f"2/4 parts done (0, 1), physics {_label('mjx', OLD)}"
     _write_part(tmp_path, arm, 2, 4, [2], "c")
     status = arm_status(arm, tmp_path)
     assert status.startswith("3/4 parts done (0, 1, 2), MIXED PHYSICS (")
-    assert "parts 0, 1 of 4 on mjx, part 2 of 4 on c" in status and "not merged" in status
+    mix = f"parts 0, 1 of 4 on {_label('mjx', OLD)}, part 2 of 4 on {_label('c', NOW)}"
+    assert mix in status and "not merged" in status
     _write_part(tmp_path, arm, 3, 4, [3], "c")
     assert arm_status(arm, tmp_path).startswith("done (4 hosts), MIXED PHYSICS (")
     whole = _arm(n_runs=2)._replace(arm="b")
     meta = _part_meta(whole, 0, 1, [0, 1], physics="c")
     del meta["host"]
     R.write(whole.path(tmp_path), curves(2), meta)
-    assert arm_status(whole, tmp_path) == "done, physics c"
+    assert arm_status(whole, tmp_path) == f"done, physics {_label('c', NOW)}"
     grid = _arm("MiniGrid-LavaGapS5-v0", n_runs=2)
     R.write(grid.path(tmp_path), curves(2), {**_part_meta(grid, 0, 1, [0, 1]), "host": {}})
     assert arm_status(grid, tmp_path) == "done"
@@ -198,13 +215,15 @@ def test_a_part_about_to_run_on_the_other_physics_is_named(tmp_path):
     from experiments.parts import physics_clash
 
     arm = _arm(n_runs=4)
-    assert physics_clash(arm, tmp_path, "c") is None  # no parts yet
+    assert physics_clash(arm, tmp_path, _label("c", NOW)) is None  # no parts yet
     for p in (0, 1):
         _write_part(tmp_path, arm, p, 4, [p], "absent")
-    assert physics_clash(arm, tmp_path, "mjx") is None
-    msg = physics_clash(arm, tmp_path, "c")
-    assert msg.startswith("figX/PointUMaze-v1__a: parts 0, 1 of 4 on mjx on disk"), msg
-    assert "'c'" in msg and "not merged" in msg
+    assert physics_clash(arm, tmp_path, _label("mjx", OLD)) is None
+    for now in (_label("c", NOW), _label("mjx", NOW)):  # another backend, or model
+        msg = physics_clash(arm, tmp_path, now)
+        on_disk = f"figX/PointUMaze-v1__a: parts 0, 1 of 4 on {_label('mjx', OLD)} on disk"
+        assert msg.startswith(on_disk), msg
+        assert repr(now) in msg and "not merged" in msg
 
 
 def test_sweep_skips_a_part_that_would_not_merge_with_the_parts_on_disk(tmp_path):
@@ -238,3 +257,76 @@ def test_sweep_skips_a_part_that_would_not_merge_with_the_parts_on_disk(tmp_path
     assert any(line.startswith("[skip] figX/PointUMaze-v1__a part 2/4") for line in lines)
     after = {f: f.read_bytes() for f in tmp_path.rglob("*.npz*") if f.suffix != ".lock"}
     assert after == before  # no results file changed, no checkpoint written
+
+
+def test_the_model_fingerprint_tells_the_point_robots_geoms_apart():
+    """The robot geoms' ``solimp`` is the one difference between the maze's model now and as
+    its earlier files had it; the fingerprint sees it, and only it, on both backends."""
+    assert NOW["c"] != OLD["c"] and NOW["mjx"] != OLD["mjx"]
+    assert OLD["c"] == R.task_model(MAZE, (("geom_solimp", "mujoco_default"), ("physics", "c")))
+    assert R.task_model(MAZE, (("geom_solimp", "reference"), ("physics", "c"))) == NOW["c"]
+    # the same model built again, or by hand from the same XML, has the same fingerprint
+    import mujoco
+
+    task = envs.make(MAZE, physics="c")
+    rebuilt = mujoco.MjModel.from_xml_string(task.maze.xml())
+    assert R.model_fingerprint(rebuilt) == R.model_fingerprint(task.mj_model)
+    changed = mujoco.MjModel.from_xml_string(task.maze.xml())
+    changed.geom_friction[0, 0] += 1e-9
+    assert R.model_fingerprint(changed) != R.model_fingerprint(task.mj_model)
+    # a task without the option had the model it has now; a gridworld has none
+    assert R.legacy_model("FetchReach-v4", (), "c") == R.task_model("FetchReach-v4")
+    assert R.task_model("MiniGrid-FourRooms-v0") is None
+    assert R.recorded_model({"spec": {"task": "MiniGrid-FourRooms-v0"}}) is None
+    assert R.recorded_model({"spec": {"task": MAZE}, R.PHYSICS_KEY: "c"}) == OLD["c"]
+    assert R.recorded_model({"spec": {"task": MAZE}, R.MODEL_KEY: "x"}) == "x"
+
+
+def test_a_results_file_records_the_model_of_its_backend(tmp_path):
+    arm = _arm(n_runs=2)
+    for physics in ("c", "mjx"):
+        meta = _part_meta(arm, 0, 1, [0, 1], physics=physics)
+        got = R.load(R.write(tmp_path / f"{physics}.npz", curves(2), meta)).meta
+        assert got[R.MODEL_KEY] == NOW[physics]
+    meta = _part_meta(arm, 0, 1, [0, 1], physics="c")
+    meta["configs"] = [{"task": MAZE, "task_options": [["geom_solimp", "mujoco_default"]]}] * 2
+    assert R.load(R.write(tmp_path / "old.npz", curves(2), meta)).meta[R.MODEL_KEY] == OLD["c"]
+
+
+def test_parts_of_two_models_of_one_backend_are_not_merged(tmp_path):
+    """Parts 0-1 recorded on the C engine before the point robot's geoms changed, and parts
+    2-3 run now on the C engine, would have been merged into one arm of two models."""
+    arm = _arm(n_runs=4)
+    old = [_write_part(tmp_path, arm, p, 4, [p], "absent") for p in (0, 1)]
+    for path in old:  # recorded on the C engine, before the model entry
+        res = R.load(path)
+        _write_legacy(path, res.arrays, {**res.meta, R.PHYSICS_KEY: "c"})
+    new = [_write_part(tmp_path, arm, p, 4, [p], "c") for p in (2, 3)]
+    problems: dict = {}
+    assert R.load_dir(tmp_path, problems) == {}
+    mix = f"parts 0, 1 of 4 on {_label('c', OLD)}, parts 2, 3 of 4 on {_label('c', NOW)}"
+    assert mix in problems[new[0]], problems
+    assert "MIXED PHYSICS" in arm_status(arm, tmp_path)
+
+
+@pytest.mark.parametrize(
+    "saved, current, legacy, resumed",
+    [("m1", "m2", None, False), ("m1", "m1", None, True), (None, "m1", "m1", True),
+     (None, "m2", "m1", False)],
+)  # fmt: skip
+def test_checkpoint_of_another_model_is_ignored(tmp_path, saved, current, legacy, resumed):
+    """A checkpoint saved with another model is not resumed; one saved without the entry
+    counts as made with the task's legacy model."""
+    configs = toy.make_configs(2, num_evals=4, steps_per_eval=3)
+    keys = jax.random.split(jax.random.key(3), 2)
+    path = tmp_path / "m.ckpt"
+    _saved_at_2(path, configs, keys, model=saved)
+    logs: list[str] = []
+    ck = C.ArmCheckpoint(
+        path, every_s=1e9, identity={"spec_hash": "a"}, log=logs.append, model=current,
+        legacy_model=legacy,
+    )  # fmt: skip
+    runner.run_arm(configs, keys, trainer=toy, chunk_evals=1, checkpoint=ck)
+    assert ck.resumed_from == (2 if resumed else 0), logs
+    if not resumed:
+        assert "model:" in logs[0] and "ignored" in logs[0], logs
