@@ -341,11 +341,15 @@ def test_list_prints_arms_and_budgets(tmp_path):
 
 def test_real_configs_expand():
     cfgs = S.load_configs()
-    assert {"fig3", "fig4", "fig5", "fig6"} <= set(cfgs)
+    assert {"fig3", "fig4", "fig5", "fig6", "go_phase", "fig6_until_reached"} <= set(cfgs)
     full = {(a.config, a.task, a.arm): a for a in S.expand(cfgs)}
     assert full[("fig3", "MiniGrid-FourRooms-v0", "pe_on")].n_runs == 15
     assert full[("fig3", "MiniGrid-LavaGapS7-v0", "pe_off")].n_runs == 50
-    assert full[("fig5", "PointUMaze-v1", "pe_on")].n_runs == 10
+    assert full[("go_phase", "PointUMaze-v1", "pe_on")].n_runs == 10
+    assert ("fig5", "PointUMaze-v1", "pe_on") not in full  # an extra: run when named
+    assert S.expand(cfgs, ["fig5"])[0].n_runs == 10
+    assert {a.config for a in S.expand(cfgs, ["fig6"])} == {"go_phase"}
+    assert {a.config for a in S.expand(cfgs, ["fig6_until_reached"])} == {"fig5"}
     fig4 = S.expand(cfgs, ["fig4"])
     assert {a.task for a in fig4} == {"MiniGrid-FourRooms-v0"}
     assert all(a.config == "fig3" for a in fig4)
@@ -477,7 +481,7 @@ def _check_smoke(names, out, figs, log):
     return arms
 
 
-PAPER_FIGURES = ["fig3", "fig4", "fig5", "fig6"]
+PAPER_FIGURES = ["fig3", "fig4", "go_phase", "fig6"]
 
 
 def test_smoke_sweep_paper_figures(tmp_path, capsys):
@@ -489,8 +493,8 @@ def test_smoke_sweep_paper_figures(tmp_path, capsys):
     assert " 0 unavailable" in log, log
     arms = _check_smoke(names, out, figs, log)
     n = len(arms)
-    assert {a.config for a in arms} == {"fig3", "fig5"} and n == 10
-    assert {a.task for a in arms if a.config == "fig5"} == {"FetchReach-v4", "PointUMaze-v1"}
+    assert {a.config for a in arms} == {"fig3", "go_phase"} and n == 10
+    assert {a.task for a in arms if a.config == "go_phase"} == {"FetchReach-v4", "PointUMaze-v1"}
     files = sorted(out.rglob("*.npz")) + sorted(figs.iterdir()) + [out / "REPORT.md"]
     assert len(files) == n + 2 * len(names) + 1
     mtimes = {p: p.stat().st_mtime_ns for p in files}
@@ -627,12 +631,18 @@ def test_default_sweep_is_the_papers_figures_extras_run_when_named(tmp_path):
     # 10 of them deep (many CPU hours) although it is documented as the paper's protocol
     cfgs = S.load_configs()
     assert cfgs["adaptive"]["extra"] is True
-    assert S.default_figures(cfgs) == ["fig3", "fig4", "fig5", "fig6"]
+    assert S.default_figures(cfgs) == ["fig3", "fig4", "fig6", "go_phase"]
     default = S.expand(cfgs)
-    assert {a.config for a in default} == {"fig3", "fig5"}  # fig4 / fig6 draw from them
+    assert {a.config for a in default} == {"fig3", "go_phase"}  # fig4 / fig6 draw from them
     assert {(a.config, a.task, a.arm) for a in default} == {
-        (a.config, a.task, a.arm) for a in S.expand(cfgs, ["fig3", "fig4", "fig5", "fig6"])
+        (a.config, a.task, a.arm) for a in S.expand(cfgs, ["fig3", "fig4", "go_phase", "fig6"])
     }
+    # the other reading of the go phase: fig5 and its entropy figure, one name away
+    assert cfgs["fig5"]["extra"] is True and cfgs["fig6_until_reached"]["extra"] is True
+    for arm in S.expand(cfgs, ["go_phase"]):
+        assert all(o["go_phase"] == "full_episode" for o in arm.overrides)
+    for arm in S.expand(cfgs, ["fig5"]):
+        assert all("go_phase" not in o for o in arm.overrides)  # the library's default
     named = S.expand(cfgs, ["adaptive"])
     assert {a.config for a in named} == {"adaptive"} and len(named) == 25
     d = _cfgs(tmp_path)
@@ -693,7 +703,7 @@ def test_go_phase_config_runs_fig5_with_full_rollouts():
     for smoke in (False, True):
         full = S.expand(cfgs, ["go_phase"], smoke=smoke)
         ref = {(a.task, a.arm): a for a in S.expand(cfgs, ["fig5"], smoke=smoke)}
-        assert len(full) == 4 and cfgs["go_phase"]["extra"] is True
+        assert len(full) == 4 and not cfgs["go_phase"].get("extra", False)
         for a in full:
             cfg = S.default_make_config(a.task, **a.overrides[0])
             r = ref[(a.task, a.arm)]
