@@ -4,9 +4,10 @@ The status of an arm says what a sweep would do with it: ``done`` (skipped), ``m
 unreadable or stale results file that will be redone, the parts of an arm run in parts
 (``--shard``), or a checkpoint it resumes from (``partial k/n`` with the devices it resumes on
 and the time left at its pace so far) or ignores (unreadable, another spec's). The results of
-a MuJoCo arm say which physics backend made them (``physics mjx``; files without the entry
-predate the ``physics=`` option and count as MJX), and parts of one arm made on different
-backends are flagged (they are not merged). Nothing runs and nothing is written.
+a MuJoCo arm say which physics backend and model made them (``physics mjx (model …)``; files
+without the entries predate them, see :func:`experiments.results.recorded_engine`), and whether
+that model is another than the one the task builds now; parts of one arm made on different
+backends or models are flagged (they are not merged). Nothing runs and nothing is written.
 """
 
 from __future__ import annotations
@@ -102,6 +103,18 @@ def _ignored_checkpoint(path: Path, h: str) -> str:
     return "unreadable checkpoint, will be ignored (the arm starts from zero)"
 
 
+def _model_now(arm: ArmSpec, physics: str | None) -> str | None:
+    """The fingerprint of the model the arm's task builds now with its first run's
+    ``task_options`` on the backend ``physics`` of its files (``None``: no model)."""
+    opts = dict(R._options_key((arm.overrides[0] if arm.overrides else {}).get("task_options")))
+    if physics in ("c", "mjx") and opts.get("physics", "auto") == "auto":
+        opts["physics"] = physics
+    try:
+        return R.task_model(arm.task, tuple(sorted(opts.items())))
+    except (TypeError, ValueError):
+        return None
+
+
 def _physics_of_files(arm: ArmSpec, out: Path, h: str, n_parts: int | None) -> str:
     """``--list``: the physics backend of the arm's valid results (its single file, or its
     parts of ``n_parts``), e.g. ``"physics mjx"``; with parts of different backends, which
@@ -122,7 +135,14 @@ def _physics_of_files(arm: ArmSpec, out: Path, h: str, n_parts: int | None) -> s
     if not by_part or set(by_part) == {None}:
         return ""
     if len(by_part) == 1:
-        return f"physics {next(iter(by_part))}"
+        model = R.recorded_model(loaded[0].meta)
+        now = _model_now(arm, R.recorded_physics(loaded[0].meta))
+        if model is None or now is None or model == now:
+            return f"physics {next(iter(by_part))}"
+        return (
+            f"physics {next(iter(by_part))}, another model than the task's now (model {now}): "
+            "a rerun would give other numbers"
+        )
     return (
         f"MIXED PHYSICS ({R.describe_physics_mix(by_part, n_parts)}): the parts are not "
         "merged; run the odd parts again on one backend or redo the arm"

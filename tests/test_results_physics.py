@@ -146,7 +146,10 @@ def test_list_shows_the_physics_and_flags_a_mix(tmp_path):
     arm = _arm(n_runs=4)
     for p in (0, 1):
         _write_part(tmp_path, arm, p, 4, [p], "absent")
-    assert arm_status(arm, tmp_path) == f"2/4 parts done (0, 1), physics {_label('mjx', OLD)}"
+    status = arm_status(arm, tmp_path)
+    assert status.startswith(f"2/4 parts done (0, 1), physics {_label('mjx', OLD)}, another"), (
+        status
+    )
     _write_part(tmp_path, arm, 2, 4, [2], "c")
     status = arm_status(arm, tmp_path)
     assert status.startswith("3/4 parts done (0, 1, 2), MIXED PHYSICS (")
@@ -330,3 +333,17 @@ def test_checkpoint_of_another_model_is_ignored(tmp_path, saved, current, legacy
     assert ck.resumed_from == (2 if resumed else 0), logs
     if not resumed:
         assert "model:" in logs[0] and "ignored" in logs[0], logs
+
+
+def test_list_says_when_the_recorded_model_is_not_the_tasks_now(tmp_path):
+    arm = _arm(n_runs=2)
+    for p in (0, 1):
+        _write_part(tmp_path, arm, p, 2, [p], "absent")  # the earlier model, on MJX
+    assert arm_status(arm, tmp_path) == (
+        f"done (2 hosts), physics {_label('mjx', OLD)}, another model than the task's now "
+        f"(model {NOW['mjx']}): a rerun would give other numbers"
+    )
+    now = _arm(n_runs=2)._replace(arm="b")
+    for p in (0, 1):
+        _write_part(tmp_path, now, p, 2, [p], "c")  # the model the task builds now
+    assert arm_status(now, tmp_path) == f"done (2 hosts), physics {_label('c', NOW)}"
