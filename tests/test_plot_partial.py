@@ -53,8 +53,9 @@ def test_partial_figures_only_with_the_flag(tmp_path):
     logs: list[str] = []
     assert P.draw_figures(res, figs, ["fig5"], cfgs, log=logs.append) == {"fig5": []}
     assert "skipped, no results" in logs[-1]
-    written = P.draw_figures(res, figs, ["fig5", "fig6"], cfgs, partial=True, log=logs.append)
-    assert written == {n: P.figure_paths([n], figs) for n in ("fig5", "fig6")}
+    names = ["fig5", "fig6_until_reached"]  # the Fig. 6 drawn from fig5's runs
+    written = P.draw_figures(res, figs, names, cfgs, partial=True, log=logs.append)
+    assert written == {n: P.figure_paths([n], figs) for n in names}
     assert all(p.stat().st_size > 0 for paths in written.values() for p in paths)
 
 
