@@ -64,6 +64,7 @@ def test_paced_without_a_block_owed_leaves_the_agent_untrained():
     )
 
 
+@pytest.mark.slow  # compiles two programs; vmap = loop holds trainer-wide (test_ddpg_toy)
 def test_paced_vmap_equals_loop_and_is_deterministic():
     # the block loop has a per-run trip count; under vmap it must still give each run its own
     cfg = toy_config(updates_per_step=0.5, post_explore=1.0)

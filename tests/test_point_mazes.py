@@ -592,6 +592,11 @@ def test_train_traces_with_the_defaults(name):
     assert m["visit_counts"].shape[-2:] == (233, 233) and m["success"].shape == (50,)
 
 
+# One maze in the default tier: the other's training differs only in its layout, whose physics
+# and walls the tests above check step by step.
+@pytest.mark.parametrize(
+    "name", ["Point4Rooms-v1", pytest.param("PointLongCorridor-v1", marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize("physics", _C_AND_MJX)
 def test_train_runs_a_tiny_budget(name, physics):
     """``pe_jax.train`` on a tiny budget (:data:`TINY`) on both backends: the budget is spent,

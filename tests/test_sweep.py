@@ -385,6 +385,7 @@ def test_cpu_devices_option_errors():
     assert S.parse_args(["--cpu-devices", "2"]).cpu_devices == 2
 
 
+@pytest.mark.slow  # two fresh sweep processes; sharding itself: test_sharding, test_checkpoint
 def test_cpu_devices_shards_an_arm_over_forced_cpu_devices(tmp_path):
     """``--cpu-devices 2`` (a fresh process) splits the CPU into 2 devices, says so in the
     results file, runs a tabular arm on one of them and gives the same numbers as one device."""
