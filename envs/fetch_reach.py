@@ -42,6 +42,10 @@ unmodified, on the MuJoCo C engine from inside ``jit`` (one batched ``jax.pure_c
 step, float64 state carried exactly, :mod:`envs.mujoco_c`): one step from a reference state
 gives the reference's next ``qpos`` to the last bit, contacts included; ``"auto"`` (default)
 is C on the CPU and MJX on accelerators. ``impl=`` is MJX's and implies ``physics="mjx"``.
+MJX-Warp (``impl="warp"``, NVIDIA GPUs; the CPU too, slowly) sizes its contact and constraint
+buffers with :func:`warp_buffer_sizes` for each batch it steps (:func:`over_copies`), carries
+:class:`WarpData` as the state, and gives each step the velocities of its own state
+(:meth:`FetchReach._warp_velocities`).
 
 The start state is deterministic and computed once, at construction, on the CPU with plain
 MuJoCo and the unmodified reference model, exactly as the reference's ``_env_setup``: slides
@@ -54,7 +58,10 @@ set to ``(0.4049, 0.48, 0)``, mocap welds reset, the mocap placed at
 # ruff: noqa: E402  (mujoco.mjx is imported after envs.mjx_import silences its Warp notices)
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -67,8 +74,10 @@ from envs.mjx_import import import_mjx
 import_mjx()
 
 from brax.envs.base import Env, State
+from flax import struct
 from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
+from mujoco.mjx._src.smooth import com_vel as mjx_com_vel
 from mujoco.mjx._src.support import jac_dot
 
 from envs import mujoco_c
@@ -96,6 +105,182 @@ BASE_GEOM = "robot0:base_link"
 CONTACT_CHOICES = ("reduced", "none", "all")
 BASE_SPHERE_RADIUS = 0.01
 EVAL_GRID = 5
+
+
+# --- MJX-Warp: buffer sizes and the per-copy state -------------------------------------------
+# Most contacts one geom pair gets from MuJoCo-Warp's primitive colliders (the contacts each
+# function of ``collision_primitive._PRIMITIVE_COLLISIONS`` writes), by sorted geom types.
+_G = mujoco.mjtGeom
+_PAIR_CONTACTS = {
+    (int(a), int(b)): n
+    for (a, b), n in {
+        (_G.mjGEOM_PLANE, _G.mjGEOM_SPHERE): 1,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_CAPSULE): 2,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID): 1,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_CYLINDER): 4,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_BOX): 8,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_MESH): 4,
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_SPHERE): 1,
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_CAPSULE): 1,
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_CYLINDER): 1,
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_BOX): 1,
+        (_G.mjGEOM_CAPSULE, _G.mjGEOM_CAPSULE): 2,
+        (_G.mjGEOM_CAPSULE, _G.mjGEOM_BOX): 2,
+        (_G.mjGEOM_BOX, _G.mjGEOM_BOX): 8,
+    }.items()
+}
+# Other pairs of these types go through convex collision (GJK/EPA): one contact, up to four
+# with multi-point convex collision (``multicontact``; on unless mjDSBL_MULTICCD).
+_CONVEX = {
+    int(g)
+    for g in (
+        _G.mjGEOM_SPHERE,
+        _G.mjGEOM_CAPSULE,
+        _G.mjGEOM_ELLIPSOID,
+        _G.mjGEOM_CYLINDER,
+        _G.mjGEOM_BOX,
+        _G.mjGEOM_MESH,
+    )
+}
+
+
+def contact_pairs(model: mujoco.MjModel) -> list[tuple[int, int]]:
+    """The geom pairs ``(g1, g2)``, ``g1 < g2``, that collision detection tests.
+
+    MuJoCo's filter as MuJoCo-Warp applies it (``io.put_model``): ``contype``/``conaffinity``
+    bits that match, geoms on different weld bodies that are not both without dofs, not
+    parent and child (unless ``mjDSBL_FILTERPARENT``), bodies not excluded; and every
+    explicit ``<pair>``. None when contacts or constraints are disabled.
+    """
+    dsbl = mujoco.mjtDisableBit
+    if model.opt.disableflags & (int(dsbl.mjDSBL_CONTACT) | int(dsbl.mjDSBL_CONSTRAINT)):
+        return []
+    g1, g2 = np.triu_indices(model.ngeom, k=1)
+    b1, b2 = model.geom_bodyid[g1], model.geom_bodyid[g2]
+    w1, w2 = model.body_weldid[b1], model.body_weldid[b2]
+    p1, p2 = model.body_weldid[model.body_parentid[w1]], model.body_weldid[model.body_parentid[w2]]
+    filterparent = not model.opt.disableflags & int(dsbl.mjDSBL_FILTERPARENT)
+    bits = (model.geom_contype[g1] & model.geom_conaffinity[g2]) | (
+        model.geom_contype[g2] & model.geom_conaffinity[g1]
+    )
+    keep = (
+        (bits != 0)
+        & (w1 != w2)
+        & ~((model.body_dofnum[w1] == 0) & (model.body_dofnum[w2] == 0))
+        & ~(filterparent & (w1 != 0) & (w2 != 0) & ((w1 == p2) | (w2 == p1)))
+        & ~np.isin((b1 << 16) + b2, model.exclude_signature)
+    )
+    pairs = {(int(a), int(b)) for a, b in zip(g1[keep], g2[keep])}
+    pairs |= {(min(a, b), max(a, b)) for a, b in zip(model.pair_geom1, model.pair_geom2)}
+    return sorted((int(a), int(b)) for a, b in pairs)
+
+
+def warp_buffer_sizes(model: mujoco.MjModel) -> tuple[int, int]:
+    """``(contacts, constraint rows)``: the most one copy of ``model`` can have in MuJoCo-Warp.
+
+    MuJoCo-Warp allocates its buffers ahead: ``naconmax`` contacts for all copies of a batch
+    together (``mjx.put_data(naconmax=...)``) and ``njmax`` constraint rows for each copy
+    (``njmax=``); what does not fit is dropped (an overflow notice), and the physics is wrong.
+    The bound: each pair of :func:`contact_pairs` at the most contacts its collider writes
+    (box–box 8, plane–box 8, plane–sphere 1, ...; other convex pairs 4, or 1 with
+    ``mjDSBL_MULTICCD``; height fields and SDFs ``mjMAXCONPAIR``), and the rows of every
+    equality (connect 3, weld 6, the others 1), limited joint or tendon, dof or tendon with
+    friction loss, and of those contacts (pyramidal cone ``2 (condim - 1)``, 1 for condim 1;
+    elliptic ``condim``; the pair's ``condim`` the larger of its geoms', or the ``<pair>``'s).
+    """
+    multiccd = not model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
+    pyramidal = int(model.opt.cone) == int(mujoco.mjtCone.mjCONE_PYRAMIDAL)
+    pair_dim = {
+        (min(int(a), int(b)), max(int(a), int(b))): int(d)
+        for a, b, d in zip(model.pair_geom1, model.pair_geom2, model.pair_dim)
+    }
+    ncon = rows = 0
+    for g1, g2 in contact_pairs(model):
+        types = tuple(sorted((int(model.geom_type[g1]), int(model.geom_type[g2]))))
+        if types in _PAIR_CONTACTS:
+            n = _PAIR_CONTACTS[types]
+        elif types[0] in _CONVEX and types[1] in _CONVEX:
+            n = 4 if multiccd else 1
+        else:
+            n = int(mujoco.mjMAXCONPAIR)
+        dim = pair_dim.get((g1, g2), max(int(model.geom_condim[g1]), int(model.geom_condim[g2])))
+        ncon += n
+        rows += n * (max(1, 2 * (dim - 1)) if pyramidal else dim)
+    if model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
+        return ncon, 0
+    eq_rows = {int(mujoco.mjtEq.mjEQ_CONNECT): 3, int(mujoco.mjtEq.mjEQ_WELD): 6}
+    rows += sum(eq_rows.get(int(t), 1) for t in model.eq_type)
+    rows += int(np.sum(model.jnt_limited)) + int(np.sum(model.tendon_limited))
+    rows += int(np.sum(model.dof_frictionloss > 0)) + int(np.sum(model.tendon_frictionloss > 0))
+    return ncon, rows
+
+
+@struct.dataclass
+class WarpData:
+    """Physics state of one copy on MJX-Warp (``impl="warp"``): the task state's
+    ``pipeline_state``.
+
+    MJX-Warp's ``mjx.Data`` holds, beside each copy's arrays, buffers that all copies of a
+    batch share (the contacts, ``naconmax`` long for the whole batch, and their counters):
+    those cannot be batched, selected or carried by ``vmap`` like the rest, and their size
+    depends on the batch. The state is therefore what the next step reads: the MuJoCo state
+    (``time``, ``qpos``, ``qvel``, ``act``, ``qacc_warmstart``, the mocap pose) and the body
+    poses of the last kinematics (``xpos``, ``xquat``: the next mocap reset reads the
+    gripper's), every leaf one copy's. Each step rebuilds the batch's ``mjx.Data`` from it
+    (:func:`over_copies`), the shared buffers sized for that batch.
+    """
+
+    time: jax.Array
+    qpos: jax.Array
+    qvel: jax.Array
+    act: jax.Array
+    qacc_warmstart: jax.Array
+    mocap_pos: jax.Array
+    mocap_quat: jax.Array
+    xpos: jax.Array
+    xquat: jax.Array
+
+    @classmethod
+    def of(cls, d: mjx.Data) -> WarpData:
+        """The state fields of an ``mjx.Data``."""
+        return cls(**{f.name: getattr(d, f.name) for f in dataclasses.fields(cls)})
+
+    def into(self, d: mjx.Data) -> mjx.Data:
+        """``d`` with these state fields."""
+        return d.replace(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
+
+
+def over_copies(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn(n, state, *args)`` of a batch, as a function of one copy that can be ``vmap``-ed.
+
+    ``fn`` takes ``n`` and arguments whose leaves have one leading axis of ``n`` copies
+    (``state`` a :class:`WarpData`) and returns outputs with that axis. The result takes the
+    arguments of one copy, and under ``vmap`` (nested, inside batched loops) a
+    ``custom_vmap`` rule turns the axis of each enclosing ``vmap`` into an explicit leading
+    axis (unbatched arguments broadcast), so that ``fn`` runs once on the whole batch, ``n``
+    the product of the batch sizes: known when the program is traced, which is what sizes
+    MJX-Warp's shared contact buffers.
+    """
+
+    def batch(state: WarpData, *args: Any) -> Any:
+        lead = state.time.shape  # time is a scalar of each copy
+        n = math.prod(lead)
+        flat = jax.tree.map(lambda x: x.reshape((n, *x.shape[len(lead) :])), (state, args))
+        out = fn(n, flat[0], *flat[1])
+        return jax.tree.map(lambda x: x.reshape((*lead, *x.shape[1:])), out)
+
+    batched = jax.custom_batching.custom_vmap(batch)
+
+    @batched.def_vmap
+    def rule(axis_size: int, in_batched: list, *args: Any) -> tuple[Any, Any]:
+        def front(x: jax.Array, b: bool) -> jax.Array:
+            return x if b else jnp.broadcast_to(x, (axis_size, *x.shape))
+
+        args = [jax.tree.map(front, a, b) for a, b in zip(args, in_batched)]
+        out = batched(*args)  # under an enclosing vmap this is the rule again
+        return out, jax.tree.map(lambda _: True, out)
+
+    return batched
 
 
 def reference_xml_path() -> str:
@@ -300,7 +485,8 @@ def weld_jdotv(m: mjx.Model, d: mjx.Data, body1: int, body2: int, relquat, torqu
 class FetchReach(Env):
     """``FetchReach-v4`` as a Brax ``Env`` on MJX (see the module docstring for the dynamics).
 
-    ``state.pipeline_state`` is the :class:`mujoco.mjx.Data`; ``state.info`` holds
+    ``state.pipeline_state`` is the :class:`mujoco.mjx.Data` (on MJX-Warp, ``impl="warp"``,
+    its state fields: :class:`WarpData`); ``state.info`` holds
     ``achieved_goal`` (3,), ``desired_goal`` (3,), ``step_count`` () int32, ``terminated``,
     ``truncated`` and ``success`` () bool.
     """
@@ -414,10 +600,80 @@ class FetchReach(Env):
         """MJX model and start data on the device."""
         impl = "jax" if impl is None else impl
         self.impl = impl
+        if impl == "warp":
+            self._build_warp(data)
+            return
         self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
         self._setup_weld(self.mj_model)
         self._data0 = mjx.put_data(self.mj_model, data, impl=impl)
         self._float = self._data0.qpos.dtype  # float32 unless jax_enable_x64
+
+    def _build_warp(self, data: mujoco.MjData) -> None:
+        """MJX-Warp model, buffer sizes (:func:`warp_buffer_sizes`) and start state.
+
+        The solver's iteration caps (``iterations``, ``ls_iterations``) are this task's
+        choice, so MuJoCo-Warp's notices that a cap was reached are turned off; its overflow
+        notices stay on.
+        """
+        from mujoco.mjx.third_party.mujoco_warp import OverflowType
+
+        model = mjx.put_model(self.mj_model, impl="warp")
+        quiet = int(OverflowType.ITERATIONS) | int(OverflowType.LS_ITERATIONS)
+        opt = model.opt._impl
+        opt = opt.replace(warn_overflow=int(opt.warn_overflow) & ~quiet)
+        self.mjx_model = model.replace(opt=model.opt.replace(_impl=opt))
+        self._setup_weld(self.mj_model)
+        ncon, njmax = warp_buffer_sizes(self.mj_model)
+        #: Contacts (of the shared buffer, per copy) and constraint rows of one copy.
+        self.warp_ncon = max(ncon, int(data.ncon), 1)
+        self.warp_njmax = max(njmax, int(data.nefc), 1)
+        self._warp_data1 = mjx.put_data(
+            self.mj_model, data, impl="warp", naconmax=self.warp_ncon, njmax=self.warp_njmax
+        )
+        self._data0 = WarpData.of(self._warp_data1)
+        self._float = self._data0.qpos.dtype
+        # MJX's JAX model and data, for com_vel only (_warp_velocities).
+        self._jax_model = mjx.put_model(self.mj_model, impl="jax")
+        self._jax_data0 = mjx.put_data(self.mj_model, data, impl="jax")
+        self._warp_step = over_copies(self._warp_step_batch)
+        self._warp_kinematics = over_copies(self._warp_kinematics_batch)
+
+    def warp_data(self, n: int) -> mjx.Data:
+        """MJX-Warp ``mjx.Data`` for a batch of ``n`` copies, unbatched: each copy's arrays
+        those of the start state, the shared contact buffers (``naconmax = n ·``
+        :attr:`warp_ncon`) empty, as ``mjx.put_data`` pads them (traced, no constants)."""
+        d = self._warp_data1
+        impl = d._impl
+        nacon = n * self.warp_ncon
+        fill = {"contact__efc_address": -1, "contact__type": 1}
+        new: dict[str, Any] = {"naconmax": nacon, "naccdmax": nacon}
+        for f in dataclasses.fields(impl):
+            x = getattr(impl, f.name)
+            if f.name.startswith("contact__") and x.shape[:1] == (impl.naconmax,):
+                new[f.name] = jnp.full((nacon, *x.shape[1:]), fill.get(f.name, 0), x.dtype)
+        new["nacon"] = jnp.zeros_like(impl.nacon)
+        new["ncollision"] = jnp.zeros_like(impl.ncollision)
+        return d.replace(_impl=impl.replace(**new))
+
+    def _warp_step_batch(self, n: int, w: WarpData, action: jax.Array):
+        """:meth:`step`'s physics for ``n`` copies (leading axis): ``(WarpData, obs)``."""
+        shared = self.warp_data(n)
+
+        def one(w: WarpData, a: jax.Array):
+            d = self._advance(w.into(shared), a)
+            return WarpData.of(d), self._obs(d)
+
+        return jax.vmap(one)(w, action)
+
+    def _warp_kinematics_batch(self, n: int, w: WarpData):
+        """Kinematics and ``com_pos`` of ``n`` copies (leading axis): ``(WarpData, obs)``."""
+        m, shared = self.mjx_model, self.warp_data(n)
+
+        def one(w: WarpData):
+            d = mjx.com_pos(m, mjx.kinematics(m, w.into(shared)))
+            return WarpData.of(d), self._obs(d)
+
+        return jax.vmap(one)(w)
 
     def _setup_weld(self, mj_model: mujoco.MjModel) -> None:
         """Static facts of the single mocap weld, checked against what :func:`weld_jdotv` needs."""
@@ -544,6 +800,19 @@ class FetchReach(Env):
           step_count: the step counter of the injected state.
         """
         m = self.mjx_model
+        if self.impl == "warp":
+            w = self._data0.replace(
+                qpos=jnp.asarray(qpos, self._float),
+                qvel=jnp.asarray(qvel, self._float),
+                qacc_warmstart=(
+                    jnp.zeros_like(self._data0.qacc_warmstart)
+                    if qacc_warmstart is None
+                    else jnp.asarray(qacc_warmstart, self._float)
+                ),
+            )
+            w, obs = self._warp_kinematics(w)
+            goal = jnp.asarray(goal, self._float)
+            return self._state(w, obs, goal, jnp.asarray(step_count, jnp.int32))
         d = self._data0.replace(
             qpos=jnp.asarray(qpos, self._float),
             qvel=jnp.asarray(qvel, self._float),
@@ -593,9 +862,12 @@ class FetchReach(Env):
 
         The JAX implementation runs MJX's stages one by one and, between velocity and
         acceleration stages, subtracts :func:`weld_jdotv` from the weld rows of ``efc_aref``,
-        as MuJoCo's C engine does; MJX-Warp (``impl="warp"``) uses ``mjx.step`` unchanged.
+        as MuJoCo's C engine does; MJX-Warp (``impl="warp"``) runs ``mjx.step`` on ``d`` with
+        the velocities of its own state (:meth:`_warp_velocities`).
         """
         m = self.mjx_model
+        if self.impl == "warp":
+            return mjx.step(m, self._warp_velocities(d))
         if self.impl != "jax":
             return mjx.step(m, d)
         with plain_cholesky():  # no LAPACK potrf on the CPU: see envs.mjx_linalg
@@ -611,10 +883,39 @@ class FetchReach(Env):
             d = mjx.solve(m, d)
             return mjx.euler(m, d)
 
-    def step(self, state: State, action: jax.Array) -> State:
-        """One FetchReach step: mocap update, 20 substeps, finger reset, observation."""
+    def _warp_velocities(self, d: mjx.Data) -> mjx.Data:
+        """``d`` after kinematics and ``com_pos``, with ``cvel`` and ``cdof_dot`` of its own
+        ``qpos`` and ``qvel`` (MJX's JAX ``com_vel``).
+
+        MuJoCo-Warp's step builds the weld rows' reference acceleration (their ``J̇v`` term)
+        in its position stage, from the ``cvel`` and ``cdof_dot`` that ``d`` holds: those of
+        the step before (of the start state, right after :func:`over_copies` rebuilt the
+        data). The C engine computes them first (``mj_comVel`` before
+        ``mj_referenceConstraint``). With stale ones the gripper drifts from the reference by
+        about 1e-5 m per env step even without contacts (6e-4 m over an episode).
+        """
         m = self.mjx_model
-        d = state.pipeline_state
+        d = mjx.com_pos(m, mjx.kinematics(m, d))
+        v = mjx_com_vel(self._jax_model, self._jax_data0.replace(cdof=d.cdof, qvel=d.qvel))
+        return d.replace(cvel=v.cvel, cdof_dot=v.cdof_dot)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One FetchReach step: mocap update, 20 substeps, finger reset, observation.
+
+        On MJX-Warp the batch's ``mjx.Data`` is rebuilt from the :class:`WarpData` of its
+        copies, stepped, and reduced to their :class:`WarpData` again (:func:`over_copies`).
+        """
+        if self.impl == "warp":
+            w, obs = self._warp_step(state.pipeline_state, action)
+            step_count = state.info["step_count"] + 1
+            return self._state(w, obs, state.info["desired_goal"], step_count)
+        d = self._advance(state.pipeline_state, action)
+        step_count = state.info["step_count"] + 1
+        return self._state(d, self._obs(d), state.info["desired_goal"], step_count)
+
+    def _advance(self, d: mjx.Data, action: jax.Array) -> mjx.Data:
+        """The physics of :meth:`step` on one copy's ``mjx.Data``."""
+        m = self.mjx_model
         a = jnp.clip(action, -1.0, 1.0)
         # reset_mocap2body_xpos, then the position delta and the fixed rotation.
         mocap_pos = d.xpos[self._gripper] + POS_CTRL_SCALE * a[:3]
@@ -627,9 +928,7 @@ class FetchReach(Env):
         d, _ = jax.lax.scan(substep, d, None, length=N_SUBSTEPS)
         # _step_callback: blocked gripper, then mj_forward (kinematics is all the obs needs).
         d = d.replace(qpos=d.qpos.at[self._finger_qadr].set(0.0))
-        d = mjx.com_pos(m, mjx.kinematics(m, d))
-        step_count = state.info["step_count"] + 1
-        return self._state(d, self._obs(d), state.info["desired_goal"], step_count)
+        return mjx.com_pos(m, mjx.kinematics(m, d))
 
 
 def _grid_goals(low: jax.Array, high: jax.Array, n: int) -> jax.Array:
