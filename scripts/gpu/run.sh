@@ -6,15 +6,21 @@
 # Usage:  scripts/gpu/run.sh COMMAND [ARGS...]
 #
 # Here (the machine with the network):
-#   pack WHEEL_DIR [MIB]  split the wheels of WHEEL_DIR into bundles .wheels/c1, c2, ... of at
-#                         most MIB MiB each (default 50); a wheel too large for the space left
-#                         is cut into numbered parts; .wheels/SHA256SUMS lists the whole wheels
+#   site WHEEL_DIR DIR    install the wheels of WHEEL_DIR for CPython 3.12 on x86-64 into a
+#                         folder, leave out what the runs do not read, and write it to DIR as
+#                         two xz tar archives: site-1-mujoco.tar.xz (all but Warp) and
+#                         site-2-warp.tar.xz (warp-lang)
+#   pack DIR [MIB]        split the wheels and archives of DIR into bundles .wheels/c1, c2, ...
+#                         of at most MIB MiB each (default 50), smallest first; a file too large
+#                         for the space left is cut into numbered parts; .wheels/SHA256SUMS
+#                         lists the whole files
 #   snapshot [REV]        put `git archive REV` (default HEAD) of the code into .gpu/src
 #   check                 bash syntax, the bundles' sizes, and that the snapshot imports
 # There (the GPU machine), from the repository root:
 #   stage                 move what the carried bundles .wheels/c*/ hold into $STAGE
 #   install               join the staged parts, check them against SHA256SUMS, pip install
-#                         every complete wheel into $SITE (skipped when already installed)
+#                         every complete wheel into $SITE and unpack every complete archive
+#                         there (each skipped when already done)
 #   env                   GPU, Python and package versions into $OUT/env.txt
 #   bench NAME [ARGS...]  run a named benchmark (list: `run.sh names`), log in $OUT/NAME.log
 #   all NAME...           stage, install, env, then each NAME in turn (no ARGS)
@@ -44,14 +50,39 @@ die() { echo "run.sh: $*" >&2; exit 2; }
 
 # --- here -------------------------------------------------------------------------------------
 
+# What `site` leaves out: assets of other robots, MJX's test models, Warp's examples and tests,
+# and Warp's CPU compiler (MJX-Warp runs its kernels on the GPU, compiled there by NVRTC;
+# building the task needs no CPU kernel).
+SITE_PRUNE="gymnasium_robotics/envs/assets/adroit_hand gymnasium_robotics/envs/assets/kitchen_franka
+mujoco/mjx/test_data warp/examples warp/tests warp/bin/warp-clang.so"
+
+site() {
+  local wheels="${1:-}" dir="${2:-}" py="${SITE_PY:-python3}"
+  [ -d "$wheels" ] || die "site: WHEEL_DIR '$wheels' is not a folder"
+  [ -n "$dir" ] || die "site: DIR missing"
+  local tmp; tmp=$(mktemp -d) || die "site: mktemp failed"
+  "$py" -m pip install -q --no-deps --no-compile --only-binary=:all: --python-version 3.12 \
+    --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+    --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 --platform manylinux1_x86_64 \
+    --target "$tmp/site" "$wheels"/*.whl || { rm -rf "$tmp"; die "site: pip install failed"; }
+  local p; for p in $SITE_PRUNE; do rm -rf "${tmp:?}/site/$p"; done
+  mkdir -p "$dir" && rm -f "$dir"/site-*.tar.xz
+  (cd "$tmp/site" && tar -cf - --exclude=./warp --exclude='./warp_lang-*' . | xz -6 -T0) \
+    > "$dir/site-1-mujoco.tar.xz" || { rm -rf "$tmp"; die "site: archive failed"; }
+  (cd "$tmp/site" && tar -cf - ./warp ./warp_lang-*.dist-info | xz -6 -T0) \
+    > "$dir/site-2-warp.tar.xz" || { rm -rf "$tmp"; die "site: archive failed"; }
+  rm -rf "$tmp"
+  ls -l "$dir"/site-*.tar.xz
+}
+
 pack() {
   local dir="${1:-}" mib="${2:-50}"
-  [ -d "$dir" ] || die "pack: WHEEL_DIR '$dir' is not a folder"
+  [ -d "$dir" ] || die "pack: DIR '$dir' is not a folder"
   [[ "$mib" =~ ^[0-9]+$ ]] && [ "$mib" -ge 1 ] || die "pack: MIB must be a whole number >= 1, got '$mib'"
   local cap=$(( mib * 1024 * 1024 )) n=1 used=0 f name size off chunk part
   shopt -s nullglob
-  local wheels=("$dir"/*.whl)
-  [ ${#wheels[@]} -gt 0 ] || die "pack: no .whl files in '$dir'"
+  local wheels=("$dir"/*.whl "$dir"/*.tar.xz)
+  [ ${#wheels[@]} -gt 0 ] || die "pack: no .whl or .tar.xz files in '$dir'"
   rm -rf "$ROOT/.wheels" && mkdir -p "$ROOT/.wheels/c1"
   # Smaller wheels first, so that the bundles fill in order and the largest wheel is cut last.
   while read -r size f; do
@@ -68,7 +99,7 @@ pack() {
       off=$(( off + chunk )); used=$(( used + chunk ))
     done
   done < <(for f in "${wheels[@]}"; do echo "$(stat -c %s "$f") $f"; done | sort -n)
-  (cd "$dir" && sha256sum -- *.whl) > "$ROOT/.wheels/SHA256SUMS"
+  (cd "$dir" && for f in "${wheels[@]}"; do sha256sum -- "$(basename "$f")"; done) > "$ROOT/.wheels/SHA256SUMS"
   local c; for c in "$ROOT"/.wheels/c*; do cp "$ROOT/.wheels/SHA256SUMS" "$c/"; done
   du -sm "$ROOT"/.wheels/c* | sed 's|'"$ROOT"'/||'
 }
@@ -129,14 +160,33 @@ install() {
     fi
   done < "$STAGE/SHA256SUMS"
   [ ${#wheels[@]} -gt 0 ] || return 1
-  local want; want=$(for w in "${wheels[@]}"; do basename "$w"; done | sort | sha256sum | cut -c1-16)
-  if [ "$(cat "$SITE/.installed" 2> /dev/null)" = "$want" ]; then
-    say "install: ${#wheels[@]} wheels already in $SITE"
-  else
-    say "install: ${#wheels[@]} wheels into $SITE"
-    "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
-      --target "$SITE" "${wheels[@]}" || return 1
-    echo "$want" > "$SITE/.installed"
+  local archives=() whls=() w
+  for w in "${wheels[@]}"; do
+    case "$w" in *.tar.xz) archives+=("$w") ;; *) whls+=("$w") ;; esac
+  done
+  mkdir -p "$SITE"
+  for w in "${archives[@]}"; do
+    name=$(basename "$w")
+    if [ -f "$SITE/.unpacked-$name" ]; then
+      say "install: $name already in $SITE"
+    else
+      say "install: unpacking $name into $SITE"
+      # Python's lzma, not the xz command, which a bare machine may lack.
+      "$PY" -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.argv[1]), sys.stdout.buffer)' \
+        "$w" | tar -x -C "$SITE" || return 1
+      touch "$SITE/.unpacked-$name"
+    fi
+  done
+  if [ ${#whls[@]} -gt 0 ]; then
+    local want; want=$(for w in "${whls[@]}"; do basename "$w"; done | sort | sha256sum | cut -c1-16)
+    if [ "$(cat "$SITE/.installed" 2> /dev/null)" = "$want" ]; then
+      say "install: ${#whls[@]} wheels already in $SITE"
+    else
+      say "install: ${#whls[@]} wheels into $SITE"
+      "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+        --target "$SITE" "${whls[@]}" || return 1
+      echo "$want" > "$SITE/.installed"
+    fi
   fi
   [ "$missing" -eq 0 ] || echo "install: $missing wheels still incomplete"
   return 0
@@ -182,11 +232,11 @@ bench_cmd() {
     mjx-gpu)      echo "-m benchmarks.bench_mjx --gpu" ;;
     parity-warp)  echo "scripts/gpu/warp_parity.py --episodes 16 --json $OUT/parity-warp.json" ;;
     deep-jax)     echo "-m benchmarks.bench_deep --seeds 100 --epochs 10 --repeats 1 --json $OUT/deep-jax.json" ;;
-    deep-warp)    echo "$w benchmarks.bench_deep --seeds 100 --epochs 10 --repeats 1 --json $OUT/deep-warp.json" ;;
+    deep-warp)    echo "-m benchmarks.bench_deep --seeds 100 --epochs 10 --repeats 1 --impl warp --json $OUT/deep-warp.json" ;;
     deep2-jax)    echo "-m benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --json $OUT/deep2-jax.json" ;;
-    deep2-warp)   echo "$w benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --json $OUT/deep2-warp.json" ;;
+    deep2-warp)   echo "-m benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --impl warp --json $OUT/deep2-warp.json" ;;
     tests-fetch)  echo "-m pytest tests/test_fetch_reach.py -q -x -p no:cacheprovider" ;;
-    tests-fetch-warp) echo "scripts/gpu/with_options.py --option FetchReach-v4:impl=warp -m pytest tests/test_fetch_reach.py -q -rA -p no:cacheprovider" ;;
+    tests-fetch-warp) echo "$w pytest tests/test_fetch_reach.py -k mjx -q -rA -p no:cacheprovider" ;;
     *) return 1 ;;
   esac
 }
@@ -209,6 +259,7 @@ bench() {
 
 cmd="${1:-}"; shift || true
 case "$cmd" in
+  site) site "$@" ;;
   pack) pack "$@" ;;
   snapshot) snapshot "$@" ;;
   check) check ;;
