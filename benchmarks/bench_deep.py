@@ -6,7 +6,7 @@ Usage::
                                      [--physics auto|mjx|c] [--impl jax|warp]
                                      [--breakdown] [--json PATH]
 
-``--seeds 100`` on a GPU gives the issue's 100-seed row; ``--breakdown`` adds rows timing
+``--seeds 100`` on a GPU gives the 100-seed row; ``--breakdown`` adds rows timing
 the pieces of one cycle separately (the vmapped rollout of the cycle's episodes, the cycle's
 gradient steps, one evaluation), to show where the time goes; ``--json`` writes the rows
 (fields of :data:`benchmarks.bench.FIELDS`) to a file. ``--physics`` picks the physics backend
@@ -26,10 +26,10 @@ evaluation set is off, as the reference has none). Seeds are vmapped in one comp
 
 Throughput = ``seeds × training env steps / run_s``. Baseline: the reference PyTorch
 implementation (TianhongDai/hindsight-experience-replay) takes about 5.8 s per epoch per seed
-on one core of this machine, as measured and given in issue 5; it is not rerun here, so
+on one core of a 2-core CPU like this one (measured once; it is not rerun here), so
 ``baseline_steps_per_s = 1000 / 5.8`` for every row (seeds run one after another) and ``ratio =
 steps_per_s / baseline_steps_per_s`` is the speed-up over running the seeds sequentially with
-the reference. Goals (issue 5): 10 seeds on this CPU in ≤ 290 s (ratio ≥ 2 for 10 epochs), 100
+the reference. Targets: 10 seeds on a 2-core CPU in ≤ 290 s (ratio ≥ 2 for 10 epochs), 100
 seeds on one GPU in ≤ 58 s.
 """
 
@@ -45,9 +45,11 @@ from pathlib import Path
 
 TASK = "FetchReach-v4"
 EPOCH_STEPS = 1000
-REFERENCE_S_PER_EPOCH = 5.8  # measured reference PyTorch time (issue 5), one seed, one core
+REFERENCE_S_PER_EPOCH = 5.8  # measured reference PyTorch time, one seed, one core
 BASELINE_STEPS_PER_S = EPOCH_STEPS / REFERENCE_S_PER_EPOCH
-BASELINE_NOTE = "baseline: reference PyTorch, 5.8 s/epoch/seed on one core (issue 5; not rerun)"
+BASELINE_NOTE = (
+    "baseline: reference PyTorch, 5.8 s/epoch/seed on one core (measured once, not rerun)"
+)
 
 
 PHYSICS = ("auto", "mjx", "c")
