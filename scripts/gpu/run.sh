@@ -1,6 +1,7 @@
 #!/bin/bash
-# GPU driver for pe_jax: carries the Python packages a GPU machine lacks as wheel bundles,
-# installs them there, and runs named benchmarks with their logs written to $OUT.
+# GPU driver for pe_jax: carries the Python packages a GPU machine lacks in bundles (archives
+# of an installed folder, or wheels), installs them there, and runs named benchmarks with
+# their logs written to $OUT.
 # See scripts/gpu/README.md for the wheels and the calls of a whole GPU run.
 #
 # Usage:  scripts/gpu/run.sh COMMAND [ARGS...]
@@ -27,7 +28,7 @@
 #
 # Environment: OUT (log folder, default .gpu/out), STAGE (default .gpu/stage), SITE (default
 # .gpu/site), SRC (code to run, default .gpu/src when it exists, else the repository root),
-# LIMIT (seconds for all benchmarks of one call, default 540).
+# LIMIT (seconds for all benchmarks of one call, default 540), JAX_PLATFORMS (default cuda,cpu).
 set -u
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 # The script may run from a snapshot (.gpu/src/scripts/gpu): the repository root is then the
@@ -195,6 +196,8 @@ install() {
 setup_env() {
   export PYTHONPATH="$SRC:$SITE${PYTHONPATH:+:$PYTHONPATH}"
   export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+  # The GPU first: tests/conftest.py makes the CPU JAX's only platform unless this is set.
+  export JAX_PLATFORMS="${JAX_PLATFORMS:-cuda,cpu}"
   export JAX_COMPILATION_CACHE_DIR="${JAX_COMPILATION_CACHE_DIR:-$ROOT/.gpu/jax-cache}"
   export WARP_CACHE_PATH="${WARP_CACHE_PATH:-$ROOT/.gpu/warp-cache}"
   # Several GPUs of one host: NVLink multicast stays off.
@@ -272,5 +275,5 @@ case "$cmd" in
     stage; install || say "install incomplete"; env_report
     for n in "$@"; do bench "$n"; done
     say done ;;
-  *) sed -n '2,26p' "$0"; [ -z "$cmd" ] || die "unknown command '$cmd'"; exit 2 ;;
+  *) sed -n '2,31p' "$0"; [ -z "$cmd" ] || die "unknown command '$cmd'"; exit 2 ;;
 esac
