@@ -1,6 +1,6 @@
 """FetchReach on MJX-Warp (``impl="warp"``): buffer sizes, the per-copy state, batching.
 
-The sizes and the batching helper are checked on any CPU; the tests that build the task on
+The sizes and the batching function are checked on any CPU; the tests that build the task on
 MJX-Warp need the ``warp-lang`` package (MJX-Warp also runs on the CPU, slowly) and skip
 without it. Parity with the reference env runs on a GPU (``scripts/gpu/run.sh``:
 ``tests-fetch-warp``, ``parity-warp``).
