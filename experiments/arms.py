@@ -398,13 +398,14 @@ def _train(
         job.log(f"[ckpt] {job.name}: saved at {prog.describe()} ({job.ckpt_path})")
         prog.saved()
 
+    physics = _physics(arm, configs)
     ckpt = C.ArmCheckpoint(
         path=job.ckpt_path,
         every_s=checkpoint_every_s if checkpoint_every_s is not None else 0.0,
         identity={"spec_hash": job.h},
-        physics=_physics(arm, configs),
+        physics=physics,
         model=_model(arm, configs),
-        legacy_model=R.legacy_model(arm.task, _options(configs), _physics(arm, configs)),
+        legacy_model=R.legacy_model(arm.task, _options(configs), physics),
         log=lambda line: job.log(f"[ckpt] {job.name}: {line}"),
         on_save=_saved,
     )

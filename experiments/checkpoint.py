@@ -111,8 +111,10 @@ class ArmCheckpoint:
     @property
     def legacy(self) -> dict:
         """What a saved identity without an entry had (:func:`diff_identity`): the model of a
-        checkpoint written before the model fingerprint (``legacy_model``)."""
-        return {} if self.legacy_model is None else {R.MODEL_KEY: str(self.legacy_model)}
+        checkpoint written before the model fingerprint (``legacy_model``), beside
+        :data:`LEGACY_IDENTITY`."""
+        extra = {} if self.legacy_model is None else {R.MODEL_KEY: str(self.legacy_model)}
+        return {**LEGACY_IDENTITY, **extra}
 
     def say(self, line: str) -> None:
         """Send ``line`` to ``log`` (if any)."""
@@ -131,19 +133,21 @@ def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(R.to_jsonable(x), sort_keys=True))
 
 
+#: What a saved identity lacking an entry had: written before the MuJoCo tasks had the
+#: ``physics=`` option, a checkpoint was made on MJX (:data:`experiments.results.LEGACY_PHYSICS`).
+LEGACY_IDENTITY = {R.PHYSICS_KEY: R.LEGACY_PHYSICS}
+
+
 def diff_identity(saved: dict, current: dict, legacy: dict | None = None) -> str | None:
     """The first entry in which two identities differ, as ``"name: saved != current"``, or
     ``None`` when they are equal.
 
-    A ``saved`` identity without :data:`experiments.results.PHYSICS_KEY` compared with a
-    ``current`` one that has it was written before the MuJoCo tasks had the ``physics=``
-    option, on MJX: it counts as :data:`experiments.results.LEGACY_PHYSICS`. Likewise an entry
-    of ``legacy`` (``{name: value}``, e.g. :attr:`ArmCheckpoint.legacy`) that ``current`` has
-    and ``saved`` lacks counts as that value."""
+    An entry of ``legacy`` (``{name: value}``; default :data:`LEGACY_IDENTITY`, e.g.
+    :attr:`ArmCheckpoint.legacy`) that ``current`` has and ``saved`` lacks counts as that
+    value: a ``saved`` identity without :data:`experiments.results.PHYSICS_KEY` was written
+    before the MuJoCo tasks had the ``physics=`` option, on MJX."""
     saved, current = _jsonable(saved), _jsonable(current)
-    if R.PHYSICS_KEY in current and R.PHYSICS_KEY not in saved:
-        saved[R.PHYSICS_KEY] = R.LEGACY_PHYSICS  # made when MJX was the only MuJoCo engine
-    for name, value in _jsonable(legacy or {}).items():
+    for name, value in _jsonable(LEGACY_IDENTITY if legacy is None else legacy).items():
         if name in current and name not in saved:
             saved[name] = value
     return _diff(saved, current)

@@ -106,11 +106,9 @@ def _ignored_checkpoint(path: Path, h: str) -> str:
 def _model_now(arm: ArmSpec, physics: str | None) -> str | None:
     """The fingerprint of the model the arm's task builds now with its first run's
     ``task_options`` on the backend ``physics`` of its files (``None``: no model)."""
-    opts = dict(R._options_key((arm.overrides[0] if arm.overrides else {}).get("task_options")))
-    if physics in ("c", "mjx") and opts.get("physics", "auto") == "auto":
-        opts["physics"] = physics
+    options = (arm.overrides[0] if arm.overrides else {}).get("task_options")
     try:
-        return R.task_model(arm.task, tuple(sorted(opts.items())))
+        return R.model_on(arm.task, options, physics)
     except (TypeError, ValueError):
         return None
 

@@ -358,22 +358,36 @@ def task_model(task: str, task_options: Any = ()) -> str | None:
     return _built_model(task, _options_key(task_options))
 
 
+def _on_backend(task_options: Any, physics: str | None) -> dict[str, Any]:
+    """``task_options`` as a dict, with ``physics`` (``"c"`` or ``"mjx"``) where they leave
+    the backend to ``"auto"``."""
+    opts = dict(_options_key(task_options))
+    if opts.get("physics", "auto") == "auto" and physics in ("c", "mjx"):
+        opts["physics"] = physics
+    return opts
+
+
+def model_on(task: str, task_options: Any, physics: str | None) -> str | None:
+    """:func:`task_model` of ``task`` with ``task_options`` on the backend ``physics`` (where
+    the options leave it to ``"auto"``): the model a file recorded on that backend would have
+    if it were made here."""
+    return task_model(task, tuple(sorted(_on_backend(task_options, physics).items())))
+
+
 def run_model(meta: dict[str, Any]) -> str | None:
     """The model fingerprint of the arm described by results ``meta`` (its ``spec.task`` and
-    its runs' ``configs[*].task_options``, with the backend of its :data:`PHYSICS_KEY` where
-    the options leave it to ``"auto"``) as built in this process (:func:`task_model`); runs
-    whose options build different models give them joined by ``+``."""
+    its runs' ``configs[*].task_options`` on the backend of its :data:`PHYSICS_KEY`) as built
+    in this process (:func:`model_on`); runs whose options build different models give them
+    joined by ``+``."""
     task = (meta.get("spec") or {}).get("task")
     if not isinstance(task, str) or not _takes_physics(task):
         return None
     physics = meta.get(PHYSICS_KEY)
     configs = meta.get("configs") or [{}]
-    found = set()
-    for c in configs:
-        opts = dict(_options_key(c.get("task_options") if isinstance(c, dict) else ()))
-        if opts.get("physics", "auto") == "auto" and physics in ("c", "mjx"):
-            opts["physics"] = physics
-        found.add(str(task_model(task, tuple(sorted(opts.items())))))
+    found = {
+        str(model_on(task, c.get("task_options") if isinstance(c, dict) else (), physics))
+        for c in configs
+    }
     return "+".join(sorted(found))
 
 
@@ -389,18 +403,15 @@ def legacy_model(task: str, task_options: Any = (), physics: str | None = None) 
 @functools.cache
 def _legacy_model(task: str, options: tuple, physics: str | None) -> str | None:
     opts = dict(options)
-    if physics is not None:
-        opts["physics"] = physics
     for name, value in LEGACY_MODEL_OPTIONS:
-        trial = {**opts, name: value}
         if name in opts:
             continue
         try:  # which options a task takes is its builder's to say
-            task_model(task, tuple(sorted(trial.items())))
+            model_on(task, {**opts, name: value}.items(), physics)
         except (TypeError, ValueError):
             continue
-        opts = trial
-    return task_model(task, tuple(sorted(opts.items())))
+        opts[name] = value
+    return model_on(task, opts.items(), physics)
 
 
 def recorded_model(meta: dict[str, Any]) -> str | None:
@@ -621,8 +632,8 @@ def check_same_physics(parts: list[Results]) -> tuple[str | None, str | None]:
     """
     by_part = physics_by_part(parts)
     if len(by_part) <= 1:
-        return (recorded_physics(parts[0].meta), recorded_model(parts[0].meta)) if parts else (
-            None, None)  # fmt: skip
+        first = parts[0].meta if parts else {}
+        return recorded_physics(first), recorded_model(first)
     n = parts[0].meta.get("host", {}).get("count")
     first = next(iter(by_part))
     raise Invalid(
