@@ -27,7 +27,14 @@ import envs  # noqa: F401
 from experiments import checkpoint as C
 from experiments import distributed
 from experiments import results as R
-from experiments.parts import parts_done, physics_clash, shard_runs, shard_suffix, whole_arm_done
+from experiments.parts import (
+    finished_on_disk,
+    parts_done,
+    physics_clash,
+    shard_runs,
+    shard_suffix,
+    whole_arm_done,
+)
 from experiments.progress import ArmProgress, SweepClock
 from experiments.specs import ArmSpec
 from experiments.stats import mean_and_se
@@ -218,6 +225,8 @@ def _run_one_locked(
     checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
     shard: tuple[int, int] | None = None,
     sweep: SweepClock | None = None,
+    tabular_device: str = "cpu",
+    deadline: float | None = None,
 ) -> ArmOutcome:
     """Run one arm unless a finished, valid results file for the same spec exists.
 
@@ -270,7 +279,8 @@ def _run_one_locked(
         mine = shard_runs(arm.n_runs, shard)
         configs, keys = [configs[i] for i in mine], keys[mine]
     metrics, timer, ckpt, mesh = _train(job, configs, keys, runner, progress,
-                                        checkpoint_every_s, sweep)  # fmt: skip
+                                        checkpoint_every_s, sweep,
+                                        arm_mesh(configs, tabular_device), deadline)  # fmt: skip
     timing = timer()
     idx = _local_runs(arm.n_runs) if mine is None else mine  # this host's or part's runs
     arrays, other = _results_arrays(arm, configs, metrics, idx)
@@ -381,8 +391,11 @@ def _train(
     progress: bool,
     checkpoint_every_s: float | None,
     sweep: SweepClock | None,
+    mesh: Any = None,
+    deadline: float | None = None,
 ) -> tuple[dict, _PartTimer, C.ArmCheckpoint, Any]:
-    """Run the job's runs with progress and checkpoints: ``(metrics, timer, checkpoint,
+    """Run the job's runs on ``mesh`` (``None``: the runner's default) with progress and
+    checkpoints, stopping at ``deadline`` (:func:`run_sweep`): ``(metrics, timer, checkpoint,
     mesh)``. An interrupted run says where its checkpoint is and re-raises."""
     arm, num_evals = job.arm, int(configs[0].num_evals)
     prog = ArmProgress(
@@ -408,6 +421,7 @@ def _train(
         legacy_model=R.legacy_model(arm.task, _options(configs), physics),
         log=lambda line: job.log(f"[ckpt] {job.name}: {line}"),
         on_save=_saved,
+        deadline=deadline if checkpoint_every_s is not None else None,
     )
     timer = _PartTimer(ckpt)
 
@@ -419,13 +433,17 @@ def _train(
 
     ckpt.extra = timer
     kwargs: dict[str, Any] = {"checkpoint": ckpt} if checkpoint_every_s is not None else {}
-    mesh = arm_mesh(configs)
     if mesh is not None:
         kwargs["mesh"] = mesh
     try:
         metrics = runner(
             configs, keys, chunk_evals=chunk_evals(num_evals), progress=_progress, **kwargs
         )
+    except C.TimeLimit:
+        part = C.peek(job.ckpt_path, job.h)
+        at = f"at {part[0]}/{part[1]} evaluations " if part is not None else ""
+        job.log(f"[time limit] {job.name}: stopped, checkpoint {at}kept ({job.ckpt_path})")
+        raise
     except BaseException:
         part = C.peek(job.ckpt_path, job.h) if kwargs else None
         if part is not None:
@@ -529,29 +547,55 @@ def _log_finished(
             log(f"[shard] {arm.name}: parts {', '.join(f'{q}/{shard[1]}' for q in left)} left")
 
 
-def arm_mesh(configs: Sequence[Any]):
+#: ``tabular_device`` choices of :func:`arm_mesh` (the sweep's ``--tabular-device``).
+TABULAR_DEVICES = ("cpu", "default")
+
+
+def arm_mesh(configs: Sequence[Any], tabular_device: str = "cpu"):
     """The mesh an arm runs on, or ``None`` for the runner's default (every device).
 
-    A tabular (gridworld) arm on a CPU split into several XLA devices (``--cpu-devices``) runs
-    on the first device alone: its steps are tiny kernels, and sharded over forced host
-    devices they ran more than 10x slower (Fig. 3's FourRooms PE on: 180 s on one device, an
-    estimated 40 min on two; results are the same bit for bit either way). Deep arms, GPUs and
-    multi-host clusters keep every device.
+    Tabular (gridworld) arms run on one CPU device wherever there is a choice
+    (``tabular_device="cpu"``, the default); ``"default"`` keeps them on the runner's default
+    mesh. Their steps are tiny kernels chained by data-dependent loops, so:
+
+    * on a CPU split into several XLA devices (``--cpu-devices``) they run on the first one
+      alone (sharded over forced host devices they ran more than 10x slower: Fig. 3's
+      FourRooms PE on, 180 s on one device, an estimated 40 min on two);
+    * on a GPU machine whose process also has JAX's CPU backend (``JAX_PLATFORMS=cuda,cpu``,
+      as ``--device gpu`` sets) they run on the host CPU: on one H200 a FourRooms arm took
+      about 14 min against 62.6 s on a 2-core CPU (``docs/benchmarks.md``).
+
+    Results are the same bit for bit on one or several CPU devices; a gridworld arm on the GPU
+    gives other float round-off. Deep arms and multi-host clusters keep every device.
+
+    Raises:
+      ValueError: ``tabular_device`` not in :data:`TABULAR_DEVICES`.
     """
+    if tabular_device not in TABULAR_DEVICES:
+        raise ValueError(f"tabular_device must be one of {TABULAR_DEVICES}, got {tabular_device!r}")
     try:
         from pe_jax.config_tabular import TabularConfig
     except ImportError:  # pragma: no cover - the sweep without the package
         return None
-    if not configs or not isinstance(configs[0], TabularConfig):
+    if tabular_device == "default" or not configs or not isinstance(configs[0], TabularConfig):
+        return None
+    if distributed.process_count() > 1:
         return None
     devices = distributed.global_devices()
-    if len(devices) < 2 or distributed.process_count() > 1:
-        return None
-    if any(d.platform != "cpu" for d in devices):
-        return None
+    if all(d.platform == "cpu" for d in devices):
+        cpus = devices
+    else:
+        import jax
+
+        try:
+            cpus = jax.devices("cpu")
+        except RuntimeError:  # JAX started without its CPU backend (JAX_PLATFORMS=cuda)
+            return None
+    if len(cpus) == len(devices) == 1 and cpus[0] == devices[0]:
+        return None  # one CPU device: the default mesh already
     from jax.sharding import Mesh
 
-    return Mesh(np.array(devices[:1]), ("runs",))
+    return Mesh(np.array(cpus[:1]), ("runs",))
 
 
 def _compile_seconds() -> float:
@@ -628,14 +672,25 @@ def run_sweep(
     cli: Sequence[str] = (),
     checkpoint_every_s: float | None = C.DEFAULT_EVERY_S,
     shard: tuple[int, int] | None = None,
+    tabular_device: str = "cpu",
+    deadline: float | None = None,
 ) -> list[ArmOutcome]:
     """Run (or skip) every arm in order (only part ``shard = (p, P)`` of each, if given);
-    returns the outcomes (see :func:`run_one`)."""
+    returns the outcomes (see :func:`run_one`).
+
+    ``tabular_device``: where the gridworld arms run (:func:`arm_mesh`). ``deadline``: a
+    :func:`time.monotonic` time after which no arm starts and a running arm stops after the
+    chunk that would otherwise end past it, checkpointed: :class:`experiments.checkpoint.TimeLimit`
+    is raised (a later call resumes; the arms finished before it are on disk).
+    """
     outcomes = []
     t0 = time.perf_counter()
     clock = SweepClock([_work(arm, make_config) for arm in arms])
     for i, arm in enumerate(arms):
         clock.at_arm(i)
+        if deadline is not None and time.monotonic() >= deadline and not force:
+            if not finished_on_disk(arm, out, shard):
+                raise C.TimeLimit(f"{arm.name} not started")
         outcomes.append(
             run_one(
                 arm,
@@ -649,6 +704,8 @@ def run_sweep(
                 checkpoint_every_s=checkpoint_every_s,
                 shard=shard,
                 sweep=clock,
+                tabular_device=tabular_device,
+                deadline=deadline,
             )
         )
     n = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "unavailable")}

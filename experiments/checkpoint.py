@@ -83,6 +83,10 @@ class ArmCheckpoint:
     :data:`experiments.results.MODEL_KEY` likewise; a checkpoint saved without that entry
     counts as made with ``legacy_model`` (:func:`experiments.results.legacy_model`).
 
+    ``deadline`` (a :func:`time.monotonic` time): the runner stops after the chunk whose
+    successor would end past it (estimated from the chunk just run), saves a checkpoint and
+    raises :class:`TimeLimit`; the next call resumes from that checkpoint.
+
     The runner fills in ``resumed_from`` (evaluations already done when it resumed; 0 for a
     fresh start), ``restored_extra`` (the ``extra`` dict saved with the resumed checkpoint; ``{}``
     for a fresh start) and ``saves`` (checkpoints written in this call).
@@ -97,6 +101,7 @@ class ArmCheckpoint:
     physics: str | None = None  # the task's resolved physics backend ("mjx" / "c"), if any
     model: str | None = None  # the fingerprint of the task's MuJoCo model, if any
     legacy_model: str | None = None  # the model of a checkpoint saved without one
+    deadline: float | None = None  # time.monotonic() by which to stop, checkpointed (TimeLimit)
     resumed_from: int = 0
     restored_extra: dict = dataclasses.field(default_factory=dict)
     saves: int = 0
@@ -120,6 +125,11 @@ class ArmCheckpoint:
         """Send ``line`` to ``log`` (if any)."""
         if self.log is not None:
             self.log(line)
+
+
+class TimeLimit(Exception):
+    """A run stopped at its deadline (:attr:`ArmCheckpoint.deadline`) with its state saved, or
+    a sweep stopped before an arm at its deadline; calling again resumes."""
 
 
 def path_for(results_path: str | os.PathLike) -> Path:

@@ -592,6 +592,15 @@ def _save_due(ckpt: C.ArmCheckpoint, since: float) -> bool:
     return bool(_same_on_all_hosts(int(due))[1])
 
 
+def _past_deadline(ckpt: C.ArmCheckpoint, last_chunk_s: float) -> bool:
+    """Whether another chunk as long as the last would end past ``ckpt.deadline`` (host 0
+    decides for every host; ``False`` without a deadline)."""
+    if ckpt.deadline is None:
+        return False
+    late = time.monotonic() + last_chunk_s > ckpt.deadline
+    return bool(_same_on_all_hosts(int(late))[1])
+
+
 def run_arm(
     configs: list,
     keys,
@@ -618,7 +627,8 @@ def run_arm(
         passed since the last save (never after the last chunk), and resume from
         ``checkpoint.path`` when it holds a checkpoint of these runs
         (:mod:`experiments.checkpoint`; a non-matching one is reported and ignored). The
-        caller deletes the file once it has stored the results.
+        caller deletes the file once it has stored the results. With ``checkpoint.deadline``
+        set, a run whose next chunk (as long as the last) would end past it saves and stops.
 
     Returns:
       ``{name: array}`` with the run axis first: per-evaluation metrics ``(n_runs, num_evals,
@@ -626,6 +636,9 @@ def run_arm(
       whose name is already taken is stored as ``"final_<name>"``). With several hosts only this
       host's runs are returned, in the order of :func:`experiments.distributed.local_runs`.
       Equal bit for bit whether or not the arm was resumed.
+
+    Raises:
+      experiments.checkpoint.TimeLimit: stopped at ``checkpoint.deadline``, state saved.
     """
     plan = plan_arm(configs, keys, mesh=mesh, trainer=trainer)
     sizes = chunk_sizes(plan.num_evals, chunk_evals)
@@ -647,7 +660,9 @@ def run_arm(
         state = init_arm(plan)
     last_save = time.monotonic()
     start = int(np.searchsorted(np.cumsum([0, *sizes]), done))
+    timed = checkpoint is not None and checkpoint.deadline is not None
     for n in sizes[start:]:
+        t_chunk = time.monotonic() if timed else 0.0
         state, metrics = run_chunk(plan, state, n)
         metrics = jax.block_until_ready(metrics)
         chunks.append(_flatten(jax.tree.map(lambda x: fetch_local(x, plan.n_runs), metrics)))
@@ -655,13 +670,22 @@ def run_arm(
         done += n
         if progress is not None:
             progress(done, plan.num_evals)
-        if checkpoint is not None and done < plan.num_evals and _save_due(checkpoint, last_save):
+        stop = (
+            timed
+            and done < plan.num_evals
+            and _past_deadline(checkpoint, time.monotonic() - t_chunk)
+        )
+        if stop or (
+            checkpoint is not None and done < plan.num_evals and _save_due(checkpoint, last_save)
+        ):
             chunks = [_merge_chunks(chunks)]
             save_checkpoint(checkpoint, plan, identity, state, chunks[0], done)
             checkpoint.saves += 1
             last_save = time.monotonic()
             if checkpoint.on_save is not None:
                 checkpoint.on_save(done)
+        if stop:
+            raise C.TimeLimit(f"stopped at {done}/{plan.num_evals} evaluations, checkpointed")
     final = final_arm(plan, state)
     final = jax.tree.map(lambda x: fetch_local(x, plan.n_runs), final)
     out = _merge_chunks(chunks)

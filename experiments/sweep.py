@@ -7,6 +7,7 @@ Usage::
                                 [--device cpu|gpu] [--cpu-devices N] [--list]
                                 [--checkpoint-every S] [--no-checkpoint] [--no-progress]
                                 [--no-figures] [--total-steps N] [--shard p/P]
+                                [--tabular-device cpu|default] [--time-limit S]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -59,7 +60,15 @@ Without ``--only`` the paper's figures run; a config marked ``"extra": true`` (`
 pilot and needs ``--out``. Exit status: 0 every selected arm is finished on disk when the sweep
 ends (arms another sweep process on the same ``--out`` ran included), 2 a bad command line,
 3 an arm left undone (trainer unavailable, or another sweep process holds its lock and has not
-finished it yet), 130 interrupted (Ctrl-C or SIGTERM).
+finished it yet), 4 ``--time-limit`` reached (rerun to resume), 130 interrupted (Ctrl-C or
+SIGTERM).
+
+Devices: the deep arms run on the process's default devices (``--device gpu``: the GPU), the
+gridworld arms on one host CPU device (``--tabular-device cpu``, the default; see
+:func:`experiments.arms.arm_mesh`). ``--time-limit S`` bounds one call: on a machine lent for
+runs of at most a few minutes, one call per run (or, in one shell, ``while python -m
+experiments.sweep --time-limit 500; [ $? -eq 4 ]; do :; done``) carries the sweep through,
+each arm resumed from its checkpoint.
 
 Smoke mode (``--smoke``) uses every task's ``smoke`` block and writes to ``results/smoke`` and
 ``figures/smoke`` by default, so it never overwrites the full sweep.
@@ -71,6 +80,7 @@ import argparse
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -79,6 +89,7 @@ from experiments import checkpoint as C
 from experiments import distributed, plot, report
 from experiments.arms import (  # noqa: F401  (re-exported: the sweep's API)
     PROGRESS_UPDATES,
+    TABULAR_DEVICES,
     ArmOutcome,
     Unavailable,
     all_hosts,
@@ -129,6 +140,7 @@ from experiments.specs import (  # noqa: F401
 EXIT_INCOMPLETE = 3  # exit status when an arm is left undone: trainer absent, or another process
 EXIT_USAGE = 2  # a bad command line
 EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM
+EXIT_TIME_LIMIT = 4  # --time-limit reached: an arm is checkpointed or not started; rerun to resume
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -171,7 +183,29 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         f"save (default {C.DEFAULT_EVERY_S:g}; 0 = after every chunk)",
     )
     p.add_argument("--no-checkpoint", action="store_true", help="never checkpoint running arms")
-    p.add_argument("--device", choices=("cpu", "gpu"), default=None, help="JAX platform")
+    p.add_argument(
+        "--device",
+        choices=("cpu", "gpu"),
+        default=None,
+        help="JAX platform (gpu: CUDA first, the host CPU beside it for --tabular-device cpu)",
+    )
+    p.add_argument(
+        "--tabular-device",
+        choices=TABULAR_DEVICES,
+        default="cpu",
+        help="where the gridworld arms run: cpu (default; one host CPU device, also on a GPU "
+        "machine: their tiny chained steps run many times faster there) or default (the "
+        "process's default devices)",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after about S seconds: the running arm is checkpointed after the chunk whose "
+        f"successor would end later, no arm starts after it, and the exit status is "
+        f"{EXIT_TIME_LIMIT}; the same command again resumes (for machines lent in bounded runs)",
+    )
     p.add_argument(
         "--cpu-devices",
         type=int,
@@ -213,6 +247,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             p.error("--total-steps needs --out DIR (a pilot's results stay out of results/)")
     if not args.checkpoint_every >= 0:  # also NaN
         p.error("--checkpoint-every must be >= 0")
+    if args.time_limit is not None:
+        if not args.time_limit > 0 or args.time_limit == float("inf"):
+            p.error(f"--time-limit must be a number of seconds > 0, got {args.time_limit}")
+        if args.no_checkpoint:
+            p.error(
+                "--time-limit stops arms at a checkpoint; it cannot be used with --no-checkpoint"
+            )
     if args.cpu_devices is not None:
         if args.cpu_devices < 1:
             p.error("--cpu-devices must be >= 1")
@@ -315,7 +356,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = parse_args(argv)
     if args.device is not None:
-        os.environ["JAX_PLATFORMS"] = "cuda" if args.device == "gpu" else "cpu"
+        # on a GPU the CPU backend stays beside CUDA (default devices: CUDA's) for the
+        # gridworld arms (--tabular-device cpu)
+        os.environ["JAX_PLATFORMS"] = "cuda,cpu" if args.device == "gpu" else "cpu"
     if args.cpu_devices is not None and not args.list:
         os.environ["JAX_PLATFORMS"] = "cpu"  # the arms run on the CPU devices, not a GPU
         distributed.force_cpu_devices(args.cpu_devices)
@@ -334,6 +377,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
     previous = _on_sigterm(_terminated)  # `kill`, a batch system's stop: as Ctrl-C
+    started = time.monotonic()
+    deadline = started + args.time_limit if args.time_limit is not None else None
     try:
         outcomes = run_sweep(
             arms,
@@ -343,7 +388,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             cli=cli,
             checkpoint_every_s=None if args.no_checkpoint else args.checkpoint_every,
             shard=args.shard,
+            tabular_device=args.tabular_device,
+            deadline=deadline,
         )
+    except C.TimeLimit as e:
+        log_line(
+            f"[sweep] time limit of {args.time_limit:g} s reached after "
+            f"{time.monotonic() - started:.0f} s ({e}); finished arms and checkpoints are kept: "
+            "run the same command again to resume"
+        )
+        return EXIT_TIME_LIMIT
     except KeyboardInterrupt:
         log_line("[sweep] interrupted; finished arms and checkpoints are kept: rerun to resume")
         return EXIT_INTERRUPTED

@@ -143,3 +143,56 @@ def test_smoke_sweep_bottlenecks_multiroom(tmp_path, capsys):
     report = (out / "REPORT.md").read_text()
     assert "### The effect of PE on against the number of bottlenecks" in report
     assert "| MultiRoom N2-S4 | 1 | 8.7 |" in report
+
+
+def _reachable_bins(task: str) -> int:
+    """Goal-space bins of a point maze whose centre the robot's centre can occupy: inside a free
+    cell and outside every block grown by the collision radius (the rule of the evaluation
+    goals, on the bin grid instead of the 1 x 1 grid)."""
+    import pe_jax
+    from envs.point_maze import MAZES
+    from envs.point_umaze import COLLISION_RADIUS, MAZE_SCALING
+
+    maze = MAZES[{"PointUMaze-v1": "UMaze", "Point4Rooms-v1": "4Rooms"}.get(task, "LongCorridor")]
+    n = pe_jax.config(task).n_bins
+    lo, hi = (np.asarray(v, float) for v in maze.goal_box())
+    half, grown = MAZE_SCALING / 2, MAZE_SCALING / 2 + COLLISION_RADIUS
+    x = lo[0] + (np.arange(n) + 0.5) * (hi[0] - lo[0]) / n
+    y = lo[1] + (np.arange(n) + 0.5) * (hi[1] - lo[1]) / n
+    X, Y = np.meshgrid(x, y)
+    free = np.zeros(X.shape, bool)
+    wall = np.zeros(X.shape, bool)
+    ri, rj = next((i, j) for i, r in enumerate(maze.layout) for j, c in enumerate(r) if c == "R")
+    for i, row in enumerate(maze.layout):
+        for j, c in enumerate(row):
+            cx, cy = MAZE_SCALING * (j - rj), MAZE_SCALING * (i - ri)
+            if c in "RE":
+                free |= (abs(X - cx) < half) & (abs(Y - cy) < half)
+            elif c == "B":
+                wall |= (abs(X - cx) < grown) & (abs(Y - cy) < grown)
+    return int(np.sum(free & ~wall))
+
+
+def test_maze_bottlenecks_config_orders_the_point_mazes_with_20_paired_runs():
+    """The deep counterpart: an extra figure over the three point mazes, ordered by their
+    bottlenecks, 20 paired runs per arm, one budget, full-length roll-outs; ``cells`` is the
+    count of reachable goal-space bins (the unit of the deep agent's coverage)."""
+    cfgs = S.load_configs()
+    cfg = cfgs["maze_bottlenecks"]
+    assert cfg["extra"] is True and "maze_bottlenecks" not in S.default_figures(cfgs)
+    assert cfg["plot"]["kind"] == "effect_vs_size"
+    tasks = [t["task"] for t in cfg["tasks"]]
+    assert tasks == ["PointUMaze-v1", "Point4Rooms-v1", "PointLongCorridor-v1"]
+    assert [t["bottlenecks"] for t in cfg["tasks"]] == [1, 2, 3]
+    for t in cfg["tasks"]:
+        assert t["cells"] == _reachable_bins(t["task"]), t["task"]
+    arms = S.expand(cfgs, ["maze_bottlenecks"])
+    assert len(arms) == 6 and all(a.n_runs >= 20 for a in arms)
+    budgets = {dict(a.overrides[0])["total_steps"] for a in arms}
+    assert budgets == {500_000}
+    for a in arms:
+        assert all(dict(o)["go_phase"] == "full_episode" for o in a.overrides)
+    on = [a for a in arms if a.arm == "pe_on"]
+    off = [a for a in arms if a.arm == "pe_off"]
+    for x, y in zip(on, off, strict=True):
+        assert x.task == y.task and x.group == y.group and x.rep == y.rep

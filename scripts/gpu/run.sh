@@ -239,11 +239,18 @@ bench_cmd() {
     deep2-jax)    echo "-m benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --json $OUT/deep2-jax.json" ;;
     deep2-warp)   echo "-m benchmarks.bench_deep --seeds 100 --epochs 2 --repeats 1 --impl warp --json $OUT/deep2-warp.json" ;;
     tests-fetch)  echo "-m pytest tests/test_fetch_reach.py -q -x -p no:cacheprovider" ;;
+    # one sweep arm, timed over its first intervals (benchmarks.time_arm), on the GPU or, with
+    # JAX_PLATFORMS=cpu in the environment, on the GPU machine's host CPU with the C engine
+    arm-fr)       echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on --chunks 2" ;;
+    arm-pu)       echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_on --chunks 2" ;;
+    arm-fourrooms-evals) echo "-m benchmarks.time_arm --figure fig3 --task MiniGrid-FourRooms-v0 --arm pe_on --chunks 2" ;;
+    # a gridworld arm of the sweep, placed on the host CPU beside the GPU (--tabular-device cpu)
+    arm-fourrooms) echo "-m experiments.sweep --only fig3 --tasks MiniGrid-FourRooms-v0 --arms pe_on --device gpu --out $OUT/sweep --no-figures --no-progress" ;;
     tests-fetch-warp) echo "$w pytest tests/test_fetch_reach.py -k mjx -q -rA -p no:cacheprovider" ;;
     *) return 1 ;;
   esac
 }
-NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp"
+NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp arm-fr arm-pu arm-fourrooms-evals arm-fourrooms"
 
 bench() {
   local name="${1:-}"; shift || true
