@@ -457,10 +457,14 @@ def draw_effect_vs_size(
         ax.set_ylabel(f"Δ {metric}", fontsize=9)
         ax.set_title(f"{first} − {second}: {metric}" + (" [smoke]" if smoke else ""), fontsize=9)
         ax.grid(alpha=0.3, axis="y")
+    spec = run_cfg["plot"]
     caption = (
         f"Points: mean over runs of the paired difference {first} − {second} (same seeds and "
-        "boards); bars: 95% percentile-bootstrap interval over runs. b = bottlenecks (doors or "
-        "wall gaps on the way across the board), cells = reachable cells; MultiRoom green."
+        "boards); bars: 95% percentile-bootstrap interval over runs. b = bottlenecks ("
+        + spec.get("bottlenecks", "doors or wall gaps on the way across the board")
+        + "), cells = "
+        + spec.get("cells", "reachable cells")
+        + ("; MultiRoom green." if any("MultiRoom" in t["task"] for t, _ in effects) else ".")
     )
     _title(fig, cfg, width_in=width, notes=notes, caption=caption)
     return _save(fig, out, cfg["name"])

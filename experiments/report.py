@@ -163,10 +163,17 @@ def effect_verdict(effects: list[tuple[dict, dict[str, S.Interval]]], first: str
     )
 
 
+#: What an ``effect_vs_size`` table's *bottlenecks* and *cells* columns count, unless the
+#: config's ``plot`` block says (``"bottlenecks"``, ``"cells"``: a phrase each).
+BOTTLENECKS = "doors or wall gaps between the start and the far end of the board"
+CELLS = "reachable cells (mean over the task's boards)"
+
+
 def effect_section(name: str, cfgs: dict, have: dict, *, n_resamples: int, seed: int) -> list[str]:
     """The summary of an ``effect_vs_size`` config: one row per task (bottlenecks, cells,
     budget, the paired differences of :data:`EFFECT_METRICS`) and :func:`effect_verdict`."""
     cfg = cfgs[name]
+    plot = cfg["plot"]
     effects = task_effects(cfg, have, n_resamples=n_resamples, seed=seed)
     if not effects:
         return []
@@ -215,8 +222,8 @@ def effect_section(name: str, cfgs: dict, have: dict, *, n_resamples: int, seed:
         f"### The effect of {first} against the number of bottlenecks",
         "",
         f"Paired differences {first} − {second} per task (mean over runs, 95% bootstrap "
-        "interval; `*`: excludes 0); *bottlenecks* = doors or wall gaps between the start and "
-        f"the far end of the board, *cells* = reachable cells (mean over the task's boards), "
+        f"interval; `*`: excludes 0); *bottlenecks* = {plot.get('bottlenecks', BOTTLENECKS)}, "
+        f"*cells* = {plot.get('cells', CELLS)}, "
         f"*{second} coverage / cells* = {second}'s mean final coverage over *cells* (near 1: "
         f"{second} has visited about every reachable cell).",
         "",
