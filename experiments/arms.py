@@ -566,7 +566,9 @@ def arm_mesh(configs: Sequence[Any], tabular_device: str = "cpu"):
       about 14 min against 62.6 s on a 2-core CPU (``docs/benchmarks.md``).
 
     Results are the same bit for bit on one or several CPU devices; a gridworld arm on the GPU
-    gives other float round-off. Deep arms and multi-host clusters keep every device.
+    gives other float round-off. Deep arms keep every device, except on the MuJoCo C engine
+    with several CPU devices: one device then (its own threads use every core). Multi-host
+    clusters keep every device.
 
     Raises:
       ValueError: ``tabular_device`` not in :data:`TABULAR_DEVICES`.
@@ -577,11 +579,13 @@ def arm_mesh(configs: Sequence[Any], tabular_device: str = "cpu"):
         from pe_jax.config_tabular import TabularConfig
     except ImportError:  # pragma: no cover - the sweep without the package
         return None
-    if tabular_device == "default" or not configs or not isinstance(configs[0], TabularConfig):
-        return None
-    if distributed.process_count() > 1:
+    if not configs or distributed.process_count() > 1:
         return None
     devices = distributed.global_devices()
+    if not isinstance(configs[0], TabularConfig):
+        return _c_engine_mesh(configs, devices)
+    if tabular_device == "default":
+        return None
     if all(d.platform == "cpu" for d in devices):
         cpus = devices
     else:
@@ -596,6 +600,21 @@ def arm_mesh(configs: Sequence[Any], tabular_device: str = "cpu"):
     from jax.sharding import Mesh
 
     return Mesh(np.array(cpus[:1]), ("runs",))
+
+
+def _c_engine_mesh(configs: Sequence[Any], devices: Sequence[Any]):
+    """One CPU device for a deep arm on the MuJoCo C engine when the process has several
+    (``--cpu-devices``), else ``None``: the engine already spreads an arm's copies over the
+    cores with its own threads, and its XLA callback inside a program sharded over several
+    devices is placed on one of them, which costs collectives and hung a 2-device run."""
+    task = getattr(configs[0], "task", "")
+    if len(devices) < 2 or not all(d.platform == "cpu" for d in devices):
+        return None
+    if R.task_physics(task, _options(configs)) != "c":
+        return None
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(devices[:1]), ("runs",))
 
 
 def _compile_seconds() -> float:

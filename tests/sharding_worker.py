@@ -142,8 +142,9 @@ def tabular_configs(n: int):
     ]
 
 
-def deep_configs(n: int):
-    """Tiny FetchReach DDPG + HER budgets, runs alternating post-exploration on / off."""
+def deep_configs(n: int, physics: str = "mjx"):
+    """Tiny FetchReach DDPG + HER budgets, runs alternating post-exploration on / off, on MJX
+    (sharded over the devices) or on the C engine (kept on one device by the sweep)."""
     import pe_jax
 
     return [
@@ -156,6 +157,7 @@ def deep_configs(n: int):
             n_batches=2,
             n_test_rollouts=1,
             post_explore=float(i % 2),
+            task_options=(("physics", physics),),
         )
         for i in range(n)
     ]
@@ -187,6 +189,12 @@ def main() -> None:
 
             trainer = pe_jax.trainer(deep_configs(1)[0])
             check_plan_against_reference(trainer, deep_configs(3), seed=3)
+        elif check == "deep_c_mesh":
+            from experiments.arms import arm_mesh
+
+            mesh = arm_mesh(deep_configs(3, physics="c"))
+            assert mesh is not None and mesh.devices.size == 1, mesh
+            assert arm_mesh(deep_configs(3)) is None  # MJX: sharded over every device
         elif check == "multihost":
             out_path = sys.argv[3]
             configs = toy.make_configs(7)
