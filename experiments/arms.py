@@ -679,6 +679,149 @@ def _work(arm: ArmSpec, make_config: Callable[..., Any]) -> float:
         return 0.0
 
 
+#: ``fuse_arms`` choices of :func:`run_sweep` (the sweep's ``--fuse-arms``).
+FUSE_CHOICES = ("off", "on", "auto")
+
+
+def fuse_groups(
+    arms: Sequence[ArmSpec],
+    fuse: str,
+    shard: tuple[int, int] | None = None,
+    make_config: Callable[..., Any] = default_make_config,
+) -> list[list[int]]:
+    """The arms' indices in order, grouped: consecutive deep arms of one (figure, task) form one
+    group when fusing, every other arm a group of its own.
+
+    ``fuse``: ``"off"`` (every arm alone), ``"on"`` (deep arms fused on any device) or
+    ``"auto"`` (fused where the default devices are accelerators, whose step time is latency,
+    not width: two arms in one ``vmap`` cost about one). Parts (``shard``) and multi-host
+    clusters are never fused, nor gridworld arms (they run on a CPU device alone).
+
+    Raises:
+      ValueError: ``fuse`` not in :data:`FUSE_CHOICES`.
+    """
+    if fuse not in FUSE_CHOICES:
+        raise ValueError(f"fuse_arms must be one of {FUSE_CHOICES}, got {fuse!r}")
+    on = fuse == "on" or (
+        fuse == "auto" and any(d.platform != "cpu" for d in distributed.global_devices())
+    )
+    on = on and shard is None and distributed.process_count() == 1
+    groups: list[list[int]] = []
+    for i, arm in enumerate(arms):
+        prev = arms[groups[-1][0]] if groups else None
+        if (
+            on
+            and prev is not None
+            and (prev.config, prev.task, prev.seed, prev.smoke)
+            == (arm.config, arm.task, arm.seed, arm.smoke)
+            and not arm.task.startswith("MiniGrid")
+            and _stackable(prev, arm, make_config)
+        ):
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
+
+
+def _stackable(a: ArmSpec, b: ArmSpec, make_config: Callable[..., Any]) -> bool:
+    """Whether the runs of ``a`` and ``b`` have the same static config fields (one program)."""
+    try:
+        ca, cb = make_config(a.task, **a.overrides[0]), make_config(b.task, **b.overrides[0])
+        import jax
+
+        return jax.tree.structure(ca) == jax.tree.structure(cb)
+    except Exception:  # an unavailable trainer: each arm reports it on its own
+        return False
+
+
+def fused_spec(arms: Sequence[ArmSpec]) -> ArmSpec:
+    """One arm holding the runs of ``arms`` (same figure, task and seed) one after another:
+    its keys are theirs (:func:`make_keys` depends on grid point and repetition only)."""
+    a0 = arms[0]
+    return a0._replace(
+        arm="+".join(a.arm for a in arms),
+        arm_label=" + ".join(a.arm_label for a in arms),
+        overrides=tuple(o for a in arms for o in a.overrides),
+        grid=tuple(g for a in arms for g in a.grid),
+        group=tuple(g for a in arms for g in a.group),
+        rep=tuple(r for a in arms for r in a.rep),
+    )
+
+
+def run_fused(arms: Sequence[ArmSpec], out: Path, **kwargs: Any) -> list[ArmOutcome]:
+    """Run the not yet finished ``arms`` of one (figure, task) as one ``jit(vmap(train))``
+    over all their runs, then write each arm's results file as :func:`run_one` would (the same
+    spec, so a later sweep skips them) with ``fused_with`` (the other arms) in its metadata.
+
+    The fused program has its own checkpoint (``<task>__<arm>+<arm>.npz.ckpt``), resumed like
+    an arm's and deleted when every file is written. Arms already done are skipped; with fewer
+    than two left, or when another process holds one of the arms, each runs on its own. A
+    fused run's numbers differ from the arms run one by one by float round-off only (the vmap
+    width changes, as with ``--cpu-devices``); its arms share one wall time.
+    """
+    log = kwargs.get("log", log_line)
+    force = kwargs.get("force", False)
+    with contextlib.ExitStack() as locks:
+        if not all(locks.enter_context(arm_lock(a.path(out))) for a in arms):
+            locks.close()
+            return [run_one(a, out, **kwargs) for a in arms]
+        jobs = [_Job.of(a, out, None, log) for a in arms]
+        outcomes: dict[int, ArmOutcome] = {}
+        for i, job in enumerate(jobs):
+            if force:
+                C.remove(job.ckpt_path)
+            else:
+                skipped = _skip_if_done(job)
+                if skipped is not None:
+                    outcomes[i] = skipped
+        todo = [i for i in range(len(arms)) if i not in outcomes]
+        if len(todo) < 2:
+            for i in todo:
+                outcomes[i] = _run_one_locked(arms[i], out, **kwargs)
+            return [outcomes[i] for i in range(len(arms))]
+        fused = fused_spec([arms[i] for i in todo])
+        fjob = _Job.of(fused, out, None, log)
+        if force and C.remove(fjob.ckpt_path):
+            log(f"[force] {fjob.name}: checkpoint deleted ({fjob.ckpt_path})")
+        make_config = kwargs.get("make_config", default_make_config)
+        try:
+            per_arm = [[make_config(arms[i].task, **ov) for ov in arms[i].overrides] for i in todo]
+            run_arm = kwargs.get("run_arm")
+            runner = run_arm if run_arm is not None else default_run_arm()
+        except Unavailable as e:
+            for i in todo:
+                log(f"[skip] {jobs[i].name}: {e}")
+                outcomes[i] = ArmOutcome(arms[i], "unavailable", str(e))
+            return [outcomes[i] for i in range(len(arms))]
+        configs = [c for cs in per_arm for c in cs]
+        log(f"[fused] {fjob.name}: {len(todo)} arms, {len(configs)} runs in one program")
+        mesh = arm_mesh(configs, kwargs.get("tabular_device", "cpu"))
+        metrics, timer, ckpt, mesh = _train(fjob, configs, make_keys(fused), runner,
+                                            kwargs.get("progress", True),
+                                            kwargs.get("checkpoint_every_s", C.DEFAULT_EVERY_S),
+                                            kwargs.get("sweep"), mesh,
+                                            kwargs.get("deadline"))  # fmt: skip
+        timing = timer()
+        n_total, start = len(configs), 0
+        cli = kwargs.get("cli", ())
+        for i, cs in zip(todo, per_arm, strict=True):
+            sl = slice(start, start + len(cs))
+            start += len(cs)
+            part = {
+                k: (v[sl] if isinstance(v, np.ndarray) and v.shape[:1] == (n_total,) else v)
+                for k, v in metrics.items()
+            }
+            idx = np.arange(len(cs))
+            arrays, other = _results_arrays(arms[i], cs, part, idx)
+            meta = _results_meta(jobs[i], cs, idx, mesh, other, cli, timing, ckpt.resumed_from)
+            meta["fused_with"] = [arms[j].arm for j in todo if j != i]
+            R.write(jobs[i].path, arrays, meta)
+            _log_finished(jobs[i], arrays, meta, timing, ckpt.resumed_from)
+            outcomes[i] = ArmOutcome(arms[i], "done", f"{meta['wall_time_s']:.1f} s (fused)")
+        C.remove(fjob.ckpt_path)
+        return [outcomes[i] for i in range(len(arms))]
+
+
 def run_sweep(
     arms: Sequence[ArmSpec],
     out: Path,
@@ -693,9 +836,13 @@ def run_sweep(
     shard: tuple[int, int] | None = None,
     tabular_device: str = "cpu",
     deadline: float | None = None,
+    fuse_arms: str = "off",
 ) -> list[ArmOutcome]:
     """Run (or skip) every arm in order (only part ``shard = (p, P)`` of each, if given);
     returns the outcomes (see :func:`run_one`).
+
+    ``fuse_arms``: run the arms of one (figure, task) as one program where they can
+    (:func:`fuse_groups`, :func:`run_fused`).
 
     ``tabular_device``: where the gridworld arms run (:func:`arm_mesh`). ``deadline``: a
     :func:`time.monotonic` time after which no arm starts and a running arm stops after the
@@ -705,28 +852,29 @@ def run_sweep(
     outcomes = []
     t0 = time.perf_counter()
     clock = SweepClock([_work(arm, make_config) for arm in arms])
-    for i, arm in enumerate(arms):
-        clock.at_arm(i)
+    kwargs = dict(
+        force=force,
+        make_config=make_config,
+        run_arm=run_arm,
+        progress=progress,
+        log=log,
+        cli=cli,
+        checkpoint_every_s=checkpoint_every_s,
+        shard=shard,
+        sweep=clock,
+        tabular_device=tabular_device,
+        deadline=deadline,
+    )
+    for group in fuse_groups(arms, fuse_arms, shard, make_config):
+        clock.at_arm(group[0])
         if deadline is not None and time.monotonic() >= deadline and not force:
-            if not finished_on_disk(arm, out, shard):
-                raise C.TimeLimit(f"{arm.name} not started")
-        outcomes.append(
-            run_one(
-                arm,
-                out,
-                force=force,
-                make_config=make_config,
-                run_arm=run_arm,
-                progress=progress,
-                log=log,
-                cli=cli,
-                checkpoint_every_s=checkpoint_every_s,
-                shard=shard,
-                sweep=clock,
-                tabular_device=tabular_device,
-                deadline=deadline,
-            )
-        )
+            left = [arms[i] for i in group if not finished_on_disk(arms[i], out, shard)]
+            if left:
+                raise C.TimeLimit(f"{left[0].name} not started")
+        if len(group) > 1:
+            outcomes += run_fused([arms[i] for i in group], out, **kwargs)
+        else:
+            outcomes.append(run_one(arms[group[0]], out, **kwargs))
     n = {s: sum(o.status == s for o in outcomes) for s in ("done", "skipped", "unavailable")}
     busy = sum(o.status == "busy" for o in outcomes)
     log(

@@ -294,9 +294,9 @@ def _to_host(a: jax.Array) -> np.ndarray:
     ``np.asarray`` of an accelerator array keeps its host copy on the array for the array's
     lifetime; going through a CPU ``jax.Array`` makes a copy that dies with its NumPy view. On
     the CPU the view aliases the device buffer (no copy, nothing cached). When JAX was started
-    without its CPU backend (``JAX_PLATFORMS=cuda``, as ``--device gpu`` does) the copy is made
-    with ``np.array`` (cached on ``a`` until ``a`` is dropped: the carried state is replaced
-    every chunk).
+    without its CPU backend (``JAX_PLATFORMS=cuda``; ``--device gpu`` keeps the CPU beside
+    CUDA) the copy is made with ``np.array`` (cached on ``a`` until ``a`` is dropped: the
+    carried state is replaced every chunk).
     """
     if next(iter(a.devices())).platform != "cpu":
         try:

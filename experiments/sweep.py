@@ -8,6 +8,7 @@ Usage::
                                 [--checkpoint-every S] [--no-checkpoint] [--no-progress]
                                 [--no-figures] [--total-steps N] [--shard p/P]
                                 [--tabular-device cpu|default] [--time-limit S]
+                                [--fuse-arms off|on|auto]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -88,6 +89,7 @@ from typing import Any
 from experiments import checkpoint as C
 from experiments import distributed, plot, report
 from experiments.arms import (  # noqa: F401  (re-exported: the sweep's API)
+    FUSE_CHOICES,
     PROGRESS_UPDATES,
     TABULAR_DEVICES,
     ArmOutcome,
@@ -196,6 +198,14 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         help="where the gridworld arms run: cpu (default; one host CPU device, also on a GPU "
         "machine: their tiny chained steps run many times faster there) or default (the "
         "process's default devices)",
+    )
+    p.add_argument(
+        "--fuse-arms",
+        choices=FUSE_CHOICES,
+        default="off",
+        help="run the deep arms of one figure and task (PE on and off) as one program: on, "
+        "auto (where the default devices are accelerators, whose steps are latency-bound) or "
+        "off (default); numbers differ from separate arms by float round-off",
     )
     p.add_argument(
         "--time-limit",
@@ -390,6 +400,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             shard=args.shard,
             tabular_device=args.tabular_device,
             deadline=deadline,
+            fuse_arms=args.fuse_arms,
         )
     except C.TimeLimit as e:
         log_line(
