@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m benchmarks.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on]
+    python -m benchmarks.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on[,pe_off]]
                                    [--chunks 2] [--chunk-evals 1] [--seeds N] [--smoke]
                                    [--physics auto|mjx|c] [--breakdown]
 
@@ -59,17 +59,20 @@ def time_arm(
 ) -> dict:
     """Run the first ``chunks`` chunks of an arm; timings and the whole-arm estimate (s).
 
+    ``arm``: one arm, or several separated by commas (``"pe_on,pe_off"``), run fused as
+    ``--fuse-arms`` runs them (:func:`experiments.arms.run_fused`).
     ``physics``: the task's physics backend (``None``: the config's); ``breakdown``: also the
     split of one interval (:func:`interval_breakdown`) under ``"breakdown"``."""
     cfgs = S.load_configs()
+    names = [n.strip() for n in arm.split(",") if n.strip()]
     arms = [
         a
         for a in S.expand(cfgs, [figure], smoke=smoke, seeds=seeds)
-        if a.task == task and a.arm == arm
+        if a.task == task and a.arm in names
     ]
-    if not arms:
-        raise SystemExit(f"no arm {arm!r} of task {task!r} in {figure}")
-    spec = arms[0]
+    if len(arms) != len(names):
+        raise SystemExit(f"no arm(s) {arm!r} of task {task!r} in {figure}")
+    spec = arms[0] if len(arms) == 1 else S.fused_spec(arms)  # several: one fused program
     extra = {} if physics is None else {"task_options": (("physics", physics),)}
     configs = [S.default_make_config(spec.task, **ov, **extra) for ov in spec.overrides]
     num_evals = int(configs[0].num_evals)
@@ -187,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.time_arm", description=__doc__)
     p.add_argument("--figure", default="fig5")
     p.add_argument("--task", default="FetchReach-v4")
-    p.add_argument("--arm", default="pe_on")
+    p.add_argument("--arm", default="pe_on", help="an arm, or arms fused: pe_on,pe_off")
     p.add_argument("--chunks", type=int, default=2)
     p.add_argument("--chunk-evals", type=int, default=1)
     p.add_argument("--seeds", type=int, default=None)

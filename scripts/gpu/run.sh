@@ -243,6 +243,8 @@ bench_cmd() {
     # JAX_PLATFORMS=cpu in the environment, on the GPU machine's host CPU with the C engine
     arm-fr)       echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on --chunks 2" ;;
     arm-pu)       echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_on --chunks 2" ;;
+    # both arms of a task in one program (--fuse-arms)
+    arm-fr-fused) echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
     arm-fourrooms-evals) echo "-m benchmarks.time_arm --figure fig3 --task MiniGrid-FourRooms-v0 --arm pe_on --chunks 2" ;;
     # a gridworld arm of the sweep, placed on the host CPU beside the GPU (--tabular-device cpu)
     arm-fourrooms) echo "-m experiments.sweep --only fig3 --tasks MiniGrid-FourRooms-v0 --arms pe_on --device gpu --out $OUT/sweep --no-figures --no-progress" ;;
@@ -250,7 +252,7 @@ bench_cmd() {
     *) return 1 ;;
   esac
 }
-NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp arm-fr arm-pu arm-fourrooms-evals arm-fourrooms"
+NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms"
 
 bench() {
   local name="${1:-}"; shift || true
