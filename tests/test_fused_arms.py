@@ -12,21 +12,11 @@ import pytest
 from experiments import arms as A
 from experiments import checkpoint as C
 from experiments import results as R
-from experiments import runner
 from experiments import sweep as S
-from tests.test_checkpoint import Walk, _assert_same, _walk_cfgs, walk_config
+from tests.test_checkpoint import _assert_same, _walk_cfgs
+from tests.test_time_limit import walk_sweep
 
-
-def _sweep(arms, out, logs, **kw):
-    return S.run_sweep(
-        arms,
-        out,
-        make_config=walk_config,
-        run_arm=lambda c, k, **a: runner.run_arm(c, k, trainer=Walk, **a),
-        progress=False,
-        log=logs.append,
-        **kw,
-    )
+_sweep = walk_sweep
 
 
 def test_fused_arms_write_each_arm_as_a_separate_run_does(tmp_path):

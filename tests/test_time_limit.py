@@ -49,7 +49,8 @@ def test_deadline_is_judged_by_the_last_chunk(tmp_path, monkeypatch):
     assert not runner._past_deadline(C.ArmCheckpoint(tmp_path / "b.ckpt"), 1e9)
 
 
-def _run_sweep(arms, out, logs, **kw):
+def walk_sweep(arms, out, logs, **kw):
+    """``run_sweep`` of the walk arms (tests/test_checkpoint.py), lines into ``logs``."""
     return S.run_sweep(
         arms,
         out,
@@ -57,9 +58,12 @@ def _run_sweep(arms, out, logs, **kw):
         run_arm=lambda c, k, **a: runner.run_arm(c, k, trainer=Walk, **a),
         progress=False,
         log=logs.append,
-        checkpoint_every_s=3600.0,
         **kw,
     )
+
+
+def _run_sweep(arms, out, logs, **kw):
+    return walk_sweep(arms, out, logs, checkpoint_every_s=3600.0, **kw)
 
 
 def test_sweep_stops_at_the_limit_and_the_next_call_finishes_bitwise(tmp_path):
