@@ -755,7 +755,8 @@ def run_fused(arms: Sequence[ArmSpec], out: Path, **kwargs: Any) -> list[ArmOutc
 
     The fused program has its own checkpoint (``<task>__<arm>+<arm>.npz.ckpt``), resumed like
     an arm's and deleted when every file is written. Arms already done are skipped; with fewer
-    than two left, or when another process holds one of the arms, each runs on its own. A
+    than two left, when one of them has a checkpoint of its own (it resumes from it), or when
+    another process holds one of the arms, each runs on its own. A
     fused run's numbers differ from the arms run one by one by float round-off only (the vmap
     width changes, as with ``--cpu-devices``); its arms share one wall time.
     """
@@ -775,7 +776,8 @@ def run_fused(arms: Sequence[ArmSpec], out: Path, **kwargs: Any) -> list[ArmOutc
                 if skipped is not None:
                     outcomes[i] = skipped
         todo = [i for i in range(len(arms)) if i not in outcomes]
-        if len(todo) < 2:
+        if len(todo) < 2 or any(jobs[i].ckpt_path.exists() for i in todo):
+            # one arm left, or an arm with a checkpoint of its own: each resumes on its own
             for i in todo:
                 outcomes[i] = _run_one_locked(arms[i], out, **kwargs)
             return [outcomes[i] for i in range(len(arms))]
@@ -816,6 +818,7 @@ def run_fused(arms: Sequence[ArmSpec], out: Path, **kwargs: Any) -> list[ArmOutc
             meta = _results_meta(jobs[i], cs, idx, mesh, other, cli, timing, ckpt.resumed_from)
             meta["fused_with"] = [arms[j].arm for j in todo if j != i]
             R.write(jobs[i].path, arrays, meta)
+            C.remove(jobs[i].ckpt_path)
             _log_finished(jobs[i], arrays, meta, timing, ckpt.resumed_from)
             outcomes[i] = ArmOutcome(arms[i], "done", f"{meta['wall_time_s']:.1f} s (fused)")
         C.remove(fjob.ckpt_path)

@@ -99,3 +99,20 @@ def test_cli_fuse_arms():
     assert S.parse_args(["--fuse-arms", "auto"]).fuse_arms == "auto"
     with pytest.raises(SystemExit):
         S.parse_args(["--fuse-arms", "yes"])
+
+
+def test_an_arm_with_its_own_checkpoint_resumes_alone(tmp_path):
+    """An arm interrupted in a separate run keeps its progress: the group is not fused."""
+    arms = S.expand(_walk_cfgs(tmp_path))
+    ref, out = tmp_path / "ref", tmp_path / "r"
+    _sweep(arms, ref, [], checkpoint_every_s=None)
+    with pytest.raises(C.TimeLimit):
+        _sweep(arms[:1], out, [], checkpoint_every_s=3600.0, deadline=time.monotonic() + 1e-3)
+    own = C.path_for(arms[0].path(out))
+    done = C.peek(own)[0]
+    logs = []
+    _sweep(arms, out, logs, checkpoint_every_s=3600.0, fuse_arms="on")
+    assert not any(line.startswith("[fused]") for line in logs) and not own.exists()
+    assert R.load(arms[0].path(out)).meta["resumed_from"] == done
+    for arm in arms:
+        _assert_same(R.load(arm.path(out)).arrays, R.load(arm.path(ref)).arrays)
