@@ -235,10 +235,19 @@ def effect_section(name: str, cfgs: dict, have: dict, *, n_resamples: int, seed:
     ]
 
 
+def _num(x: float, digits: int = 3) -> str:
+    """``x`` to ``digits`` significant digits; from 1000 on a whole number with thousands
+    separators (a bin count: ``21,900``, not ``2.19e+04``)."""
+    rounded = float(f"{x:.{digits}g}")
+    if np.isfinite(rounded) and abs(rounded) >= 1000:
+        return f"{rounded:,.0f}"
+    return f"{x:.{digits}g}"
+
+
 def _fmt(iv: S.Interval, digits: int = 3) -> str:
     if not (np.isfinite(iv.lo) and np.isfinite(iv.hi)):  # a single run: no interval
-        return f"{iv.mean:.{digits}g} (n={iv.n}, no interval)"
-    return f"{iv.mean:.{digits}g} [{iv.lo:.{digits}g}, {iv.hi:.{digits}g}]"
+        return f"{_num(iv.mean, digits)} (n={iv.n}, no interval)"
+    return f"{_num(iv.mean, digits)} [{_num(iv.lo, digits)}, {_num(iv.hi, digits)}]"
 
 
 def _fmt_wall(seconds: float) -> str:

@@ -459,3 +459,12 @@ def test_claim_word_rules():
     assert Rep.claim_word(iv(0.0, -0.1, 0.1, 10), "zero") == "supports"
     assert Rep.claim_word(iv(0.3, 0.1, 0.5, 10), "zero") == "contradicts"
     assert Rep.claim_word(None, "above") == "n/a"
+
+
+def test_large_values_are_whole_numbers_with_separators():
+    """Bin counts read as numbers, not exponents; small values keep 3 significant digits."""
+    from experiments.report import _num
+
+    assert _num(21896.0) == "21,900" and _num(1840.3) == "1,840" and _num(999.5) == "1,000"
+    assert _num(999.4) == "999" and _num(-176.2) == "-176" and _num(0.00334) == "0.00334"
+    assert _num(float("nan")) == "nan"
