@@ -281,14 +281,31 @@ def _run_one_locked(
     metrics, timer, ckpt, mesh = _train(job, configs, keys, runner, progress,
                                         checkpoint_every_s, sweep,
                                         arm_mesh(configs, tabular_device), deadline)  # fmt: skip
-    timing = timer()
     idx = _local_runs(arm.n_runs) if mine is None else mine  # this host's or part's runs
-    arrays, other = _results_arrays(arm, configs, metrics, idx)
-    meta = _results_meta(job, configs, idx, mesh, other, cli, timing, ckpt.resumed_from)
+    return _store(job, configs, metrics, idx, mesh, cli, timer(), ckpt.resumed_from)
+
+
+def _store(
+    job: _Job,
+    configs: list,
+    metrics: dict,
+    idx: np.ndarray,
+    mesh: Any,
+    cli: Sequence[str],
+    timing: dict[str, Any],
+    resumed_from: int,
+    **extra_meta: Any,
+) -> ArmOutcome:
+    """Write the job's results file (its runs ``idx``, with ``extra_meta`` added to the
+    metadata), delete its checkpoint, log the ``[done]`` line: the ``"done"`` outcome."""
+    arrays, other = _results_arrays(job.arm, configs, metrics, idx)
+    meta = _results_meta(job, configs, idx, mesh, other, cli, timing, resumed_from)
+    meta.update(extra_meta)
     R.write(job.path, arrays, meta)
     C.remove(job.ckpt_path)
-    _log_finished(job, arrays, meta, timing, ckpt.resumed_from)
-    return ArmOutcome(arm, "done", f"{meta['wall_time_s']:.1f} s")
+    _log_finished(job, arrays, meta, timing, resumed_from)
+    fused = " (fused)" if "fused_with" in extra_meta else ""
+    return ArmOutcome(job.arm, "done", f"{meta['wall_time_s']:.1f} s{fused}")
 
 
 def _options(configs: Sequence[Any]) -> Any:
@@ -813,14 +830,9 @@ def run_fused(arms: Sequence[ArmSpec], out: Path, **kwargs: Any) -> list[ArmOutc
                 k: (v[sl] if isinstance(v, np.ndarray) and v.shape[:1] == (n_total,) else v)
                 for k, v in metrics.items()
             }
-            idx = np.arange(len(cs))
-            arrays, other = _results_arrays(arms[i], cs, part, idx)
-            meta = _results_meta(jobs[i], cs, idx, mesh, other, cli, timing, ckpt.resumed_from)
-            meta["fused_with"] = [arms[j].arm for j in todo if j != i]
-            R.write(jobs[i].path, arrays, meta)
-            C.remove(jobs[i].ckpt_path)
-            _log_finished(jobs[i], arrays, meta, timing, ckpt.resumed_from)
-            outcomes[i] = ArmOutcome(arms[i], "done", f"{meta['wall_time_s']:.1f} s (fused)")
+            others = [arms[j].arm for j in todo if j != i]
+            outcomes[i] = _store(jobs[i], cs, part, np.arange(len(cs)), mesh, cli, timing,
+                                 ckpt.resumed_from, fused_with=others)  # fmt: skip
         C.remove(fjob.ckpt_path)
         return [outcomes[i] for i in range(len(arms))]
 

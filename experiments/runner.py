@@ -670,14 +670,9 @@ def run_arm(
         done += n
         if progress is not None:
             progress(done, plan.num_evals)
-        stop = (
-            timed
-            and done < plan.num_evals
-            and _past_deadline(checkpoint, time.monotonic() - t_chunk)
-        )
-        if stop or (
-            checkpoint is not None and done < plan.num_evals and _save_due(checkpoint, last_save)
-        ):
+        pending = checkpoint is not None and done < plan.num_evals
+        stop = pending and timed and _past_deadline(checkpoint, time.monotonic() - t_chunk)
+        if stop or (pending and _save_due(checkpoint, last_save)):
             chunks = [_merge_chunks(chunks)]
             save_checkpoint(checkpoint, plan, identity, state, chunks[0], done)
             checkpoint.saves += 1
