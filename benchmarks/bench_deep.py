@@ -3,7 +3,7 @@
 Usage::
 
     python -m benchmarks.bench_deep [--quick] [--seeds N [N ...]] [--epochs E] [--repeats R]
-                                     [--physics auto|mjx|c] [--impl jax|warp]
+                                     [--physics auto|mjx|warp|c] [--impl jax|warp]
                                      [--breakdown] [--json PATH]
 
 ``--seeds 100`` on a GPU gives the 100-seed row; ``--breakdown`` adds rows timing
@@ -11,9 +11,9 @@ the pieces of one cycle separately (the vmapped rollout of the cycle's episodes,
 gradient steps, one evaluation), to show where the time goes; ``--json`` writes the rows
 (fields of :data:`benchmarks.bench.FIELDS`) to a file. ``--physics`` picks the physics backend
 of the task (the config's ``task_options=(("physics", ...),)``): ``"auto"`` (the default: the
-MuJoCo C engine on the CPU, MJX on accelerators), ``"mjx"`` or ``"c"``; ``--impl`` (``"jax"`` or
-``"warp"``) is MJX's implementation and implies MJX (an error with ``--physics c``); the rows
-name both.
+MuJoCo C engine on the CPU; on an NVIDIA GPU MJX-Warp where ``warp-lang`` is installed, else
+MJX), ``"mjx"``, ``"warp"`` or ``"c"``; ``--impl`` (``"jax"`` or ``"warp"``) is MJX's
+implementation and names its physics (an error with another ``--physics``); the rows name both.
 
 Plain DDPG + HER (``imgep=False``) on ``FetchReach-v4`` with the reference's settings (batch
 256, random_eps 0.3, noise_eps 0.2): epochs of 1000 env steps, each
@@ -52,9 +52,10 @@ BASELINE_NOTE = (
 )
 
 
-PHYSICS = ("auto", "mjx", "c")
-
-
+#: ``--physics`` choices: those of the MuJoCo tasks (:data:`envs.mujoco_c.PHYSICS_CHOICES`;
+#: kept here so that the command line parses before JAX is imported).
+PHYSICS = ("auto", "mjx", "warp", "c")
+#: ``--impl`` choices: MJX's implementations (:data:`envs.mujoco_c.IMPL_PHYSICS`).
 IMPLS = ("jax", "warp")
 
 
@@ -64,16 +65,18 @@ def task_options(physics: str = "auto", impl: str | None = None) -> tuple:
 
     Raises:
       ValueError: ``physics`` not one of :data:`PHYSICS`, ``impl`` not one of :data:`IMPLS`, or
-        ``impl`` with ``physics="c"``.
+        ``impl`` naming another physics than ``physics`` (e.g. with ``physics="c"``).
     """
-    if physics not in PHYSICS:
+    from envs.mujoco_c import resolve_physics
+
+    if physics not in PHYSICS:  # checked before the backend is asked
         raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
+    if impl is not None and impl not in IMPLS:
+        raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
+    if physics != "auto" or impl is not None:
+        resolve_physics(TASK, physics, impl, warp=True)
     if impl is None:
         return (("physics", physics),)
-    if impl not in IMPLS:
-        raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
-    if physics == "c":
-        raise ValueError(f"impl={impl!r} is an MJX option; it does not apply to physics='c'")
     return (("physics", physics), ("impl", impl))
 
 
@@ -313,7 +316,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--physics",
         choices=PHYSICS,
         default="auto",
-        help="physics backend of the task (auto: MuJoCo C on the CPU, MJX on accelerators)",
+        help="physics backend of the task (auto: MuJoCo C on the CPU; MJX-Warp on an NVIDIA GPU "
+        "where warp-lang is installed, else MJX)",
     )
     p.add_argument(
         "--impl", choices=IMPLS, default=None, help="MJX implementation (implies MJX physics)"

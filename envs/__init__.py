@@ -10,12 +10,14 @@ Tasks never auto-reset. Names are MiniGrid / gymnasium ids where a reference exi
 
 Options of every task: ``checked=True`` (a step that checks its action, :mod:`envs.checked`).
 The MuJoCo tasks (``PointUMaze-v1``, ``Point4Rooms-v1``, ``PointLongCorridor-v1``,
-``FetchReach-v4``) take ``physics=``: ``"mjx"`` (MuJoCo MJX, traced JAX), ``"c"`` (the MuJoCo C
-engine called from inside ``jit``, float64, :mod:`envs.mujoco_c`) or ``"auto"`` (the default: C
-on the CPU, MJX on an accelerator); that option is what makes a task a deep-agent task
-(``pe_jax.task_kind``). The point mazes also take ``geom_solimp=``: ``"reference"`` (default,
-``point.xml``'s ``solimp`` on the robot geoms) or ``"mujoco_default"`` (without it, the model
-of the PointUMaze runs recorded before it was added; :mod:`envs.point_umaze`).
+``FetchReach-v4``) take ``physics=``: ``"mjx"`` (MuJoCo MJX, traced JAX), ``"warp"`` (FetchReach
+on MJX-Warp, NVIDIA GPUs), ``"c"`` (the MuJoCo C engine called from inside ``jit``, float64,
+:mod:`envs.mujoco_c`) or ``"auto"`` (the default: C on the CPU; on an accelerator MJX-Warp where
+the task has it and :func:`envs.mujoco_c.warp_usable`, else MJX); that option is what makes a
+task a deep-agent task (``pe_jax.task_kind``). The point mazes also take ``geom_solimp=``:
+``"reference"`` (default, ``point.xml``'s ``solimp`` on the robot geoms) or
+``"mujoco_default"`` (without it, the model of the PointUMaze runs recorded before it was
+added; :mod:`envs.point_umaze`).
 """
 
 from __future__ import annotations

@@ -41,9 +41,11 @@ above (:class:`FetchReach`); ``"c"`` (:class:`FetchReachC`) runs the reference's
 unmodified, on the MuJoCo C engine from inside ``jit`` (one batched ``jax.pure_callback`` per
 step, float64 state carried exactly, :mod:`envs.mujoco_c`): one step from a reference state
 gives the reference's next ``qpos`` to the last bit, contacts included; ``"auto"`` (default)
-is C on the CPU and MJX on accelerators. ``impl=`` is MJX's and implies ``physics="mjx"``.
-MJX-Warp (``impl="warp"``, NVIDIA GPUs; the CPU too, slowly) sizes its contact and constraint
-buffers with :func:`warp_buffer_sizes` for each batch it steps (:func:`over_copies`), carries
+is C on the CPU and, on an accelerator, ``"warp"`` where MJX-Warp can run
+(:func:`envs.mujoco_c.warp_usable`), else ``"mjx"``. ``impl=`` is MJX's and names its physics
+(``"jax"``: ``"mjx"``, ``"warp"``: ``"warp"``). MJX-Warp (``physics="warp"`` or
+``impl="warp"``, NVIDIA GPUs; the CPU too, slowly) sizes its contact and constraint buffers
+with :func:`warp_buffer_sizes` for each batch it steps (:func:`over_copies`), carries
 :class:`WarpData` as the state, and gives each step the velocities of its own state
 (:meth:`FetchReach._warp_velocities`).
 
@@ -491,7 +493,8 @@ class FetchReach(Env):
     ``truncated`` and ``success`` () bool.
     """
 
-    #: ``"mjx"`` (this class) or ``"c"`` (:class:`FetchReachC`).
+    #: ``"mjx"`` (this class on MJX-JAX), ``"warp"`` (this class with ``impl="warp"``) or
+    #: ``"c"`` (:class:`FetchReachC`).
     physics = "mjx"
 
     def __init__(
@@ -599,7 +602,11 @@ class FetchReach(Env):
     def _build_physics(self, data: mujoco.MjData, impl: str | None) -> None:
         """MJX model and start data on the device."""
         impl = "jax" if impl is None else impl
+        if impl not in mujoco_c.IMPL_PHYSICS:
+            raise ValueError(f"impl must be one of {tuple(mujoco_c.IMPL_PHYSICS)}, got {impl!r}")
         self.impl = impl
+        #: ``"mjx"`` (MJX's JAX implementation) or ``"warp"`` (MJX-Warp).
+        self.physics = mujoco_c.IMPL_PHYSICS[impl]
         if impl == "warp":
             self._build_warp(data)
             return
@@ -703,7 +710,7 @@ class FetchReach(Env):
 
     @property
     def backend(self) -> str:
-        """The physics backend, ``"mjx"`` or ``"c"``."""
+        """The physics backend, ``"mjx"``, ``"warp"`` or ``"c"``."""
         return self.physics
 
     @property
@@ -1119,10 +1126,14 @@ class FetchReachC(FetchReach):
 def make_fetch_reach(physics: str = "auto", **opts: Any) -> FetchReach:
     """Factory registered as ``"FetchReach-v4"``; ``opts`` are :class:`FetchReach` arguments.
 
-    ``physics``: ``"mjx"`` (:class:`FetchReach`), ``"c"`` (:class:`FetchReachC`, the MuJoCo C
-    engine inside ``jit``) or ``"auto"`` (C on the CPU, MJX on an accelerator; an ``impl=``
-    option picks MJX).
+    ``physics``: ``"mjx"`` (:class:`FetchReach`, MJX's JAX implementation), ``"warp"``
+    (:class:`FetchReach` with ``impl="warp"``, MJX-Warp), ``"c"`` (:class:`FetchReachC`, the
+    MuJoCo C engine inside ``jit``) or ``"auto"``: C on the CPU; on an accelerator MJX-Warp
+    where :func:`envs.mujoco_c.warp_usable` (an NVIDIA GPU with ``warp-lang`` installed), else
+    MJX. An ``impl=`` option names its physics (``"jax"``: ``"mjx"``, ``"warp"``: ``"warp"``).
     """
     check_options("FetchReach-v4", FetchReach.__init__, opts, extra=("physics",))
-    kind = mujoco_c.resolve_physics("FetchReach-v4", physics, opts.get("impl"))
-    return (FetchReachC if kind == "c" else FetchReach)(**opts)
+    kind = mujoco_c.resolve_physics("FetchReach-v4", physics, opts.get("impl"), warp=True)
+    if kind == "c":
+        return FetchReachC(**opts)
+    return FetchReach(**{**opts, "impl": "warp" if kind == "warp" else "jax"})

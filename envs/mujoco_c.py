@@ -226,27 +226,52 @@ def state_spec(engine: HostEngine) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct((2 * engine.nstate,), jnp.uint32)
 
 
-#: ``physics=`` choices of the MuJoCo tasks.
-PHYSICS_CHOICES = ("auto", "mjx", "c")
+#: ``physics=`` choices of the MuJoCo tasks: ``"mjx"`` is MJX's JAX implementation, ``"warp"``
+#: MJX-Warp (MuJoCo-Warp through MJX, NVIDIA GPUs; FetchReach only), ``"c"`` the C engine.
+PHYSICS_CHOICES = ("auto", "mjx", "warp", "c")
+#: MJX implementations (``impl=``) and the physics each names.
+IMPL_PHYSICS = {"jax": "mjx", "warp": "warp"}
 
 
-def resolve_physics(task: str, physics: str, impl: str | None = None) -> str:
-    """``"mjx"`` or ``"c"`` for ``physics=`` (``"auto"``: C on the CPU, MJX on accelerators).
+def warp_usable() -> bool:
+    """Whether MJX-Warp can run here: JAX's default backend is an NVIDIA GPU and
+    ``warp-lang`` is installed (found, not imported)."""
+    if jax.default_backend() != "gpu":
+        return False
+    import importlib.util
 
-    ``impl`` (FetchReach's MJX implementation) implies MJX: with ``physics="auto"`` it picks
-    MJX, with ``physics="c"`` it is an error.
+    return importlib.util.find_spec("warp") is not None
+
+
+def resolve_physics(task: str, physics: str, impl: str | None = None, *, warp: bool = False) -> str:
+    """``"mjx"``, ``"warp"`` or ``"c"`` for ``physics=``.
+
+    ``"auto"`` is the C engine on the CPU and, on an accelerator, MJX-Warp where the task has
+    it (``warp``) and :func:`warp_usable`, else MJX's JAX implementation. ``impl`` (MJX's
+    implementation, ``"jax"`` or ``"warp"``) implies the physics it names
+    (:data:`IMPL_PHYSICS`): with ``"auto"`` it picks it, with another physics it must agree.
 
     Raises:
-      ValueError: ``physics`` not in :data:`PHYSICS_CHOICES`, or ``impl`` with ``"c"``.
+      ValueError: ``physics`` not in :data:`PHYSICS_CHOICES`; ``"warp"`` for a task without
+        MJX-Warp; ``impl`` unknown or naming another physics than ``physics``.
     """
     if physics not in PHYSICS_CHOICES:
         raise ValueError(f"{task}: physics must be one of {PHYSICS_CHOICES}, got {physics!r}")
+    if physics == "warp" and not warp:
+        raise ValueError(f"{task}: physics='warp' (MJX-Warp) is not available for this task")
     if impl is not None:
-        if physics == "c":
+        if impl not in IMPL_PHYSICS or (impl == "warp" and not warp):
+            known = tuple(IMPL_PHYSICS) if warp else ("jax",)
+            raise ValueError(f"{task}: impl must be one of {known}, got {impl!r}")
+        named = IMPL_PHYSICS[impl]
+        if physics not in ("auto", named):
             raise ValueError(
-                f"{task}: impl={impl!r} is an MJX option; it does not apply to physics='c'"
+                f"{task}: impl={impl!r} is {named!r} physics; it does not apply to "
+                f"physics={physics!r}"
             )
-        return "mjx"
+        return named
     if physics == "auto":
-        return "c" if jax.default_backend() == "cpu" else "mjx"
+        if jax.default_backend() == "cpu":
+            return "c"
+        return "warp" if warp and warp_usable() else "mjx"
     return physics

@@ -674,7 +674,8 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument(
         "--physics",
         default=None,
-        help="FetchReach physics (envs.make's physics=: 'mjx', 'c' or 'auto'); default: the task's",
+        help="FetchReach physics (envs.make's physics=: 'mjx', 'warp', 'c' or 'auto'); default: "
+        "the task's",
     )
     p = sub.add_parser("plot", help="figures from the probe files")
     p.add_argument("--out", default="diag_out")

@@ -8,9 +8,10 @@ second axis of length ``num_evals``) and one JSON document under the key ``__met
 * ``configs``: every run's full config (``dataclasses.fields``, arrays as lists).
 * ``versions``: package versions; ``device``: JAX backend, devices, CPU, host;
   ``git``: commit and whether the tracked tree was dirty; ``wall_time_s``, start/finish (UTC).
-* ``physics``: the physics backend the arm's task resolved to (``"mjx"`` or ``"c"`` for the
-  MuJoCo tasks, whose default ``physics="auto"`` is the C engine on a CPU and MJX on an
-  accelerator; ``None`` for the others); not part of the spec hash. A MuJoCo file without it
+* ``physics``: the physics backend the arm's task resolved to (``"mjx"``, ``"warp"`` or
+  ``"c"`` for the MuJoCo tasks, whose default ``physics="auto"`` is the C engine on a CPU and
+  MJX, or MJX-Warp where the task has it and it can run, on an accelerator; ``None`` for the
+  others); not part of the spec hash. A MuJoCo file without it
   predates the ``physics=`` option and was made with MJX (:func:`recorded_physics`).
 * ``model``: the fingerprint of the task's compiled MuJoCo model (:func:`model_fingerprint`;
   ``None`` for the others); not part of the spec hash. A MuJoCo file without it predates the
@@ -224,12 +225,14 @@ def provenance(wall_time_s: float, started: str, **extra: Any) -> dict[str, Any]
 # Physics backend of an arm's task
 # --------------------------------------------------------------------------------------------
 
-#: Metadata key of the resolved physics backend of the arm's task (``"mjx"`` or ``"c"`` for
-#: the MuJoCo tasks, ``None`` for tasks without one).
+#: Metadata key of the resolved physics backend of the arm's task (``"mjx"``, ``"warp"`` or
+#: ``"c"`` for the MuJoCo tasks, ``None`` for tasks without one).
 PHYSICS_KEY = "physics"
 #: The physics of a MuJoCo results file or checkpoint without :data:`PHYSICS_KEY`: those were
 #: written before the MuJoCo tasks had the ``physics=`` option, when MJX was their only engine.
 LEGACY_PHYSICS = "mjx"
+#: The resolved physics backends a MuJoCo task's file can name (:data:`PHYSICS_KEY`).
+PHYSICS_NAMES = ("c", "mjx", "warp")
 
 
 @functools.cache
@@ -254,9 +257,9 @@ def _options_key(options: Any) -> tuple:
 
 def task_physics(task: str, task_options: Any = ()) -> str | None:
     """The physics backend that ``envs.make(task, **dict(task_options))`` resolves to here:
-    ``"mjx"`` or ``"c"`` (``physics="auto"`` depends on the JAX backend of this process), or
-    ``None`` for a task without a ``physics=`` option. The task is built to ask it (once per
-    task and options in a process)."""
+    ``"mjx"``, ``"warp"`` or ``"c"`` (``physics="auto"`` depends on the JAX backend of this
+    process), or ``None`` for a task without a ``physics=`` option. The task is built to ask it
+    (once per task and options in a process)."""
     if not _takes_physics(task):
         return None
     return _built_physics(task, _options_key(task_options))
@@ -359,10 +362,10 @@ def task_model(task: str, task_options: Any = ()) -> str | None:
 
 
 def _on_backend(task_options: Any, physics: str | None) -> dict[str, Any]:
-    """``task_options`` as a dict, with ``physics`` (``"c"`` or ``"mjx"``) where they leave
-    the backend to ``"auto"``."""
+    """``task_options`` as a dict, with ``physics`` (``"c"``, ``"mjx"`` or ``"warp"``) where
+    they leave the backend to ``"auto"`` (and no ``impl`` names it)."""
     opts = dict(_options_key(task_options))
-    if opts.get("physics", "auto") == "auto" and physics in ("c", "mjx"):
+    if opts.get("physics", "auto") == "auto" and "impl" not in opts and physics in PHYSICS_NAMES:
         opts["physics"] = physics
     return opts
 

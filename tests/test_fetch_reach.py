@@ -390,13 +390,22 @@ def test_physics_options():
 
     assert isinstance(envs.make("FetchReach-v4", physics="c"), FetchReachC)
     auto = envs.make("FetchReach-v4")  # auto: the C engine on the CPU
-    assert auto.backend == ("c" if jax.default_backend() == "cpu" else "mjx")
+    assert auto.backend == ("c" if jax.default_backend() == "cpu" else auto.physics)
+    assert auto.backend in ("c", "mjx", "warp")
     with pytest.raises(ValueError, match="physics must be one of"):
         envs.make("FetchReach-v4", physics="gpu")
-    with pytest.raises(ValueError, match="impl='jax' is an MJX option"):
+    with pytest.raises(ValueError, match="impl='jax' is 'mjx' physics; it does not apply to"):
         envs.make("FetchReach-v4", physics="c", impl="jax")
-    mjx_task = envs.make("FetchReach-v4", impl="jax")  # impl implies MJX under auto
+    with pytest.raises(ValueError, match="does not apply to physics='warp'"):
+        envs.make("FetchReach-v4", physics="warp", impl="jax")
+    with pytest.raises(ValueError, match="impl must be one of"):
+        envs.make("FetchReach-v4", impl="cuda")
+    with pytest.raises(ValueError, match="impl must be one of"):
+        FetchReach(impl="cuda")
+    mjx_task = envs.make("FetchReach-v4", impl="jax")  # impl names MJX under auto
     assert mjx_task.backend == "mjx" and mjx_task.impl == "jax"
+    explicit = envs.make("FetchReach-v4", physics="mjx")
+    assert explicit.backend == "mjx" and explicit.impl == "jax"
     c = FetchReachC()
     assert c.contacts == "all" and c.mj_model.opt.iterations == 100  # the reference's
     assert c.mj_model.opt.ls_iterations == 50

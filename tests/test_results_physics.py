@@ -347,3 +347,13 @@ def test_list_says_when_the_recorded_model_is_not_the_tasks_now(tmp_path):
     for p in (0, 1):
         _write_part(tmp_path, now, p, 2, [p], "c")  # the model the task builds now
     assert arm_status(now, tmp_path) == f"done (2 hosts), physics {_label('c', NOW)}"
+
+
+def test_a_recorded_backend_is_put_into_options_that_leave_it_to_auto():
+    """The model a file of each backend would have here is built on that backend: its name
+    goes into ``physics`` where the options say ``"auto"`` and no ``impl`` names it."""
+    for physics in R.PHYSICS_NAMES:
+        assert R._on_backend((), physics) == {"physics": physics}
+    assert R._on_backend((("impl", "warp"),), "warp") == {"impl": "warp"}
+    assert R._on_backend((("physics", "c"),), "mjx") == {"physics": "c"}
+    assert R._on_backend((), None) == {}

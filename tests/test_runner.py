@@ -209,10 +209,13 @@ def test_bench_deep_physics_options(capsys):
 
     assert bd.bench_config(1).task_options == (("physics", "auto"),)
     assert bd.bench_config(1, "c").task_options == (("physics", "c"),)
-    assert bd.bench_config(1, "mjx", "warp").task_options == (
-        ("physics", "mjx"),
+    assert bd.bench_config(1, "warp").task_options == (("physics", "warp"),)
+    assert bd.bench_config(1, "auto", "warp").task_options == (
+        ("physics", "auto"),
         ("impl", "warp"),
     )
+    with pytest.raises(ValueError, match="does not apply to physics='mjx'"):
+        bd.task_options("mjx", "warp")
     with pytest.raises(ValueError, match="physics must be one of"):
         bd.bench_config(1, "gpu")
     with pytest.raises(ValueError, match="does not apply to physics='c'"):

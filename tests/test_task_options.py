@@ -67,3 +67,39 @@ def test_takes_option_reads_the_factory_without_building_the_task():
     assert envs.takes_option("FetchReach-v4", "physics")
     assert not envs.takes_option("MiniGrid-FourRooms-v0", "physics")
     assert not envs.takes_option("NoSuchTask-v0", "physics")
+
+
+@pytest.mark.parametrize("warp_installed", [True, False])
+def test_auto_physics_picks_warp_on_a_gpu_where_it_is_installed(monkeypatch, warp_installed):
+    """``physics="auto"``: the C engine on the CPU; on a GPU MJX-Warp for the task that has it
+    (FetchReach) where ``warp-lang`` is found, MJX otherwise and for the point mazes."""
+    import importlib.util
+
+    from envs import mujoco_c
+
+    real_find = importlib.util.find_spec
+
+    def find_spec(name, *a, **k):
+        if name == "warp":
+            return object() if warp_installed else None
+        return real_find(name, *a, **k)
+
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
+    monkeypatch.setattr(mujoco_c.jax, "default_backend", lambda: "cpu")
+    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", warp=True) == "c"
+    assert not mujoco_c.warp_usable()
+    monkeypatch.setattr(mujoco_c.jax, "default_backend", lambda: "gpu")
+    assert mujoco_c.warp_usable() is warp_installed
+    expected = "warp" if warp_installed else "mjx"
+    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", warp=True) == expected
+    assert mujoco_c.resolve_physics("PointUMaze-v1", "auto") == "mjx"
+    # asked for by name, impl or physics, the choice does not depend on the machine
+    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "jax", warp=True) == "mjx"
+    assert mujoco_c.resolve_physics("FetchReach-v4", "mjx", warp=True) == "mjx"
+    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "warp", warp=True) == "warp"
+
+
+def test_warp_physics_is_refused_for_the_point_mazes():
+    for name in ("PointUMaze-v1", "Point4Rooms-v1"):
+        with pytest.raises(ValueError, match="physics='warp' .* not available for this task"):
+            envs.make(name, physics="warp")
