@@ -4,7 +4,7 @@ Usage::
 
     python -m benchmarks.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on[,pe_off]]
                                    [--chunks 2] [--chunk-evals 1] [--seeds N] [--smoke]
-                                   [--physics auto|mjx|c] [--breakdown]
+                                   [--physics auto|mjx|warp|c] [--breakdown]
 
 Builds the arm exactly as ``python -m experiments.sweep`` does (same configs, keys, runner), then
 runs ``init`` and ``--chunks`` chunks of ``--chunk-evals`` evaluation intervals each and prints:
@@ -41,6 +41,7 @@ import jax
 import numpy as np
 
 import envs  # noqa: F401  (XLA CPU flags before JAX starts)
+from benchmarks.bench_deep import PHYSICS
 from experiments import runner as RU
 from experiments import sweep as S
 
@@ -195,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--chunk-evals", type=int, default=1)
     p.add_argument("--seeds", type=int, default=None)
     p.add_argument("--smoke", action="store_true")
-    p.add_argument("--physics", choices=["auto", "mjx", "c"], default=None)
+    p.add_argument("--physics", choices=PHYSICS, default=None)
     p.add_argument("--breakdown", action="store_true", help="split one interval into its parts")
     a = p.parse_args(argv)
     for opt, value in (

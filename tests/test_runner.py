@@ -206,7 +206,9 @@ def test_bench_deep_physics_options(capsys):
     """``--physics`` / ``--impl`` reach the config's ``task_options``; MJX's ``impl`` with the
     C engine is a command-line error before anything compiles."""
     from benchmarks import bench_deep as bd
+    from envs import mujoco_c
 
+    assert bd.PHYSICS == mujoco_c.PHYSICS_CHOICES and bd.IMPLS == tuple(mujoco_c.IMPL_PHYSICS)
     assert bd.bench_config(1).task_options == (("physics", "auto"),)
     assert bd.bench_config(1, "c").task_options == (("physics", "c"),)
     assert bd.bench_config(1, "warp").task_options == (("physics", "warp"),)
