@@ -5,6 +5,7 @@ Usage::
     python -m benchmarks.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on[,pe_off]]
                                    [--chunks 2] [--chunk-evals 1] [--seeds N] [--smoke]
                                    [--physics auto|mjx|warp|c] [--breakdown]
+                                   [--set KEY=VALUE ...]
 
 Builds the arm exactly as ``python -m experiments.sweep`` does (same configs, keys, runner), then
 runs ``init`` and ``--chunks`` chunks of ``--chunk-evals`` evaluation intervals each and prints:
@@ -18,14 +19,16 @@ which assumes every interval costs the same (for the deep agent the evaluation o
 set dominates and is the same every interval; training grows slightly as episodes shorten when
 goals are reached). Nothing is written; the results are not those of the sweep.
 
-``--physics`` sets the MuJoCo tasks' physics backend (``task_options``; default the config's,
-``"auto"``: the C engine on the CPU). ``--breakdown`` then times the pieces of one interval at
-the state after the last chunk (:func:`benchmarks.profile_deep.arm_pieces`, every run vmapped)
-and splits the interval into training physics, training rollouts' policy and bookkeeping,
-gradient steps, replay / HER sampling, evaluation physics and the rest of the evaluation, goal
-space, and what is left (the interval's loop, storage, normaliser): a cycle's piece times the
-cycles of the interval (the most of any run: the vmapped loop runs until the last run is done),
-physics as the loop's batched steps times the time of one batched step at that shape.
+``--set KEY=VALUE`` sets a config field in every run (a JSON value: ``--set early_stop=false``
+times the fixed-length episode loops). ``--physics`` sets the MuJoCo tasks' physics backend
+(``task_options``; default the config's, ``"auto"``: the C engine on the CPU). ``--breakdown``
+then times the pieces of one interval at the state after the last chunk
+(:func:`benchmarks.profile_deep.arm_pieces`, every run vmapped) and splits the interval into
+training physics, training rollouts' policy and bookkeeping, gradient steps, replay / HER
+sampling, evaluation physics and the rest of the evaluation, goal space, and what is left (the
+interval's loop, storage, normaliser): a cycle's piece times the cycles of the interval (the
+most of any run: the vmapped loop runs until the last run is done), physics as the loop's
+batched steps times the time of one batched step at that shape.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ import envs  # noqa: F401  (XLA CPU flags before JAX starts)
 from benchmarks.bench_deep import PHYSICS
 from experiments import runner as RU
 from experiments import sweep as S
+from experiments.diagnose import parse_set
 
 
 def time_arm(
@@ -57,13 +61,18 @@ def time_arm(
     smoke: bool = False,
     physics: str | None = None,
     breakdown: bool = False,
+    overrides: dict | None = None,
 ) -> dict:
     """Run the first ``chunks`` chunks of an arm; timings and the whole-arm estimate (s).
 
     ``arm``: one arm, or several separated by commas (``"pe_on,pe_off"``), run fused as
     ``--fuse-arms`` runs them (:func:`experiments.arms.run_fused`).
     ``physics``: the task's physics backend (``None``: the config's); ``breakdown``: also the
-    split of one interval (:func:`interval_breakdown`) under ``"breakdown"``."""
+    split of one interval (:func:`interval_breakdown`) under ``"breakdown"``; ``overrides``:
+    config fields set in every run on top of the arm's (e.g. ``{"early_stop": False}``).
+
+    Raises:
+      SystemExit: no such arm; ValueError: an override that is not a field of the config."""
     cfgs = S.load_configs()
     names = [n.strip() for n in arm.split(",") if n.strip()]
     arms = [
@@ -74,8 +83,10 @@ def time_arm(
     if len(arms) != len(names):
         raise SystemExit(f"no arm(s) {arm!r} of task {task!r} in {figure}")
     spec = arms[0] if len(arms) == 1 else S.fused_spec(arms)  # several: one fused program
-    extra = {} if physics is None else {"task_options": (("physics", physics),)}
-    configs = [S.default_make_config(spec.task, **ov, **extra) for ov in spec.overrides]
+    extra = dict(overrides or {})
+    if physics is not None:
+        extra["task_options"] = (("physics", physics),)
+    configs = [S.default_make_config(spec.task, **{**ov, **extra}) for ov in spec.overrides]
     num_evals = int(configs[0].num_evals)
     t0 = time.perf_counter()
     c0 = RU.compile_seconds()
@@ -198,7 +209,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--smoke", action="store_true")
     p.add_argument("--physics", choices=PHYSICS, default=None)
     p.add_argument("--breakdown", action="store_true", help="split one interval into its parts")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config field for every run (JSON value), e.g. --set early_stop=false",
+    )
     a = p.parse_args(argv)
+    try:
+        overrides = parse_set(a.set)
+        S.default_make_config(a.task, **overrides)  # unknown fields, bad values: before running
+    except (ValueError, TypeError) as e:
+        p.error(f"--set: {e}")
     for opt, value in (
         ("--chunks", a.chunks),
         ("--chunk-evals", a.chunk_evals),
@@ -219,6 +242,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         smoke=a.smoke,
         physics=a.physics,
         breakdown=a.breakdown,
+        overrides=overrides,
     )
     print(
         f"{r['arm']}: {r['runs']} runs × {r['total_steps']} steps, {r['num_evals']} evals "

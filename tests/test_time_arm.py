@@ -64,3 +64,41 @@ def test_time_arm_physics_is_a_choice(monkeypatch, capsys):
     with pytest.raises(Reached):
         T.main(["--physics", "c", "--breakdown"])
     assert got["physics"] == "c" and got["breakdown"] is True
+
+
+def test_time_arm_set_overrides_reach_the_configs_and_bad_ones_fail_first(monkeypatch, capsys):
+    """``--set KEY=VALUE`` reaches :func:`time_arm` as JSON values; an unknown field or a
+    malformed item is a command-line error before anything compiles."""
+    from benchmarks import time_arm as T
+
+    monkeypatch.setattr(T, "time_arm", tripwire)
+    for bad in (["--set", "no_such_field=1"], ["--set", "early_stop"]):
+        with pytest.raises(SystemExit) as e:
+            T.main(["--figure", "go_phase", "--task", "PointUMaze-v1", *bad])
+        assert e.value.code == 2 and "--set" in capsys.readouterr().err
+    got = {}
+
+    def record(*args, **kwargs):
+        got.update(kwargs)
+        raise Reached
+
+    monkeypatch.setattr(T, "time_arm", record)
+    with pytest.raises(Reached):
+        T.main(["--figure", "go_phase", "--task", "PointUMaze-v1", "--set", "early_stop=false"])
+    assert got["overrides"] == {"early_stop": False}
+
+
+def test_time_arm_overrides_change_the_timed_configs(monkeypatch):
+    """The override is in every run's config that the arm is planned with."""
+    from benchmarks import time_arm as T
+
+    seen = []
+
+    def plan(configs, keys):
+        seen.extend(configs)
+        raise Reached
+
+    monkeypatch.setattr(T.RU, "plan_arm", plan)
+    with pytest.raises(Reached):
+        T.time_arm("go_phase", "PointUMaze-v1", smoke=True, overrides={"early_stop": False})
+    assert seen and all(c.early_stop is False for c in seen)
