@@ -248,11 +248,14 @@ bench_cmd() {
     arm-fourrooms-evals) echo "-m benchmarks.time_arm --figure fig3 --task MiniGrid-FourRooms-v0 --arm pe_on --chunks 2" ;;
     # a gridworld arm of the sweep, placed on the host CPU beside the GPU (--tabular-device cpu)
     arm-fourrooms) echo "-m experiments.sweep --only fig3 --tasks MiniGrid-FourRooms-v0 --arms pe_on --device gpu --out $OUT/sweep --no-figures --no-progress" ;;
+    # the paper's sweep on the GPU machine, resumable across calls (its out folder stays while
+    # the machine does; pass --time-limit S to bound a call, exit 4 = stopped in time)
+    sweep)        echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep --fuse-arms auto --no-figures --no-progress" ;;
     tests-fetch-warp) echo "$w pytest tests/test_fetch_reach.py -k mjx -q -rA -p no:cacheprovider" ;;
     *) return 1 ;;
   esac
 }
-NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms"
+NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
 bench() {
   local name="${1:-}"; shift || true
