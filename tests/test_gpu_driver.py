@@ -1,0 +1,121 @@
+"""``scripts/gpu/run.sh``, the GPU driver: its named runs and its bundles, checked on the CPU."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = ROOT / "scripts" / "gpu" / "run.sh"
+
+
+def _run(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", str(RUN), *args], cwd=cwd, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_every_named_run_has_a_command_and_a_row_in_the_readme():
+    out = _run("names")
+    assert out.returncode == 0, out.stderr
+    names = out.stdout.splitlines()[0].split()
+    commands = dict(re.findall(r"^  (\S+): python (.+)$", out.stdout, re.M))
+    assert names and set(commands) == set(names)
+    readme = (RUN.parent / "README.md").read_text()
+    rows = " ".join(re.findall(r"^\| (`[^|]+`) \|", readme, re.M))
+    assert not [n for n in names if f"`{n}`" not in rows]
+
+
+def test_an_unknown_run_is_refused_by_name():
+    out = _run("bench", "no-such-run")
+    assert out.returncode == 2 and "unknown benchmark 'no-such-run'" in out.stderr
+
+
+def test_pack_cuts_files_into_bundles_that_join_back(tmp_path):
+    """``pack DIR MIB`` fills bundles of at most MIB MiB, cutting a large file into parts whose
+    concatenation is the file (checked against ``SHA256SUMS``)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    import random
+
+    rng = random.Random(0)
+    (src / "a.tar.xz").write_bytes(rng.randbytes(700_000))
+    (src / "b.whl").write_bytes(rng.randbytes(2_500_000))
+    repo = _repo(tmp_path)
+    out = _in(repo, "pack", str(src), "1")
+    assert out.returncode == 0, out.stderr
+    bundles = sorted((repo / ".wheels").glob("c*"))
+    assert len(bundles) >= 3
+    for b in bundles:
+        size = sum(f.stat().st_size for f in b.iterdir() if f.name != "SHA256SUMS")
+        assert size <= 1 << 20
+    parts = sorted((repo / ".wheels").glob("c*/b.whl.part-*"), key=lambda p: p.name)
+    assert len(parts) >= 2
+    joined = b"".join(p.read_bytes() for p in parts)
+    assert joined == (src / "b.whl").read_bytes()
+    sums = (repo / ".wheels" / "SHA256SUMS").read_text()
+    assert "b.whl" in sums and "a.tar.xz" in sums
+
+
+def _repo(tmp_path: Path) -> Path:
+    repo = tmp_path / "repo"
+    (repo / "scripts" / "gpu").mkdir(parents=True)
+    (repo / "scripts" / "gpu" / "run.sh").write_bytes(RUN.read_bytes())
+    return repo
+
+
+def _in(repo: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", "scripts/gpu/run.sh", *args], cwd=repo, capture_output=True, text=True,
+        timeout=120,
+    )  # fmt: skip
+
+
+def test_an_archive_in_two_bundles_is_unpacked_once_both_have_arrived(tmp_path):
+    """Bundle by bundle, as the calls of a GPU run carry them: after the first, the archive is
+    incomplete and nothing is unpacked; after the second it is joined, checked and unpacked;
+    a damaged part is refused."""
+    import lzma
+    import random
+    import tarfile
+
+    payload = tmp_path / "payload"
+    (payload / "pkg").mkdir(parents=True)
+    (payload / "pkg" / "data.bin").write_bytes(random.Random(1).randbytes(1_500_000))
+    src = tmp_path / "src"
+    src.mkdir()
+    with lzma.open(src / "site-1-x.tar.xz", "wb", preset=0) as xz:
+        with tarfile.open(fileobj=xz, mode="w") as tar:
+            tar.add(payload / "pkg", arcname="./pkg")
+    repo = _repo(tmp_path)
+    assert _in(repo, "pack", str(src), "1").returncode == 0
+    bundles = sorted((repo / ".wheels").glob("c*"))
+    assert len(bundles) == 2
+    held = tmp_path / "held"
+    bundles[1].rename(held)  # the second call's bundle has not come yet
+    assert _in(repo, "stage").returncode == 0
+    out = _in(repo, "install")
+    assert "site-1-x.tar.xz incomplete" in out.stdout
+    assert not (repo / ".gpu" / "site" / "pkg").exists()
+    held.rename(repo / ".wheels" / "c2")
+    assert _in(repo, "stage").returncode == 0
+    out = _in(repo, "install")
+    assert out.returncode == 0, out.stdout + out.stderr
+    got = (repo / ".gpu" / "site" / "pkg" / "data.bin").read_bytes()
+    assert got == (payload / "pkg" / "data.bin").read_bytes()
+    assert "already in" in _in(repo, "install").stdout  # unpacked once
+
+
+def test_a_damaged_part_is_not_installed(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "w-1.whl").write_bytes(b"x" * 1_500_000)
+    repo = _repo(tmp_path)
+    assert _in(repo, "pack", str(src), "1").returncode == 0
+    part = next((repo / ".wheels").glob("c2/w-1.whl.part-*"))
+    part.write_bytes(b"y" * part.stat().st_size)
+    assert _in(repo, "stage").returncode == 0
+    out = _in(repo, "install")
+    assert out.returncode != 0 and "w-1.whl incomplete" in out.stdout
+    assert not (repo / ".gpu" / "site").exists()
