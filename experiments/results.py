@@ -155,10 +155,15 @@ def _cpu_model() -> str:
 
 
 def device_info() -> dict[str, Any]:
-    """The machine: JAX backend and devices, CPU model and core count, OS, host name."""
+    """The machine: JAX backend and devices, CPU model and core count, the CPUs this process
+    may run on (``cpus_allowed``: fewer than the cores when pinned, as a ``--workers`` worker
+    is), OS, host name."""
     info: dict[str, Any] = {
         "cpu": _cpu_model(),
         "cpu_count": os.cpu_count(),
+        "cpus_allowed": len(os.sched_getaffinity(0))
+        if hasattr(os, "sched_getaffinity")
+        else os.cpu_count(),
         "platform": platform.platform(),
         "host": platform.node(),
     }
@@ -180,7 +185,9 @@ def describe_device(info: dict[str, Any]) -> str:
     backend = info.get("backend", "?")
     devs = info.get("devices") or []
     if backend == "cpu":
-        return f"CPU ({info.get('cpu', '?')}, {info.get('cpu_count', '?')} cores)"
+        allowed = info.get("cpus_allowed")
+        of = f", {allowed} used" if allowed is not None and allowed != info.get("cpu_count") else ""
+        return f"CPU ({info.get('cpu', '?')}, {info.get('cpu_count', '?')} cores{of})"
     kinds = sorted(set(d.split(":", 1)[-1] for d in devs))
     return f"{len(devs)}× {', '.join(kinds)} ({backend})"
 

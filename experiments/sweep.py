@@ -8,7 +8,7 @@ Usage::
                                 [--checkpoint-every S] [--no-checkpoint] [--no-progress]
                                 [--no-figures] [--total-steps N] [--shard p/P]
                                 [--tabular-device cpu|default] [--time-limit S]
-                                [--fuse-arms off|on|auto]
+                                [--fuse-arms off|on|auto] [--workers N]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -88,6 +88,7 @@ from typing import Any
 
 from experiments import checkpoint as C
 from experiments import distributed, plot, report
+from experiments import workers as W
 from experiments.arms import (  # noqa: F401  (re-exported: the sweep's API)
     FUSE_CHOICES,
     PROGRESS_UPDATES,
@@ -236,6 +237,15 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         "<task>__<arm>.host{p}of{P}.npz with its own checkpoint; the figures and report merge "
         "an arm once all P parts are done, so a long arm can be split over runs or machines",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="share the arms among N sweep processes on this machine, each pinned to its share "
+        "of the CPUs (with --device gpu: one runs the deep arms on the GPU, the others the "
+        "gridworld arms on the CPU); default 1",
+    )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument(
         "--no-progress",
@@ -277,6 +287,22 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             args.shard = parse_shard(args.shard)
         except ValueError as e:
             p.error(str(e))
+    if args.workers != 1:
+        try:
+            W.split_cpus(W.available_cpus(), args.workers)
+        except ValueError as e:
+            p.error(str(e))
+        for opt, given in (("--shard", args.shard), ("--cpu-devices", args.cpu_devices)):
+            if given is not None:
+                p.error(
+                    f"--workers shares whole arms among processes; it cannot be used with {opt}"
+                )
+        if args.force:
+            p.error(
+                "--workers cannot be used with --force (a worker would recompute an arm another "
+                "has just finished): rerun the arms to recompute without --workers, or delete "
+                "their results files first"
+            )
     sub = SMOKE_SUBDIR if args.smoke else ""
     args.out = args.out if args.out is not None else DEFAULT_OUT / sub
     args.figures = args.figures if args.figures is not None else DEFAULT_FIGURES / sub
@@ -384,6 +410,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list:
         list_arms(arms, args.out, cpu_devices=args.cpu_devices, shard=args.shard)
         return 0
+    if args.workers > 1:
+        return _with_workers(args, argv, cfgs, arms)
     distributed.initialize()  # joins a multi-host JAX cluster when one is configured
     if args.shard is not None and distributed.process_count() > 1:
         log_line("[sweep] error: --shard runs one part in one process, not in a JAX cluster")
@@ -424,6 +452,57 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.no_figures and distributed.is_main():
         _draw(args, cfgs)
     return _exit_status(outcomes, args)
+
+
+def _with_workers(
+    args: argparse.Namespace, argv: Sequence[str] | None, cfgs: dict, arms: Sequence[ArmSpec]
+) -> int:
+    """``--workers N``: the arms run by N sweep processes (:mod:`experiments.workers`), then
+    the figures and report drawn here. The exit status is the sweep's: 130 if interrupted, 4
+    if a worker reached ``--time-limit``, else 0 when every selected arm is finished on disk
+    and 3 when not."""
+    from pe_jax import task_kind
+
+    tasks = list(dict.fromkeys(a.task for a in arms))
+    kinds = {t: _kind(t, task_kind) for t in tasks}
+    deep = [t for t in tasks if kinds[t] == "deep"]
+    tabular = [t for t in tasks if kinds[t] != "deep"]
+    plan = W.plan_workers(
+        list(argv if argv is not None else sys.argv[1:]), args.workers, deep, tabular, args.device
+    )
+    started = time.monotonic()
+    previous = _on_sigterm(_terminated)
+    try:
+        codes = W.run_workers(plan, log_line)
+    except KeyboardInterrupt:
+        log_line("[sweep] interrupted; finished arms and checkpoints are kept: rerun to resume")
+        return EXIT_INTERRUPTED
+    finally:
+        _on_sigterm(previous)
+    left = [a.name for a in arms if not finished_on_disk(a, args.out, None)]
+    log_line(
+        f"[sweep] {len(plan)} workers ended in {time.monotonic() - started:.0f} s (exit "
+        f"statuses {codes}); {len(arms) - len(left)} of {len(arms)} arms finished"
+    )
+    if EXIT_INTERRUPTED in codes:
+        return EXIT_INTERRUPTED
+    if not args.no_figures:
+        _draw(args, cfgs)
+    if EXIT_TIME_LIMIT in codes:
+        return EXIT_TIME_LIMIT
+    if EXIT_USAGE in codes:
+        return EXIT_USAGE
+    if left:
+        log_line(f"[sweep] {len(left)} arm(s) not finished: {', '.join(left)}")
+        return EXIT_INCOMPLETE
+    return 0
+
+
+def _kind(task: str, task_kind: Callable[[str], str]) -> str:
+    try:
+        return task_kind(task)
+    except ValueError:  # not a registered task (a test's toy): no GPU of its own
+        return "tabular"
 
 
 def _draw(args: argparse.Namespace, cfgs: dict) -> None:

@@ -1,0 +1,186 @@
+"""``--workers N``: the selected arms shared among N sweep processes on one machine.
+
+One sweep process runs its arms one after another, and an arm uses few cores well: a gridworld
+arm is a chain of small kernels on one CPU device, a MuJoCo C-engine arm spreads its copies
+over host threads but not its learning. On a machine with more cores than one arm uses, ``python
+-m experiments.sweep --workers N`` starts N sweep processes (*workers*) on the same results
+folder, each pinned to its own share of the CPUs this process may use (``os.sched_setaffinity``;
+the C engine's threads and XLA's follow it). The arms' locks (:func:`experiments.arms.arm_lock`)
+share the arms out: a worker takes the next arm that no other worker holds or has finished.
+Results, checkpoints and resuming are those of a single sweep; a worker's arm is computed as
+it would be alone on those cores (bitwise for the gridworld arms).
+
+With ``--device gpu`` one worker, the *GPU worker*, runs the deep arms on the GPU (several
+processes on one GPU do not run faster than one after another) and the others run the gridworld
+arms on the host CPU. Without a GPU every worker takes any arm.
+
+The workers write no figures; this process draws them (and the report) once all have ended,
+prints every worker's lines prefixed with ``[worker i]``, and passes Ctrl-C or SIGTERM on
+(each worker checkpoints its arm and stops, as one sweep does).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+#: Options of the parent's command line that a worker does not get (with whether each takes a
+#: value): the worker count itself, and the selection of tasks, which each worker gets anew.
+_PARENT_ONLY = {"--workers": True, "--tasks": True, "--no-figures": False}
+
+
+class Worker(NamedTuple):
+    """One worker process to start: its ``argv`` (after ``python -m experiments.sweep``), the
+    CPUs it is pinned to, its ``JAX_PLATFORMS`` and what it is for (``"gpu"`` or ``"cpu"``)."""
+
+    argv: list[str]
+    cpus: list[int]
+    platforms: str
+    role: str
+
+
+def available_cpus() -> list[int]:
+    """The CPUs this process may run on (sorted; all of ``os.cpu_count()`` where the platform
+    cannot say)."""
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return list(range(os.cpu_count() or 1))
+
+
+def split_cpus(cpus: Sequence[int], n: int) -> list[list[int]]:
+    """``cpus`` in ``n`` contiguous groups of near-equal size (the larger first).
+
+    Raises:
+      ValueError: ``n < 1``, or fewer CPUs than groups.
+    """
+    cpus = list(cpus)
+    if n < 1:
+        raise ValueError(f"--workers must be >= 1, got {n}")
+    if n > len(cpus):
+        raise ValueError(f"--workers {n} needs at least {n} CPUs; this process may use {len(cpus)}")
+    q, r = divmod(len(cpus), n)
+    out, i = [], 0
+    for k in range(n):
+        size = q + (k < r)
+        out.append(cpus[i : i + size])
+        i += size
+    return out
+
+
+def strip_options(argv: Sequence[str]) -> list[str]:
+    """``argv`` without the options only the parent acts on (:data:`_PARENT_ONLY`), in either
+    form (``--workers 2``, ``--workers=2``)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        name = a.split("=", 1)[0]
+        if name in _PARENT_ONLY:
+            skip = _PARENT_ONLY[name] and "=" not in a
+            continue
+        out.append(a)
+    return out
+
+
+def plan_workers(
+    argv: Sequence[str],
+    n: int,
+    deep_tasks: Sequence[str],
+    tabular_tasks: Sequence[str],
+    device: str | None,
+    cpus: Sequence[int] | None = None,
+) -> list[Worker]:
+    """The workers of ``--workers n`` for the parent's ``argv``, given the selected arms' deep
+    and gridworld tasks.
+
+    Every worker gets ``argv`` without ``--workers``, ``--tasks`` and ``--no-figures``, then
+    ``--no-figures`` and ``--tasks`` of the tasks it may take. With ``device == "gpu"`` and both
+    kinds selected, worker 0 takes the deep tasks (``JAX_PLATFORMS=cuda,cpu``) and the others the
+    gridworld tasks (``JAX_PLATFORMS=cpu``); with ``"gpu"`` and deep tasks only, one worker runs
+    them; otherwise every worker takes every task. The CPUs are shared out evenly
+    (:func:`split_cpus`).
+
+    Raises:
+      ValueError: more workers than CPUs.
+    """
+    cpus = available_cpus() if cpus is None else list(cpus)
+    base = strip_options(argv) + ["--no-figures"]
+    every = [*deep_tasks, *tabular_tasks]
+    if device == "gpu" and deep_tasks and tabular_tasks and n > 1:
+        groups = split_cpus(cpus, n)
+        gpu = Worker([*base, "--tasks", ",".join(deep_tasks)], groups[0], "cuda,cpu", "gpu")
+        cpu_argv = [*base, "--tasks", ",".join(tabular_tasks), "--device", "cpu"]
+        return [gpu, *(Worker(cpu_argv, g, "cpu", "cpu") for g in groups[1:])]
+    platforms = "cuda,cpu" if device == "gpu" else "cpu"
+    role = "gpu" if device == "gpu" else "cpu"
+    if device == "gpu" and not tabular_tasks:
+        n = 1  # deep arms only: one process on the GPU
+    groups = split_cpus(cpus, n)
+    return [Worker([*base, "--tasks", ",".join(every)], g, platforms, role) for g in groups]
+
+
+def _pump(stream: Any, prefix: str, log: Callable[[str], None]) -> None:
+    for line in iter(stream.readline, ""):
+        log(f"{prefix}{line.rstrip()}")
+    stream.close()
+
+
+def _start(w: Worker, i: int, log: Callable[[str], None]) -> tuple[subprocess.Popen, Any]:
+    env = dict(os.environ, JAX_PLATFORMS=w.platforms, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "experiments.sweep", *w.argv],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
+        start_new_session=True,  # a terminal's Ctrl-C reaches them through this process only
+    )
+    # Pinned at once, while the interpreter starts (no fork hook: this process runs JAX's
+    # threads); XLA sizes its thread pools and the C engine its threads from the affinity later.
+    if hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(proc.pid, set(w.cpus))
+        except OSError:  # pragma: no cover - it has already ended
+            pass
+    reader = threading.Thread(target=_pump, args=(proc.stdout, f"[worker {i}] ", log), daemon=True)
+    reader.start()
+    return proc, reader
+
+
+def run_workers(workers: Sequence[Worker], log: Callable[[str], None]) -> list[int]:
+    """Start the workers, relay their lines, wait for all; their exit statuses.
+
+    Ctrl-C or SIGTERM here is passed on to every worker as SIGTERM (each checkpoints its arm
+    and exits 130) and then raised as ``KeyboardInterrupt`` once all have ended.
+    """
+    started = []
+    for i, w in enumerate(workers):
+        cpus = f"CPU {w.cpus[0]}" if len(w.cpus) == 1 else f"CPUs {w.cpus[0]}-{w.cpus[-1]}"
+        log(f"[workers] worker {i} ({w.role}, {cpus}): python -m experiments.sweep "
+            + " ".join(w.argv))  # fmt: skip
+        started.append(_start(w, i, log))
+    interrupted = False
+    try:
+        while any(p.poll() is None for p, _ in started):
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        interrupted = True
+        for p, _ in started:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p, _ in started:
+            p.wait()
+    for _, reader in started:
+        reader.join(timeout=5)
+    if interrupted:
+        raise KeyboardInterrupt("workers stopped")
+    return [p.returncode for p, _ in started]

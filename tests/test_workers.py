@@ -1,0 +1,136 @@
+"""``python -m experiments.sweep --workers N``: arms shared among pinned sweep processes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import results as R
+from experiments import sweep as S
+from experiments import workers as W
+
+ROOT = Path(__file__).resolve().parents[1]
+TWO_CPUS = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2
+
+
+def test_split_cpus_shares_them_evenly_and_refuses_too_many_workers():
+    assert W.split_cpus(range(16), 3) == [list(range(6)), list(range(6, 11)), list(range(11, 16))]
+    assert W.split_cpus([4, 5], 2) == [[4], [5]]
+    with pytest.raises(ValueError, match="--workers 3 needs at least 3 CPUs"):
+        W.split_cpus([0, 1], 3)
+    with pytest.raises(ValueError, match="--workers must be >= 1"):
+        W.split_cpus([0, 1], 0)
+
+
+def test_strip_options_drops_what_only_the_parent_acts_on():
+    argv = ["--only", "fig3", "--workers", "2", "--tasks=A,B", "--no-figures", "--smoke"]
+    assert W.strip_options(argv) == ["--only", "fig3", "--smoke"]
+    assert W.strip_options(["--workers=4", "--tasks", "A", "--out", "x"]) == ["--out", "x"]
+
+
+def test_plan_on_a_cpu_machine_gives_every_worker_every_task():
+    plan = W.plan_workers(["--only", "fig3", "--workers", "2"], 2, ["D"], ["G1", "G2"], None,
+                          cpus=[0, 1, 2])  # fmt: skip
+    assert [w.cpus for w in plan] == [[0, 1], [2]]
+    assert all(w.platforms == "cpu" and w.role == "cpu" for w in plan)
+    assert all(w.argv == ["--only", "fig3", "--no-figures", "--tasks", "D,G1,G2"] for w in plan)
+
+
+def test_plan_on_a_gpu_machine_keeps_the_deep_arms_on_one_gpu_worker():
+    argv = ["--device", "gpu", "--workers", "4"]
+    plan = W.plan_workers(argv, 4, ["FetchReach-v4"], ["G1", "G2"], "gpu", cpus=range(16))
+    gpu, *cpu = plan
+    assert gpu.role == "gpu" and gpu.platforms == "cuda,cpu" and gpu.cpus == list(range(4))
+    assert gpu.argv == ["--device", "gpu", "--no-figures", "--tasks", "FetchReach-v4"]
+    assert len(cpu) == 3 and all(w.platforms == "cpu" for w in cpu)
+    assert all(w.argv[-4:] == ["--tasks", "G1,G2", "--device", "cpu"] for w in cpu)
+    only_deep = W.plan_workers(argv, 4, ["FetchReach-v4"], [], "gpu", cpus=range(16))
+    assert len(only_deep) == 1 and only_deep[0].cpus == list(range(16))
+    only_grid = W.plan_workers(argv, 4, [], ["G1"], "gpu", cpus=range(16))
+    assert len(only_grid) == 4 and all(w.argv[-2:] == ["--tasks", "G1"] for w in only_grid)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--workers", "0"], "--workers must be >= 1"),
+        (["--workers", "100000"], "needs at least 100000 CPUs"),
+        (["--workers", "2", "--force"], "--workers cannot be used with --force"),
+        (["--workers", "2", "--shard", "0/2"], "it cannot be used with --shard"),
+        (["--workers", "2", "--cpu-devices", "2"], "it cannot be used with --cpu-devices"),
+    ],
+)
+def test_bad_worker_options_are_command_line_errors(extra, message, capsys):
+    if "100000" not in extra and not TWO_CPUS:
+        pytest.skip("needs two CPUs")
+    with pytest.raises(SystemExit) as e:
+        S.parse_args(["--only", "fig3", *extra])
+    assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def _sweep(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "experiments.sweep", "--no-progress", *args],
+        cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )  # fmt: skip
+
+
+@pytest.mark.skipif(not TWO_CPUS, reason="needs two CPUs")
+def test_two_workers_run_each_arm_once_as_one_sweep_would(tmp_path):
+    """Each arm is computed by one worker (its lock), pinned to one CPU, with the results of a
+    single sweep bit for bit; the figures are drawn once, by the parent."""
+    sel = ["--only", "fig3", "--tasks", "MiniGrid-LavaGapS7-v0,MiniGrid-FourRooms-v0", "--smoke"]
+    ref = _sweep(*sel, "--out", str(tmp_path / "ref"), "--no-figures")
+    assert ref.returncode == 0, ref.stdout + ref.stderr
+    got = _sweep(*sel, "--out", str(tmp_path / "w"), "--figures", str(tmp_path / "fig"),
+                 "--workers", "2")  # fmt: skip
+    log = got.stdout + got.stderr
+    assert got.returncode == 0, log
+    arms = sorted((tmp_path / "ref" / "fig3").glob("*.npz"))
+    assert len(arms) == 4
+    for f in arms:
+        assert log.count(f"[done] fig3/{f.stem}:") == 1, log
+        a, b = R.load(f), R.load(tmp_path / "w" / "fig3" / f.name)
+        assert a.arrays.keys() == b.arrays.keys()
+        for k in a.arrays:
+            np.testing.assert_array_equal(a.arrays[k], b.arrays[k], err_msg=k)
+        assert b.meta["device"]["cpus_allowed"] == 1
+    assert "[worker 0]" in log and "[worker 1]" in log
+    assert "2 workers ended" in log and "4 of 4 arms finished" in log
+    assert (tmp_path / "fig" / "fig3.png").exists()
+    drawn = [line for line in log.splitlines() if "[figure]" in line]
+    assert drawn and not [line for line in drawn if line.startswith("[worker")]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not TWO_CPUS, reason="needs two CPUs")
+def test_sigterm_stops_every_worker_and_the_rerun_resumes(tmp_path):
+    """SIGTERM to the parent reaches the workers: each checkpoints and stops, the parent exits
+    130; the same command finishes the arms."""
+    cmd = [sys.executable, "-m", "experiments.sweep", "--no-progress", "--only", "fig3",
+           "--tasks", "MiniGrid-LavaCrossingS9N1-v0", "--out", str(tmp_path / "w"),
+           "--checkpoint-every", "0", "--no-figures", "--workers", "2"]  # fmt: skip
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and not list((tmp_path / "w").rglob("*.ckpt")):
+        time.sleep(0.5)
+    assert list((tmp_path / "w").rglob("*.ckpt")), "no checkpoint within 240 s"
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=240)
+    assert proc.returncode == S.EXIT_INTERRUPTED, out
+    assert "interrupted" in out
+    assert list((tmp_path / "w").rglob("*.ckpt"))
+    again = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "resum" in again.stdout
+    assert len(list((tmp_path / "w" / "fig3").glob("*.npz"))) == 2
