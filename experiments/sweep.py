@@ -64,6 +64,9 @@ ends (arms another sweep process on the same ``--out`` ran included), 2 a bad co
 finished it yet), 4 ``--time-limit`` reached (rerun to resume), 130 interrupted (Ctrl-C or
 SIGTERM).
 
+``--workers N`` shares the arms among N sweep processes pinned to shares of the CPUs, then draws
+the figures and report once (:mod:`experiments.workers`).
+
 Devices: the deep arms run on the process's default devices (``--device gpu``: the GPU), the
 gridworld arms on one host CPU device (``--tabular-device cpu``, the default; see
 :func:`experiments.arms.arm_mesh`). ``--time-limit S`` bounds one call: on a machine lent for
