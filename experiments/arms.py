@@ -851,7 +851,7 @@ def run_sweep(
     shard: tuple[int, int] | None = None,
     tabular_device: str = "cpu",
     deadline: float | None = None,
-    fuse_arms: str = "off",
+    fuse_arms: str = "auto",
 ) -> list[ArmOutcome]:
     """Run (or skip) every arm in order (only part ``shard = (p, P)`` of each, if given);
     returns the outcomes (see :func:`run_one`).

@@ -209,10 +209,11 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--fuse-arms",
         choices=FUSE_CHOICES,
-        default="off",
+        default="auto",
         help="run the deep arms of one figure and task (PE on and off) as one program: on, "
-        "auto (where the default devices are accelerators, whose steps are latency-bound) or "
-        "off (default); numbers differ from separate arms by float round-off",
+        "auto (default: where the default devices are accelerators, whose steps are "
+        "latency-bound; on one H200 both FetchReach arms cost 1.2x one) or off; numbers "
+        "differ from separate arms by float round-off",
     )
     p.add_argument(
         "--time-limit",

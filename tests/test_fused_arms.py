@@ -95,7 +95,7 @@ def test_fused_spec_keeps_every_run_and_its_key(tmp_path):
 
 
 def test_cli_fuse_arms():
-    assert S.parse_args([]).fuse_arms == "off"
+    assert S.parse_args([]).fuse_arms == "auto"  # fused on accelerators only
     assert S.parse_args(["--fuse-arms", "auto"]).fuse_arms == "auto"
     with pytest.raises(SystemExit):
         S.parse_args(["--fuse-arms", "yes"])
