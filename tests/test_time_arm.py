@@ -54,6 +54,14 @@ def test_time_arm_physics_is_a_choice(monkeypatch, capsys):
     with pytest.raises(SystemExit) as e:
         T.main(["--physics", "gpu"])
     assert e.value.code == 2 and "--physics" in capsys.readouterr().err
+    got = _kwargs_of_main(monkeypatch, ["--physics", "c", "--breakdown"])
+    assert got["physics"] == "c" and got["breakdown"] is True
+
+
+def _kwargs_of_main(monkeypatch, argv):
+    """The keyword arguments ``main(argv)`` calls :func:`time_arm` with (nothing runs)."""
+    from benchmarks import time_arm as T
+
     got = {}
 
     def record(*args, **kwargs):
@@ -62,8 +70,8 @@ def test_time_arm_physics_is_a_choice(monkeypatch, capsys):
 
     monkeypatch.setattr(T, "time_arm", record)
     with pytest.raises(Reached):
-        T.main(["--physics", "c", "--breakdown"])
-    assert got["physics"] == "c" and got["breakdown"] is True
+        T.main(argv)
+    return got
 
 
 def test_time_arm_set_overrides_reach_the_configs_and_bad_ones_fail_first(monkeypatch, capsys):
@@ -76,16 +84,8 @@ def test_time_arm_set_overrides_reach_the_configs_and_bad_ones_fail_first(monkey
         with pytest.raises(SystemExit) as e:
             T.main(["--figure", "go_phase", "--task", "PointUMaze-v1", *bad])
         assert e.value.code == 2 and "--set" in capsys.readouterr().err
-    got = {}
-
-    def record(*args, **kwargs):
-        got.update(kwargs)
-        raise Reached
-
-    monkeypatch.setattr(T, "time_arm", record)
-    with pytest.raises(Reached):
-        T.main(["--figure", "go_phase", "--task", "PointUMaze-v1", "--set", "early_stop=false"])
-    assert got["overrides"] == {"early_stop": False}
+    argv = ["--figure", "go_phase", "--task", "PointUMaze-v1", "--set", "early_stop=false"]
+    assert _kwargs_of_main(monkeypatch, argv)["overrides"] == {"early_stop": False}
 
 
 def test_time_arm_overrides_change_the_timed_configs(monkeypatch):
