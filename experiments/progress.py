@@ -117,13 +117,22 @@ class ArmProgress:
         new = self.done - self.resumed
         return (now - self.t0) / new * left if new > 0 else None
 
+    def _sweep_eta_s(self, arm_eta: float | None) -> float | None:
+        """The sweep's ETA, never less than the running arm's: the sweep's pace mixes cheap
+        gridworld steps with costly deep ones, and after a run of gridworld arms it would
+        promise the sweep's end before this arm's."""
+        sweep = self.sweep.eta_s() if self.sweep is not None else None
+        if sweep is None or arm_eta is None:
+            return sweep
+        return max(sweep, arm_eta)
+
     def describe(self) -> str:
         """``3/10 evaluations, 2 min elapsed, about 5 min left[, sweep about 1.2 h left]``."""
         text = f"{self.done}/{self.total} evaluations, {duration(self.clock() - self.t0)} elapsed"
         eta = self.eta_s()
         if eta is not None:
             text += f", about {duration(eta)} left"
-        sweep = self.sweep.eta_s() if self.sweep is not None else None
+        sweep = self._sweep_eta_s(eta)
         if sweep is not None:
             text += f", sweep about {duration(sweep)} left"
         return text
@@ -154,7 +163,7 @@ class ArmProgress:
             bar.refresh()
             return
         bar.bar_format = None  # the default: percentage, bar, rate, arm ETA
-        sweep = self.sweep.eta_s() if self.sweep is not None else None
+        sweep = self._sweep_eta_s(self.eta_s())
         if sweep is not None:
             bar.set_postfix_str(f"sweep ETA {duration(sweep)}", refresh=False)
         bar.update(max(0, self.done - bar.n))

@@ -76,3 +76,20 @@ def test_sweep_to_a_log_file_shows_progress_and_checkpoint_saves(tmp_path, capsy
         line for line in logs if line.startswith(f"[ckpt] {arm.name}: saved at 1/2 evaluations")
     ]
     assert len(saved) == 1 and "left" in saved[0] and str(arm.path(tmp_path / "r")) in saved[0]
+
+
+def test_the_sweep_eta_is_never_before_the_running_arms_end():
+    """After fast (gridworld) arms the sweep's pace promised its end before the deep arm's:
+    ``about 20 min left, sweep about 3 min left``."""
+    clock, out = Clock(), io.StringIO()
+    sweep = Pg.SweepClock([1000.0, 1000.0], clock=clock)
+    sweep.advance(1000.0)  # a cheap first arm: 1000 of work in 1 s
+    clock.t += 1.0
+    sweep.at_arm(1)
+    prog = Pg.ArmProgress("deep", "fig5 B PE on", 10, work_per_eval=100.0, sweep=sweep,
+                          stream=out, clock=clock)  # fmt: skip
+    clock.t += 60.0
+    prog.update(1, 10)
+    clock.t += 60.0
+    prog.update(2, 10)  # 60 s per evaluation: 8 min left for the arm
+    assert prog.describe().endswith("about 8 min left, sweep about 8 min left")
