@@ -134,3 +134,18 @@ def test_sigterm_stops_every_worker_and_the_rerun_resumes(tmp_path):
     assert again.returncode == 0, again.stdout + again.stderr
     assert "resum" in again.stdout
     assert len(list((tmp_path / "w" / "fig3").glob("*.npz"))) == 2
+
+
+@pytest.mark.skipif(not TWO_CPUS, reason="needs two CPUs")
+def test_a_worker_stopped_by_the_time_limit_makes_the_sweep_exit_4(tmp_path):
+    """``--time-limit`` reaches the workers; one that stops in time makes the whole exit 4 and
+    the same command then finishes the arms."""
+    sel = ["--only", "fig3", "--tasks", "MiniGrid-LavaGapS7-v0", "--smoke", "--no-figures",
+           "--out", str(tmp_path / "w"), "--workers", "2"]  # fmt: skip
+    stopped = _sweep(*sel, "--time-limit", "1e-6")
+    assert stopped.returncode == S.EXIT_TIME_LIMIT, stopped.stdout + stopped.stderr
+    assert "time limit" in stopped.stdout
+    assert not list((tmp_path / "w").rglob("*.npz"))
+    done = _sweep(*sel)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert len(list((tmp_path / "w" / "fig3").glob("*.npz"))) == 2
