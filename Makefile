@@ -7,6 +7,7 @@ STAMP  := $(VENV)/.installed
 WORKERS ?= 2
 SMOKE ?=
 SWEEP_ARGS ?=
+SWEEP_WORKERS ?= auto
 
 .PHONY: install test test-all lint format sweep figures bench clean
 
@@ -33,7 +34,7 @@ format: $(STAMP)
 	$(PY) -m ruff format .
 
 sweep: $(STAMP)
-	$(PY) -m experiments.sweep $(if $(SMOKE),--smoke,) $(SWEEP_ARGS)
+	$(PY) -m experiments.sweep $(if $(SMOKE),--smoke,) --workers $(SWEEP_WORKERS) $(SWEEP_ARGS)
 
 figures: $(STAMP)
 	$(PY) -m experiments.plot

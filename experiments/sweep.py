@@ -243,12 +243,13 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--workers",
-        type=int,
+        type=_workers_value,
         default=1,
         metavar="N",
         help="share the arms among N sweep processes on this machine, each pinned to its share "
         "of the CPUs (with --device gpu: one runs the deep arms on the GPU, the others the "
-        "gridworld arms on the CPU); default 1",
+        "gridworld arms on the CPU); auto: as many as CPUs and unfinished arms allow; "
+        "default 1",
     )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument(
@@ -291,7 +292,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             args.shard = parse_shard(args.shard)
         except ValueError as e:
             p.error(str(e))
-    if args.workers != 1:
+    if args.workers == "auto" and (args.force or args.shard or args.cpu_devices is not None):
+        args.workers = 1  # auto: one process where workers cannot be used
+    if args.workers not in (1, "auto"):
         try:
             W.split_cpus(W.available_cpus(), args.workers)
         except ValueError as e:
@@ -414,6 +417,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list:
         list_arms(arms, args.out, cpu_devices=args.cpu_devices, shard=args.shard)
         return 0
+    if args.workers == "auto":
+        args.workers = auto_workers(arms, args.out, args.device)
     if args.workers > 1:
         return _with_workers(args, argv, cfgs, arms)
     distributed.initialize()  # joins a multi-host JAX cluster when one is configured
@@ -456,6 +461,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.no_figures and distributed.is_main():
         _draw(args, cfgs)
     return _exit_status(outcomes, args)
+
+
+def _workers_value(text: str) -> int | str:
+    """``--workers``: ``auto`` or a whole number (checked against the CPUs later)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number or auto, got {text!r}") from None
+
+
+def auto_workers(arms: Sequence[ArmSpec], out: Path, device: str | None) -> int:
+    """``--workers auto``: one worker per CPU this process may use, but no more than there are
+    unfinished arms to take (with ``device == "gpu"``: one for the deep arms and one per
+    unfinished gridworld arm); 1 means the sweep runs in this process."""
+    from pe_jax import task_kind
+
+    pending = [a for a in arms if not finished_on_disk(a, out, None)]
+    if device == "gpu":
+        tabular = [a for a in pending if _kind(a.task, task_kind) != "deep"]
+        want = len(tabular) + (len(tabular) < len(pending))
+    else:
+        want = len(pending)
+    return max(1, min(len(W.available_cpus()), want))
 
 
 def _with_workers(

@@ -149,3 +149,24 @@ def test_a_worker_stopped_by_the_time_limit_makes_the_sweep_exit_4(tmp_path):
     done = _sweep(*sel)
     assert done.returncode == 0, done.stdout + done.stderr
     assert len(list((tmp_path / "w" / "fig3").glob("*.npz"))) == 2
+
+
+def test_workers_auto_counts_cpus_and_unfinished_arms(tmp_path, monkeypatch, capsys):
+    assert S.parse_args(["--workers", "auto"]).workers == "auto"
+    assert S.parse_args(["--workers", "AUTO"]).workers == "auto"
+    assert S.parse_args(["--workers", "auto", "--force"]).workers == 1  # workers can't: one
+    with pytest.raises(SystemExit) as e:
+        S.parse_args(["--workers", "many"])
+    assert e.value.code == 2 and "expected a whole number or auto" in capsys.readouterr().err
+    arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
+    assert len(arms) == 10  # six gridworld arms, four deep ones
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    assert S.auto_workers(arms, tmp_path, None) == 10
+    assert S.auto_workers(arms, tmp_path, "gpu") == 7  # one for the deep arms
+    assert S.auto_workers(arms[6:], tmp_path, "gpu") == 1
+    monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])
+    assert S.auto_workers(arms, tmp_path, None) == 2
+    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a.task != arms[0].task)
+    assert S.auto_workers(arms, tmp_path, None) == 2  # FourRooms' two arms left
+    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a is not arms[0])
+    assert S.auto_workers(arms, tmp_path, None) == 1  # one arm left: this process runs it
