@@ -69,11 +69,7 @@ def task_options(physics: str = "auto", impl: str | None = None) -> tuple:
     """
     from envs.mujoco_c import resolve_physics
 
-    if physics not in PHYSICS:  # checked before the backend is asked
-        raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
-    if impl is not None and impl not in IMPLS:
-        raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
-    if physics != "auto" or impl is not None:
+    if physics != "auto" or impl is not None:  # "auto" alone is valid and would ask the backend
         resolve_physics(TASK, physics, impl, warp=True)
     if impl is None:
         return (("physics", physics),)

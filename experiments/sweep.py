@@ -477,11 +477,10 @@ def auto_workers(arms: Sequence[ArmSpec], out: Path, device: str | None) -> int:
     """``--workers auto``: one worker per CPU this process may use, but no more than there are
     unfinished arms to take (with ``device == "gpu"``: one for the deep arms and one per
     unfinished gridworld arm); 1 means the sweep runs in this process."""
-    from pe_jax import task_kind
-
     pending = [a for a in arms if not finished_on_disk(a, out, None)]
     if device == "gpu":
-        tabular = [a for a in pending if _kind(a.task, task_kind) != "deep"]
+        deep = set(_tasks_by_kind(pending)[0])
+        tabular = [a for a in pending if a.task not in deep]
         want = len(tabular) + (len(tabular) < len(pending))
     else:
         want = len(pending)
@@ -495,12 +494,7 @@ def _with_workers(
     the figures and report drawn here. The exit status is the sweep's: 130 if interrupted, 4
     if a worker reached ``--time-limit``, else 0 when every selected arm is finished on disk
     and 3 when not."""
-    from pe_jax import task_kind
-
-    tasks = list(dict.fromkeys(a.task for a in arms))
-    kinds = {t: _kind(t, task_kind) for t in tasks}
-    deep = [t for t in tasks if kinds[t] == "deep"]
-    tabular = [t for t in tasks if kinds[t] != "deep"]
+    deep, tabular = _tasks_by_kind(arms)
     plan = W.plan_workers(
         list(argv if argv is not None else sys.argv[1:]), args.workers, deep, tabular, args.device
     )
@@ -532,11 +526,19 @@ def _with_workers(
     return 0
 
 
-def _kind(task: str, task_kind: Callable[[str], str]) -> str:
-    try:
-        return task_kind(task)
-    except ValueError:  # not a registered task (a test's toy): no GPU of its own
-        return "tabular"
+def _tasks_by_kind(arms: Sequence[ArmSpec]) -> tuple[list[str], list[str]]:
+    """The arms' tasks in order, split into deep (MuJoCo) and the others (gridworld; also a
+    task that is not registered, such as a test's toy)."""
+    from pe_jax import task_kind
+
+    deep, other = [], []
+    for task in dict.fromkeys(a.task for a in arms):
+        try:
+            is_deep = task_kind(task) == "deep"
+        except ValueError:
+            is_deep = False
+        (deep if is_deep else other).append(task)
+    return deep, other
 
 
 def _draw(args: argparse.Namespace, cfgs: dict) -> None:
