@@ -1133,7 +1133,9 @@ def make_fetch_reach(physics: str = "auto", **opts: Any) -> FetchReach:
     MJX. An ``impl=`` option names its physics (``"jax"``: ``"mjx"``, ``"warp"``: ``"warp"``).
     """
     check_options("FetchReach-v4", FetchReach.__init__, opts, extra=("physics",))
-    kind = mujoco_c.resolve_physics("FetchReach-v4", physics, opts.get("impl"), warp=True)
+    kind = mujoco_c.resolve_physics(
+        "FetchReach-v4", physics, opts.get("impl"), warp=mujoco_c.has_warp("FetchReach-v4")
+    )
     if kind == "c":
         return FetchReachC(**opts)
     return FetchReach(**{**opts, "impl": "warp" if kind == "warp" else "jax"})

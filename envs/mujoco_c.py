@@ -233,14 +233,27 @@ PHYSICS_CHOICES = ("auto", "mjx", "warp", "c")
 IMPL_PHYSICS = {"jax": "mjx", "warp": "warp"}
 
 
-def warp_usable() -> bool:
-    """Whether MJX-Warp can run here: JAX's default backend is an NVIDIA GPU and
-    ``warp-lang`` is installed (found, not imported)."""
-    if jax.default_backend() != "gpu":
-        return False
+#: The tasks that have an MJX-Warp backend (``physics="warp"``).
+WARP_TASKS = frozenset({"FetchReach-v4"})
+
+
+def has_warp(task: str) -> bool:
+    """Whether ``task`` has an MJX-Warp backend (:data:`WARP_TASKS`); says nothing of this
+    machine."""
+    return task in WARP_TASKS
+
+
+def warp_installed() -> bool:
+    """Whether ``warp-lang`` is installed (found, not imported; no JAX backend started)."""
     import importlib.util
 
     return importlib.util.find_spec("warp") is not None
+
+
+def warp_usable() -> bool:
+    """Whether MJX-Warp can run here: JAX's default backend is an NVIDIA GPU and
+    ``warp-lang`` is installed (:func:`warp_installed`)."""
+    return jax.default_backend() == "gpu" and warp_installed()
 
 
 def resolve_physics(task: str, physics: str, impl: str | None = None, *, warp: bool = False) -> str:

@@ -22,6 +22,7 @@ the top of the report and in its section, and on stderr; the exit status is then
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -605,7 +606,7 @@ def build_report(
                 lines += _task_section(name, t, cfgs, have, labels, arms, n_resamples, seed)
                 shown += [r for _, r in arms]
     lines += readings_section(cfgs, loaded, n_resamples=n_resamples, seed=seed)
-    return "\n".join(lines + _provenance(shown))
+    return "\n".join(lines + _provenance(shown, results_dir))
 
 
 def _preamble(
@@ -713,8 +714,25 @@ def _task_section(
     return lines
 
 
-def _provenance(shown: Sequence[R.Results]) -> list[str]:
-    """The machines and commits of the arms in the report, and their total wall time."""
+def sweep_calls(results_dir: str | os.PathLike) -> list[dict]:
+    """The sweep calls recorded on ``results_dir`` (``sweep_calls.jsonl``, one JSON object a
+    line, written by :func:`experiments.sweep.record_call`); unreadable lines are left out."""
+    path = Path(results_dir) / "sweep_calls.jsonl"
+    calls = []
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                call = json.loads(line)
+                float(call["wall_s"])
+            except (ValueError, KeyError, TypeError):
+                continue
+            calls.append(call)
+    return calls
+
+
+def _provenance(shown: Sequence[R.Results], results_dir: str | os.PathLike) -> list[str]:
+    """The machines and commits of the arms in the report, their total wall time and that of
+    the sweep calls that made them (:func:`sweep_calls`)."""
     total_wall = 0.0
     machines: dict[str, set[str]] = {}
     for r in shown:
@@ -731,9 +749,23 @@ def _provenance(shown: Sequence[R.Results]) -> list[str]:
         "",
         f"Total wall time of the arms: {_fmt_wall(total_wall)} (an arm's wall time includes "
         "the compilation of its program when no earlier arm of the same run compiled it).",
+        *_calls_line(sweep_calls(results_dir)),
         "Every results file also carries its full configs, package versions, device and "
         "timestamps (`experiments.results.load(path).meta`).",
         "",
+    ]
+
+
+def _calls_line(calls: Sequence[dict]) -> list[str]:
+    """The report's line on the sweep calls: their number and summed wall time."""
+    if not calls:
+        return []
+    wall = sum(float(c["wall_s"]) for c in calls)
+    workers = sorted({str(c.get("workers")) for c in calls})
+    return [
+        f"Wall time of the sweep calls on this folder: {_fmt_wall(wall)} in {len(calls)} "
+        f"call(s) (workers: {', '.join(workers)}; arms that ran side by side count once; "
+        "`sweep_calls.jsonl`)."
     ]
 
 

@@ -91,6 +91,7 @@ from typing import Any
 
 from experiments import checkpoint as C
 from experiments import distributed, plot, report
+from experiments import results as R
 from experiments import workers as W
 from experiments.arms import (  # noqa: F401  (re-exported: the sweep's API)
     FUSE_CHOICES,
@@ -417,6 +418,61 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list:
         list_arms(arms, args.out, cpu_devices=args.cpu_devices, shard=args.shard)
         return 0
+    args.call = {"argv": argv, "started": R.utc_now(), "t0": time.monotonic()}
+    status = _run(args, argv, cfgs, arms)
+    _record(args, status)  # where _run drew no figures
+    return status
+
+
+def _record(args: argparse.Namespace, status: int) -> None:
+    """:func:`record_call` for this call, once (before the figures and report are drawn, so
+    that the report counts it); not in a worker, nor on a host other than the main one."""
+    call = getattr(args, "call", None)
+    if call is None or call.get("recorded"):
+        return
+    call["recorded"] = True
+    if os.environ.get(W.WORKER_ENV):
+        return
+    # (a --workers parent never started JAX: it has no cluster to ask)
+    if args.workers == 1 and not distributed.is_main():
+        return
+    wall = time.monotonic() - call["t0"]
+    record_call(args.out, call["argv"], call["started"], wall, status, args.workers)
+
+
+#: One line per sweep call on a results folder (not per worker): ``<out>/sweep_calls.jsonl``.
+CALLS_FILE = "sweep_calls.jsonl"
+
+
+def record_call(
+    out: Path,
+    argv: Sequence[str] | None,
+    started: str,
+    wall_s: float,
+    status: int,
+    workers: int | str,
+) -> None:
+    """Append this call to ``<out>/`` :data:`CALLS_FILE`: start (UTC), wall time, exit status,
+    command line, worker count and git commit. A sweep carried through several calls (each
+    bounded by ``--time-limit``, or resumed after a stop) has its whole wall time there;
+    :func:`experiments.report.write_report` sums it."""
+    import json
+
+    line = {
+        "started": started,
+        "wall_s": round(float(wall_s), 3),
+        "exit": int(status),
+        "argv": list(argv if argv is not None else sys.argv[1:]),
+        "workers": workers,
+        "git": R.git_info(),
+    }
+    Path(out).mkdir(parents=True, exist_ok=True)
+    with open(Path(out) / CALLS_FILE, "a") as f:
+        f.write(json.dumps(line) + "\n")
+
+
+def _run(args: argparse.Namespace, argv: Sequence[str] | None, cfgs: dict, arms: list) -> int:
+    """The sweep of ``main`` after the arms are selected: in workers or in this process."""
     if args.workers == "auto":
         args.workers = auto_workers(arms, args.out, args.device)
     if args.workers > 1:
@@ -458,9 +514,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # barrier: the main host draws from every host's results files, so it waits until
         # each host has written its own (a collective: each host blocks until all arrive)
         all_hosts(True)
+    _record(args, _exit_status(outcomes, args, log=lambda line: None))
     if not args.no_figures and distributed.is_main():
         _draw(args, cfgs)
-    return _exit_status(outcomes, args)
+    return _exit_status(outcomes, args)  # its lines after the figures'
 
 
 def _workers_value(text: str) -> int | str:
@@ -475,16 +532,50 @@ def _workers_value(text: str) -> int | str:
 
 def auto_workers(arms: Sequence[ArmSpec], out: Path, device: str | None) -> int:
     """``--workers auto``: one worker per CPU this process may use, but no more than there are
-    unfinished arms to take (with ``device == "gpu"``: one for the deep arms and one per
-    unfinished gridworld arm); 1 means the sweep runs in this process."""
+    unfinished arms to take; 1 means the sweep runs in this process.
+
+    With ``device == "gpu"`` (:func:`_placement`): one worker for the GPU's deep arms, one per
+    seed part of each deep arm that runs on the host, one per unfinished gridworld arm, and at
+    most one fewer than the CPUs where the GPU worker is one of four or more (so that its
+    share is two CPUs when the others have one).
+    """
     pending = [a for a in arms if not finished_on_disk(a, out, None)]
-    if device == "gpu":
-        deep = set(_tasks_by_kind(pending)[0])
-        tabular = [a for a in pending if a.task not in deep]
-        want = len(tabular) + (len(tabular) < len(pending))
-    else:
-        want = len(pending)
-    return max(1, min(len(W.available_cpus()), want))
+    cpus = len(W.available_cpus())
+    if device != "gpu":
+        return max(1, min(cpus, len(pending)))
+    gpu, host_arms, tabular, parts = _placement(pending, device)
+    n_tab = sum(a.task in tabular for a in pending)
+    want = bool(gpu) + parts * len(host_arms) + n_tab
+    cap = cpus - 1 if gpu and want >= 4 and cpus >= 4 else cpus
+    return max(1, min(cap, want))
+
+
+def _placement(
+    arms: Sequence[ArmSpec], device: str | None
+) -> tuple[list[str], list[tuple[str, str]], list[str], int]:
+    """Where ``--workers`` runs the arms: ``(gpu_tasks, host_arms, tabular_tasks, parts)``.
+
+    On a GPU (``device == "gpu"``) a deep task runs there when it has MJX-Warp and
+    ``warp-lang`` is installed (:func:`envs.mujoco_c.has_warp`,
+    :func:`envs.mujoco_c.warp_installed`); the arms of the other deep tasks, ``(task, arm)``,
+    run on the host's C engine in at most ``parts`` seed parts each (the fewest runs of those
+    arms). On MJX's JAX implementation a PointUMaze env step is bound by launch latency (an
+    H100 took 29.9 s per evaluation interval of 10k env steps, 3 ms a batched step) where the
+    C engine takes 1.1-1.4 ms a batched step on a 2-core CPU; a FetchReach interval took 10.1 s
+    on MJX-Warp (H200) against 13.5 s on that CPU (``docs/benchmarks.md``). Elsewhere every
+    deep task is in ``gpu_tasks`` (taken as any task), ``host_arms`` is empty, ``parts`` 1.
+    """
+    from envs import mujoco_c
+
+    deep, tabular = _tasks_by_kind(arms)
+    if device != "gpu":
+        return deep, [], tabular, 1
+    warp = mujoco_c.warp_installed()
+    gpu = [t for t in deep if warp and mujoco_c.has_warp(t)]
+    host = [a for a in arms if a.task in deep and a.task not in gpu]
+    host_arms = list(dict.fromkeys((a.task, a.arm) for a in host))
+    parts = min((a.n_runs for a in host), default=1)
+    return gpu, host_arms, tabular, parts
 
 
 def _with_workers(
@@ -494,10 +585,22 @@ def _with_workers(
     the figures and report drawn here. The exit status is the sweep's: 130 if interrupted, 4
     if a worker reached ``--time-limit``, else 0 when every selected arm is finished on disk
     and 3 when not."""
-    deep, tabular = _tasks_by_kind(arms)
+    gpu, host_arms, tabular, parts = _placement(arms, args.device)
     plan = W.plan_workers(
-        list(argv if argv is not None else sys.argv[1:]), args.workers, deep, tabular, args.device
+        list(argv if argv is not None else sys.argv[1:]),
+        args.workers,
+        gpu,
+        tabular,
+        args.device,
+        host_arms=host_arms,
+        parts=parts,
     )
+    if args.device == "gpu" and host_arms:
+        from envs import mujoco_c
+
+        why = "no MJX-Warp backend" if mujoco_c.warp_installed() else "warp-lang not installed"
+        tasks = ", ".join(dict.fromkeys(t for t, _ in host_arms))
+        log_line(f"[workers] {tasks} on the host's MuJoCo C engine ({why})")
     started = time.monotonic()
     previous = _on_sigterm(_terminated)
     try:
@@ -514,16 +617,19 @@ def _with_workers(
     )
     if EXIT_INTERRUPTED in codes:
         return EXIT_INTERRUPTED
+    if EXIT_TIME_LIMIT in codes:
+        status = EXIT_TIME_LIMIT
+    elif EXIT_USAGE in codes:
+        status = EXIT_USAGE
+    elif left:
+        log_line(f"[sweep] {len(left)} arm(s) not finished: {', '.join(left)}")
+        status = EXIT_INCOMPLETE
+    else:
+        status = 0
+    _record(args, status)
     if not args.no_figures:
         _draw(args, cfgs)
-    if EXIT_TIME_LIMIT in codes:
-        return EXIT_TIME_LIMIT
-    if EXIT_USAGE in codes:
-        return EXIT_USAGE
-    if left:
-        log_line(f"[sweep] {len(left)} arm(s) not finished: {', '.join(left)}")
-        return EXIT_INCOMPLETE
-    return 0
+    return status
 
 
 def _tasks_by_kind(arms: Sequence[ArmSpec]) -> tuple[list[str], list[str]]:
@@ -549,7 +655,11 @@ def _draw(args: argparse.Namespace, cfgs: dict) -> None:
     report.write_report(args.out, cfgs, log=log_line)
 
 
-def _exit_status(outcomes: Sequence[ArmOutcome], args: argparse.Namespace) -> int:
+def _exit_status(
+    outcomes: Sequence[ArmOutcome],
+    args: argparse.Namespace,
+    log: Callable[[str], None] | None = None,
+) -> int:
     """0, or :data:`EXIT_INCOMPLETE` with a line per kind of arm left undone. A sweep that
     left arms out must not look like a finished one; an arm another process held ("busy")
     counts as done when that process finished it before this one ends."""
@@ -562,7 +672,9 @@ def _exit_status(outcomes: Sequence[ArmOutcome], args: argparse.Namespace) -> in
             and not (why == "busy" and finished_on_disk(o.arm, args.out, args.shard))
         ]
         if missing:
-            log_line(f"[sweep] {len(missing)} arm(s) not run ({what}): {', '.join(missing)}")
+            (log or log_line)(
+                f"[sweep] {len(missing)} arm(s) not run ({what}): {', '.join(missing)}"
+            )
             status = EXIT_INCOMPLETE
     return status
 

@@ -10,9 +10,12 @@ share the arms out: a worker takes the next arm that no other worker holds or ha
 Results, checkpoints and resuming are those of a single sweep; a worker's arm is computed as
 it would be alone on those cores (bitwise for the gridworld arms).
 
-With ``--device gpu`` one worker, the *GPU worker*, runs the deep arms on the GPU (several
-processes on one GPU do not run faster than one after another) and the others run the gridworld
-arms on the host CPU. Without a GPU every worker takes any arm.
+With ``--device gpu`` one worker, the *GPU worker*, runs the deep arms that have MJX-Warp on
+the GPU (several processes on one GPU do not run faster than one after another). The deep arms
+without it (the point mazes: on MJX's JAX implementation a GPU ran a PointUMaze arm at about
+half the speed of a 2-core CPU) run on the host's MuJoCo C engine, cut into seed parts
+(``--shard``), one worker per part, and the remaining workers run the gridworld arms on the host
+CPU. Without a GPU every worker takes any arm.
 
 The workers write no figures; this process draws them (and the report) once all have ended,
 prints every worker's lines prefixed with ``[worker i]``, and passes Ctrl-C or SIGTERM on
@@ -33,6 +36,10 @@ from typing import Any, NamedTuple
 #: Options of the parent's command line that a worker does not get (with whether each takes a
 #: value): the worker count itself, and the selection of tasks, which each worker gets anew.
 _PARENT_ONLY = {"--workers": True, "--tasks": True, "--no-figures": False}
+
+
+#: Set in a worker's environment (to its index): a worker does not record the sweep call.
+WORKER_ENV = "PE_JAX_SWEEP_WORKER"
 
 
 class Worker(NamedTuple):
@@ -97,34 +104,63 @@ def plan_workers(
     tabular_tasks: Sequence[str],
     device: str | None,
     cpus: Sequence[int] | None = None,
+    *,
+    host_arms: Sequence[tuple[str, str]] = (),
+    parts: int = 1,
 ) -> list[Worker]:
     """The workers of ``--workers n`` for the parent's ``argv``, given the selected arms' deep
     and gridworld tasks.
 
     Every worker gets ``argv`` without ``--workers``, ``--tasks`` and ``--no-figures``, then
-    ``--no-figures`` and ``--tasks`` of the tasks it may take. With ``device == "gpu"`` and both
-    kinds selected, worker 0 takes the deep tasks (``JAX_PLATFORMS=cuda,cpu``) and the others the
-    gridworld tasks (``JAX_PLATFORMS=cpu``); with ``"gpu"`` and deep tasks only, one worker runs
-    them; otherwise every worker takes every task. The CPUs are shared out evenly
-    (:func:`split_cpus`).
+    ``--no-figures`` and ``--tasks`` of the tasks it may take. Without ``device == "gpu"``
+    every worker takes every task (those of ``host_arms`` among them). With ``"gpu"``:
+
+    - worker 0, the GPU worker (``JAX_PLATFORMS=cuda,cpu``), takes ``deep_tasks``;
+    - ``host_arms``, the ``(task, arm)`` deep arms that run faster on the host's MuJoCo C engine
+      than on the GPU, are cut into seed parts (``--tasks T --arms A --shard k/p``, ``p <=
+      parts``), one host worker per part of an arm, after one host worker is kept for the
+      gridworld tasks; with fewer host workers than such arms, the host workers share their
+      tasks (and the gridworld ones) arm by arm instead;
+    - the other host workers take the gridworld tasks;
+    - a host worker gets ``--device cpu`` and ``JAX_PLATFORMS=cpu``.
+
+    With one worker it takes every task. The CPUs are shared out evenly, the larger shares
+    first (:func:`split_cpus`), so the GPU worker never has fewer than another worker.
 
     Raises:
       ValueError: more workers than CPUs.
     """
     cpus = available_cpus() if cpus is None else list(cpus)
     base = strip_options(argv) + ["--no-figures"]
-    every = [*deep_tasks, *tabular_tasks]
-    if device == "gpu" and deep_tasks and tabular_tasks and n > 1:
-        groups = split_cpus(cpus, n)
-        gpu = Worker([*base, "--tasks", ",".join(deep_tasks)], groups[0], "cuda,cpu", "gpu")
-        cpu_argv = [*base, "--tasks", ",".join(tabular_tasks), "--device", "cpu"]
-        return [gpu, *(Worker(cpu_argv, g, "cpu", "cpu") for g in groups[1:])]
-    platforms = "cuda,cpu" if device == "gpu" else "cpu"
-    role = "gpu" if device == "gpu" else "cpu"
-    if device == "gpu" and not tabular_tasks:
-        n = 1  # deep arms only: one process on the GPU
-    groups = split_cpus(cpus, n)
-    return [Worker([*base, "--tasks", ",".join(every)], g, platforms, role) for g in groups]
+    host_tasks = list(dict.fromkeys(t for t, _ in host_arms))
+    if device != "gpu" or n == 1:
+        every = [*deep_tasks, *(t for t in host_tasks if t not in deep_tasks), *tabular_tasks]
+        platforms, role = ("cuda,cpu", "gpu") if device == "gpu" else ("cpu", "cpu")
+        return [Worker([*base, "--tasks", ",".join(every)], g, platforms, role)
+                for g in split_cpus(cpus, n)]  # fmt: skip
+    plan: list[tuple[list[str], str, str]] = []  # (argv, platforms, role)
+    if deep_tasks:
+        plan.append(([*base, "--tasks", ",".join(deep_tasks)], "cuda,cpu", "gpu"))
+    host = n - len(plan)
+    if not host_arms and not tabular_tasks:
+        host = 0  # deep arms only: one process on the GPU
+    on_host = [*base, "--device", "cpu", "--tasks"]
+    per_arm = (host - (1 if tabular_tasks else 0)) // max(len(host_arms), 1)
+    if host_arms and per_arm < 1:  # too few: the host workers share the arms by their locks
+        shared = ",".join([*host_tasks, *tabular_tasks])
+        plan += [([*on_host, shared], "cpu", "cpu") for _ in range(host)]
+        host = 0
+    elif host_arms:
+        p = min(parts, per_arm)
+        for task, arm in host_arms:
+            for k in range(p):
+                cut = ["--shard", f"{k}/{p}"] if p > 1 else []
+                plan.append(([*on_host, task, "--arms", arm, *cut], "cpu", "cpu"))
+        host -= p * len(host_arms)
+    if tabular_tasks:
+        plan += [([*on_host, ",".join(tabular_tasks)], "cpu", "cpu") for _ in range(host)]
+    groups = split_cpus(cpus, len(plan))
+    return [Worker(a, g, platforms, role) for (a, platforms, role), g in zip(plan, groups)]
 
 
 def _pump(stream: Any, prefix: str, log: Callable[[str], None]) -> None:
@@ -135,6 +171,7 @@ def _pump(stream: Any, prefix: str, log: Callable[[str], None]) -> None:
 
 def _start(w: Worker, i: int, log: Callable[[str], None]) -> tuple[subprocess.Popen, Any]:
     env = dict(os.environ, JAX_PLATFORMS=w.platforms, PYTHONUNBUFFERED="1")
+    env[WORKER_ENV] = str(i)
     proc = subprocess.Popen(
         [sys.executable, "-m", "experiments.sweep", *w.argv],
         env=env,

@@ -468,3 +468,20 @@ def test_large_values_are_whole_numbers_with_separators():
     assert _num(21896.0) == "21,900" and _num(1840.3) == "1,840" and _num(999.5) == "1,000"
     assert _num(999.4) == "999" and _num(-176.2) == "-176" and _num(0.00334) == "0.00334"
     assert _num(float("nan")) == "nan"
+
+
+def test_report_sums_the_recorded_sweep_calls(synthetic_results):
+    cfgs, _, out = synthetic_results
+    text = Rep.build_report(out, cfgs, n_resamples=200)
+    assert "Wall time of the sweep calls" not in text  # none recorded
+    lines = [
+        '{"started": "x", "wall_s": 100.0, "exit": 4, "workers": 8}',
+        "not json",
+        '{"started": "y", "exit": 0}',  # no wall time: left out
+        '{"started": "z", "wall_s": 20.5, "exit": 0, "workers": 8}',
+    ]
+    (out / "sweep_calls.jsonl").write_text("\n".join(lines) + "\n")
+    assert [c["started"] for c in Rep.sweep_calls(out)] == ["x", "z"]
+    text = Rep.build_report(out, cfgs, n_resamples=200)
+    wall = Rep._fmt_wall(120.5)
+    assert f"Wall time of the sweep calls on this folder: {wall} in 2 call(s)" in text

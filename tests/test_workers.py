@@ -49,12 +49,72 @@ def test_plan_on_a_gpu_machine_keeps_the_deep_arms_on_one_gpu_worker():
     gpu, *cpu = plan
     assert gpu.role == "gpu" and gpu.platforms == "cuda,cpu" and gpu.cpus == list(range(4))
     assert gpu.argv == ["--device", "gpu", "--no-figures", "--tasks", "FetchReach-v4"]
-    assert len(cpu) == 3 and all(w.platforms == "cpu" for w in cpu)
-    assert all(w.argv[-4:] == ["--tasks", "G1,G2", "--device", "cpu"] for w in cpu)
+    assert len(cpu) == 3 and all(w.platforms == "cpu" and w.role == "cpu" for w in cpu)
+    assert all(w.argv[-4:] == ["--device", "cpu", "--tasks", "G1,G2"] for w in cpu)
     only_deep = W.plan_workers(argv, 4, ["FetchReach-v4"], [], "gpu", cpus=range(16))
     assert len(only_deep) == 1 and only_deep[0].cpus == list(range(16))
     only_grid = W.plan_workers(argv, 4, [], ["G1"], "gpu", cpus=range(16))
     assert len(only_grid) == 4 and all(w.argv[-2:] == ["--tasks", "G1"] for w in only_grid)
+    assert all(w.platforms == "cpu" for w in only_grid)  # no CUDA context per gridworld worker
+
+
+def test_plan_on_a_gpu_machine_cuts_the_host_deep_arms_into_seed_parts():
+    argv = ["--device", "gpu", "--workers", "15"]
+    pu = [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
+    plan = W.plan_workers(argv, 15, ["FetchReach-v4"], ["G1", "G2"], "gpu", cpus=range(16),
+                          host_arms=pu, parts=10)  # fmt: skip
+    assert len(plan) == 15 and [w.role for w in plan] == ["gpu"] + ["cpu"] * 14
+    assert plan[0].cpus == [0, 1] and all(len(w.cpus) == 1 for w in plan[1:])
+    assert plan[0].argv[-2:] == ["--tasks", "FetchReach-v4"]
+    head = ["--device", "gpu", "--no-figures", "--device", "cpu", "--tasks", "PointUMaze-v1"]
+    # 13 host workers after the gridworld one: 6 parts of each arm, the rest gridworld
+    want = [[*head, "--arms", arm, "--shard", f"{k}/6"] for arm in ("pe_on", "pe_off")
+            for k in range(6)]  # fmt: skip
+    assert [w.argv for w in plan[1:13]] == want
+    assert all(w.argv[-2:] == ["--tasks", "G1,G2"] for w in plan[13:]) and len(plan[13:]) == 2
+    assert all(w.platforms == "cpu" for w in plan[1:])
+    # no more parts than runs
+    runs = W.plan_workers(argv, 15, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
+                          host_arms=pu, parts=2)  # fmt: skip
+    assert [w.argv[-1] for w in runs[1:5]] == ["0/2", "1/2", "0/2", "1/2"]
+    assert len(runs) == 15 and all(w.argv[-1] == "G1" for w in runs[5:])
+    # one worker per arm, whole, when there are just enough
+    few = W.plan_workers(argv, 4, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
+                         host_arms=pu, parts=10)  # fmt: skip
+    assert [w.argv[-2:] for w in few] == [["--tasks", "FetchReach-v4"], ["--arms", "pe_on"],
+                                          ["--arms", "pe_off"], ["--tasks", "G1"]]  # fmt: skip
+    # fewer: the host worker takes the point maze's arms and the gridworld arms by their locks
+    two = W.plan_workers(argv, 2, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
+                         host_arms=pu, parts=10)  # fmt: skip
+    assert [w.argv[-1] for w in two] == ["FetchReach-v4", "PointUMaze-v1,G1"]
+    # no MJX-Warp task: every worker on the host
+    both = [*pu, ("FetchReach-v4", "pe_on")]
+    host = W.plan_workers(argv, 6, [], [], "gpu", cpus=range(16), host_arms=both, parts=2)
+    assert [w.argv[-3:] for w in host] == [
+        [arm, "--shard", f"{k}/2"] for arm in ("pe_on", "pe_off", "pe_on") for k in range(2)
+    ]
+    assert [w.argv[-5] for w in host] == ["PointUMaze-v1"] * 4 + ["FetchReach-v4"] * 2
+    assert all(w.platforms == "cpu" for w in host)
+    # a CPU machine: no parts, every worker every task
+    cpu = W.plan_workers([], 2, ["FetchReach-v4"], ["G1"], None, cpus=[0, 1],
+                         host_arms=pu, parts=10)  # fmt: skip
+    assert all(w.argv[-1] == "FetchReach-v4,PointUMaze-v1,G1" for w in cpu)
+
+
+def test_placement_puts_the_tasks_with_warp_on_the_gpu(monkeypatch):
+    from envs import mujoco_c
+
+    arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    gpu, host, tabular, parts = S._placement(arms, "gpu")
+    assert gpu == ["FetchReach-v4"]
+    assert host == [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
+    assert parts == min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
+    assert tabular and all(t.startswith("MiniGrid") for t in tabular)
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: False)
+    gpu, host, _, _ = S._placement(arms, "gpu")
+    assert gpu == [] and [t for t, _ in host] == ["FetchReach-v4"] * 2 + ["PointUMaze-v1"] * 2
+    assert S._placement(arms, None) == (["FetchReach-v4", "PointUMaze-v1"], [], tabular, 1)
 
 
 @pytest.mark.parametrize(
@@ -108,6 +168,16 @@ def test_two_workers_run_each_arm_once_as_one_sweep_would(tmp_path):
     assert (tmp_path / "fig" / "fig3.png").exists()
     drawn = [line for line in log.splitlines() if "[figure]" in line]
     assert drawn and not [line for line in drawn if line.startswith("[worker")]
+    # one record of the call (none of the workers'), and the report sums it
+    import json
+
+    calls = [json.loads(x) for x in (tmp_path / "w" / S.CALLS_FILE).read_text().splitlines()]
+    assert len(calls) == 1 and calls[0]["workers"] == 2 and calls[0]["exit"] == 0
+    assert calls[0]["argv"][-2:] == ["--workers", "2"] and calls[0]["wall_s"] > 0
+    report = (tmp_path / "w" / "REPORT.md").read_text()
+    assert "Wall time of the sweep calls on this folder:" in report and "in 1 call(s)" in report
+    single = [json.loads(x) for x in (tmp_path / "ref" / S.CALLS_FILE).read_text().splitlines()]
+    assert len(single) == 1 and single[0]["workers"] == 1
 
 
 @pytest.mark.slow
@@ -162,11 +232,41 @@ def test_workers_auto_counts_cpus_and_unfinished_arms(tmp_path, monkeypatch, cap
     assert len(arms) == 10  # six gridworld arms, four deep ones
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
     assert S.auto_workers(arms, tmp_path, None) == 10
-    assert S.auto_workers(arms, tmp_path, "gpu") == 7  # one for the deep arms
-    assert S.auto_workers(arms[6:], tmp_path, "gpu") == 1
+    from envs import mujoco_c
+
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    runs = min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
+    # one for FetchReach on the GPU, one per part of each PointUMaze arm, one per gridworld arm
+    assert S.auto_workers(arms, tmp_path, "gpu") == min(15, 1 + 2 * runs + 6)
+    assert S.auto_workers([a for a in arms if a.task == "FetchReach-v4"], tmp_path, "gpu") == 1
     monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])
     assert S.auto_workers(arms, tmp_path, None) == 2
     monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a.task != arms[0].task)
     assert S.auto_workers(arms, tmp_path, None) == 2  # FourRooms' two arms left
     monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a is not arms[0])
     assert S.auto_workers(arms, tmp_path, None) == 1  # one arm left: this process runs it
+
+
+@pytest.mark.skipif(not TWO_CPUS, reason="needs two CPUs")
+def test_gpu_sweep_runs_a_deep_arm_without_warp_in_host_parts(tmp_path, monkeypatch):
+    """With ``--device gpu`` and no MJX-Warp for the task (here: no GPU and no warp-lang), the
+    PointUMaze arm runs on the host's C engine as two seed parts, one worker each, and the
+    parts merge into the arm."""
+    import importlib.util
+
+    if importlib.util.find_spec("warp") is not None:
+        pytest.skip("warp-lang is installed: FetchReach would be placed on the GPU")
+    sel = ["--smoke", "--only", "go_phase", "--tasks", "PointUMaze-v1", "--arms", "pe_on"]
+    got = _sweep(*sel, "--device", "gpu", "--workers", "2", "--out", str(tmp_path / "w"),
+                 "--no-figures")  # fmt: skip
+    log = got.stdout + got.stderr
+    assert got.returncode == 0, log
+    assert "PointUMaze-v1 on the host's MuJoCo C engine (warp-lang not installed)" in log
+    for k in range(2):
+        assert log.count(f"[done] go_phase/PointUMaze-v1__pe_on part {k}/2:") == 1, log
+    parts = sorted(p.name for p in (tmp_path / "w" / "go_phase").glob("*.npz"))
+    assert parts == [f"PointUMaze-v1__pe_on.host{k}of2.npz" for k in range(2)]
+    merged = R.load_dir(tmp_path / "w")
+    arm = merged["go_phase", "PointUMaze-v1", "pe_on"]
+    assert arm.arrays["success"].shape[0] == 2  # both seeds, one from each part
+    assert "1 workers" not in log and "2 workers ended" in log

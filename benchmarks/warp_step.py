@@ -1,0 +1,535 @@
+"""Where the time of one FetchReach env step goes on MJX-Warp: the step and its parts, timed apart.
+
+For each batch size ``N`` in ``--n`` (default ``20 200 1350``), the rows time one jitted
+function each, which runs ``--steps`` (default 10) iterations in one ``lax.scan`` so that
+dispatch is amortised; the run time is the median of ``--repeats`` (default 5) calls, each
+ended by ``block_until_ready``, after one warm-up call: ``compile s`` is lowering, XLA
+compilation and that first call (on MJX-Warp the first call of a process also builds, or loads
+from the cache, Warp's kernels: minutes on the CPU the first time). Rows:
+
+1. ``env step (warp)``: ``jax.vmap(task.step)`` of ``envs.make("FetchReach-v4",
+   physics="warp")``, the whole env step (mocap update, 20 substeps, finger reset, kinematics,
+   observation, the batch's ``mjx.Data`` rebuilt from its :class:`envs.fetch_reach.WarpData`);
+   an action of ``U(-1, 1)^4`` per copy and step, drawn before the call.
+2. ``20 x mjx.step``: the 20 substeps' ``mjx.step`` alone, without the velocity fix and the
+   mocap update.
+3. ``20 x velocity fix``: ``task._warp_velocities`` alone, 20 times (Warp ``kinematics`` and
+   ``com_pos``, then MJX's JAX ``com_vel``).
+4. ``20 x kinematics+com_pos``: the Warp part of the velocity fix alone.
+5. ``env step (mjx-jax)``: row 1 on MJX's JAX implementation (``physics="mjx"``), unless
+   ``--no-jax``.
+
+Rows 2-4 build the batch's ``mjx.Data`` as the env step does inside its step
+(``FetchReach._warp_step_batch``): ``jax.vmap`` over the copies' ``WarpData.into(shared)``
+with ``shared = task.warp_data(N)`` (contact buffers sized for ``N`` copies), starting from
+``jax.vmap(task.reset)``'s states; each iteration of the outer scan rebuilds it, runs the 20
+calls in a ``lax.scan`` and keeps the ``WarpData`` and the last ``cvel`` and ``cdof_dot``
+(else XLA drops the fix's JAX ``com_vel`` as dead code). ``ms/env step`` is a call's time over
+``--steps`` (the whole batch); ``ms/substep`` that over 20 more; ``% warp step`` the share of
+row 1. A line below the table gives what rows 2 and 3 leave of row 1 (mocap update, the last
+kinematics, observation, the rebuild, the loop).
+
+A second table counts, in each row's compiled program (``compiled.as_text()``), the HLO
+instructions ``fusion``, ``copy``, ``custom-call`` and ``while`` in the substep loop (the
+``while`` of 20 iterations that ``lax.scan`` made: body and condition, what they call, nested
+loops counted once) and in the whole program (:func:`hlo_counts`). On a GPU each fusion and
+copy is a kernel launch and each custom-call a Warp FFI call (or a library call): the launch
+floor of one substep, beside its time.
+
+Without ``warp-lang`` (no module ``warp`` to import) the MJX-Warp rows (1-4) are skipped with a
+message and row 5 still runs.
+
+Usage::
+
+    python -m benchmarks.warp_step [--n 20 200 1350] [--steps 10] [--repeats 5] [--no-jax]
+                                   [--json PATH] [--trace DIR]
+
+    # a quick look on a CPU (warp-lang's CPU build; slow):
+    python -m benchmarks.warp_step --n 4 --steps 2 --repeats 2
+
+``--json PATH`` writes the rows, the HLO counts, the device and the versions
+(:func:`benchmarks.bench.metadata`, warp-lang added). ``--trace DIR`` records one more call of
+each row (not one of the timed ones) in ``jax.profiler.trace(DIR)``, annotated with the row
+and ``N`` (open with TensorBoard's profile plugin or Perfetto).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import functools
+import importlib.util
+import json
+import re
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+import envs  # (sets the XLA CPU flags before JAX starts)
+from benchmarks.bench import _version, device_name, metadata
+from envs.fetch_reach import N_SUBSTEPS, WarpData
+
+N_DEFAULT = (20, 200, 1350)
+#: HLO opcodes counted by :func:`hlo_counts`.
+KINDS = ("fusion", "copy", "custom-call", "while")
+ROW_WARP = "env step (warp)"
+ROW_STEP = f"{N_SUBSTEPS} x mjx.step"
+ROW_FIX = f"{N_SUBSTEPS} x velocity fix"
+ROW_KIN = f"{N_SUBSTEPS} x kinematics+com_pos"
+ROW_JAX = "env step (mjx-jax)"
+WARP_ROWS = (ROW_WARP, ROW_STEP, ROW_FIX, ROW_KIN)
+#: ``mjx.Data`` fields that the velocity fix sets and :class:`WarpData` leaves out.
+VELOCITIES = ("cvel", "cdof_dot")
+
+
+# --- HLO counting --------------------------------------------------------------------------
+_INSTR = re.compile(r"^\s+(?:ROOT\s+)?%?([^\s=]+)\s*=\s*(.*)$")
+_CALLED = re.compile(
+    r"\b(body|condition|to_apply|calls|true_computation|false_computation)=%?([\w.\-]+)"
+)
+_BRANCHES = re.compile(r"\bbranch_computations=\{([^}]*)\}")
+_TRIP = re.compile(r'"known_trip_count"\s*:\s*\{\s*"n"\s*:\s*"(\d+)"')
+_TARGET = re.compile(r'custom_call_target="([^"]*)"')
+_OP_NAME = re.compile(r'op_name="([^"]*)"')
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def _split_type(rest: str) -> tuple[str, str]:
+    """``(type, remainder)`` of the text after ``=``: a tuple type up to its balanced ``)``
+    (its elements may hold parentheses, e.g. TPU layouts), any other type up to a space."""
+    if not rest.startswith("("):
+        head, _, tail = rest.partition(" ")
+        return head, tail
+    depth = 0
+    for i, ch in enumerate(rest):
+        depth += (ch == "(") - (ch == ")")
+        if depth == 0:
+            return rest[: i + 1], rest[i + 1 :]
+    raise ValueError(f"unbalanced tuple type in HLO line: {rest[:200]!r}")
+
+
+def parse_hlo(text: str) -> tuple[dict[str, list[dict]], str | None]:
+    """``({computation: [instruction, ...]}, entry name)`` of an HLO module's text.
+
+    Each instruction is a dict: ``name``, ``opcode`` (the token before the first ``(`` after
+    the result type), ``called`` (``[(attribute, computation), ...]``: ``body``,
+    ``condition``, ``to_apply``, ``calls``, ``branch_computations``, ...), ``trip_count``
+    (``known_trip_count`` of a ``while``, else ``None``), ``target`` (a custom-call's
+    ``custom_call_target``) and ``op_name`` (its metadata). Computations are the
+    unindented ``[ENTRY] %name (...) -> ... {`` blocks up to their ``}``; other lines
+    (module header, stack-frame tables) are ignored.
+    """
+    comps: dict[str, list[dict]] = {}
+    entry = None
+    current: list[dict] | None = None
+    for line in text.splitlines():
+        if current is None:
+            if line and not line[0].isspace() and line.rstrip().endswith("{") and "(" in line:
+                head = line.split("(", 1)[0].split()
+                is_entry = bool(head) and head[0] == "ENTRY"
+                head = head[1:] if is_entry else head
+                if not head:
+                    continue
+                name = head[0].lstrip("%")
+                current = comps.setdefault(name, [])
+                if is_entry:
+                    entry = name
+            continue
+        if line.strip() == "}":
+            current = None
+            continue
+        m = _INSTR.match(line)
+        if not m:
+            continue
+        _, rest = _split_type(m.group(2).strip())
+        opcode = rest.strip().split("(", 1)[0].strip()
+        bare = _STRING.sub('""', line)  # no attribute names inside strings (op_name, JSON)
+        called = [(a, c) for a, c in _CALLED.findall(bare)]
+        for group in _BRANCHES.findall(bare):
+            called += [("branch_computations", c.strip().lstrip("%")) for c in group.split(",")]
+        trip = _TRIP.search(line)
+        target = _TARGET.search(line)
+        op_name = _OP_NAME.search(line)
+        current.append(
+            {
+                "name": m.group(1).lstrip("%"),
+                "opcode": opcode,
+                "called": [(a, c.lstrip("%")) for a, c in called if c],
+                "trip_count": int(trip.group(1)) if trip else None,
+                "target": target.group(1) if target else None,
+                "op_name": op_name.group(1) if op_name else "",
+            }
+        )
+    return comps, entry
+
+
+def _runs(instr: dict) -> list[str]:
+    """Computations whose instructions run as instructions of their own (not fused): loop
+    bodies and conditions, conditional branches, ``call`` and async wrappers. A fusion's
+    computation is one kernel, the fusion itself; a reducer or comparator (``to_apply`` of
+    ``reduce``, ``sort``, ``scatter``, ...) runs inside its instruction."""
+    out = []
+    for attr, comp in instr["called"]:
+        if attr == "to_apply" and instr["opcode"] != "call":
+            continue
+        if attr == "calls" and instr["opcode"] == "fusion":
+            continue
+        out.append(comp)
+    return out
+
+
+def _walk(comps: dict[str, list[dict]], name: str, seen: tuple[str, ...] = ()):
+    """Every instruction that runs when computation ``name`` runs once (call sites expanded;
+    each loop body once), in order."""
+    if name in seen or name not in comps:
+        return
+    for instr in comps[name]:
+        yield instr
+        for comp in _runs(instr):
+            yield from _walk(comps, comp, (*seen, name))
+
+
+def _count(comps: dict[str, list[dict]], roots: Sequence[str]) -> dict[str, Any]:
+    """Counts of :data:`KINDS` (and custom-call targets) over the computations ``roots``."""
+    ops: collections.Counter = collections.Counter()
+    targets: collections.Counter = collections.Counter()
+    for root in roots:
+        for instr in _walk(comps, root):
+            ops[instr["opcode"]] += 1
+            if instr["opcode"] == "custom-call":
+                targets[instr["target"] or "?"] += 1
+    return {k: ops[k] for k in KINDS} | {"custom_call_targets": dict(targets)}
+
+
+def hlo_counts(text: str, trip_count: int = N_SUBSTEPS) -> dict[str, Any]:
+    """Instructions by kind (:data:`KINDS`) in a compiled HLO module, overall and in one loop.
+
+    ``overall``: every instruction that runs when the entry computation runs once, fused
+    computations excluded (a fusion counts as one), each loop body and call site once (static
+    counts, not multiplied by trip counts). ``loop``: the same for one iteration (body and
+    condition) of the ``while`` with ``known_trip_count == trip_count`` that comes from JAX
+    (its ``op_name`` ends in ``while``, as ``lax.scan`` and ``fori_loop`` name theirs; XLA's own
+    loops, e.g. of a ``scatter``, are taken only if there is no other), the most deeply nested
+    in JAX loops if several (``--steps 20`` gives the outer scan 20 iterations too), the largest
+    if still several; ``None`` when there is none (XLA may unroll a loop). ``loops``: how many
+    ``while`` instructions had that trip count. Each count dict also holds
+    ``custom_call_targets`` (``{target: count}``).
+
+    Raises:
+      ValueError: the text has no ``ENTRY`` computation.
+    """
+    comps, entry = parse_hlo(text)
+    if entry is None:
+        raise ValueError("no ENTRY computation in the HLO text")
+    whiles = [i for i in _walk(comps, entry) if i["opcode"] == "while"]
+    found = [i for i in whiles if i["trip_count"] == trip_count]
+
+    def score(instr: dict) -> tuple[bool, int, int]:
+        body = [c for a, c in instr["called"] if a in ("body", "condition")]
+        size = sum(1 for _ in _walk(comps, body[0])) if body else 0
+        name = instr["op_name"]
+        return (name.rsplit("/", 1)[-1] == "while", name.count("/while/body"), size)
+
+    loop = None
+    if found:
+        best = max(found, key=score)
+        loop = _count(comps, [c for a, c in best["called"] if a in ("body", "condition")])
+    return {"overall": _count(comps, [entry]), "loop": loop, "loops": len(found)}
+
+
+# --- the timed programs -----------------------------------------------------------------------
+def warp_missing() -> str | None:
+    """Why the MJX-Warp rows cannot run here, or ``None`` when ``warp-lang`` is importable."""
+    if importlib.util.find_spec("warp") is None:
+        return "warp-lang is not installed (no module 'warp')"
+    return None
+
+
+def _states(task, n: int, seed: int = 0):
+    """``n`` copies of ``task.reset`` (a batch of Brax states)."""
+    keys = jax.random.split(jax.random.key(seed), n)
+    return jax.block_until_ready(jax.jit(jax.vmap(task.reset))(keys))
+
+
+def env_step_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, tuple]:
+    """``(fn, args)``: ``steps`` batched env steps ``jax.vmap(task.step)`` of ``n`` copies in
+    one ``lax.scan``, the actions (``(steps, n, 4)``, ``U(-1, 1)``) drawn beforehand."""
+    states = _states(task, n, seed)
+    actions = jax.random.uniform(
+        jax.random.key(seed + 1), (steps, n, task.action_size), minval=-1.0, maxval=1.0
+    )
+    step = jax.vmap(task.step)
+
+    def fn(states, actions):
+        def body(s, a):
+            return step(s, a), None
+
+        return jax.lax.scan(body, states, actions)[0]
+
+    return fn, (states, actions)
+
+
+def substep_program(task, n: int, steps: int, part: str, seed: int = 0) -> tuple[Callable, tuple]:
+    """``(fn, args)``: ``steps`` times, the ``n`` copies' ``mjx.Data`` rebuilt as the env step
+    does and ``N_SUBSTEPS`` calls of one part of its substep in a ``lax.scan``.
+
+    ``part``: ``"step"`` (``mjx.step``), ``"fix"`` (``task._warp_velocities``) or ``"kin"``
+    (``mjx.com_pos(mjx.kinematics(...))``). ``args``: the reset states' :class:`WarpData`
+    (leading axis ``n``) and zeros for ``VELOCITIES`` of the copies. The outer scan carries,
+    beside the ``WarpData``, the ``VELOCITIES`` of the last substep, which the state leaves out:
+    without them XLA drops the fix's JAX ``com_vel`` as dead code (in the env step they feed
+    ``mjx.step``).
+    """
+    from mujoco import mjx
+
+    m = task.mjx_model
+    parts = {
+        "step": lambda d: mjx.step(m, d),
+        "fix": task._warp_velocities,
+        "kin": lambda d: mjx.com_pos(m, mjx.kinematics(m, d)),
+    }
+    if part not in parts:
+        raise ValueError(f"part must be one of {tuple(parts)}, got {part!r}")
+    call = parts[part]
+    w0 = _states(task, n, seed).pipeline_state
+    d1 = task.warp_data(1)
+    v0 = {k: jnp.zeros((n, *getattr(d1, k).shape), getattr(d1, k).dtype) for k in VELOCITIES}
+
+    def fn(w, v):
+        def body(carry, _):
+            shared = task.warp_data(n)  # as FetchReach._warp_step_batch
+
+            def one(w1: WarpData) -> tuple[WarpData, dict]:
+                d, _ = jax.lax.scan(
+                    lambda d, _: (call(d), None), w1.into(shared), None, length=N_SUBSTEPS
+                )
+                return WarpData.of(d), {k: getattr(d, k) for k in VELOCITIES}
+
+            return jax.vmap(one)(carry[0]), None
+
+        return jax.lax.scan(body, (w, v), None, length=steps)[0]
+
+    return fn, (w0, v0)
+
+
+def time_program(
+    fn: Callable, args: tuple, repeats: int, trace_dir: str | None = None, label: str = ""
+) -> dict[str, Any]:
+    """Compile, warm up and time ``jax.jit(fn)(*args)``.
+
+    Returns ``compile_s`` (lower + compile + the first call), ``run_s`` (median of
+    ``repeats`` calls, ``block_until_ready``), ``runs_s`` (all of them) and ``hlo``
+    (:func:`hlo_counts` of the compiled program). With ``trace_dir``, one more call runs in
+    ``jax.profiler.trace(trace_dir)`` under a ``TraceAnnotation(label)``.
+    """
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    jax.block_until_ready(compiled(*args))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    if trace_dir:
+        with jax.profiler.trace(trace_dir), jax.profiler.TraceAnnotation(label):
+            jax.block_until_ready(compiled(*args))
+    return {
+        "compile_s": compile_s,
+        "run_s": statistics.median(times),
+        "runs_s": times,
+        "hlo": hlo_counts(compiled.as_text()),
+    }
+
+
+def run(
+    n_list: Sequence[int] = N_DEFAULT,
+    steps: int = 10,
+    repeats: int = 5,
+    jax_rows: bool = True,
+    trace_dir: str | None = None,
+    log: Callable[[str], None] = print,
+) -> tuple[list[dict], list[str]]:
+    """All rows (see the module docstring): ``(rows, skipped)``, ``skipped`` the messages of
+    rows that could not run (no ``warp-lang``: the MJX-Warp rows).
+
+    Each row: ``row``, ``n``, ``steps``, ``repeats``, ``physics``, ``compile_s``, ``run_s``,
+    ``runs_s``, ``ms_per_env_step`` (a call over ``steps``), ``ms_per_substep`` (rows 2-4),
+    ``env_steps_per_s`` (rows 1 and 5), ``pct_of_warp_step`` and ``hlo``. ``log`` gets one
+    line per row as it is done.
+
+    Raises:
+      ValueError: a batch size, ``steps`` or ``repeats`` below 1.
+    """
+    if not n_list or min(n_list) < 1:
+        raise ValueError(f"batch sizes must be >= 1, got {list(n_list)}")
+    if steps < 1 or repeats < 1:
+        raise ValueError(f"steps and repeats must be >= 1, got steps={steps}, repeats={repeats}")
+    skipped = []
+    missing = warp_missing()
+    warp_task = None
+    if missing:
+        skipped.append(f"skipped the MJX-Warp rows ({', '.join(WARP_ROWS)}): {missing}")
+        log(skipped[-1])
+    else:
+        warp_task = envs.make("FetchReach-v4", physics="warp")
+    jax_task = envs.make("FetchReach-v4", physics="mjx") if jax_rows else None
+    rows: list[dict] = []
+    for n in n_list:
+        programs: list[tuple[str, str, Callable[[], tuple[Callable, tuple]]]] = []
+        if warp_task is not None:
+            sub = functools.partial(substep_program, warp_task, n, steps)
+            programs += [
+                (ROW_WARP, "warp", functools.partial(env_step_program, warp_task, n, steps)),
+                (ROW_STEP, "warp", functools.partial(sub, "step")),
+                (ROW_FIX, "warp", functools.partial(sub, "fix")),
+                (ROW_KIN, "warp", functools.partial(sub, "kin")),
+            ]
+        if jax_task is not None:
+            programs.append(
+                (ROW_JAX, "mjx", functools.partial(env_step_program, jax_task, n, steps))
+            )
+        warp_ms = None
+        for name, physics, build in programs:
+            fn, args = build()
+            t = time_program(fn, args, repeats, trace_dir, f"{name} N={n}")
+            ms = 1e3 * t["run_s"] / steps
+            row = {"row": name, "n": n, "steps": steps, "repeats": repeats, "physics": physics}
+            row |= {k: t[k] for k in ("compile_s", "run_s", "runs_s")}
+            row["ms_per_env_step"] = ms
+            row["ms_per_substep"] = ms / N_SUBSTEPS if name in WARP_ROWS[1:] else None
+            row["env_steps_per_s"] = n * steps / t["run_s"] if "env step" in name else None
+            warp_ms = ms if name == ROW_WARP else warp_ms
+            row["pct_of_warp_step"] = 100.0 * ms / warp_ms if warp_ms else None
+            row["hlo"] = t["hlo"]
+            rows.append(row)
+            log(f"  done: {name:26s} N={n:<6d} {ms:10.3f} ms/env step")
+    return rows, skipped
+
+
+def rest_of_step(rows: Sequence[dict], n: int) -> float | None:
+    """ms per env step that rows 2 and 3 leave of row 1 at batch size ``n`` (``None`` without
+    them): the mocap update, the last kinematics, the observation, the rebuild, the loop."""
+    by = {r["row"]: r["ms_per_env_step"] for r in rows if r["n"] == n}
+    if not all(k in by for k in (ROW_WARP, ROW_STEP, ROW_FIX)):
+        return None
+    return by[ROW_WARP] - by[ROW_STEP] - by[ROW_FIX]
+
+
+def _fmt(x: float | None, spec: str, width: int) -> str:
+    return f"{x:{width}{spec}}" if x is not None else f"{'-':>{width}s}"
+
+
+def table(rows: Sequence[dict]) -> str:
+    """The timing table and the HLO-count table of ``rows``, as text."""
+    head = (
+        f"{'row':26s} {'N':>6s} {'compile s':>9s} {'ms/env step':>11s} {'ms/substep':>10s} "
+        f"{'% warp step':>11s} {'env steps/s':>11s}"
+    )
+    lines = [head]
+    for n in dict.fromkeys(r["n"] for r in rows):
+        for r in (r for r in rows if r["n"] == n):
+            lines.append(
+                f"{r['row']:26s} {n:6d} {r['compile_s']:9.2f} {r['ms_per_env_step']:11.4g} "
+                f"{_fmt(r['ms_per_substep'], '.4g', 10)} {_fmt(r['pct_of_warp_step'], '.1f', 11)} "
+                f"{_fmt(r['env_steps_per_s'], '.4g', 11)}"
+            )
+        rest = rest_of_step(rows, n)
+        if rest is not None:
+            warp = next(r["ms_per_env_step"] for r in rows if r["n"] == n and r["row"] == ROW_WARP)
+            lines.append(
+                f"  N={n}: rest of the warp env step (row 1 - row 2 - row 3: mocap, last "
+                f"kinematics, obs, rebuild, loop) {rest:.4g} ms ({100 * rest / warp:.1f} %)"
+            )
+    lines += [
+        "",
+        "HLO instructions of each compiled program, in one iteration of the "
+        f"{N_SUBSTEPS}-substep loop and in the whole program (static counts):",
+    ]
+    kinds = "".join(f" {k:>11s}" for k in KINDS)
+    lines.append(f"{'row':26s} {'N':>6s} {'where':>7s}{kinds}")
+    for r in rows:
+        for where in ("loop", "overall"):
+            c = r["hlo"][where]
+            cells = "".join(f" {c[k]:11d}" for k in KINDS) if c else "  (no such loop found)"
+            lines.append(f"{r['row']:26s} {r['n']:6d} {where:>7s}{cells}")
+    return "\n".join(lines)
+
+
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line (see the module docstring)."""
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.warp_step", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument(
+        "--n",
+        type=_positive_int,
+        nargs="+",
+        default=list(N_DEFAULT),
+        help="batch sizes (copies stepped together)",
+    )
+    ap.add_argument("--steps", type=_positive_int, default=10, help="env steps per timed call")
+    ap.add_argument("--repeats", type=_positive_int, default=5, help="timed calls (median)")
+    ap.add_argument("--no-jax", action="store_true", help="skip the MJX-JAX env step row")
+    ap.add_argument("--json", default=None, metavar="PATH", help="write rows, device, versions")
+    ap.add_argument("--trace", default=None, metavar="DIR", help="jax.profiler trace directory")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict]:
+    """Run :func:`run` from the command line, print :func:`table`, write ``--json``.
+
+    Raises:
+      SystemExit: bad arguments (status 2), or nothing to time (no ``warp-lang`` and
+        ``--no-jax``).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)
+    missing = warp_missing()
+    if missing and args.no_jax:
+        raise SystemExit(f"warp_step: nothing to time: {missing}, and --no-jax")
+    device = device_name()
+    print(f"device: {device}; warp-lang {_version('warp-lang') or 'not installed'}", flush=True)
+    rows, skipped = run(
+        args.n,
+        args.steps,
+        args.repeats,
+        jax_rows=not args.no_jax,
+        trace_dir=args.trace,
+        log=lambda s: print(s, flush=True),
+    )
+    print()
+    print(table(rows))
+    for line in skipped:
+        print(line)
+    if args.json:
+        meta = metadata(argv, quick=False)
+        meta["command"] = "python -m benchmarks.warp_step " + " ".join(argv)
+        meta["versions"]["warp-lang"] = _version("warp-lang")
+        out = {"metadata": meta, "device": device, "skipped": skipped, "rows": rows}
+        out["rest_of_warp_step_ms"] = {n: rest_of_step(rows, n) for n in args.n}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=1, default=str) + "\n")
+        print(f"wrote {args.json}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,193 @@
+"""benchmarks.warp_step: HLO instruction counts, the command line, the rows without warp-lang.
+
+Fast (no task is stepped): the counts are checked on a hand-written HLO module and on small
+compiled JAX loops; the MJX-Warp rows' skip is checked with ``warp_missing`` patched, so it
+runs the same whether or not ``warp-lang`` is installed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from benchmarks import warp_step as W
+
+HAS_WARP = importlib.util.find_spec("warp") is not None
+
+# A module in the shape XLA prints it: a fusion (whose fused instructions must not count), a
+# while of 20 iterations whose body calls a computation (``call``) and holds a reduce (its
+# reducer must not count) and a conditional, tuple types with nested tuples, ``/*index=*/``
+# comments and layouts, and string attributes that mention ``body=``.
+HLO = """\
+HloModule jit_f, entry_computation_layout={(f32[4]{0})->f32[4]{0}}
+
+FileNames
+1 "x.py"
+
+%fused_add (p0: f32[4], p1: f32[4]) -> f32[4] {
+  %p0 = f32[4]{0} parameter(0)
+  %p1 = f32[4]{0} parameter(1)
+  %copy.99 = f32[4]{0} copy(%p0)
+  ROOT %add.9 = f32[4]{0} add(%copy.99, %p1)
+}
+
+%sum (a: f32[], b: f32[]) -> f32[] {
+  %a = f32[] parameter(0)
+  %b = f32[] parameter(1)
+  %fusion.98 = f32[] fusion(%a, %b), kind=kLoop, calls=%fused_add
+  ROOT %add.8 = f32[] add(%a, %b)
+}
+
+%helper (h: f32[4]) -> f32[4] {
+  %h = f32[4]{0} parameter(0)
+  %cc.1 = (f32[4]{0}, (s32[], f32[2,2]{1,0})) custom-call(%h), custom_call_target="warp_ffi_1"
+  ROOT %gte.1 = f32[4]{0} get-tuple-element(%cc.1), index=0
+}
+
+%then (t: f32[4]) -> f32[4] {
+  %t = f32[4]{0} parameter(0)
+  ROOT %copy.5 = f32[4]{0} copy(%t)
+}
+
+%else (e: f32[4]) -> f32[4] {
+  %e = f32[4]{0} parameter(0)
+  ROOT %fusion.6 = f32[4]{0} fusion(%e, %e), kind=kLoop, calls=%fused_add
+}
+
+%body (arg: (s32[], f32[4], /*index=2*/(f32[4], pred[]))) -> (s32[], f32[4], (f32[4], pred[])) {
+  %arg = (s32[], f32[4]{0}, /*index=2*/(f32[4]{0}, pred[])) parameter(0)
+  %gte.2 = f32[4]{0} get-tuple-element(%arg), index=1
+  %fusion.1 = f32[4]{0} fusion(%gte.2, %gte.2), kind=kLoop, calls=%fused_add, metadata={op_name="jit(f)/while/body/add"}
+  %call.1 = f32[4]{0} call(%fusion.1), to_apply=%helper
+  %copy.2 = f32[4]{0} copy(%call.1)
+  %r = f32[] reduce(%copy.2, %zero), dimensions={0}, to_apply=%sum
+  %p = pred[] compare(%r, %r), direction=LT
+  %cond.1 = f32[4]{0} conditional(%p, %copy.2, %copy.2), true_computation=%then, false_computation=%else
+  %i = s32[] get-tuple-element(%arg), index=0
+  %t2 = (f32[4]{0}, pred[]) tuple(%cond.1, %p)
+  ROOT %out = (s32[], f32[4]{0}, /*index=2*/(f32[4]{0}, pred[])) tuple(%i, %cond.1, %t2)
+}
+
+%cond (c: (s32[], f32[4], /*index=2*/(f32[4], pred[]))) -> pred[] {
+  %c = (s32[], f32[4]{0}, /*index=2*/(f32[4]{0}, pred[])) parameter(0)
+  ROOT %lt = pred[] fusion(%c), kind=kLoop, calls=%fused_add
+}
+
+ENTRY %main (x: f32[4]) -> f32[4] {
+  %x = f32[4]{0} parameter(0)
+  %copy.3 = f32[4]{0} copy(%x), metadata={op_name="body=%else to_apply=%helper"}
+  %init = (s32[], f32[4]{0}, /*index=2*/(f32[4]{0}, pred[])) tuple(%zero, %copy.3, %copy.3)
+  %while.1 = (s32[], f32[4]{0}, /*index=2*/(f32[4]{0}, pred[])) while(%init), condition=%cond, body=%body, metadata={op_name="jit(f)/while"}, backend_config={"known_trip_count":{"n":"20"}}
+  %gte.9 = f32[4]{0} get-tuple-element(%while.1), index=1
+  ROOT %fusion.2 = f32[4]{0} fusion(%gte.9, %gte.9), kind=kLoop, calls=%fused_add
+}
+"""  # noqa: E501  (HLO lines as XLA prints them)
+
+
+def test_counts_of_a_hand_written_module():
+    comps, entry = W.parse_hlo(HLO)
+    assert entry == "main"
+    ops = {i["name"]: i["opcode"] for i in comps["body"]}
+    assert ops["arg"] == "parameter" and ops["call.1"] == "call"
+    assert {i["name"]: i["opcode"] for i in comps["helper"]}["cc.1"] == "custom-call"
+    assert ops["out"] == "tuple" and ops["cond.1"] == "conditional"
+    c = W.hlo_counts(HLO)
+    # one iteration: body fusion.1, the cond's fusion, else's fusion.6; copy.2 and then's copy.5;
+    # the helper's custom-call (through call.1); not the fused copy.99 nor the reducer's fusion.
+    assert {k: c["loop"][k] for k in W.KINDS} == {
+        "fusion": 3,
+        "copy": 2,
+        "custom-call": 1,
+        "while": 0,
+    }
+    assert c["loop"]["custom_call_targets"] == {"warp_ffi_1": 1}
+    assert {k: c["overall"][k] for k in W.KINDS} == {
+        "fusion": 4,
+        "copy": 3,
+        "custom-call": 1,
+        "while": 1,
+    }
+    assert c["loops"] == 1
+    assert W.hlo_counts(HLO, trip_count=7) == {
+        "overall": c["overall"],
+        "loop": None,
+        "loops": 0,
+    }
+    with pytest.raises(ValueError, match="ENTRY"):
+        W.hlo_counts(HLO.replace("ENTRY ", ""))
+
+
+def _callback(x):
+    return jax.pure_callback(np.sin, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
+
+
+@pytest.mark.parametrize("outer", [3, 20])
+def test_counts_of_a_compiled_loop(outer):
+    """An outer ``fori_loop`` of ``outer`` iterations around an inner one of 20 whose body
+    makes two host callbacks (custom-calls) and one more after the inner loop: the inner loop is
+    found (also when the outer has 20 iterations too), with its 2 custom-calls, no loop inside,
+    and the whole program has 3 custom-calls and 2 loops."""
+
+    def inner(i, x):
+        return _callback(jnp.cos(_callback(x) * i)) + 1.0
+
+    def f(x):
+        def outer_body(i, x):
+            return _callback(jax.lax.fori_loop(0, 20, inner, x)) * 0.5
+
+        return jax.lax.fori_loop(0, outer, outer_body, x)
+
+    text = jax.jit(f).lower(jnp.ones(8)).compile().as_text()
+    c = W.hlo_counts(text)
+    assert c["loops"] == (2 if outer == 20 else 1)
+    assert c["loop"]["custom-call"] == 2 and c["loop"]["while"] == 0
+    assert c["overall"]["custom-call"] == 3 and c["overall"]["while"] == 2
+    assert 1 <= c["loop"]["fusion"] <= c["overall"]["fusion"]
+    assert c["loop"]["copy"] <= c["overall"]["copy"]
+    assert W.hlo_counts(text, trip_count=outer)["loop"]["custom-call"] == (2 if outer == 20 else 3)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--n", "0"],
+        ["--n", "20", "-4"],
+        ["--n", "x"],
+        ["--n"],
+        ["--steps", "0"],
+        ["--repeats", "0"],
+    ],
+)
+def test_cli_rejects_bad_numbers(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        W.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "expected an integer >= 1" in err or "expected at least one argument" in err
+
+
+def test_run_rejects_bad_sizes():
+    with pytest.raises(ValueError, match="batch sizes"):
+        W.run([4, 0], jax_rows=False)
+    with pytest.raises(ValueError, match="steps"):
+        W.run([4], steps=0, jax_rows=False)
+
+
+def test_without_warp_the_warp_rows_are_skipped(monkeypatch, capsys):
+    monkeypatch.setattr(W, "warp_missing", lambda: "warp-lang is not installed (test)")
+    lines = []
+    rows, skipped = W.run([2], steps=1, repeats=1, jax_rows=False, log=lines.append)
+    assert rows == []
+    assert len(skipped) == 1 and lines == skipped
+    assert all(name in skipped[0] for name in W.WARP_ROWS)
+    assert "warp-lang is not installed (test)" in skipped[0]
+    with pytest.raises(SystemExit, match="nothing to time"):
+        W.main(["--n", "2", "--no-jax"])
+
+
+def test_warp_missing_follows_find_spec():
+    assert (W.warp_missing() is None) == HAS_WARP
