@@ -105,6 +105,8 @@ TABLE_GEOM = "table0:geom"  # unnamed in the reference XML; named here
 FLOOR_GEOM = "floor0"
 BASE_GEOM = "robot0:base_link"
 CONTACT_CHOICES = ("reduced", "none", "all")
+#: ``warp_velocities`` of :class:`FetchReach` on MJX-Warp.
+WARP_VELOCITIES = ("refresh", "carry")
 BASE_SPHERE_RADIUS = 0.01
 EVAL_GRID = 5
 
@@ -504,6 +506,7 @@ class FetchReach(Env):
         ls_iterations: int | None = None,
         episode_length: int = EPISODE_LENGTH,
         impl: str | None = None,
+        warp_velocities: str = "refresh",
     ):
         """Build the physics model and the start state.
 
@@ -518,7 +521,23 @@ class FetchReach(Env):
           episode_length: steps before truncation (reference ``max_episode_steps``: 50).
           impl: MJX implementation, ``"jax"`` (every device, the default) or ``"warp"``
             (NVIDIA GPUs); MJX only.
+          warp_velocities: on MJX-Warp, where each physics step's weld ``J̇v`` gets the
+            ``cvel`` and ``cdof_dot`` of its own state (:meth:`_warp_velocities`):
+            ``"refresh"`` (the default) runs kinematics, ``com_pos`` and ``com_vel`` before
+            every substep; ``"carry"`` does so before an env step's first substep only and
+            before the others runs ``com_vel`` alone, from the substep's velocities and the
+            ``cdof`` that the step before computed (one MJX-Warp call a substep instead of
+            three). MJX-Warp only.
         """
+        if warp_velocities not in WARP_VELOCITIES:
+            raise ValueError(
+                f"warp_velocities must be one of {WARP_VELOCITIES}, got {warp_velocities!r}"
+            )
+        if warp_velocities != "refresh" and impl != "warp":
+            raise ValueError(
+                f"warp_velocities={warp_velocities!r} is an MJX-Warp option (impl='warp')"
+            )
+        self.warp_velocities = warp_velocities
         for name, value in (("iterations", iterations), ("ls_iterations", ls_iterations)):
             if value is not None and int(value) < 1:
                 raise ValueError(f"iterations and ls_iterations must be >= 1, got {name}={value}")
@@ -906,6 +925,13 @@ class FetchReach(Env):
         v = mjx_com_vel(self._jax_model, self._jax_data0.replace(cdof=d.cdof, qvel=d.qvel))
         return d.replace(cvel=v.cvel, cdof_dot=v.cdof_dot)
 
+    def _carried_velocities(self, d: mjx.Data) -> mjx.Data:
+        """``d`` with ``cvel`` and ``cdof_dot`` of its ``qvel`` and the ``cdof`` it holds (those
+        of the substep before, whose position stage computed them): MJX's JAX ``com_vel``
+        alone, no MJX-Warp call (``warp_velocities="carry"``)."""
+        v = mjx_com_vel(self._jax_model, self._jax_data0.replace(cdof=d.cdof, qvel=d.qvel))
+        return d.replace(cvel=v.cvel, cdof_dot=v.cdof_dot)
+
     def step(self, state: State, action: jax.Array) -> State:
         """One FetchReach step: mocap update, 20 substeps, finger reset, observation.
 
@@ -932,7 +958,15 @@ class FetchReach(Env):
         def substep(d_t: mjx.Data, _: Any) -> tuple[mjx.Data, None]:
             return self._physics_step(d_t), None
 
-        d, _ = jax.lax.scan(substep, d, None, length=N_SUBSTEPS)
+        if self.impl == "warp" and self.warp_velocities == "carry":
+            d = self._physics_step(d)  # the first substep refreshes the velocity terms
+
+            def carried(d_t: mjx.Data, _: Any) -> tuple[mjx.Data, None]:
+                return mjx.step(m, self._carried_velocities(d_t)), None
+
+            d, _ = jax.lax.scan(carried, d, None, length=N_SUBSTEPS - 1)
+        else:
+            d, _ = jax.lax.scan(substep, d, None, length=N_SUBSTEPS)
         # _step_callback: blocked gripper, then mj_forward (kinematics is all the obs needs).
         d = d.replace(qpos=d.qpos.at[self._finger_qadr].set(0.0))
         return mjx.com_pos(m, mjx.kinematics(m, d))

@@ -222,3 +222,33 @@ def test_warp_batched_steps_equal_one_copy(warp_task):
         row = jax.tree.map(lambda x, i=i: x[i // 2, i % 2], nested)
         for a, b in zip(jax.tree.leaves(singles[i]), jax.tree.leaves(row)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6, rtol=1e-6)
+
+
+def test_warp_velocities_option_is_checked():
+    with pytest.raises(ValueError, match="warp_velocities must be one of"):
+        envs.make("FetchReach-v4", physics="mjx", warp_velocities="sometimes")
+    for physics in ("mjx", "c"):
+        with pytest.raises(ValueError, match="is an MJX-Warp option"):
+            envs.make("FetchReach-v4", physics=physics, warp_velocities="carry")
+
+
+@needs_warp
+@pytest.mark.slow
+def test_carried_velocities_follow_the_refreshed_ones(warp_task):
+    """``warp_velocities="carry"`` (one MJX-Warp call a substep) stays within 1e-4 m of the
+    grip of ``"refresh"`` over 10 random steps; it is not the same program (a difference is
+    there). The reference bounds are checked on the GPU (``run.sh tests-fetch-carry``)."""
+    carry = envs.make("FetchReach-v4", impl="warp", warp_velocities="carry")
+    keys = jax.random.split(jax.random.key(3), 3)
+    actions = jax.random.uniform(jax.random.key(4), (10, 3, 4), minval=-1.0, maxval=1.0)
+
+    def grips(task):
+        def body(s, a):
+            s = jax.vmap(task.step)(s, a)
+            return s, s.obs[:, :3]
+
+        return jax.jit(lambda: jax.lax.scan(body, jax.vmap(task.reset)(keys), actions)[1])()
+
+    a, b = np.asarray(grips(warp_task)), np.asarray(grips(carry))
+    dev = np.abs(a - b).max()
+    assert 0 < dev < 1e-4, dev

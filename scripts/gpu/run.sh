@@ -228,7 +228,7 @@ EOF
 
 # Named benchmarks: NAME -> python command line (run from $SRC).
 bench_cmd() {
-  local w="scripts/gpu/with_options.py --option FetchReach-v4:impl=warp -m"
+  local s="scripts/gpu/with_options.py --set FetchReach-v4:physics=warp"
   case "$1" in
     mjx-jax)      echo "-m benchmarks.bench_mjx --tasks FetchReach-v4 --impl jax --n 200 16384 --steps 50" ;;
     mjx-warp)     echo "-m benchmarks.bench_mjx --tasks FetchReach-v4 --impl warp --n 200 16384 --steps 50" ;;
@@ -251,11 +251,17 @@ bench_cmd() {
     # the paper's sweep on the GPU machine, resumable across calls (its out folder stays while
     # the machine does; pass --time-limit S to bound a call, exit 4 = stopped in time)
     sweep)        echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep --fuse-arms auto --no-figures --no-progress" ;;
-    tests-fetch-warp) echo "$w pytest tests/test_fetch_reach.py -k mjx -q -rA -p no:cacheprovider" ;;
+    # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
+    tests-fetch-warp) echo "$s -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
+    tests-fetch-carry) echo "$s --option FetchReach-v4:warp_velocities=carry -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
+    # where a MJX-Warp env step's time goes (benchmarks.warp_step), and with warp_velocities=carry
+    warp-step)    echo "-m benchmarks.warp_step --n 20 200 1350 --json $OUT/warp-step.json" ;;
+    warp-step-carry) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_velocities=carry -m benchmarks.warp_step --n 20 200 1350 --no-jax --json $OUT/warp-step-carry.json" ;;
+    arm-fr-carry) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_velocities=carry -m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
     *) return 1 ;;
   esac
 }
-NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry warp-step warp-step-carry arm-fr-carry arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
 bench() {
   local name="${1:-}"; shift || true

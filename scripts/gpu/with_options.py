@@ -9,6 +9,9 @@ Usage::
     python scripts/gpu/with_options.py --option FetchReach-v4:impl=warp \\
         -m benchmarks.bench_deep --seeds 100 --epochs 10
 
+``--set TASK:KEY=VALUE`` is the same but wins over the caller's own option: ``--set
+FetchReach-v4:physics=warp`` runs the MJX side of tests that name ``physics="mjx"`` on MJX-Warp.
+
 Values are read as Python literals where they parse (``iterations=8`` is an int), else kept
 as strings (``impl=warp``).
 """
@@ -37,14 +40,18 @@ def parse_option(text: str) -> tuple[str, str, Any]:
     return task, key, value
 
 
-def install(options: dict[str, dict[str, Any]]) -> None:
-    """Make ``envs.make`` add ``options[name]`` (caller's own options win)."""
+def install(
+    options: dict[str, dict[str, Any]], forced: dict[str, dict[str, Any]] | None = None
+) -> None:
+    """Make ``envs.make`` add ``options[name]`` (caller's own options win) and
+    ``forced[name]`` (these win over the caller's)."""
     import envs
 
     make = envs.make
+    forced = forced or {}
 
     def make_with_options(name: str, *args: Any, **kwargs: Any):
-        return make(name, *args, **{**options.get(name, {}), **kwargs})
+        return make(name, *args, **{**options.get(name, {}), **kwargs, **forced.get(name, {})})
 
     make_with_options.__doc__ = make.__doc__
     envs.make = make_with_options
@@ -58,20 +65,25 @@ def main(argv: Sequence[str] | None = None) -> None:
     cut = argv.index("-m")
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--option", action="append", default=[], help="TASK:KEY=VALUE")
+    p.add_argument(
+        "--set", action="append", default=[], help="TASK:KEY=VALUE, over the caller's own"
+    )
     a = p.parse_args(argv[:cut])
     if cut + 1 >= len(argv):
         p.error("-m needs a module name")
     options: dict[str, dict[str, Any]] = {}
-    for text in a.option:
-        try:
-            task, key, value = parse_option(text)
-        except ValueError as e:
-            p.error(str(e))
-        options.setdefault(task, {})[key] = value
-    install(options)
+    forced: dict[str, dict[str, Any]] = {}
+    for texts, into in ((a.option, options), (a.set, forced)):
+        for text in texts:
+            try:
+                task, key, value = parse_option(text)
+            except ValueError as e:
+                p.error(str(e))
+            into.setdefault(task, {})[key] = value
+    install(options, forced)
     module = argv[cut + 1]
     sys.argv = [module, *argv[cut + 2 :]]
-    print(f"task options: {options}", flush=True)
+    print(f"task options: {options}; set over the caller's: {forced}", flush=True)
     runpy.run_module(module, run_name="__main__", alter_sys=True)
 
 
