@@ -628,7 +628,8 @@ def run_arm(
         ``checkpoint.path`` when it holds a checkpoint of these runs
         (:mod:`experiments.checkpoint`; a non-matching one is reported and ignored). The
         caller deletes the file once it has stored the results. With ``checkpoint.deadline``
-        set, a run whose next chunk (as long as the last) would end past it saves and stops.
+        set, a run whose next chunk (as long as the last, its compilation left out) would end
+        past it saves and stops.
 
     Returns:
       ``{name: array}`` with the run axis first: per-evaluation metrics ``(n_runs, num_evals,
@@ -663,6 +664,7 @@ def run_arm(
     timed = checkpoint is not None and checkpoint.deadline is not None
     for n in sizes[start:]:
         t_chunk = time.monotonic() if timed else 0.0
+        compiled = compile_seconds() if timed else 0.0
         state, metrics = run_chunk(plan, state, n)
         metrics = jax.block_until_ready(metrics)
         chunks.append(_flatten(jax.tree.map(lambda x: fetch_local(x, plan.n_runs), metrics)))
@@ -671,7 +673,15 @@ def run_arm(
         if progress is not None:
             progress(done, plan.num_evals)
         pending = checkpoint is not None and done < plan.num_evals
-        stop = pending and timed and _past_deadline(checkpoint, time.monotonic() - t_chunk)
+        # the next chunk's time is this one's without its compilation (the first chunk of a
+        # process compiles the program: as an estimate it would stop the run a chunk early)
+        stop = (
+            pending
+            and timed
+            and _past_deadline(
+                checkpoint, time.monotonic() - t_chunk - (compile_seconds() - compiled)
+            )
+        )
         if stop or (pending and _save_due(checkpoint, last_save)):
             chunks = [_merge_chunks(chunks)]
             save_checkpoint(checkpoint, plan, identity, state, chunks[0], done)

@@ -49,6 +49,30 @@ def test_deadline_is_judged_by_the_last_chunk(tmp_path, monkeypatch):
     assert not runner._past_deadline(C.ArmCheckpoint(tmp_path / "b.ckpt"), 1e9)
 
 
+def test_the_first_chunks_compilation_is_not_taken_for_the_next_chunk(tmp_path, monkeypatch):
+    """The first chunk of a process compiles the program: judged by its whole time, a run
+    stopped a chunk (or more) before its deadline."""
+    configs = toy.make_configs(2, num_evals=6, steps_per_eval=3)
+    keys = jax.random.split(jax.random.key(1), 2)
+    clock, compiled, calls = [1000.0], [0.0], [0]
+    real_chunk = runner.run_chunk
+
+    def chunk(plan, state, n):
+        out = real_chunk(plan, state, n)
+        calls[0] += 1
+        clock[0] += 10.0 if calls[0] == 1 else 2.0  # the first: 8 s compiling, 2 s running
+        compiled[0] += 8.0 if calls[0] == 1 else 0.0
+        return out
+
+    monkeypatch.setattr(runner, "run_chunk", chunk)
+    monkeypatch.setattr(runner.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(runner, "compile_seconds", lambda: compiled[0])
+    ck = C.ArmCheckpoint(tmp_path / "c.ckpt", every_s=3600.0, deadline=1000.0 + 15.0)
+    # after 1 chunk: 1010 + 2 s; after 2: 1012 + 2; after 3: 1014 + 2 > 1015: stop there
+    with pytest.raises(C.TimeLimit, match="stopped at 3/6 evaluations"):
+        runner.run_arm(configs, keys, trainer=toy, chunk_evals=1, checkpoint=ck)
+
+
 def walk_sweep(arms, out, logs, **kw):
     """``run_sweep`` of the walk arms (tests/test_checkpoint.py), lines into ``logs``."""
     return S.run_sweep(
