@@ -688,10 +688,14 @@ def summary_line(
     )
 
 
-def _work(arm: ArmSpec, make_config: Callable[..., Any]) -> float:
-    """An arm's share of the sweep's work for its ETA: env steps summed over its runs."""
+def _work(
+    arm: ArmSpec, make_config: Callable[..., Any], shard: tuple[int, int] | None = None
+) -> float:
+    """An arm's share of the sweep's work for its ETA: env steps summed over its runs (those
+    of part ``shard`` only, with one)."""
     try:
-        return float(make_config(arm.task, **arm.overrides[0]).total_steps) * arm.n_runs
+        runs = arm.n_runs if shard is None else len(shard_runs(arm.n_runs, shard))
+        return float(make_config(arm.task, **arm.overrides[0]).total_steps) * runs
     except Exception:  # an unavailable trainer or a bad budget: reported when its turn comes
         return 0.0
 
@@ -866,7 +870,7 @@ def run_sweep(
     """
     outcomes = []
     t0 = time.perf_counter()
-    clock = SweepClock([_work(arm, make_config) for arm in arms])
+    clock = SweepClock([_work(arm, make_config, shard) for arm in arms])
     kwargs = dict(
         force=force,
         make_config=make_config,

@@ -180,3 +180,13 @@ def test_gridworld_arm_placed_on_the_cpu_mesh_gives_the_default_results(tabular_
     a = runner.run_arm(tabular_configs, keys, mesh=cpu)
     b = runner.run_arm(tabular_configs, keys)
     _assert_same(a, b)
+
+
+def test_a_parts_share_of_the_sweep_work_is_its_runs():
+    """The sweep's ETA of a part (``--shard``) counts the part's runs, not the arm's: a part
+    worker said "sweep about 2 h left" for an arm of about 10 min."""
+    (arm,) = [a for a in S.expand(S.load_configs(), ["go_phase"], smoke=True)
+              if a.task == "PointUMaze-v1" and a.arm == "pe_on"]  # fmt: skip
+    whole = A._work(arm, S.default_make_config)
+    assert whole > 0
+    assert A._work(arm, S.default_make_config, (0, arm.n_runs)) == whole / arm.n_runs
