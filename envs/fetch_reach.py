@@ -107,6 +107,8 @@ BASE_GEOM = "robot0:base_link"
 CONTACT_CHOICES = ("reduced", "none", "all")
 #: ``warp_velocities`` of :class:`FetchReach` on MJX-Warp.
 WARP_VELOCITIES = ("refresh", "carry")
+#: ``warp_calls`` of :class:`FetchReach` on MJX-Warp.
+WARP_CALLS = ("substep", "step")
 BASE_SPHERE_RADIUS = 0.01
 EVAL_GRID = 5
 
@@ -507,6 +509,7 @@ class FetchReach(Env):
         episode_length: int = EPISODE_LENGTH,
         impl: str | None = None,
         warp_velocities: str = "refresh",
+        warp_calls: str = "substep",
     ):
         """Build the physics model and the start state.
 
@@ -528,7 +531,17 @@ class FetchReach(Env):
             before the others runs ``com_vel`` alone, from the substep's velocities and the
             ``cdof`` that the step before computed (one MJX-Warp call a substep instead of
             three). MJX-Warp only.
+          warp_calls: on MJX-Warp, ``"substep"`` (the default) makes each substep (and each
+            velocity refresh) its own MJX-Warp call; ``"step"`` runs an env step's 20 substeps,
+            their velocity terms as ``warp_velocities`` says, in one call
+            (:func:`envs.warp_substeps.multi_step`: MuJoCo-Warp's ``com_vel`` in place of
+            MJX's JAX one). MJX-Warp only.
         """
+        if warp_calls not in WARP_CALLS:
+            raise ValueError(f"warp_calls must be one of {WARP_CALLS}, got {warp_calls!r}")
+        if warp_calls != "substep" and impl != "warp":
+            raise ValueError(f"warp_calls={warp_calls!r} is an MJX-Warp option (impl='warp')")
+        self.warp_calls = warp_calls
         if warp_velocities not in WARP_VELOCITIES:
             raise ValueError(
                 f"warp_velocities must be one of {WARP_VELOCITIES}, got {warp_velocities!r}"
@@ -958,7 +971,11 @@ class FetchReach(Env):
         def substep(d_t: mjx.Data, _: Any) -> tuple[mjx.Data, None]:
             return self._physics_step(d_t), None
 
-        if self.impl == "warp" and self.warp_velocities == "carry":
+        if self.impl == "warp" and self.warp_calls == "step":
+            from envs.warp_substeps import multi_step
+
+            d = multi_step(N_SUBSTEPS, self.warp_velocities)(m, d)
+        elif self.impl == "warp" and self.warp_velocities == "carry":
             d = self._physics_step(d)  # the first substep refreshes the velocity terms
 
             def carried(d_t: mjx.Data, _: Any) -> tuple[mjx.Data, None]:

@@ -224,12 +224,54 @@ def test_warp_batched_steps_equal_one_copy(warp_task):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6, rtol=1e-6)
 
 
-def test_warp_velocities_option_is_checked():
+def test_warp_velocities_and_calls_options_are_checked():
     with pytest.raises(ValueError, match="warp_velocities must be one of"):
         envs.make("FetchReach-v4", physics="mjx", warp_velocities="sometimes")
+    with pytest.raises(ValueError, match="warp_calls must be one of"):
+        envs.make("FetchReach-v4", physics="mjx", warp_calls="env")
     for physics in ("mjx", "c"):
         with pytest.raises(ValueError, match="is an MJX-Warp option"):
             envs.make("FetchReach-v4", physics=physics, warp_velocities="carry")
+        with pytest.raises(ValueError, match="is an MJX-Warp option"):
+            envs.make("FetchReach-v4", physics=physics, warp_calls="step")
+
+
+def test_multi_step_checks_its_arguments():
+    from envs import warp_substeps
+
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        warp_substeps.multi_step(0)
+    with pytest.raises(ValueError, match="velocities must be one of"):
+        warp_substeps.multi_step(2, "sometimes")
+    if not HAS_WARP:
+        assert not warp_substeps.available()
+        with pytest.raises(RuntimeError, match="needs mujoco-mjx's MJX-Warp step wrapper"):
+            warp_substeps.multi_step(2)
+
+
+@needs_warp
+@pytest.mark.slow
+@pytest.mark.parametrize("velocities", ["refresh", "carry"])
+def test_substeps_in_one_call_equal_a_call_each(warp_task, velocities):
+    """``warp_calls="step"`` (the 20 substeps in one MJX-Warp call) follows ``"substep"`` (a
+    call each) to float32 rounding over 10 random steps: the same MuJoCo-Warp kernels in the
+    same order, MuJoCo-Warp's ``com_vel`` for MJX's JAX one."""
+    kw = {"impl": "warp", "warp_velocities": velocities}
+    each = warp_task if velocities == "refresh" else envs.make("FetchReach-v4", **kw)
+    one = envs.make("FetchReach-v4", warp_calls="step", **kw)
+    keys = jax.random.split(jax.random.key(5), 3)
+    actions = jax.random.uniform(jax.random.key(6), (10, 3, 4), minval=-1.0, maxval=1.0)
+
+    def run(task):
+        def body(s, a):
+            s = jax.vmap(task.step)(s, a)
+            return s, (s.obs, s.pipeline_state.qvel)
+
+        return jax.jit(lambda: jax.lax.scan(body, jax.vmap(task.reset)(keys), actions)[1])()
+
+    (obs_a, qvel_a), (obs_b, qvel_b) = run(each), run(one)
+    np.testing.assert_allclose(np.asarray(obs_b), np.asarray(obs_a), atol=2e-6)
+    np.testing.assert_allclose(np.asarray(qvel_b), np.asarray(qvel_a), atol=2e-3, rtol=1e-5)
 
 
 @needs_warp
