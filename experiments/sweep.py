@@ -248,9 +248,9 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         default=1,
         metavar="N",
         help="share the arms among N sweep processes on this machine, each pinned to its share "
-        "of the CPUs (with --device gpu: one runs the deep arms on the GPU, the others the "
-        "gridworld arms on the CPU); auto: as many as CPUs and unfinished arms allow; "
-        "default 1",
+        "of the CPUs (with --device gpu, implied where JAX's default device is a GPU: one runs "
+        "FetchReach on the GPU, the others PointUMaze in seed parts and the gridworld arms on "
+        "the CPU); auto: as many as CPUs and unfinished arms allow; default 1",
     )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument(
@@ -402,6 +402,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ran; figures and report are drawn from what exists), 130 interrupted.
     """
     args = parse_args(argv)
+    _auto_device(args)
     if args.device is not None:
         # on a GPU the CPU backend stays beside CUDA (default devices: CUDA's) for the
         # gridworld arms (--tabular-device cpu)
@@ -422,6 +423,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     status = _run(args, argv, cfgs, arms)
     _record(args, status)  # where _run drew no figures
     return status
+
+
+def _auto_device(args: argparse.Namespace) -> None:
+    """``--workers`` (more than one, or auto) without ``--device`` on a machine whose default JAX
+    device is a GPU (:func:`experiments.workers.default_backend`, asked of a child process):
+    the arms are placed as with ``--device gpu``, so that ``make sweep`` uses the GPU."""
+    if args.device is not None or args.workers == 1 or args.list or args.cpu_devices is not None:
+        return
+    if W.default_backend() == "gpu":
+        args.device = "gpu"
+        log_line("[workers] JAX's default device here is a GPU: arms placed as with --device gpu")
 
 
 def _record(args: argparse.Namespace, status: int) -> None:

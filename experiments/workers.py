@@ -52,6 +52,23 @@ class Worker(NamedTuple):
     role: str
 
 
+def default_backend(timeout_s: float = 120.0) -> str | None:
+    """JAX's default backend here (``"cpu"``, ``"gpu"``, ...), asked of a child process so
+    that this one starts no JAX backend (a CUDA one would hold GPU memory while the workers
+    run); ``None`` when the child fails. ``JAX_PLATFORMS`` in the environment is respected."""
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", "import jax; print(jax.default_backend())"],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    lines = done.stdout.split()
+    return lines[-1] if done.returncode == 0 and lines else None
+
+
 def available_cpus() -> list[int]:
     """The CPUs this process may run on (sorted; all of ``os.cpu_count()`` where the platform
     cannot say)."""

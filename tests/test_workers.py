@@ -270,3 +270,32 @@ def test_gpu_sweep_runs_a_deep_arm_without_warp_in_host_parts(tmp_path, monkeypa
     arm = merged["go_phase", "PointUMaze-v1", "pe_on"]
     assert arm.arrays["success"].shape[0] == 2  # both seeds, one from each part
     assert "1 workers" not in log and "2 workers ended" in log
+
+
+def test_workers_without_device_follow_the_default_backend(monkeypatch):
+    """``make sweep`` (``--workers auto``, no ``--device``) on a GPU machine places the arms as
+    ``--device gpu``; one process, ``--device`` given or ``--list`` ask nothing."""
+    asked = []
+    monkeypatch.setattr(W, "default_backend", lambda: asked.append(1) or "gpu")
+    for argv, want in [
+        (["--workers", "auto"], "gpu"),
+        (["--workers", "2"], "gpu"),
+        (["--workers", "auto", "--device", "cpu"], "cpu"),
+        (["--workers", "1"], None),
+        (["--workers", "auto", "--list"], None),
+    ]:
+        args = S.parse_args(argv)
+        S._auto_device(args)
+        assert args.device == want, argv
+    assert len(asked) == 2
+    monkeypatch.setattr(W, "default_backend", lambda: "cpu")
+    args = S.parse_args(["--workers", "auto"])
+    S._auto_device(args)
+    assert args.device is None
+
+
+def test_default_backend_is_asked_of_a_child_process():
+    import jax
+
+    assert W.default_backend() == jax.default_backend()
+    assert W.default_backend(timeout_s=1e-3) is None  # no answer in time
