@@ -42,7 +42,11 @@ message and row 5 still runs.
 Usage::
 
     python -m benchmarks.warp_step [--n 20 200 1350] [--steps 10] [--repeats 5] [--no-jax]
-                                   [--json PATH] [--trace DIR]
+                                   [--variant KEY=VALUE[,KEY=VALUE] ...] [--json PATH]
+                                   [--trace DIR]
+
+    # the env step with an env step's 20 substeps in one MJX-Warp call, in the same run
+    python -m benchmarks.warp_step --n 20 --no-jax --variant warp_calls=step
 
     # a quick look on a CPU (warp-lang's CPU build; slow):
     python -m benchmarks.warp_step --n 4 --steps 2 --repeats 2
@@ -56,6 +60,7 @@ and ``N`` (open with TensorBoard's profile plugin or Perfetto).
 from __future__ import annotations
 
 import argparse
+import ast
 import collections
 import functools
 import importlib.util
@@ -355,6 +360,7 @@ def run(
     jax_rows: bool = True,
     trace_dir: str | None = None,
     log: Callable[[str], None] = print,
+    variants: Sequence[dict[str, Any]] = (),
 ) -> tuple[list[dict], list[str]]:
     """All rows (see the module docstring): ``(rows, skipped)``, ``skipped`` the messages of
     rows that could not run (no ``warp-lang``: the MJX-Warp rows).
@@ -362,7 +368,9 @@ def run(
     Each row: ``row``, ``n``, ``steps``, ``repeats``, ``physics``, ``compile_s``, ``run_s``,
     ``runs_s``, ``ms_per_env_step`` (a call over ``steps``), ``ms_per_substep`` (rows 2-4),
     ``env_steps_per_s`` (rows 1 and 5), ``pct_of_warp_step`` and ``hlo``. ``log`` gets one
-    line per row as it is done.
+    line per row as it is done. Each of ``variants`` (FetchReach options, e.g.
+    ``{"warp_calls": "step"}``) adds an env step row on MJX-Warp with those options, after
+    row 1, named ``env step (warp, KEY=VALUE ...)``.
 
     Raises:
       ValueError: a batch size, ``steps`` or ``repeats`` below 1.
@@ -373,12 +381,15 @@ def run(
         raise ValueError(f"steps and repeats must be >= 1, got steps={steps}, repeats={repeats}")
     skipped = []
     missing = warp_missing()
-    warp_task = None
+    warp_task, variant_tasks = None, []
     if missing:
         skipped.append(f"skipped the MJX-Warp rows ({', '.join(WARP_ROWS)}): {missing}")
         log(skipped[-1])
     else:
         warp_task = envs.make("FetchReach-v4", physics="warp")
+        variant_tasks = [
+            (variant_row(v), envs.make("FetchReach-v4", physics="warp", **v)) for v in variants
+        ]
     jax_task = envs.make("FetchReach-v4", physics="mjx") if jax_rows else None
     rows: list[dict] = []
     for n in n_list:
@@ -387,6 +398,10 @@ def run(
             sub = functools.partial(substep_program, warp_task, n, steps)
             programs += [
                 (ROW_WARP, "warp", functools.partial(env_step_program, warp_task, n, steps)),
+                *(
+                    (name, "warp", functools.partial(env_step_program, task, n, steps))
+                    for name, task in variant_tasks
+                ),
                 (ROW_STEP, "warp", functools.partial(sub, "step")),
                 (ROW_FIX, "warp", functools.partial(sub, "fix")),
                 (ROW_KIN, "warp", functools.partial(sub, "kin")),
@@ -413,6 +428,32 @@ def run(
     return rows, skipped
 
 
+def variant_row(options: dict[str, Any]) -> str:
+    """The row name of an env step with FetchReach ``options``: ``env step (warp, k=v ...)``."""
+    return f"env step (warp, {' '.join(f'{k}={v}' for k, v in options.items())})"
+
+
+def parse_variant(text: str) -> dict[str, Any]:
+    """``"KEY=VALUE[,KEY=VALUE]"`` (``--variant``) as a dict of FetchReach options.
+
+    Raises:
+      argparse.ArgumentTypeError: a part without ``=`` or with an empty key or value.
+    """
+    out = {}
+    for part in text.split(","):
+        key, eq, value = part.strip().partition("=")
+        if not eq or not key.strip() or not value.strip():
+            raise argparse.ArgumentTypeError(
+                f"expected KEY=VALUE[,KEY=VALUE], e.g. warp_calls=step, got {text!r}"
+            )
+        value = value.strip()
+        try:  # a Python literal where it parses (iterations=8 is an int), else the text
+            out[key.strip()] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key.strip()] = value
+    return out
+
+
 def rest_of_step(rows: Sequence[dict], n: int) -> float | None:
     """ms per env step that rows 2 and 3 leave of row 1 at batch size ``n`` (``None`` without
     them): the mocap update, the last kinematics, the observation, the rebuild, the loop."""
@@ -428,15 +469,16 @@ def _fmt(x: float | None, spec: str, width: int) -> str:
 
 def table(rows: Sequence[dict]) -> str:
     """The timing table and the HLO-count table of ``rows``, as text."""
+    w = max([26, *(len(r["row"]) for r in rows)])  # the row names' column
     head = (
-        f"{'row':26s} {'N':>6s} {'compile s':>9s} {'ms/env step':>11s} {'ms/substep':>10s} "
+        f"{'row':{w}s} {'N':>6s} {'compile s':>9s} {'ms/env step':>11s} {'ms/substep':>10s} "
         f"{'% warp step':>11s} {'env steps/s':>11s}"
     )
     lines = [head]
     for n in dict.fromkeys(r["n"] for r in rows):
         for r in (r for r in rows if r["n"] == n):
             lines.append(
-                f"{r['row']:26s} {n:6d} {r['compile_s']:9.2f} {r['ms_per_env_step']:11.4g} "
+                f"{r['row']:{w}s} {n:6d} {r['compile_s']:9.2f} {r['ms_per_env_step']:11.4g} "
                 f"{_fmt(r['ms_per_substep'], '.4g', 10)} {_fmt(r['pct_of_warp_step'], '.1f', 11)} "
                 f"{_fmt(r['env_steps_per_s'], '.4g', 11)}"
             )
@@ -453,12 +495,12 @@ def table(rows: Sequence[dict]) -> str:
         f"{N_SUBSTEPS}-substep loop and in the whole program (static counts):",
     ]
     kinds = "".join(f" {k:>11s}" for k in KINDS)
-    lines.append(f"{'row':26s} {'N':>6s} {'where':>7s}{kinds}")
+    lines.append(f"{'row':{w}s} {'N':>6s} {'where':>7s}{kinds}")
     for r in rows:
         for where in ("loop", "overall"):
             c = r["hlo"][where]
             cells = "".join(f" {c[k]:11d}" for k in KINDS) if c else "  (no such loop found)"
-            lines.append(f"{r['row']:26s} {r['n']:6d} {where:>7s}{cells}")
+            lines.append(f"{r['row']:{w}s} {r['n']:6d} {where:>7s}{cells}")
     return "\n".join(lines)
 
 
@@ -488,6 +530,15 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=_positive_int, default=10, help="env steps per timed call")
     ap.add_argument("--repeats", type=_positive_int, default=5, help="timed calls (median)")
     ap.add_argument("--no-jax", action="store_true", help="skip the MJX-JAX env step row")
+    ap.add_argument(
+        "--variant",
+        type=parse_variant,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE[,KEY=VALUE]",
+        help="one more MJX-Warp env step row with these FetchReach options "
+        "(e.g. warp_calls=step; repeatable)",
+    )
     ap.add_argument("--json", default=None, metavar="PATH", help="write rows, device, versions")
     ap.add_argument("--trace", default=None, metavar="DIR", help="jax.profiler trace directory")
     return ap
@@ -514,6 +565,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
         jax_rows=not args.no_jax,
         trace_dir=args.trace,
         log=lambda s: print(s, flush=True),
+        variants=args.variant,
     )
     print()
     print(table(rows))

@@ -191,3 +191,18 @@ def test_without_warp_the_warp_rows_are_skipped(monkeypatch, capsys):
 
 def test_warp_missing_follows_find_spec():
     assert (W.warp_missing() is None) == HAS_WARP
+
+
+def test_variants_parse_and_name_their_rows():
+    import argparse
+
+    from benchmarks import warp_step as WS
+
+    v = WS.parse_variant("warp_calls=step, iterations=8")
+    assert v == {"warp_calls": "step", "iterations": 8}
+    assert WS.variant_row(v) == "env step (warp, warp_calls=step iterations=8)"
+    for bad in ("warp_calls", "=step", "warp_calls=", "a=1,b"):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected KEY=VALUE"):
+            WS.parse_variant(bad)
+    args = WS.parser().parse_args(["--variant", "warp_calls=step", "--variant", "a=b"])
+    assert args.variant == [{"warp_calls": "step"}, {"a": "b"}]
