@@ -740,7 +740,9 @@ def _provenance(shown: Sequence[R.Results], results_dir: str | os.PathLike) -> l
         for part in r.meta.get("parts") or [r.meta]:  # every part of an arm run in parts
             dev = R.describe_device(part.get("device", {}))
             git = part.get("git", {})
-            commit = git.get("commit", "?")[:10] + (" (dirty)" if git.get("dirty") else "")
+            commit = git.get("commit", "?")[:10]
+            if git.get("dirty"):  # the code differed from the commit: its digest names it
+                commit += f" (dirty, source {git['source']})" if git.get("source") else " (dirty)"
             machines.setdefault(dev, set()).add(commit)
     lines = ["## Machines and provenance", ""]
     for dev, commits in sorted(machines.items()):

@@ -7,7 +7,8 @@ second axis of length ``num_evals``) and one JSON document under the key ``__met
   seeds, budgets); a re-run whose spec hash differs recomputes the file.
 * ``configs``: every run's full config (``dataclasses.fields``, arrays as lists).
 * ``versions``: package versions; ``device``: JAX backend, devices, CPU, host;
-  ``git``: commit and whether the tracked tree was dirty; ``wall_time_s``, start/finish (UTC).
+  ``git``: commit, whether the tracked tree was dirty, and ``source``, the digest of the code
+  as it was on disk (:func:`source_digest`); ``wall_time_s``, start/finish (UTC).
 * ``physics``: the physics backend the arm's task resolved to (``"mjx"``, ``"warp"`` or
   ``"c"`` for the MuJoCo tasks, whose default ``physics="auto"`` is the C engine on a CPU and
   MJX, or MJX-Warp where the task has it and it can run, on an accelerator; ``None`` for the
@@ -192,8 +193,41 @@ def describe_device(info: dict[str, Any]) -> str:
     return f"{len(devs)}× {', '.join(kinds)} ({backend})"
 
 
+#: The folders whose files :func:`source_digest` hashes: the code and configs that compute.
+SOURCE_DIRS = ("envs", "pe_jax", "experiments")
+
+
+def source_digest(root: Path = REPO_ROOT) -> str:
+    """SHA-256 (16 hex digits) of the Python files and configs under :data:`SOURCE_DIRS` of
+    ``root`` as they are on disk, paths included: names the code that ran where the commit
+    cannot (a copy of the tree whose ``.git`` is older, or none)."""
+    h = hashlib.sha256()
+    root = Path(root)
+    files = sorted(
+        f
+        for d in SOURCE_DIRS
+        for f in (root / d).rglob("*")
+        if f.is_file() and f.suffix in (".py", ".json", ".toml") and "__pycache__" not in f.parts
+    )
+    for f in files:
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        h.update(f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def git_info(root: Path = REPO_ROOT) -> dict[str, Any]:
-    """``{"commit": sha or "unknown", "dirty": bool or None}`` for the repository at ``root``."""
+    """``{"commit": sha or "unknown", "dirty": bool or None, "source": digest}`` for the
+    repository at ``root`` (``source``: :func:`source_digest`)."""
+    info = _git_commit(root)
+    try:
+        info["source"] = source_digest(root)
+    except OSError:
+        info["source"] = "unknown"
+    return info
+
+
+def _git_commit(root: Path) -> dict[str, Any]:
+    """``{"commit": ..., "dirty": ...}`` of :func:`git_info`."""
 
     def _git(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run(

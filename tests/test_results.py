@@ -231,3 +231,28 @@ def test_newest_results_of_an_arm_win_over_older_host_parts(tmp_path):
     got = R.load_dir(tmp_path)[("figX", "T", "a")]
     np.testing.assert_allclose(got.arrays["success"], 0.5)
     assert got.meta["n_runs"] == 4
+
+
+def test_source_digest_names_the_code_on_disk(tmp_path):
+    """The digest follows the code files' contents and paths, not caches or other files; it
+    is in ``git_info`` (a tree whose ``.git`` is stale or absent still names its code)."""
+    from experiments import results as R
+
+    for d in R.SOURCE_DIRS:
+        (tmp_path / d).mkdir()
+    (tmp_path / "envs" / "a.py").write_text("x = 1\n")
+    (tmp_path / "experiments" / "c.json").write_text("{}\n")
+    first = R.source_digest(tmp_path)
+    assert len(first) == 16 and R.source_digest(tmp_path) == first
+    (tmp_path / "envs" / "__pycache__").mkdir()
+    (tmp_path / "envs" / "__pycache__" / "a.pyc").write_bytes(b"\0")
+    (tmp_path / "envs" / "notes.txt").write_text("not code\n")
+    assert R.source_digest(tmp_path) == first
+    (tmp_path / "envs" / "a.py").write_text("x = 2\n")
+    assert R.source_digest(tmp_path) != first
+    (tmp_path / "envs" / "a.py").write_text("x = 1\n")
+    (tmp_path / "envs" / "a.py").rename(tmp_path / "pe_jax" / "a.py")
+    assert R.source_digest(tmp_path) != first  # the path counts
+    info = R.git_info(tmp_path)  # not a repository: no commit, but the code's digest
+    assert info["commit"] == "unknown" and info["source"] == R.source_digest(tmp_path)
+    assert R.git_info()["source"] == R.source_digest()
