@@ -74,6 +74,16 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def _source_digest() -> str:
+    """:func:`experiments.results.source_digest` of this checkout ("unknown" where unreadable)."""
+    from experiments.results import source_digest
+
+    try:
+        return source_digest()
+    except OSError:
+        return "unknown"
+
+
 def metadata(argv: Sequence[str], quick: bool) -> dict:
     """Versions, devices, host, git commit and date of this benchmark run."""
     import os
@@ -88,6 +98,7 @@ def metadata(argv: Sequence[str], quick: bool) -> dict:
         "quick": quick,
         "git_commit": _git("rev-parse", "HEAD"),
         "git_dirty": bool(status) if status is not None else None,
+        "source": _source_digest(),
         "versions": {name: _version(name) for name in PACKAGES}
         | {"python": sys.version.split()[0]},
         "backend": jax.default_backend(),
