@@ -78,7 +78,8 @@ import jax.numpy as jnp
 
 import envs  # (sets the XLA CPU flags before JAX starts)
 from benchmarks.bench import _version, device_name, metadata
-from envs.fetch_reach import N_SUBSTEPS, WarpData
+from envs.fetch_reach import N_SUBSTEPS
+from envs.mjx_warp import WarpData
 
 N_DEFAULT = (20, 200, 1350)
 #: HLO opcodes counted by :func:`hlo_counts`.

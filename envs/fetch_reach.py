@@ -61,9 +61,7 @@ set to ``(0.4049, 0.48, 0)``, mocap welds reset, the mocap placed at
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
-from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -76,7 +74,6 @@ from envs.mjx_import import import_mjx
 import_mjx()
 
 from brax.envs.base import Env, State
-from flax import struct
 from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src.smooth import com_vel as mjx_com_vel
@@ -85,6 +82,7 @@ from mujoco.mjx._src.support import jac_dot
 from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
+from envs.mjx_warp import WarpData, multi_step, over_copies
 
 # --- reference constants (gymnasium_robotics/envs/fetch/reach.py, fetch_env.py) ----------
 N_SUBSTEPS = 20
@@ -219,74 +217,6 @@ def warp_buffer_sizes(model: mujoco.MjModel) -> tuple[int, int]:
     rows += int(np.sum(model.jnt_limited)) + int(np.sum(model.tendon_limited))
     rows += int(np.sum(model.dof_frictionloss > 0)) + int(np.sum(model.tendon_frictionloss > 0))
     return ncon, rows
-
-
-@struct.dataclass
-class WarpData:
-    """Physics state of one copy on MJX-Warp (``impl="warp"``): the task state's
-    ``pipeline_state``.
-
-    MJX-Warp's ``mjx.Data`` holds, beside each copy's arrays, buffers that all copies of a
-    batch share (the contacts, ``naconmax`` long for the whole batch, and their counters):
-    those cannot be batched, selected or carried by ``vmap`` like the rest, and their size
-    depends on the batch. The state is therefore what the next step reads: the MuJoCo state
-    (``time``, ``qpos``, ``qvel``, ``act``, ``qacc_warmstart``, the mocap pose) and the body
-    poses of the last kinematics (``xpos``, ``xquat``: the next mocap reset reads the
-    gripper's), every leaf one copy's. Each step rebuilds the batch's ``mjx.Data`` from it
-    (:func:`over_copies`), the shared buffers sized for that batch.
-    """
-
-    time: jax.Array
-    qpos: jax.Array
-    qvel: jax.Array
-    act: jax.Array
-    qacc_warmstart: jax.Array
-    mocap_pos: jax.Array
-    mocap_quat: jax.Array
-    xpos: jax.Array
-    xquat: jax.Array
-
-    @classmethod
-    def of(cls, d: mjx.Data) -> WarpData:
-        """The state fields of an ``mjx.Data``."""
-        return cls(**{f.name: getattr(d, f.name) for f in dataclasses.fields(cls)})
-
-    def into(self, d: mjx.Data) -> mjx.Data:
-        """``d`` with these state fields."""
-        return d.replace(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
-
-
-def over_copies(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """``fn(n, state, *args)`` of a batch, as a function of one copy that can be ``vmap``-ed.
-
-    ``fn`` takes ``n`` and arguments whose leaves have one leading axis of ``n`` copies
-    (``state`` a :class:`WarpData`) and returns outputs with that axis. The result takes the
-    arguments of one copy, and under ``vmap`` (nested, inside batched loops) a
-    ``custom_vmap`` rule turns the axis of each enclosing ``vmap`` into an explicit leading
-    axis (unbatched arguments broadcast), so that ``fn`` runs once on the whole batch, ``n``
-    the product of the batch sizes: known when the program is traced, which is what sizes
-    MJX-Warp's shared contact buffers.
-    """
-
-    def batch(state: WarpData, *args: Any) -> Any:
-        lead = state.time.shape  # time is a scalar of each copy
-        n = math.prod(lead)
-        flat = jax.tree.map(lambda x: x.reshape((n, *x.shape[len(lead) :])), (state, args))
-        out = fn(n, flat[0], *flat[1])
-        return jax.tree.map(lambda x: x.reshape((*lead, *x.shape[1:])), out)
-
-    batched = jax.custom_batching.custom_vmap(batch)
-
-    @batched.def_vmap
-    def rule(axis_size: int, in_batched: list, *args: Any) -> tuple[Any, Any]:
-        def front(x: jax.Array, b: bool) -> jax.Array:
-            return x if b else jnp.broadcast_to(x, (axis_size, *x.shape))
-
-        args = [jax.tree.map(front, a, b) for a, b in zip(args, in_batched)]
-        out = batched(*args)  # under an enclosing vmap this is the rule again
-        return out, jax.tree.map(lambda _: True, out)
-
-    return batched
 
 
 def reference_xml_path() -> str:
@@ -534,7 +464,7 @@ class FetchReach(Env):
           warp_calls: on MJX-Warp, ``"substep"`` (the default) makes each substep (and each
             velocity refresh) its own MJX-Warp call; ``"step"`` runs an env step's 20 substeps,
             their velocity terms as ``warp_velocities`` says, in one call
-            (:func:`envs.warp_substeps.multi_step`: MuJoCo-Warp's ``com_vel`` in place of
+            (:func:`envs.mjx_warp.multi_step`: MuJoCo-Warp's ``com_vel`` in place of
             MJX's JAX one). MJX-Warp only.
         """
         if warp_calls not in WARP_CALLS:
@@ -972,8 +902,6 @@ class FetchReach(Env):
             return self._physics_step(d_t), None
 
         if self.impl == "warp" and self.warp_calls == "step":
-            from envs.warp_substeps import multi_step
-
             d = multi_step(N_SUBSTEPS, self.warp_velocities)(m, d)
         elif self.impl == "warp" and self.warp_velocities == "carry":
             d = self._physics_step(d)  # the first substep refreshes the velocity terms

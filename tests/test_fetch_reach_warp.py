@@ -21,16 +21,15 @@ from envs.fetch_reach import (
     GRIPPER_BODY,
     N_SUBSTEPS,
     POS_CTRL_SCALE,
-    WarpData,
     base_floor_points,
     contact_pairs,
     mjx_model_spec,
-    over_copies,
     reference_model,
     reference_start_data,
     reset_mocap_welds,
     warp_buffer_sizes,
 )
+from envs.mjx_warp import WarpData, over_copies
 
 HAS_WARP = importlib.util.find_spec("warp") is not None
 needs_warp = pytest.mark.skipif(not HAS_WARP, reason="needs the warp-lang package")
@@ -237,16 +236,16 @@ def test_warp_velocities_and_calls_options_are_checked():
 
 
 def test_multi_step_checks_its_arguments():
-    from envs import warp_substeps
+    from envs import mjx_warp
 
     with pytest.raises(ValueError, match="n must be >= 1"):
-        warp_substeps.multi_step(0)
+        mjx_warp.multi_step(0)
     with pytest.raises(ValueError, match="velocities must be one of"):
-        warp_substeps.multi_step(2, "sometimes")
+        mjx_warp.multi_step(2, "sometimes")
     if not HAS_WARP:
-        assert not warp_substeps.available()
+        assert not mjx_warp.available()
         with pytest.raises(RuntimeError, match="needs mujoco-mjx's MJX-Warp step wrapper"):
-            warp_substeps.multi_step(2)
+            mjx_warp.multi_step(2)
 
 
 @needs_warp
