@@ -419,9 +419,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list:
         list_arms(arms, args.out, cpu_devices=args.cpu_devices, shard=args.shard)
         return 0
-    args.call = {"argv": argv, "started": R.utc_now(), "t0": time.monotonic()}
-    status = _run(args, argv, cfgs, arms)
-    _record(args, status)  # where _run drew no figures
+    started, t0 = R.utc_now(), time.monotonic()
+    status, draw, after = _run(args, argv, cfgs, arms)
+    # recorded before the figures and report are drawn, so that the report counts this call;
+    # not by a worker (its parent records), nor by a host other than the main one (a --workers
+    # parent never started JAX: it has no cluster to ask)
+    if not os.environ.get(W.WORKER_ENV) and (args.workers > 1 or distributed.is_main()):
+        record_call(args.out, argv, started, time.monotonic() - t0, status, args.workers)
+    if draw:
+        _draw(args, cfgs)
+    for line in after:
+        log_line(line)
     return status
 
 
@@ -434,22 +442,6 @@ def _auto_device(args: argparse.Namespace) -> None:
     if W.default_backend() == "gpu":
         args.device = "gpu"
         log_line("[workers] JAX's default device here is a GPU: arms placed as with --device gpu")
-
-
-def _record(args: argparse.Namespace, status: int) -> None:
-    """:func:`record_call` for this call, once (before the figures and report are drawn, so
-    that the report counts it); not in a worker, nor on a host other than the main one."""
-    call = getattr(args, "call", None)
-    if call is None or call.get("recorded"):
-        return
-    call["recorded"] = True
-    if os.environ.get(W.WORKER_ENV):
-        return
-    # (a --workers parent never started JAX: it has no cluster to ask)
-    if args.workers == 1 and not distributed.is_main():
-        return
-    wall = time.monotonic() - call["t0"]
-    record_call(args.out, call["argv"], call["started"], wall, status, args.workers)
 
 
 #: One line per sweep call on a results folder (not per worker): ``<out>/sweep_calls.jsonl``.
@@ -483,16 +475,19 @@ def record_call(
         f.write(json.dumps(line) + "\n")
 
 
-def _run(args: argparse.Namespace, argv: Sequence[str] | None, cfgs: dict, arms: list) -> int:
-    """The sweep of ``main`` after the arms are selected: in workers or in this process."""
+def _run(
+    args: argparse.Namespace, argv: Sequence[str] | None, cfgs: dict, arms: list
+) -> tuple[int, bool, list[str]]:
+    """The sweep of ``main`` after the arms are selected, in workers or in this process:
+    ``(exit status, whether to draw the figures and report, lines to log after them)``."""
     if args.workers == "auto":
         args.workers = auto_workers(arms, args.out, args.device)
     if args.workers > 1:
-        return _with_workers(args, argv, cfgs, arms)
+        return _with_workers(args, argv, arms)
     distributed.initialize()  # joins a multi-host JAX cluster when one is configured
     if args.shard is not None and distributed.process_count() > 1:
         log_line("[sweep] error: --shard runs one part in one process, not in a JAX cluster")
-        return EXIT_USAGE
+        return EXIT_USAGE, False, []
     cli = ["python", "-m", "experiments.sweep", *(argv if argv is not None else sys.argv[1:])]
     previous = _on_sigterm(_terminated)  # `kill`, a batch system's stop: as Ctrl-C
     started = time.monotonic()
@@ -516,20 +511,19 @@ def _run(args: argparse.Namespace, argv: Sequence[str] | None, cfgs: dict, arms:
             f"{time.monotonic() - started:.0f} s ({e}); finished arms and checkpoints are kept: "
             "run the same command again to resume"
         )
-        return EXIT_TIME_LIMIT
+        return EXIT_TIME_LIMIT, False, []
     except KeyboardInterrupt:
         log_line("[sweep] interrupted; finished arms and checkpoints are kept: rerun to resume")
-        return EXIT_INTERRUPTED
+        return EXIT_INTERRUPTED, False, []
     finally:
         _on_sigterm(previous)
     if distributed.process_count() > 1:
         # barrier: the main host draws from every host's results files, so it waits until
         # each host has written its own (a collective: each host blocks until all arrive)
         all_hosts(True)
-    _record(args, _exit_status(outcomes, args, log=lambda line: None))
-    if not args.no_figures and distributed.is_main():
-        _draw(args, cfgs)
-    return _exit_status(outcomes, args)  # its lines after the figures'
+    after: list[str] = []  # the lines on arms left undone come after the figures'
+    status = _exit_status(outcomes, args, log=after.append)
+    return status, not args.no_figures and distributed.is_main(), after
 
 
 def _workers_value(text: str) -> int | str:
@@ -591,12 +585,12 @@ def _placement(
 
 
 def _with_workers(
-    args: argparse.Namespace, argv: Sequence[str] | None, cfgs: dict, arms: Sequence[ArmSpec]
-) -> int:
-    """``--workers N``: the arms run by N sweep processes (:mod:`experiments.workers`), then
-    the figures and report drawn here. The exit status is the sweep's: 130 if interrupted, 4
-    if a worker reached ``--time-limit``, else 0 when every selected arm is finished on disk
-    and 3 when not."""
+    args: argparse.Namespace, argv: Sequence[str] | None, arms: Sequence[ArmSpec]
+) -> tuple[int, bool, list[str]]:
+    """``--workers N``: the arms run by N sweep processes (:mod:`experiments.workers`); the
+    figures and report are drawn here afterwards (:func:`_run`'s triple). The exit status is
+    the sweep's: 130 if interrupted, 4 if a worker reached ``--time-limit``, else 0 when every
+    selected arm is finished on disk and 3 when not."""
     gpu, host_arms, tabular, parts = _placement(arms, args.device)
     plan = W.plan_workers(
         list(argv if argv is not None else sys.argv[1:]),
@@ -619,7 +613,7 @@ def _with_workers(
         codes = W.run_workers(plan, log_line)
     except KeyboardInterrupt:
         log_line("[sweep] interrupted; finished arms and checkpoints are kept: rerun to resume")
-        return EXIT_INTERRUPTED
+        return EXIT_INTERRUPTED, False, []
     finally:
         _on_sigterm(previous)
     left = [a.name for a in arms if not finished_on_disk(a, args.out, None)]
@@ -628,7 +622,7 @@ def _with_workers(
         f"statuses {codes}); {len(arms) - len(left)} of {len(arms)} arms finished"
     )
     if EXIT_INTERRUPTED in codes:
-        return EXIT_INTERRUPTED
+        return EXIT_INTERRUPTED, False, []
     if EXIT_TIME_LIMIT in codes:
         status = EXIT_TIME_LIMIT
     elif EXIT_USAGE in codes:
@@ -638,10 +632,7 @@ def _with_workers(
         status = EXIT_INCOMPLETE
     else:
         status = 0
-    _record(args, status)
-    if not args.no_figures:
-        _draw(args, cfgs)
-    return status
+    return status, not args.no_figures, []
 
 
 def _tasks_by_kind(arms: Sequence[ArmSpec]) -> tuple[list[str], list[str]]:
@@ -670,11 +661,11 @@ def _draw(args: argparse.Namespace, cfgs: dict) -> None:
 def _exit_status(
     outcomes: Sequence[ArmOutcome],
     args: argparse.Namespace,
-    log: Callable[[str], None] | None = None,
+    log: Callable[[str], None],
 ) -> int:
-    """0, or :data:`EXIT_INCOMPLETE` with a line per kind of arm left undone. A sweep that
-    left arms out must not look like a finished one; an arm another process held ("busy")
-    counts as done when that process finished it before this one ends."""
+    """0, or :data:`EXIT_INCOMPLETE` with a line per kind of arm left undone (to ``log``). A
+    sweep that left arms out must not look like a finished one; an arm another process held
+    ("busy") counts as done when that process finished it before this one ends."""
     status = 0
     for why, what in (("unavailable", "trainer unavailable"), ("busy", "run by another process")):
         missing = [
@@ -684,9 +675,7 @@ def _exit_status(
             and not (why == "busy" and finished_on_disk(o.arm, args.out, args.shard))
         ]
         if missing:
-            (log or log_line)(
-                f"[sweep] {len(missing)} arm(s) not run ({what}): {', '.join(missing)}"
-            )
+            log(f"[sweep] {len(missing)} arm(s) not run ({what}): {', '.join(missing)}")
             status = EXIT_INCOMPLETE
     return status
 
