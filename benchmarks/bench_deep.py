@@ -70,7 +70,7 @@ def task_options(physics: str = "auto", impl: str | None = None) -> tuple:
     from envs.mujoco_c import resolve_physics
 
     if physics != "auto" or impl is not None:  # "auto" alone is valid and would ask the backend
-        resolve_physics(TASK, physics, impl, warp=True)
+        resolve_physics(TASK, physics, impl)
     if impl is None:
         return (("physics", physics),)
     return (("physics", physics), ("impl", impl))

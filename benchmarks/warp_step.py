@@ -60,7 +60,6 @@ and ``N`` (open with TensorBoard's profile plugin or Perfetto).
 from __future__ import annotations
 
 import argparse
-import ast
 import collections
 import functools
 import importlib.util
@@ -80,6 +79,7 @@ import envs  # (sets the XLA CPU flags before JAX starts)
 from benchmarks.bench import _version, device_name, metadata
 from envs.fetch_reach import N_SUBSTEPS
 from envs.mjx_warp import WarpData
+from experiments.diagnose import parse_set
 
 N_DEFAULT = (20, 200, 1350)
 #: HLO opcodes counted by :func:`hlo_counts`.
@@ -435,24 +435,18 @@ def variant_row(options: dict[str, Any]) -> str:
 
 
 def parse_variant(text: str) -> dict[str, Any]:
-    """``"KEY=VALUE[,KEY=VALUE]"`` (``--variant``) as a dict of FetchReach options.
+    """``"KEY=VALUE[,KEY=VALUE]"`` (``--variant``) as a dict of FetchReach options, values read
+    as :func:`experiments.diagnose.parse_set` reads them (JSON where it parses, else the text).
 
     Raises:
       argparse.ArgumentTypeError: a part without ``=`` or with an empty key or value.
     """
-    out = {}
-    for part in text.split(","):
-        key, eq, value = part.strip().partition("=")
-        if not eq or not key.strip() or not value.strip():
-            raise argparse.ArgumentTypeError(
-                f"expected KEY=VALUE[,KEY=VALUE], e.g. warp_calls=step, got {text!r}"
-            )
-        value = value.strip()
-        try:  # a Python literal where it parses (iterations=8 is an int), else the text
-            out[key.strip()] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            out[key.strip()] = value
-    return out
+    pairs = [part.strip().partition("=") for part in text.split(",")]
+    if any(not eq or not key.strip() or not value.strip() for key, eq, value in pairs):
+        raise argparse.ArgumentTypeError(
+            f"expected KEY=VALUE[,KEY=VALUE], e.g. warp_calls=step, got {text!r}"
+        )
+    return parse_set([f"{key.strip()}={value.strip()}" for key, _, value in pairs])
 
 
 def rest_of_step(rows: Sequence[dict], n: int) -> float | None:

@@ -82,6 +82,7 @@ from mujoco.mjx._src.support import jac_dot
 from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
+from envs.mjx_warp import VELOCITIES as WARP_VELOCITIES
 from envs.mjx_warp import WarpData, multi_step, over_copies
 
 # --- reference constants (gymnasium_robotics/envs/fetch/reach.py, fetch_env.py) ----------
@@ -103,9 +104,8 @@ TABLE_GEOM = "table0:geom"  # unnamed in the reference XML; named here
 FLOOR_GEOM = "floor0"
 BASE_GEOM = "robot0:base_link"
 CONTACT_CHOICES = ("reduced", "none", "all")
-#: ``warp_velocities`` of :class:`FetchReach` on MJX-Warp.
-WARP_VELOCITIES = ("refresh", "carry")
-#: ``warp_calls`` of :class:`FetchReach` on MJX-Warp.
+#: ``warp_calls`` of :class:`FetchReach` on MJX-Warp (``warp_velocities``:
+#: :data:`WARP_VELOCITIES`, those of :func:`envs.mjx_warp.multi_step`).
 WARP_CALLS = ("substep", "step")
 BASE_SPHERE_RADIUS = 0.01
 EVAL_GRID = 5
@@ -467,20 +467,14 @@ class FetchReach(Env):
             (:func:`envs.mjx_warp.multi_step`: MuJoCo-Warp's ``com_vel`` in place of
             MJX's JAX one). MJX-Warp only.
         """
-        if warp_calls not in WARP_CALLS:
-            raise ValueError(f"warp_calls must be one of {WARP_CALLS}, got {warp_calls!r}")
-        if warp_calls != "substep" and impl != "warp":
-            raise ValueError(f"warp_calls={warp_calls!r} is an MJX-Warp option (impl='warp')")
-        self.warp_calls = warp_calls
-        if warp_velocities not in WARP_VELOCITIES:
-            raise ValueError(
-                f"warp_velocities must be one of {WARP_VELOCITIES}, got {warp_velocities!r}"
-            )
-        if warp_velocities != "refresh" and impl != "warp":
-            raise ValueError(
-                f"warp_velocities={warp_velocities!r} is an MJX-Warp option (impl='warp')"
-            )
-        self.warp_velocities = warp_velocities
+        warp_options = (("warp_calls", warp_calls, WARP_CALLS),
+                        ("warp_velocities", warp_velocities, WARP_VELOCITIES))  # fmt: skip
+        for name, value, choices in warp_options:  # each choices[0] is the default
+            if value not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+            if value != choices[0] and impl != "warp":
+                raise ValueError(f"{name}={value!r} is an MJX-Warp option (impl='warp')")
+        self.warp_calls, self.warp_velocities = warp_calls, warp_velocities
         for name, value in (("iterations", iterations), ("ls_iterations", ls_iterations)):
             if value is not None and int(value) < 1:
                 raise ValueError(f"iterations and ls_iterations must be >= 1, got {name}={value}")
@@ -864,9 +858,7 @@ class FetchReach(Env):
         about 1e-5 m per env step even without contacts (6e-4 m over an episode).
         """
         m = self.mjx_model
-        d = mjx.com_pos(m, mjx.kinematics(m, d))
-        v = mjx_com_vel(self._jax_model, self._jax_data0.replace(cdof=d.cdof, qvel=d.qvel))
-        return d.replace(cvel=v.cvel, cdof_dot=v.cdof_dot)
+        return self._carried_velocities(mjx.com_pos(m, mjx.kinematics(m, d)))
 
     def _carried_velocities(self, d: mjx.Data) -> mjx.Data:
         """``d`` with ``cvel`` and ``cdof_dot`` of its ``qvel`` and the ``cdof`` it holds (those
@@ -1112,9 +1104,7 @@ def make_fetch_reach(physics: str = "auto", **opts: Any) -> FetchReach:
     MJX. An ``impl=`` option names its physics (``"jax"``: ``"mjx"``, ``"warp"``: ``"warp"``).
     """
     check_options("FetchReach-v4", FetchReach.__init__, opts, extra=("physics",))
-    kind = mujoco_c.resolve_physics(
-        "FetchReach-v4", physics, opts.get("impl"), warp=mujoco_c.has_warp("FetchReach-v4")
-    )
+    kind = mujoco_c.resolve_physics("FetchReach-v4", physics, opts.get("impl"))
     if kind == "c":
         return FetchReachC(**opts)
     return FetchReach(**{**opts, "impl": "warp" if kind == "warp" else "jax"})

@@ -115,8 +115,8 @@ _NEEDED = ("_step_jax_impl", "_step_shim", "mjwarp")
 
 #: ``velocities`` of :func:`multi_step`: before each step, ``"refresh"`` runs kinematics,
 #: ``com_pos`` and ``com_vel``; ``"carry"`` does so before the first step only and ``com_vel``
-#: alone before the others (from the ``cdof`` of the step before); ``"none"`` nothing.
-VELOCITIES = ("refresh", "carry", "none")
+#: alone before the others (from the ``cdof`` of the step before).
+VELOCITIES = ("refresh", "carry")
 
 
 class _Loop:
@@ -130,11 +130,10 @@ class _Loop:
     def step(self, m: Any, d: Any) -> None:
         w = self._module
         for i in range(self._n):
-            if self._velocities == "refresh" or (self._velocities == "carry" and i == 0):
+            if self._velocities == "refresh" or i == 0:
                 w.kinematics(m, d)
                 w.com_pos(m, d)
-            if self._velocities != "none":
-                w.com_vel(m, d)
+            w.com_vel(m, d)
             w.step(m, d)
 
     def __getattr__(self, name: str) -> Any:
@@ -178,7 +177,6 @@ def multi_step(n: int, velocities: str = "refresh"):
             "envs.mjx_warp.multi_step needs mujoco-mjx's MJX-Warp step wrapper "
             f"(mujoco.mjx.warp.forward: {', '.join(_NEEDED)}); this mujoco-mjx has not got it"
         )
-    import jax
     from mujoco.mjx.warp import ffi, forward
 
     names = dict(forward.__dict__)

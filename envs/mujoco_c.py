@@ -256,11 +256,11 @@ def warp_usable() -> bool:
     return jax.default_backend() == "gpu" and warp_installed()
 
 
-def resolve_physics(task: str, physics: str, impl: str | None = None, *, warp: bool = False) -> str:
+def resolve_physics(task: str, physics: str, impl: str | None = None) -> str:
     """``"mjx"``, ``"warp"`` or ``"c"`` for ``physics=``.
 
     ``"auto"`` is the C engine on the CPU and, on an accelerator, MJX-Warp where the task has
-    it (``warp``) and :func:`warp_usable`, else MJX's JAX implementation. ``impl`` (MJX's
+    it (:func:`has_warp`) and :func:`warp_usable`, else MJX's JAX implementation. ``impl`` (MJX's
     implementation, ``"jax"`` or ``"warp"``) implies the physics it names
     (:data:`IMPL_PHYSICS`): with ``"auto"`` it picks it, with another physics it must agree.
 
@@ -268,6 +268,7 @@ def resolve_physics(task: str, physics: str, impl: str | None = None, *, warp: b
       ValueError: ``physics`` not in :data:`PHYSICS_CHOICES`; ``"warp"`` for a task without
         MJX-Warp; ``impl`` unknown or naming another physics than ``physics``.
     """
+    warp = has_warp(task)
     if physics not in PHYSICS_CHOICES:
         raise ValueError(f"{task}: physics must be one of {PHYSICS_CHOICES}, got {physics!r}")
     if physics == "warp" and not warp:

@@ -86,17 +86,17 @@ def test_auto_physics_picks_warp_on_a_gpu_where_it_is_installed(monkeypatch, war
 
     monkeypatch.setattr(importlib.util, "find_spec", find_spec)
     monkeypatch.setattr(mujoco_c.jax, "default_backend", lambda: "cpu")
-    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", warp=True) == "c"
+    assert mujoco_c.resolve_physics("FetchReach-v4", "auto") == "c"
     assert not mujoco_c.warp_usable()
     monkeypatch.setattr(mujoco_c.jax, "default_backend", lambda: "gpu")
     assert mujoco_c.warp_usable() is warp_installed
     expected = "warp" if warp_installed else "mjx"
-    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", warp=True) == expected
+    assert mujoco_c.resolve_physics("FetchReach-v4", "auto") == expected
     assert mujoco_c.resolve_physics("PointUMaze-v1", "auto") == "mjx"
     # asked for by name, impl or physics, the choice does not depend on the machine
-    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "jax", warp=True) == "mjx"
-    assert mujoco_c.resolve_physics("FetchReach-v4", "mjx", warp=True) == "mjx"
-    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "warp", warp=True) == "warp"
+    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "jax") == "mjx"
+    assert mujoco_c.resolve_physics("FetchReach-v4", "mjx") == "mjx"
+    assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "warp") == "warp"
 
 
 def test_warp_physics_is_refused_for_the_point_mazes():
