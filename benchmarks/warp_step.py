@@ -62,7 +62,6 @@ from __future__ import annotations
 import argparse
 import collections
 import functools
-import importlib.util
 import json
 import re
 import statistics
@@ -252,9 +251,9 @@ def hlo_counts(text: str, trip_count: int = N_SUBSTEPS) -> dict[str, Any]:
 # --- the timed programs -----------------------------------------------------------------------
 def warp_missing() -> str | None:
     """Why the MJX-Warp rows cannot run here, or ``None`` when ``warp-lang`` is importable."""
-    if importlib.util.find_spec("warp") is None:
-        return "warp-lang is not installed (no module 'warp')"
-    return None
+    from envs.mujoco_c import warp_installed
+
+    return None if warp_installed() else "warp-lang is not installed (no module 'warp')"
 
 
 def _states(task, n: int, seed: int = 0):
