@@ -756,6 +756,7 @@ class PointMazeC(PointMaze):
             self.mj_model.opt.ls_iterations = int(ls_iterations)
         self.engine = mujoco_c.HostEngine(self.mj_model)
         self._segments64 = self.maze.segments()
+        self._boxes64 = segment_boxes(self._segments64)
         self._qpos_at, self._qvel_at = state_offsets(self.mj_model)
 
     def _specs(self) -> list[jax.ShapeDtypeStruct]:
@@ -812,7 +813,9 @@ class PointMazeC(PointMaze):
                 set_state(m, d, r, spec)
                 step(m, d)
                 get_state(m, d, r, spec)
-        rs[:, p : p + 2] = np_resolve_collision(old, rs[:, p : p + 2], self._segments64)
+        rs[:, p : p + 2] = np_resolve_collision(
+            old, rs[:, p : p + 2], self._segments64, self._boxes64
+        )
         if b == n:
             out = rs
         else:
@@ -920,12 +923,60 @@ def state_offsets(model: mujoco.MjModel) -> tuple[int, int]:
     return qpos, qvel
 
 
-def np_resolve_collision(old: np.ndarray, new: np.ndarray, segments: np.ndarray) -> np.ndarray:
+def np_resolve_collision(
+    old: np.ndarray,
+    new: np.ndarray,
+    segments: np.ndarray,
+    boxes: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """float64 NumPy :func:`resolve_collision` for a batch: ``old``, ``new`` (B, 2) -> (B, 2).
 
     Row by row (each row's floats are those of the row alone); the bounce is tested again only
-    on the rows whose move crosses a wall.
+    on the rows whose move crosses a wall. With axis-parallel segments (every maze's), only the
+    rows whose move can meet a segment get the crossing test (:func:`segment_boxes`): for the
+    others it would find no crossing, so their result is ``new`` either way. ``boxes``:
+    :func:`segment_boxes` of ``segments``, computed here when not given.
     """
+    out = np.array(new, dtype=np.float64, copy=True)
+    boxes = segment_boxes(segments) if boxes is None else boxes
+    if boxes is None:
+        return np_resolve_collision_rows(old, out, segments)
+    lo, hi = boxes
+    mlo, mhi = np.minimum(old, out), np.maximum(old, out)  # (B, 2)
+    meet = (mlo[:, 0:1] <= hi[:, 0]) & (mhi[:, 0:1] >= lo[:, 0])
+    meet &= (mlo[:, 1:2] <= hi[:, 1]) & (mhi[:, 1:2] >= lo[:, 1])
+    k = np.flatnonzero(meet.any(axis=1))
+    if len(k) == len(out):
+        return np_resolve_collision_rows(old, out, segments)
+    if len(k):
+        out[k] = np_resolve_collision_rows(old[k], out[k], segments)
+    return out
+
+
+def segment_boxes(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The bounding boxes ``(lo, hi)``, each ``(n, 2)``, of the segments ``(n, 2, 2)`` grown by
+    a margin, or ``None`` when a segment is not axis-parallel.
+
+    A move whose bounding box meets none of them has no crossing in :func:`_np_crossing`'s
+    float test, bit for bit. For a segment along ``y = c`` (``v_y = 0`` exactly, so that
+    ``v × w = v_x w_y`` has no rounding) the move-splits-line test is exact and needs ``c``
+    inside the move's y-range; the other test's two cross products then carry the signs of the
+    distances, larger than the margin, from the move's crossing of ``y = c`` to the segment's
+    ends, computed with errors of a few ulps of terms no larger than the move's length plus the
+    maze's size; the margin, ``1e-9 ×`` (1 + the largest coordinate), is far above those.
+    Likewise along ``x = c``.
+    """
+    segments = np.asarray(segments, np.float64)
+    lo = np.minimum(segments[:, 0], segments[:, 1])
+    hi = np.maximum(segments[:, 0], segments[:, 1])
+    if not np.all((lo[:, 0] == hi[:, 0]) | (lo[:, 1] == hi[:, 1])):
+        return None
+    pad = 1e-9 * (1.0 + float(np.max(np.abs(segments), initial=0.0)))
+    return lo - pad, hi + pad
+
+
+def np_resolve_collision_rows(old: np.ndarray, new: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """:func:`np_resolve_collision` with the crossing test on every row (no prefilter)."""
     hit, point, refl = _np_crossing(old, new, segments)
     out = np.array(new, dtype=np.float64, copy=True)
     k = np.flatnonzero(hit)

@@ -314,6 +314,40 @@ def test_manual_collision_matches_independent_reference(name):
     np.testing.assert_allclose(f32, want, rtol=0, atol=2e-5)
 
 
+def test_collision_prefilter_changes_no_bit(name):
+    """The bounding-box prefilter of :func:`envs.point_umaze.np_resolve_collision` gives the
+    bits of the crossing test on every row, on random moves and on moves that start or end on
+    the segments' lines and corners (exactly or within 1e-16 .. 1e-6) or run along them; a
+    slanted segment turns the prefilter off."""
+    spec = REFERENCE[name]["spec"]
+    segs = spec.segments()
+    rng = np.random.default_rng(5)
+    g = spec.eval_goals().astype(np.float64)
+    old = g[rng.integers(len(g), size=20000)] + rng.uniform(-0.6, 0.6, (20000, 2))
+    new = old + rng.normal(0.0, 1.0, (20000, 2)) * rng.choice([0.05, 0.3, 1.0, 2.5], (20000, 1))
+    ends = segs[rng.integers(len(segs), size=20000), rng.integers(2, size=20000)]
+    tiny = rng.choice([0.0, 1e-16, 1e-12, 1e-9, 1e-6], (20000, 2))
+    on = ends + tiny * rng.choice([-1.0, 0.0, 1.0], (20000, 2))
+    along = on + rng.normal(0.0, 0.5, (20000, 2)) * rng.choice([0.0, 1.0], (20000, 2))
+    old = np.concatenate([old, on, ends, along])
+    new = np.concatenate([new, along, on, on])
+    full = pu.np_resolve_collision_rows(old, new, segs)
+    assert np.sum(np.any(full != new, axis=1)) > 1000  # many moves do collide
+    boxes = pu.segment_boxes(segs)
+    assert boxes is not None
+    for batch in (1, 2, 7, len(old)):
+        n = min(len(old), 2000 * batch)
+        got = [pu.np_resolve_collision(old[i : i + batch], new[i : i + batch], segs, boxes)
+               for i in range(0, n, batch)]  # fmt: skip
+        assert np.array_equal(np.concatenate(got).view(np.uint64), full[:n].view(np.uint64)), batch
+    slanted = np.concatenate([segs, [[[0.0, 0.0], [1.0, 1.0]]]])
+    assert pu.segment_boxes(slanted) is None
+    np.testing.assert_array_equal(
+        pu.np_resolve_collision(old[:500], new[:500], slanted),
+        pu.np_resolve_collision_rows(old[:500], new[:500], slanted),
+    )
+
+
 # --- the C backend against a plain MuJoCo C loop --------------------------------------------
 
 
