@@ -119,3 +119,16 @@ def test_a_damaged_part_is_not_installed(tmp_path):
     out = _in(repo, "install")
     assert out.returncode != 0 and "w-1.whl incomplete" in out.stdout
     assert not (repo / ".gpu" / "site").exists()
+
+
+def test_concurrent_arms_needs_its_arguments_and_an_mps_daemon_when_asked(tmp_path):
+    """``scripts/gpu/concurrent_arms.sh``: usage and exit 2 without arguments; with ``MPS=1``
+    on a machine without ``nvidia-cuda-mps-control`` it starts nothing and exits 3."""
+    script = ROOT / "scripts" / "gpu" / "concurrent_arms.sh"
+    bare = subprocess.run(["bash", str(script)], capture_output=True, text=True)
+    assert bare.returncode == 2 and "concurrent_arms.sh TAG SEEDS ARMS" in bare.stdout
+    env = {"PATH": "/usr/bin:/bin", "MPS": "1", "OUT": str(tmp_path)}
+    mps = subprocess.run(["bash", str(script), "t", "1", "pe_on"], capture_output=True, text=True,
+                         env=env)  # fmt: skip
+    assert mps.returncode == 3 and "nvidia-cuda-mps-control not found" in mps.stdout
+    assert not list(tmp_path.glob("concurrent-*"))

@@ -1,0 +1,39 @@
+#!/bin/bash
+# Several time_arm processes of FetchReach's Fig. 5 arms on one GPU at once, each pinned to two
+# host CPUs, to see whether the GPU runs their kernel chains side by side.
+#
+#   bash scripts/gpu/concurrent_arms.sh TAG SEEDS ARMS...
+#
+# One process per ARMS word (an arm, or arms fused: pe_on,pe_off), each with --seeds SEEDS
+# (10: the sweep's), logging to $OUT/concurrent-TAG-K.log; with MPS=1 the processes share the
+# GPU through an NVIDIA MPS daemon that the script starts in .gpu/mps and stops afterwards
+# (without it, the processes of one GPU are time-sliced). Prints each process's per-interval
+# line and the GPU utilization sampled every 15 s.
+set -u
+[ $# -ge 3 ] || { sed -n '2,12p' "$0"; exit 2; }
+tag=$1; seeds=$2; shift 2
+ROOT=$(cd "$(dirname "$0")/../.." && pwd)
+OUT=${OUT:-$ROOT/.gpu/out}; mkdir -p "$OUT"
+export PYTHONPATH="$ROOT:$ROOT/.gpu/site" PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+export JAX_PLATFORMS=cuda,cpu JAX_COMPILATION_CACHE_DIR="$ROOT/.gpu/jax-cache"
+export WARP_CACHE_PATH="$ROOT/.gpu/warp-cache"
+if [ "${MPS:-0}" = 1 ]; then
+  command -v nvidia-cuda-mps-control > /dev/null || { echo "MPS=1: nvidia-cuda-mps-control not found"; exit 3; }
+  export CUDA_MPS_PIPE_DIRECTORY="$ROOT/.gpu/mps/pipe" CUDA_MPS_LOG_DIRECTORY="$ROOT/.gpu/mps/log"
+  mkdir -p "$CUDA_MPS_PIPE_DIRECTORY" "$CUDA_MPS_LOG_DIRECTORY"
+  nvidia-cuda-mps-control -d || { echo "MPS daemon did not start"; exit 3; }
+  trap 'echo quit | nvidia-cuda-mps-control' EXIT
+  echo "MPS daemon started"
+fi
+pids=(); k=0
+for arm in "$@"; do
+  taskset -c $((2 * k)),$((2 * k + 1)) python -m benchmarks.time_arm --figure go_phase \
+    --task FetchReach-v4 --arm "$arm" --seeds "$seeds" --chunks 3 > "$OUT/concurrent-$tag-$k.log" 2>&1 &
+  pids+=($!); k=$((k + 1))
+done
+(while sleep 15; do nvidia-smi --query-gpu=utilization.gpu --format=csv,noheader; done) \
+  > "$OUT/concurrent-$tag-utilization.txt" 2> /dev/null &
+sampler=$!
+wait "${pids[@]}"; kill "$sampler" 2> /dev/null
+for f in "$OUT"/concurrent-"$tag"-[0-9]*.log; do grep -h "per eval" "$f" || tail -3 "$f"; done
+echo "utilization: $(tr '\n' ' ' < "$OUT/concurrent-$tag-utilization.txt")"
