@@ -37,8 +37,11 @@ def curves(physics: str, task: str = TASK, seeds: int = SEEDS, **overrides) -> d
     import pe_jax
 
     cfg = pe_jax.config(task, task_options=(("physics", physics),), **{**OVERRIDES, **overrides})
-    keys = jax.random.split(jax.random.key(0), seeds)
-    _, metrics = jax.jit(jax.vmap(pe_jax.train, in_axes=(None, 0)))(cfg, keys)
+    # the C engine is a host engine: its runs go on the CPU also where a GPU is the default
+    device = jax.devices("cpu")[0] if physics == "c" else jax.devices()[0]
+    with jax.default_device(device):
+        keys = jax.random.split(jax.random.key(0), seeds)
+        _, metrics = jax.jit(jax.vmap(pe_jax.train, in_axes=(None, 0)))(cfg, keys)
     return {k: np.asarray(v, np.float64) for k, v in jax.device_get(metrics).items()}
 
 
@@ -120,26 +123,56 @@ def test_c_physics_learning_curves_match_mjx():
     assert not bad, "C and MJX curves differ:\n" + "\n".join(map(str, bad))
 
 
+#: FetchReach on MJX-Warp against the C engine: 2 evaluations of 1000 env steps, each on 10
+#: episodes of the task's own goals (the 135-goal set would make the CPU build of Warp slow).
+FETCH_OVERRIDES = dict(total_steps=2000, eval_every=1000, eval_goal_set=False)
+
+
+@pytest.mark.slow
+def test_warp_physics_learning_curves_match_c():
+    """8 seeds of FetchReach on MJX-Warp and on MuJoCo's C engine: coverage, entropy and task
+    success agree per evaluation (needs warp-lang; on a CPU its CPU build, some minutes)."""
+    import importlib.util
+
+    if importlib.util.find_spec("warp") is None:
+        pytest.skip("needs the warp-lang package")
+    warp = curves("warp", "FetchReach-v4", **FETCH_OVERRIDES)
+    c = curves("c", "FetchReach-v4", **FETCH_OVERRIDES)
+    assert not np.array_equal(warp["coverage"], c["coverage"])
+    rows = compare(warp, c)
+    assert {r["metric"] for r in rows} >= {"coverage", "entropy", "task_success"}
+    assert len({r["eval"] for r in rows}) == 2
+    bad = violations(rows)
+    assert not bad, "MJX-Warp and C curves differ:\n" + "\n".join(map(str, bad))
+
+
 def main() -> int:
-    """Print the comparison table of the two backends (``--task``, ``--seeds``)."""
+    """Print the comparison table of two backends (``--task``, ``--seeds``, ``--physics A,B``;
+    FetchReach gets :data:`FETCH_OVERRIDES`)."""
     import argparse
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default=TASK)
     p.add_argument("--seeds", type=int, default=SEEDS)
+    p.add_argument("--physics", default="c,mjx", help="two backends, e.g. warp,c")
     a = p.parse_args()
+    names = a.physics.split(",")
+    if len(names) != 2:
+        p.error(f"--physics needs two backends, e.g. c,mjx; got {a.physics!r}")
     import time
 
+    extra = FETCH_OVERRIDES if a.task == "FetchReach-v4" else {}
     out = {}
-    for physics in ("c", "mjx"):
+    for physics in names:
         t0 = time.perf_counter()
-        out[physics] = curves(physics, a.task, a.seeds)
+        out[physics] = curves(physics, a.task, a.seeds, **extra)
         print(f"{physics}: {time.perf_counter() - t0:.0f} s (compile + run)", flush=True)
-    rows = compare(out["c"], out["mjx"])
+    x, y = names
+    rows = compare(out[x], out[y])
     for r in rows:
         print(
-            f"{r['metric']:>12} eval {r['eval']} @{r['env_steps']:>5}: C {r['c_mean']:.3f}±"
-            f"{r['c_sd']:.3f}  MJX {r['mjx_mean']:.3f}±{r['mjx_sd']:.3f}  diff {r['diff']:+.3f}"
+            f"{r['metric']:>12} eval {r['eval']} @{r['env_steps']:>5}: {x} {r['c_mean']:.3f}±"
+            f"{r['c_sd']:.3f}  {y} {r['mjx_mean']:.3f}±{r['mjx_sd']:.3f}  diff {r['diff']:+.3f}"
             f" (SE {r['se']:.3f}, {abs(r['diff']) / r['se'] if r['se'] else 0:.2f} SE)"
             f"  p {r['p']:.3f}"
         )

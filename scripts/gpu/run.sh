@@ -260,12 +260,14 @@ bench_cmd() {
     # the default env step beside its variants, in one process (same machine, same run)
     warp-step-variants) echo "-m benchmarks.warp_step --n 20 200 1350 --no-jax --variant warp_calls=step --variant warp_velocities=carry --variant warp_calls=step,warp_velocities=carry --json $OUT/warp-step-variants.json" ;;
     tests-fetch-one) echo "$s --option FetchReach-v4:warp_calls=step -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
+    # learning curves of FetchReach on MJX-Warp (GPU) against the C engine (host), 8 seeds each
+    curves-warp) echo "-m tests.test_physics_curves --task FetchReach-v4 --physics warp,c" ;;
     arm-fr-one) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_calls=step -m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
     arm-fr-carry) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_velocities=carry -m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
     *) return 1 ;;
   esac
 }
-NAMES="mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+NAMES="curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
 bench() {
   local name="${1:-}"; shift || true
