@@ -132,3 +132,20 @@ def test_concurrent_arms_needs_its_arguments_and_an_mps_daemon_when_asked(tmp_pa
                          env=env)  # fmt: skip
     assert mps.returncode == 3 and "nvidia-cuda-mps-control not found" in mps.stdout
     assert not list(tmp_path.glob("concurrent-*"))
+
+
+def test_warp_cache_builder_checks_its_arguments_and_needs_warp():
+    """``scripts/gpu/warp_cache.py``: ``--out`` is required, ``--arch`` must be a CUDA
+    architecture, and without warp-lang it says so and exits 2 (warp-lang is not among the
+    test environment's packages)."""
+    import importlib.util
+    import sys
+
+    script = str(ROOT / "scripts" / "gpu" / "warp_cache.py")
+    run = lambda *a: subprocess.run([sys.executable, script, *a], capture_output=True, text=True)  # noqa: E731
+    assert run().returncode == 2
+    bad = run("--out", "x", "--arch", "9")
+    assert bad.returncode == 2 and "CUDA architecture" in bad.stderr
+    if importlib.util.find_spec("warp") is None:
+        missing = run("--out", "x")
+        assert missing.returncode == 2 and "warp-lang is not installed" in missing.stderr

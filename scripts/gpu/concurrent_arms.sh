@@ -16,7 +16,7 @@ ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 OUT=${OUT:-$ROOT/.gpu/out}; mkdir -p "$OUT"
 export PYTHONPATH="$ROOT:$ROOT/.gpu/site" PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 export JAX_PLATFORMS=cuda,cpu JAX_COMPILATION_CACHE_DIR="$ROOT/.gpu/jax-cache"
-export WARP_CACHE_PATH="$ROOT/.gpu/warp-cache"
+export WARP_CACHE_PATH="$ROOT/.gpu/site/warp-cache"
 if [ "${MPS:-0}" = 1 ]; then
   command -v nvidia-cuda-mps-control > /dev/null || { echo "MPS=1: nvidia-cuda-mps-control not found"; exit 3; }
   export CUDA_MPS_PIPE_DIRECTORY="$ROOT/.gpu/mps/pipe" CUDA_MPS_LOG_DIRECTORY="$ROOT/.gpu/mps/log"

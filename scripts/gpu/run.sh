@@ -11,6 +11,10 @@
 #                         folder, leave out what the runs do not read, and write it to DIR as
 #                         two xz tar archives: site-1-mujoco.tar.xz (all but Warp) and
 #                         site-2-warp.tar.xz (warp-lang)
+#   warp-cache DIR        build Warp's kernel cache of FetchReach's MJX-Warp step for sm_90
+#                         (scripts/gpu/warp_cache.py, with CACHE_PY, default python3, which
+#                         must import warp-lang's CUDA build and this project) and write it to
+#                         DIR/site-3-warp-cache.tar.xz, unpacked into the site folder there
 #   pack DIR [MIB]        split the wheels and archives of DIR into bundles .wheels/c1, c2, ...
 #                         of at most MIB MiB each (default 50), smallest first; a file too large
 #                         for the space left is cut into numbered parts; .wheels/SHA256SUMS
@@ -74,6 +78,18 @@ site() {
     > "$dir/site-2-warp.tar.xz" || { rm -rf "$tmp"; die "site: archive failed"; }
   rm -rf "$tmp"
   ls -l "$dir"/site-*.tar.xz
+}
+
+warp_cache() {
+  local dir="${1:-}" py="${CACHE_PY:-python3}"
+  [ -n "$dir" ] || die "warp-cache: DIR missing"
+  local tmp; tmp=$(mktemp -d) || die "warp-cache: mktemp failed"
+  (cd "$ROOT" && PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" "$py" scripts/gpu/warp_cache.py \
+    --out "$tmp" --arch "${CACHE_ARCH:-90}") || { rm -rf "$tmp"; die "warp-cache: build failed"; }
+  mkdir -p "$dir" && (cd "$tmp" && tar -cf - ./warp-cache | xz -6 -T0) \
+    > "$dir/site-3-warp-cache.tar.xz" || { rm -rf "$tmp"; die "warp-cache: archive failed"; }
+  rm -rf "$tmp"
+  ls -l "$dir/site-3-warp-cache.tar.xz"
 }
 
 pack() {
@@ -199,7 +215,8 @@ setup_env() {
   # The GPU first: tests/conftest.py makes the CPU JAX's only platform unless this is set.
   export JAX_PLATFORMS="${JAX_PLATFORMS:-cuda,cpu}"
   export JAX_COMPILATION_CACHE_DIR="${JAX_COMPILATION_CACHE_DIR:-$ROOT/.gpu/jax-cache}"
-  export WARP_CACHE_PATH="${WARP_CACHE_PATH:-$ROOT/.gpu/warp-cache}"
+  # Warp's kernels: those of site-3-warp-cache.tar.xz where it came, and those built here
+  export WARP_CACHE_PATH="${WARP_CACHE_PATH:-$SITE/warp-cache}"
   # Several GPUs of one host: NVLink multicast stays off.
   export NCCL_NVLS_ENABLE=0 TORCH_SYMM_MEM_DISABLE_MULTICAST=1 NVSHMEM_DISABLE_NVLS=1
 }
@@ -287,6 +304,7 @@ bench() {
 cmd="${1:-}"; shift || true
 case "$cmd" in
   site) site "$@" ;;
+  warp-cache) warp_cache "$@" ;;
   pack) pack "$@" ;;
   snapshot) snapshot "$@" ;;
   check) check ;;
@@ -299,5 +317,5 @@ case "$cmd" in
     stage; install || say "install incomplete"; env_report
     for n in "$@"; do bench "$n"; done
     say done ;;
-  *) sed -n '2,31p' "$0"; [ -z "$cmd" ] || die "unknown command '$cmd'"; exit 2 ;;
+  *) sed -n '2,35p' "$0"; [ -z "$cmd" ] || die "unknown command '$cmd'"; exit 2 ;;
 esac
