@@ -45,6 +45,7 @@ import numpy as np
 
 import envs  # noqa: F401  (XLA CPU flags before JAX starts)
 from benchmarks.bench_deep import PHYSICS
+from experiments import results as RS
 from experiments import runner as RU
 from experiments import sweep as S
 from experiments.diagnose import parse_set
@@ -87,6 +88,9 @@ def time_arm(
     if physics is not None:
         extra["task_options"] = (("physics", physics),)
     configs = [S.default_make_config(spec.task, **{**ov, **extra}) for ov in spec.overrides]
+    deep = hasattr(configs[0], "n_batches")  # a DeepConfig: gradient steps to count
+    if breakdown and not deep:
+        raise SystemExit(f"--breakdown splits a deep arm's interval; {spec.name} is tabular")
     num_evals = int(configs[0].num_evals)
     t0 = time.perf_counter()
     c0 = RU.compile_seconds()
@@ -100,7 +104,8 @@ def time_arm(
         walls.append(time.perf_counter() - t)
         cpus.append(time.process_time() - c)
         steps.append(int(jax.numpy.max(metrics["env_steps"][:, -1])))
-        grads.append(np.asarray(metrics["grad_steps"])[: plan.n_runs, -1])
+        if deep:
+            grads.append(np.asarray(metrics["grad_steps"])[: plan.n_runs, -1])
     compile_s = RU.compile_seconds() - c0
     steady = walls[1:] or walls
     per_eval = statistics.median(steady) / chunk_evals
@@ -122,6 +127,7 @@ def time_arm(
         "measured_s": time.perf_counter() - t0,
         "physics": getattr(_task_of(configs[0]), "physics", None),
         "load": [round(x, 2) for x in os.getloadavg()],
+        "device": RS.describe_device(RS.device_info()),
     } | (
         {
             "breakdown": interval_breakdown(
@@ -252,7 +258,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         f" whole arm ≈ {r['estimate_arm_s'] / 60:.1f} min (measured {r['measured_s']:.0f} s);"
         f" CPU per interval {r['per_eval_cpu_s']:.1f} s (whole arm"
         f" {r['estimate_arm_cpu_s'] / 60:.1f} CPU min);"
-        f" physics {r['physics']}; load {r['load']}",
+        + (f" physics {r['physics']};" if r["physics"] else "")
+        + f" load {r['load']}; {r['device']}",
         flush=True,
     )
     if a.breakdown:

@@ -102,3 +102,23 @@ def test_time_arm_overrides_change_the_timed_configs(monkeypatch):
     with pytest.raises(Reached):
         T.time_arm("go_phase", "PointUMaze-v1", smoke=True, overrides={"early_stop": False})
     assert seen and all(c.early_stop is False for c in seen)
+
+
+def test_time_arm_times_a_gridworld_arm_and_refuses_its_breakdown(capsys):
+    """A tabular arm (no gradient steps) is timed like a deep one; ``--breakdown``, which
+    splits a deep interval, is refused for it before anything compiles."""
+    from benchmarks import time_arm as T
+
+    with pytest.raises(SystemExit, match="tabular"):
+        T.time_arm("fig3", "MiniGrid-FourRooms-v0", "pe_on", smoke=True, breakdown=True)
+    assert (
+        T.main(["--figure", "fig3", "--task", "MiniGrid-FourRooms-v0", "--smoke", "--chunks", "2"])
+        == 0
+    )
+    line = capsys.readouterr().out
+    assert (
+        "fig3/MiniGrid-FourRooms-v0__pe_on" in line
+        and "per eval interval" in line
+        and "CPU (" in line
+        and "physics" not in line
+    )
