@@ -65,13 +65,10 @@ def _git(*args: str) -> str | None:
 
 
 def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    """:func:`experiments.results.cpu_model`."""
+    from experiments.results import cpu_model
+
+    return cpu_model()
 
 
 def _source_digest() -> str:

@@ -144,7 +144,8 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; else what ``platform`` knows)."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -160,7 +161,7 @@ def device_info() -> dict[str, Any]:
     may run on (``cpus_allowed``: fewer than the cores when pinned, as a ``--workers`` worker
     is), OS, host name."""
     info: dict[str, Any] = {
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
         "cpus_allowed": len(os.sched_getaffinity(0))
         if hasattr(os, "sched_getaffinity")
