@@ -18,7 +18,9 @@ Rows, each the best of ``--repeats`` (µs per env step of ``--copies`` copies st
   visited, in order (no JAX).
 
 The rest of ``env step in jit`` beyond the host function is what the callback itself and the
-step's JAX-side work cost. For a point maze it also splits the host function's collision test
+step's JAX-side work cost. For a point maze (one ``mj_step`` an env step) it also times
+MuJoCo's own part (``MuJoCo set/step/get alone``: ``mj_setState``, ``mj_step``,
+``mj_getState`` of each copy on those states) and the host function's collision test
 (``collision``, ``collision without prefilter``: :func:`envs.point_umaze.np_resolve_collision`
 and ``np_resolve_collision_rows`` on the positions the scan's host steps tested). Run it
 pinned (``taskset -c 0``) on a quiet machine.
@@ -114,6 +116,22 @@ def measure(task_name: str, copies: int, steps: int, repeats: int) -> dict[str, 
         "host function alone": alone * per,
     }
     if isinstance(task, point_umaze.PointMazeC):
+        import mujoco
+
+        eng, m, spec = task.engine, task.mj_model, mujoco_c.STATE_SPEC
+        states = [mujoco_c.from_bits(b) for b, _ in seen]
+
+        out = np.empty(eng.nstate)
+
+        def engine_only():
+            with eng.datas(copies) as datas:
+                for rows in states:
+                    for r, d in zip(rows, datas):
+                        mujoco.mj_setState(m, d, r, spec)
+                        mujoco.mj_step(m, d)
+                        mujoco.mj_getState(m, d, out, spec)
+
+        rows["MuJoCo set/step/get alone"] = _best(engine_only, repeats) * per
         pairs = []  # the collision test's (old, new) positions in one more scan
         resolve = point_umaze.np_resolve_collision
 

@@ -38,7 +38,7 @@ Dynamics of one environment step (the reference's ``MujocoFetchEnv.step``):
 
 Physics backends (``envs.make("FetchReach-v4", physics=...)``): ``"mjx"`` is the MJX port
 above (:class:`FetchReach`); ``"c"`` (:class:`FetchReachC`) runs the reference's own model,
-unmodified, on the MuJoCo C engine from inside ``jit`` (one batched ``jax.pure_callback`` per
+unmodified, on the MuJoCo C engine from inside ``jit`` (one batched host callback per
 step, float64 state carried exactly, :mod:`envs.mujoco_c`): one step from a reference state
 gives the reference's next ``qpos`` to the last bit, contacts included; ``"auto"`` (default)
 is C on the CPU and, on an accelerator, ``"warp"`` where MJX-Warp can run
@@ -925,8 +925,9 @@ class FetchReachC(FetchReach):
     By default the model is the reference's own, unmodified (every contact, Newton with 100
     iterations and 50 line-search iterations): the whole step (action clip, mocap reset and
     update, 20 ``mj_step``, finger reset, kinematics, observation) runs on the host as
-    gymnasium-robotics does, for the whole batch, through one batched ``jax.pure_callback``
-    (:mod:`envs.mujoco_c`); ``state.pipeline_state`` is a :class:`envs.mujoco_c.CData`.
+    gymnasium-robotics does, for the whole batch, through one batched host callback
+    (:func:`envs.mujoco_c.batched_callback`); ``state.pipeline_state`` is a
+    :class:`envs.mujoco_c.CData`.
     The reference's ``mj_forward`` after the finger reset is ``mj_kinematics`` +
     ``mj_comPos`` here: everything the observation and the next mocap reset read, computed
     by the same functions.

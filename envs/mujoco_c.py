@@ -1,10 +1,11 @@
 """The MuJoCo C engine inside ``jax.jit``: the ``physics="c"`` backend of the MuJoCo tasks.
 
-A task step of this backend is one ``jax.pure_callback`` to a host function that steps every
-copy of the batch with MuJoCo C (float64), one ``mujoco.MjData`` per copy. The callback is
-batched (``vmap_method="broadcast_all"``): under ``vmap`` (nested or not) the host function
-receives the whole batch at once, so a vmapped, scanned or while-looped task step is one host
-call per step for all copies, inside the one jitted program.
+A task step of this backend is one host callback (:func:`batched_callback`: a
+``buffer_callback`` on the CPU, a ``jax.pure_callback`` elsewhere) to a host function that
+steps every copy of the batch with MuJoCo C (float64), one ``mujoco.MjData`` per copy. The
+callback is batched (``vmap_method="broadcast_all"``): under ``vmap`` (nested or not) the host
+function receives the whole batch at once, so a vmapped, scanned or while-looped task step is
+one host call per step for all copies, inside the one jitted program.
 
 State (:class:`CData`, the task state's ``pipeline_state``): the float64 vector of
 ``mujoco.mj_getState(model, data, mjSTATE_INTEGRATION)`` (time, qpos, qvel, act, solver warm
@@ -193,25 +194,61 @@ def batched_callback(
     args: Sequence[Any],
     arg_ndims: Sequence[int],
 ) -> tuple[jax.Array, ...]:
-    """``jax.pure_callback`` of a host function that works on a flat batch.
+    """A host function that works on a flat batch, called from inside ``jit``.
 
     ``host_fn(*flat_args)`` gets each argument as ``(B, *shape)`` (``B`` the product of the
     batch axes that ``vmap`` added; ``B = 1`` unbatched) and returns arrays ``(B, *shape)``
     of ``out_specs``. ``arg_ndims`` are the unbatched ranks of ``args``.
+
+    Where JAX's default backend is the CPU the call is a ``buffer_callback``
+    (``jax.experimental.buffer_callback``): the host function reads XLA's input buffers in
+    place and its results are written into the output buffers, about 4 µs a call against
+    about 55 µs for ``jax.pure_callback`` (``benchmarks.c_step_cost``). Elsewhere (a GPU
+    backend, whose buffers are device memory) it is a ``jax.pure_callback``. Both give the same
+    values. ``PE_JAX_PURE_CALLBACK=1`` forces the second.
     """
     specs = tuple(out_specs)
 
-    def call(*xs):
+    def flat(xs):
         lead = np.shape(xs[0])[: np.ndim(xs[0]) - arg_ndims[0]]
         b = math.prod(lead)
-        flat = [np.asarray(x).reshape(b, *np.shape(x)[len(lead) :]) for x in xs]
-        outs = host_fn(*flat)
+        return lead, host_fn(*(np.asarray(x).reshape(b, *np.shape(x)[len(lead) :]) for x in xs))
+
+    if _in_place_callbacks():
+
+        def fill(ctx, outs, *xs):
+            lead, res = flat([np.asarray(x) for x in xs])
+            for buf, o, s in zip(outs, res, specs):
+                np.asarray(buf)[...] = np.asarray(o, dtype=s.dtype).reshape(*lead, *s.shape)
+
+        return tuple(_buffer_callback(fill, specs, vmap_method="broadcast_all")(*args))
+
+    def call(*xs):
+        lead, res = flat(xs)
         return tuple(
             np.array(o, dtype=s.dtype, copy=True).reshape(*lead, *s.shape)
-            for o, s in zip(outs, specs)
+            for o, s in zip(res, specs)
         )
 
     return jax.pure_callback(call, specs, *args, vmap_method="broadcast_all")
+
+
+#: Environment variable: ``1`` makes :func:`batched_callback` use ``jax.pure_callback`` always.
+PURE_CALLBACK_ENV = "PE_JAX_PURE_CALLBACK"
+
+try:  # an experimental JAX API (jax >= 0.6); without it every call is a pure_callback
+    from jax.experimental.buffer_callback import buffer_callback as _buffer_callback
+except ImportError:  # pragma: no cover - older JAX
+    _buffer_callback = None
+
+
+def _in_place_callbacks() -> bool:
+    """Whether :func:`batched_callback` writes into XLA's buffers (see there)."""
+    return (
+        _buffer_callback is not None
+        and os.environ.get(PURE_CALLBACK_ENV) != "1"
+        and jax.default_backend() == "cpu"
+    )
 
 
 def live_rows(b: int, live: np.ndarray | None) -> np.ndarray:

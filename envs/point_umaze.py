@@ -71,8 +71,8 @@ build the task of any spec, :class:`PointUMaze` / :class:`PointUMazeC` are those
 
 Physics backends (``envs.make("PointUMaze-v1", physics=...)``): ``"mjx"`` is the MJX port
 (:class:`PointUMaze`); ``"c"`` (:class:`PointUMazeC`) runs the whole step on the MuJoCo C
-engine and NumPy in float64 from inside ``jit`` (one batched ``jax.pure_callback``,
-:mod:`envs.mujoco_c`), the same computation as the reference loop of
+engine and NumPy in float64 from inside ``jit`` (one batched host callback,
+:func:`envs.mujoco_c.batched_callback`), the same computation as the reference loop of
 ``benchmarks/reference_loops.py``; ``"auto"`` (default) is C on the CPU, MJX on accelerators.
 
 Parity with the recording (``tests/data/point_umaze_v1.npz``, measured in
@@ -741,7 +741,7 @@ class PointMazeC(PointMaze):
 
     The whole step (kinematic update, velocity clip, ``mj_step`` with RK4, manual collision)
     runs on the host in float64 for the whole batch, through one batched
-    ``jax.pure_callback`` (:mod:`envs.mujoco_c`); ``state.pipeline_state`` is a
+    host callback (:func:`envs.mujoco_c.batched_callback`); ``state.pipeline_state`` is a
     :class:`envs.mujoco_c.CData`. The collision is the vectorised float64 twin of
     :func:`detect_crossing` (:func:`np_resolve_collision`). Solver caps default to MuJoCo's
     own (100, 50), those of mujoco-maze.

@@ -14,6 +14,7 @@ def test_c_step_cost_reports_every_row(capsys):
         "host function in jit",
         "identity callback in jit",
         "host function alone",
+        "MuJoCo set/step/get alone",
         "collision",
         "collision without prefilter",
     }
