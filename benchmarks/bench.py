@@ -64,13 +64,6 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip()
 
 
-def _cpu_name() -> str:
-    """:func:`experiments.results.cpu_model`."""
-    from experiments.results import cpu_model
-
-    return cpu_model()
-
-
 def _source_digest() -> str:
     """:func:`experiments.results.source_digest` of this checkout ("unknown" where unreadable)."""
     from experiments.results import source_digest
@@ -86,6 +79,8 @@ def metadata(argv: Sequence[str], quick: bool) -> dict:
     import os
 
     import jax
+
+    from experiments.results import cpu_model
 
     devices = jax.devices()
     status = _git("status", "--porcelain", "--untracked-files=no")
@@ -103,7 +98,7 @@ def metadata(argv: Sequence[str], quick: bool) -> dict:
         "device_count": len(devices),
         "process_count": jax.process_count(),
         "host": platform.node(),
-        "cpu": _cpu_name(),
+        "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
     }
 
@@ -112,10 +107,12 @@ def device_name() -> str:
     """``"<n>× <kind>"`` of the local devices, e.g. ``"1× NVIDIA H100 80GB HBM3"``."""
     import jax
 
+    from experiments.results import cpu_model
+
     devs = jax.local_devices()
     kind = devs[0].device_kind
     if devs[0].platform == "cpu":
-        kind = f"CPU ({_cpu_name()})"
+        kind = f"CPU ({cpu_model()})"
     return f"{len(devs)}× {kind}"
 
 

@@ -62,33 +62,46 @@ def measure(task_name: str, copies: int, steps: int, repeats: int) -> dict[str, 
     actions = jnp.asarray(actions)
 
     host = task._host_step
-    seen: list[tuple[np.ndarray, np.ndarray]] = []
     spent = [0.0]
+    seen: list[tuple[np.ndarray, np.ndarray]] = []  # the states the host steps saw
+    pairs: list[tuple[np.ndarray, np.ndarray]] = []  # a point maze's collision tests' positions
+    resolve = point_umaze.np_resolve_collision
 
-    def timed(bits, action, *rest):
-        seen.append((np.array(bits), np.array(action)))
+    def timed(*args):
         t = time.perf_counter()
-        out = host(bits, action, *rest)
+        out = host(*args)
         spent[0] += time.perf_counter() - t
         return out
+
+    def record_step(bits, action, *rest):
+        seen.append((np.array(bits), np.array(action)))
+        return host(bits, action, *rest)
+
+    def record_collision(old, new, *rest):
+        pairs.append((np.array(old), np.array(new)))
+        return resolve(old, new, *rest)
+
+    # the compiled scan calls the function the step was traced with: it dispatches to ``hook``
+    hook = [timed]
+    task._host_step = lambda *args: hook[0](*args)
 
     @jax.jit
     def scan(s, a):
         return jax.lax.scan(lambda c, x: (jax.vmap(task.step)(c, x), None), s, a)[0]
 
-    task._host_step = timed
     try:
         jax.block_until_ready(scan(state, actions))  # compile
         walls, hosts = [], []
         for _ in range(repeats):
-            seen.clear()
             spent[0] = 0.0
             t = time.perf_counter()
             jax.block_until_ready(scan(state, actions))
             walls.append(time.perf_counter() - t)
             hosts.append(spent[0])
+        hook[0], point_umaze.np_resolve_collision = record_step, record_collision
+        jax.block_until_ready(scan(state, actions))  # one more, untimed, to record
     finally:
-        task._host_step = host
+        task._host_step, point_umaze.np_resolve_collision = host, resolve
     specs = task._specs()
 
     def identity(bits, action, *rest):
@@ -120,30 +133,17 @@ def measure(task_name: str, copies: int, steps: int, repeats: int) -> dict[str, 
 
         eng, m, spec = task.engine, task.mj_model, mujoco_c.STATE_SPEC
         states = [mujoco_c.from_bits(b) for b, _ in seen]
-
         out = np.empty(eng.nstate)
 
         def engine_only():
             with eng.datas(copies) as datas:
-                for rows in states:
-                    for r, d in zip(rows, datas):
+                for batch in states:
+                    for r, d in zip(batch, datas):
                         mujoco.mj_setState(m, d, r, spec)
                         mujoco.mj_step(m, d)
                         mujoco.mj_getState(m, d, out, spec)
 
         rows["MuJoCo set/step/get alone"] = _best(engine_only, repeats) * per
-        pairs = []  # the collision test's (old, new) positions in one more scan
-        resolve = point_umaze.np_resolve_collision
-
-        def record(old, new, *rest):
-            pairs.append((np.array(old), np.array(new)))
-            return resolve(old, new, *rest)
-
-        point_umaze.np_resolve_collision = record
-        try:
-            jax.block_until_ready(scan(state, actions))
-        finally:
-            point_umaze.np_resolve_collision = resolve
         segs, boxes = task._segments64, task._boxes64
         per_call = 1e6 / max(len(pairs), 1)
         rows["collision"] = per_call * _best(

@@ -49,6 +49,7 @@ from experiments import results as RS
 from experiments import runner as RU
 from experiments import sweep as S
 from experiments.diagnose import parse_set
+from pe_jax.config_deep import DeepConfig
 
 
 def time_arm(
@@ -88,7 +89,7 @@ def time_arm(
     if physics is not None:
         extra["task_options"] = (("physics", physics),)
     configs = [S.default_make_config(spec.task, **{**ov, **extra}) for ov in spec.overrides]
-    deep = hasattr(configs[0], "n_batches")  # a DeepConfig: gradient steps to count
+    deep = isinstance(configs[0], DeepConfig)  # gradient steps to count
     if breakdown and not deep:
         raise SystemExit(f"--breakdown splits a deep arm's interval; {spec.name} is tabular")
     num_evals = int(configs[0].num_evals)

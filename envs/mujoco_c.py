@@ -202,8 +202,9 @@ def batched_callback(
 
     Where JAX's default backend is the CPU the call is a ``buffer_callback``
     (``jax.experimental.buffer_callback``): the host function reads XLA's input buffers in
-    place and its results are written into the output buffers, about 4 µs a call against
-    about 55 µs for ``jax.pure_callback`` (``benchmarks.c_step_cost``). Elsewhere (a GPU
+    place and its results are written into the output buffers: with an identity host
+    function, a PointUMaze step in a jitted scan costs about 10 µs against about 85 µs through
+    ``jax.pure_callback`` (``benchmarks.c_step_cost``). Elsewhere (a GPU
     backend, whose buffers are device memory) it is a ``jax.pure_callback``. Both give the same
     values. ``PE_JAX_PURE_CALLBACK=1`` forces the second.
     """

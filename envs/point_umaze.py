@@ -937,17 +937,17 @@ def np_resolve_collision(
     others it would find no crossing, so their result is ``new`` either way. ``boxes``:
     :func:`segment_boxes` of ``segments``, computed here when not given.
     """
-    out = np.array(new, dtype=np.float64, copy=True)
     boxes = segment_boxes(segments) if boxes is None else boxes
     if boxes is None:
-        return np_resolve_collision_rows(old, out, segments)
+        return np_resolve_collision_rows(old, new, segments)
     lo, hi = boxes
-    mlo, mhi = np.minimum(old, out), np.maximum(old, out)  # (B, 2)
+    mlo, mhi = np.minimum(old, new), np.maximum(old, new)  # (B, 2)
     meet = (mlo[:, 0:1] <= hi[:, 0]) & (mhi[:, 0:1] >= lo[:, 0])
     meet &= (mlo[:, 1:2] <= hi[:, 1]) & (mhi[:, 1:2] >= lo[:, 1])
     k = np.flatnonzero(meet.any(axis=1))
-    if len(k) == len(out):
-        return np_resolve_collision_rows(old, out, segments)
+    if len(k) == len(new):
+        return np_resolve_collision_rows(old, new, segments)
+    out = np.array(new, dtype=np.float64, copy=True)
     if len(k):
         out[k] = np_resolve_collision_rows(old[k], out[k], segments)
     return out

@@ -132,9 +132,9 @@ FETCH_OVERRIDES = dict(total_steps=2000, eval_every=1000, eval_goal_set=False)
 def test_warp_physics_learning_curves_match_c():
     """8 seeds of FetchReach on MJX-Warp and on MuJoCo's C engine: coverage, entropy and task
     success agree per evaluation (needs warp-lang; on a CPU its CPU build, some minutes)."""
-    import importlib.util
+    from envs.mujoco_c import warp_installed
 
-    if importlib.util.find_spec("warp") is None:
+    if not warp_installed():
         pytest.skip("needs the warp-lang package")
     warp = curves("warp", "FetchReach-v4", **FETCH_OVERRIDES)
     c = curves("c", "FetchReach-v4", **FETCH_OVERRIDES)

@@ -49,10 +49,10 @@ def build(out: Path, archs: list[int], copies: int) -> dict:
     state = jax.jit(jax.vmap(task.step))(state, jnp.zeros((copies, task.action_size)))
     jax.block_until_ready(state.obs)
     traced = time.perf_counter() - t0
-    compiled, skipped = 0, []
+    compiled = helpers = 0
     for module in list(context.user_modules.values()):
         if not any(not k.is_generic or k.overloads for k in module.kernels.values()):
-            skipped.append(module.name)  # helpers only (no kernel of their own)
+            helpers += 1  # functions only, no kernel of their own
             continue
         for use_ptx in (True, False):
             wp.compile_aot_module(module, arch=archs, use_ptx=use_ptx)
@@ -67,7 +67,7 @@ def build(out: Path, archs: list[int], copies: int) -> dict:
             shutil.copy2(f, target)
             files += 1
     shutil.rmtree(scratch, ignore_errors=True)
-    return dict(modules=compiled, helpers=len(skipped), files=files, version=version,
+    return dict(modules=compiled, helpers=helpers, files=files, version=version,
                 trace_s=round(traced, 1), total_s=round(time.perf_counter() - t0, 1))  # fmt: skip
 
 
@@ -86,9 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     archs = a.arch or [90]
     if any(x < 50 for x in archs) or a.copies < 1:
         p.error("--arch must name a CUDA architecture (e.g. 90) and --copies be >= 1")
-    import importlib.util
+    from envs.mujoco_c import warp_installed
 
-    if importlib.util.find_spec("warp") is None:
+    if not warp_installed():
         print("warp_cache: warp-lang is not installed", file=sys.stderr)
         return 2
     print(build(a.out, archs, a.copies))
