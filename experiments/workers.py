@@ -11,7 +11,12 @@ Results, checkpoints and resuming are those of a single sweep; a worker's arm is
 it would be alone on those cores (bitwise for the gridworld arms).
 
 With ``--device gpu`` one worker, the *GPU worker*, runs the deep arms that have MJX-Warp on
-the GPU (several processes on one GPU do not run faster than one after another). The deep arms
+the GPU: several processes on one GPU take turns on it (time-slicing), so that two processes
+run no faster than one after another. Where NVIDIA's Multi-Process Service is installed
+(:data:`MPS_CONTROL` on ``PATH``), ``--mps`` (auto by default) instead gives each such arm a
+GPU worker of its own and starts an MPS daemon for them (:func:`mps_daemon`), through which
+their kernels run on the GPU at the same time: each arm's step is a chain of small kernels
+bound by launch latency, so arms side by side cost about one. The deep arms
 without it (the point mazes: on MJX's JAX implementation a GPU ran a PointUMaze arm at about
 half the speed of a 2-core CPU) run on the host's MuJoCo C engine, cut into seed parts
 (``--shard``), one worker per part, and the remaining workers run the gridworld arms on the host
@@ -24,18 +29,22 @@ prints every worker's lines prefixed with ``[worker i]``, and passes Ctrl-C or S
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any, NamedTuple
 
 #: Options of the parent's command line that a worker does not get (with whether each takes a
 #: value): the worker count itself, and the selection of tasks, which each worker gets anew.
-_PARENT_ONLY = {"--workers": True, "--tasks": True, "--no-figures": False}
+_PARENT_ONLY = {"--workers": True, "--tasks": True, "--no-figures": False, "--mps": True}
 
 
 #: Set in a worker's environment (to its index): a worker does not record the sweep call.
@@ -50,6 +59,71 @@ class Worker(NamedTuple):
     cpus: list[int]
     platforms: str
     role: str
+
+
+#: NVIDIA's control program of the Multi-Process Service (MPS), part of the driver's utilities.
+MPS_CONTROL = "nvidia-cuda-mps-control"
+
+#: What :func:`mps_daemon` sets in this process's environment for the workers it starts.
+MPS_ENV = ("CUDA_MPS_PIPE_DIRECTORY", "CUDA_MPS_LOG_DIRECTORY")
+
+
+def mps_control() -> str | None:
+    """The path of :data:`MPS_CONTROL` on ``PATH``, or ``None`` where MPS is not installed."""
+    return shutil.which(MPS_CONTROL)
+
+
+@contextlib.contextmanager
+def mps_daemon(log: Callable[[str], None], timeout_s: float = 30.0) -> Iterator[bool]:
+    """An NVIDIA MPS control daemon of its own while the block runs; yields whether it started.
+
+    Its pipe and log folders are a fresh temporary folder (a private daemon: one that another
+    program runs is not touched), set in this process's environment (:data:`MPS_ENV`) so that
+    the processes started in the block connect to it. On leaving, also on an exception, the
+    daemon is told to quit, the environment restored and the folder removed. Where it does not
+    start (no :data:`MPS_CONTROL`, or it fails), the reason is logged and nothing is changed.
+    """
+    ctl = mps_control()
+    if ctl is None:
+        log(f"[workers] {MPS_CONTROL} not found: no MPS daemon")
+        yield False
+        return
+    folder = Path(tempfile.mkdtemp(prefix="pe_jax_mps_"))
+    env = {MPS_ENV[0]: str(folder / "pipe"), MPS_ENV[1]: str(folder / "log")}
+    for d in env.values():
+        Path(d).mkdir()
+    run_env = dict(os.environ, **env)
+    try:
+        done = subprocess.run([ctl, "-d"], env=run_env, capture_output=True, text=True,
+                              timeout=timeout_s)  # fmt: skip
+        ok, why = done.returncode == 0, (done.stdout + done.stderr).strip()
+    except (OSError, subprocess.TimeoutExpired) as e:
+        ok, why = False, str(e)
+    if not ok:
+        log(f"[workers] the MPS daemon did not start ({why or 'no reason given'})")
+        shutil.rmtree(folder, ignore_errors=True)
+        yield False
+        return
+    before = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    log(
+        f"[workers] MPS daemon started ({env[MPS_ENV[0]]}): the GPU workers' kernels run "
+        "side by side"
+    )
+    try:
+        yield True
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        try:
+            subprocess.run([ctl], input="quit\n", env=run_env, capture_output=True, text=True,
+                           timeout=timeout_s)  # fmt: skip
+        except (OSError, subprocess.TimeoutExpired) as e:  # pragma: no cover - a stuck daemon
+            log(f"[workers] the MPS daemon did not quit ({e})")
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def default_backend(timeout_s: float = 120.0) -> str | None:
@@ -124,6 +198,7 @@ def plan_workers(
     *,
     host_arms: Sequence[tuple[str, str]] = (),
     parts: int = 1,
+    gpu_arms: Sequence[tuple[str, str]] = (),
 ) -> list[Worker]:
     """The workers of ``--workers n`` for the parent's ``argv``, given the selected arms' deep
     and gridworld tasks.
@@ -132,7 +207,9 @@ def plan_workers(
     ``--no-figures`` and ``--tasks`` of the tasks it may take. Without ``device == "gpu"``
     every worker takes every task (those of ``host_arms`` among them). With ``"gpu"``:
 
-    - worker 0, the GPU worker (``JAX_PLATFORMS=cuda,cpu``), takes ``deep_tasks``;
+    - worker 0, the GPU worker (``JAX_PLATFORMS=cuda,cpu``), takes ``deep_tasks``; with
+      ``gpu_arms`` (``(task, arm)`` pairs of those tasks, for an MPS daemon), each pair gets a
+      GPU worker of its own instead (``--tasks T --arms A --fuse-arms off``);
     - ``host_arms``, the ``(task, arm)`` deep arms that run faster on the host's MuJoCo C engine
       than on the GPU, are cut into seed parts (``--tasks T --arms A --shard k/p``, ``p <=
       parts``), one host worker per part of an arm, after one host worker is kept for the
@@ -156,7 +233,10 @@ def plan_workers(
         return [Worker([*base, "--tasks", ",".join(every)], g, platforms, role)
                 for g in split_cpus(cpus, n)]  # fmt: skip
     plan: list[tuple[list[str], str, str]] = []  # (argv, platforms, role)
-    if deep_tasks:
+    if gpu_arms:
+        plan += [([*base, "--tasks", task, "--arms", arm, "--fuse-arms", "off"], "cuda,cpu", "gpu")
+                 for task, arm in gpu_arms]  # fmt: skip
+    elif deep_tasks:
         plan.append(([*base, "--tasks", ",".join(deep_tasks)], "cuda,cpu", "gpu"))
     host = n - len(plan)
     if not host_arms and not tabular_tasks:

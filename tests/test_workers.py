@@ -101,6 +101,122 @@ def test_plan_on_a_gpu_machine_cuts_the_host_deep_arms_into_seed_parts():
     assert all(w.argv[-1] == "FetchReach-v4,PointUMaze-v1,G1" for w in cpu)
 
 
+def test_plan_with_mps_gives_each_gpu_arm_a_worker_of_its_own():
+    argv = ["--device", "gpu", "--workers", "14", "--mps", "auto", "--fuse-arms", "auto"]
+    pu = [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
+    fr = [("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off")]
+    plan = W.plan_workers(argv, 14, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
+                          host_arms=pu, parts=10, gpu_arms=fr)  # fmt: skip
+    assert [w.role for w in plan] == ["gpu"] * 2 + ["cpu"] * 12
+    assert [w.cpus for w in plan[:2]] == [[0, 1], [2, 3]] and all(
+        len(w.cpus) == 1 for w in plan[2:]
+    )
+    assert all(w.platforms == "cuda,cpu" for w in plan[:2])
+    base = ["--device", "gpu", "--fuse-arms", "auto", "--no-figures", "--tasks", "FetchReach-v4"]
+    assert [w.argv for w in plan[:2]] == [[*base, "--arms", a, "--fuse-arms", "off"]
+                                          for a in ("pe_on", "pe_off")]  # fmt: skip
+    # the 12 host workers: one for the gridworld arms kept, 5 parts of each point-maze arm
+    assert [w.argv[-1] for w in plan[2:12]] == [f"{k}/5" for k in range(5)] * 2
+    assert plan[12].argv[-1] == "G1" and plan[13].argv[-1] == "G1"
+    assert not any("--mps" in w.argv for w in plan)  # the parent's option
+
+
+def _fake_mps_control(tmp_path: Path, monkeypatch, rc: int = 0) -> Path:
+    """A stand-in for nvidia-cuda-mps-control on PATH that logs its calls to the returned
+    file: ``start PIPE`` for ``-d``, ``COMMAND PIPE`` for a command read from stdin."""
+    bin_dir, calls = tmp_path / "bin", tmp_path / "calls.txt"
+    bin_dir.mkdir()
+    fake = bin_dir / W.MPS_CONTROL
+    fake.write_text(
+        "#!/bin/sh\n"
+        f'if [ "$1" = "-d" ]; then echo "start $CUDA_MPS_PIPE_DIRECTORY" >> {calls}; '
+        f'[ -d "$CUDA_MPS_PIPE_DIRECTORY" ] || exit 5; echo "refused" >&2; exit {rc}; fi\n'
+        f'read cmd; echo "$cmd $CUDA_MPS_PIPE_DIRECTORY" >> {calls}\n'
+    )
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    for k in W.MPS_ENV:
+        monkeypatch.delenv(k, raising=False)
+    return calls
+
+
+def test_mps_daemon_starts_its_own_daemon_and_quits_it(tmp_path, monkeypatch):
+    calls = _fake_mps_control(tmp_path, monkeypatch)
+    lines: list[str] = []
+    with W.mps_daemon(lines.append) as started:
+        assert started is True
+        pipe = os.environ["CUDA_MPS_PIPE_DIRECTORY"]
+        assert Path(pipe).is_dir() and Path(os.environ["CUDA_MPS_LOG_DIRECTORY"]).is_dir()
+        assert calls.read_text().split() == ["start", pipe]
+    assert calls.read_text().splitlines() == [f"start {pipe}", f"quit {pipe}"]
+    assert not any(k in os.environ for k in W.MPS_ENV) and not Path(pipe).exists()
+    assert "MPS daemon started" in lines[0]
+    # quit also when the block raises
+    with pytest.raises(RuntimeError, match="boom"), W.mps_daemon(lines.append):
+        raise RuntimeError("boom")
+    assert calls.read_text().splitlines()[-1].startswith("quit ")
+    assert not any(k in os.environ for k in W.MPS_ENV)
+
+
+def test_mps_daemon_that_fails_to_start_changes_nothing(tmp_path, monkeypatch):
+    calls = _fake_mps_control(tmp_path, monkeypatch, rc=1)
+    lines: list[str] = []
+    with W.mps_daemon(lines.append) as started:
+        assert started is False and not any(k in os.environ for k in W.MPS_ENV)
+    assert len(calls.read_text().splitlines()) == 1  # started once, never told to quit
+    assert "did not start (refused)" in lines[-1]
+    monkeypatch.setattr(W, "mps_control", lambda: None)
+    with W.mps_daemon(lines.append) as started:
+        assert started is False
+    assert "not found" in lines[-1]
+
+
+def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_path, monkeypatch):
+    from experiments import checkpoint as C
+
+    arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
+    fr = [("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off")]
+    monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
+    gpu = ["FetchReach-v4"]
+    assert S.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == fr
+    assert S.mps_arms(arms, tmp_path, "gpu", "off", gpu) == []
+    assert S.mps_arms(arms, tmp_path, None, "auto", gpu) == []
+    assert S.mps_arms(arms, tmp_path, "gpu", "auto", []) == []  # nothing on the GPU
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    from envs import mujoco_c
+
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    runs = min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
+    # two GPU workers of two CPUs each: two CPUs fewer
+    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == min(14, 2 + 2 * runs + 6)
+    # a fused checkpoint of the pair is resumed by one fused program
+    fr_arms = [a for a in arms if a.task == "FetchReach-v4"]
+    ckpt = C.path_for(S.fused_spec(fr_arms).path(tmp_path))
+    ckpt.parent.mkdir(parents=True)
+    ckpt.write_bytes(b"")
+    assert S.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []
+    ckpt.unlink()
+    # one GPU arm left: nothing to run beside it
+    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a is fr_arms[0])
+    assert S.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []
+    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: False)
+    monkeypatch.setattr(W, "mps_control", lambda: None)
+    assert S.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []  # auto: not installed
+    assert S.mps_arms(arms, tmp_path, "gpu", "on", gpu) == fr  # on: the sweep refuses (below)
+
+
+def test_mps_on_without_the_control_program_is_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(W, "mps_control", lambda: None)
+    monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])
+    argv = ["--smoke", "--only", "go_phase", "--device", "gpu", "--workers", "2", "--mps", "on",
+            "--out", str(tmp_path), "--no-figures", "--no-progress"]  # fmt: skip
+    assert S.main(argv) == S.EXIT_USAGE
+    assert "--mps on needs NVIDIA's nvidia-cuda-mps-control" in capsys.readouterr().out
+    assert not list(tmp_path.rglob("*.npz"))
+    with pytest.raises(SystemExit):
+        S.parse_args(["--mps", "sometimes"])
+
+
 def test_placement_puts_the_tasks_with_warp_on_the_gpu(monkeypatch):
     from envs import mujoco_c
 

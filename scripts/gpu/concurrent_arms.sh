@@ -17,15 +17,18 @@ OUT=${OUT:-$ROOT/.gpu/out}; mkdir -p "$OUT"
 export PYTHONPATH="$ROOT:$ROOT/.gpu/site" PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 export JAX_PLATFORMS=cuda,cpu JAX_COMPILATION_CACHE_DIR="$ROOT/.gpu/jax-cache"
 export WARP_CACHE_PATH="$ROOT/.gpu/site/warp-cache"
+pids=()
 if [ "${MPS:-0}" = 1 ]; then
   command -v nvidia-cuda-mps-control > /dev/null || { echo "MPS=1: nvidia-cuda-mps-control not found"; exit 3; }
   export CUDA_MPS_PIPE_DIRECTORY="$ROOT/.gpu/mps/pipe" CUDA_MPS_LOG_DIRECTORY="$ROOT/.gpu/mps/log"
   mkdir -p "$CUDA_MPS_PIPE_DIRECTORY" "$CUDA_MPS_LOG_DIRECTORY"
   nvidia-cuda-mps-control -d || { echo "MPS daemon did not start"; exit 3; }
-  trap 'echo quit | nvidia-cuda-mps-control' EXIT
+  # also when stopped (`timeout`, Ctrl-C): the EXIT trap runs only on a normal exit
+  trap 'kill ${pids[*]} 2> /dev/null; echo quit | nvidia-cuda-mps-control' EXIT
+  trap 'exit 143' TERM INT
   echo "MPS daemon started"
 fi
-pids=(); k=0
+k=0
 for arm in "$@"; do
   taskset -c $((2 * k)),$((2 * k + 1)) python -m benchmarks.time_arm --figure go_phase \
     --task FetchReach-v4 --arm "$arm" --seeds "$seeds" --chunks 3 > "$OUT/concurrent-$tag-$k.log" 2>&1 &
