@@ -60,7 +60,6 @@ set to ``(0.4049, 0.48, 0)``, mocap welds reset, the mocap placed at
 # ruff: noqa: E402  (mujoco.mjx is imported after envs.mjx_import silences its Warp notices)
 from __future__ import annotations
 
-import dataclasses
 import os
 from typing import Any
 
@@ -83,7 +82,14 @@ from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
 from envs.mjx_warp import VELOCITIES as WARP_VELOCITIES
-from envs.mjx_warp import WarpData, multi_step, over_copies
+from envs.mjx_warp import (  # noqa: F401  (contact_pairs, warp_buffer_sizes: re-exported)
+    WarpData,
+    batch_data,
+    contact_pairs,
+    multi_step,
+    over_copies,
+    warp_buffer_sizes,
+)
 
 # --- reference constants (gymnasium_robotics/envs/fetch/reach.py, fetch_env.py) ----------
 N_SUBSTEPS = 20
@@ -109,114 +115,6 @@ CONTACT_CHOICES = ("reduced", "none", "all")
 WARP_CALLS = ("substep", "step")
 BASE_SPHERE_RADIUS = 0.01
 EVAL_GRID = 5
-
-
-# --- MJX-Warp: buffer sizes and the per-copy state -------------------------------------------
-# Most contacts one geom pair gets from MuJoCo-Warp's primitive colliders (the contacts each
-# function of ``collision_primitive._PRIMITIVE_COLLISIONS`` writes), by sorted geom types.
-_G = mujoco.mjtGeom
-_PAIR_CONTACTS = {
-    (int(a), int(b)): n
-    for (a, b), n in {
-        (_G.mjGEOM_PLANE, _G.mjGEOM_SPHERE): 1,
-        (_G.mjGEOM_PLANE, _G.mjGEOM_CAPSULE): 2,
-        (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID): 1,
-        (_G.mjGEOM_PLANE, _G.mjGEOM_CYLINDER): 4,
-        (_G.mjGEOM_PLANE, _G.mjGEOM_BOX): 8,
-        (_G.mjGEOM_PLANE, _G.mjGEOM_MESH): 4,
-        (_G.mjGEOM_SPHERE, _G.mjGEOM_SPHERE): 1,
-        (_G.mjGEOM_SPHERE, _G.mjGEOM_CAPSULE): 1,
-        (_G.mjGEOM_SPHERE, _G.mjGEOM_CYLINDER): 1,
-        (_G.mjGEOM_SPHERE, _G.mjGEOM_BOX): 1,
-        (_G.mjGEOM_CAPSULE, _G.mjGEOM_CAPSULE): 2,
-        (_G.mjGEOM_CAPSULE, _G.mjGEOM_BOX): 2,
-        (_G.mjGEOM_BOX, _G.mjGEOM_BOX): 8,
-    }.items()
-}
-# Other pairs of these types go through convex collision (GJK/EPA): one contact, up to four
-# with multi-point convex collision (``multicontact``; on unless mjDSBL_MULTICCD).
-_CONVEX = {
-    int(g)
-    for g in (
-        _G.mjGEOM_SPHERE,
-        _G.mjGEOM_CAPSULE,
-        _G.mjGEOM_ELLIPSOID,
-        _G.mjGEOM_CYLINDER,
-        _G.mjGEOM_BOX,
-        _G.mjGEOM_MESH,
-    )
-}
-
-
-def contact_pairs(model: mujoco.MjModel) -> list[tuple[int, int]]:
-    """The geom pairs ``(g1, g2)``, ``g1 < g2``, that collision detection tests.
-
-    MuJoCo's filter as MuJoCo-Warp applies it (``io.put_model``): ``contype``/``conaffinity``
-    bits that match, geoms on different weld bodies that are not both without dofs, not
-    parent and child (unless ``mjDSBL_FILTERPARENT``), bodies not excluded; and every
-    explicit ``<pair>``. None when contacts or constraints are disabled.
-    """
-    dsbl = mujoco.mjtDisableBit
-    if model.opt.disableflags & (int(dsbl.mjDSBL_CONTACT) | int(dsbl.mjDSBL_CONSTRAINT)):
-        return []
-    g1, g2 = np.triu_indices(model.ngeom, k=1)
-    b1, b2 = model.geom_bodyid[g1], model.geom_bodyid[g2]
-    w1, w2 = model.body_weldid[b1], model.body_weldid[b2]
-    p1, p2 = model.body_weldid[model.body_parentid[w1]], model.body_weldid[model.body_parentid[w2]]
-    filterparent = not model.opt.disableflags & int(dsbl.mjDSBL_FILTERPARENT)
-    bits = (model.geom_contype[g1] & model.geom_conaffinity[g2]) | (
-        model.geom_contype[g2] & model.geom_conaffinity[g1]
-    )
-    keep = (
-        (bits != 0)
-        & (w1 != w2)
-        & ~((model.body_dofnum[w1] == 0) & (model.body_dofnum[w2] == 0))
-        & ~(filterparent & (w1 != 0) & (w2 != 0) & ((w1 == p2) | (w2 == p1)))
-        & ~np.isin((b1 << 16) + b2, model.exclude_signature)
-    )
-    pairs = {(int(a), int(b)) for a, b in zip(g1[keep], g2[keep])}
-    pairs |= {(min(a, b), max(a, b)) for a, b in zip(model.pair_geom1, model.pair_geom2)}
-    return sorted((int(a), int(b)) for a, b in pairs)
-
-
-def warp_buffer_sizes(model: mujoco.MjModel) -> tuple[int, int]:
-    """``(contacts, constraint rows)``: the most one copy of ``model`` can have in MuJoCo-Warp.
-
-    MuJoCo-Warp allocates its buffers ahead: ``naconmax`` contacts for all copies of a batch
-    together (``mjx.put_data(naconmax=...)``) and ``njmax`` constraint rows for each copy
-    (``njmax=``); what does not fit is dropped (an overflow notice), and the physics is wrong.
-    The bound: each pair of :func:`contact_pairs` at the most contacts its collider writes
-    (box–box 8, plane–box 8, plane–sphere 1, ...; other convex pairs 4, or 1 with
-    ``mjDSBL_MULTICCD``; height fields and SDFs ``mjMAXCONPAIR``), and the rows of every
-    equality (connect 3, weld 6, the others 1), limited joint or tendon, dof or tendon with
-    friction loss, and of those contacts (pyramidal cone ``2 (condim - 1)``, 1 for condim 1;
-    elliptic ``condim``; the pair's ``condim`` the larger of its geoms', or the ``<pair>``'s).
-    """
-    multiccd = not model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
-    pyramidal = int(model.opt.cone) == int(mujoco.mjtCone.mjCONE_PYRAMIDAL)
-    pair_dim = {
-        (min(int(a), int(b)), max(int(a), int(b))): int(d)
-        for a, b, d in zip(model.pair_geom1, model.pair_geom2, model.pair_dim)
-    }
-    ncon = rows = 0
-    for g1, g2 in contact_pairs(model):
-        types = tuple(sorted((int(model.geom_type[g1]), int(model.geom_type[g2]))))
-        if types in _PAIR_CONTACTS:
-            n = _PAIR_CONTACTS[types]
-        elif types[0] in _CONVEX and types[1] in _CONVEX:
-            n = 4 if multiccd else 1
-        else:
-            n = int(mujoco.mjMAXCONPAIR)
-        dim = pair_dim.get((g1, g2), max(int(model.geom_condim[g1]), int(model.geom_condim[g2])))
-        ncon += n
-        rows += n * (max(1, 2 * (dim - 1)) if pyramidal else dim)
-    if model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
-        return ncon, 0
-    eq_rows = {int(mujoco.mjtEq.mjEQ_CONNECT): 3, int(mujoco.mjtEq.mjEQ_WELD): 6}
-    rows += sum(eq_rows.get(int(t), 1) for t in model.eq_type)
-    rows += int(np.sum(model.jnt_limited)) + int(np.sum(model.tendon_limited))
-    rows += int(np.sum(model.dof_frictionloss > 0)) + int(np.sum(model.tendon_frictionloss > 0))
-    return ncon, rows
 
 
 def reference_xml_path() -> str:
@@ -578,6 +476,7 @@ class FetchReach(Env):
         choice, so MuJoCo-Warp's notices that a cap was reached are turned off; its overflow
         notices stay on.
         """
+        mujoco_c.require_warp("FetchReach-v4")
         from mujoco.mjx.third_party.mujoco_warp import OverflowType
 
         model = mjx.put_model(self.mj_model, impl="warp")
@@ -602,21 +501,8 @@ class FetchReach(Env):
         self._warp_kinematics = over_copies(self._warp_kinematics_batch)
 
     def warp_data(self, n: int) -> mjx.Data:
-        """MJX-Warp ``mjx.Data`` for a batch of ``n`` copies, unbatched: each copy's arrays
-        those of the start state, the shared contact buffers (``naconmax = n ·``
-        :attr:`warp_ncon`) empty, as ``mjx.put_data`` pads them (traced, no constants)."""
-        d = self._warp_data1
-        impl = d._impl
-        nacon = n * self.warp_ncon
-        fill = {"contact__efc_address": -1, "contact__type": 1}
-        new: dict[str, Any] = {"naconmax": nacon, "naccdmax": nacon}
-        for f in dataclasses.fields(impl):
-            x = getattr(impl, f.name)
-            if f.name.startswith("contact__") and x.shape[:1] == (impl.naconmax,):
-                new[f.name] = jnp.full((nacon, *x.shape[1:]), fill.get(f.name, 0), x.dtype)
-        new["nacon"] = jnp.zeros_like(impl.nacon)
-        new["ncollision"] = jnp.zeros_like(impl.ncollision)
-        return d.replace(_impl=impl.replace(**new))
+        """MJX-Warp ``mjx.Data`` for a batch of ``n`` copies (:func:`envs.mjx_warp.batch_data`)."""
+        return batch_data(self._warp_data1, n, self.warp_ncon)
 
     def _warp_step_batch(self, n: int, w: WarpData, action: jax.Array):
         """:meth:`step`'s physics for ``n`` copies (leading axis): ``(WarpData, obs)``."""

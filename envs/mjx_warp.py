@@ -1,5 +1,9 @@
-"""MJX-Warp plumbing of the tasks that run on it (FetchReach): per-copy state, one call for a
-batch, several physics steps in one call.
+"""MJX-Warp plumbing of the tasks that run on it (FetchReach, PointUMaze): buffer sizes,
+per-copy state, one call for a batch, several physics steps in one call.
+
+:func:`warp_buffer_sizes` bounds the contacts and constraint rows one copy of a model can need
+(:func:`contact_pairs`: the geom pairs collision detection tests); :func:`batch_data` builds a
+batch's ``mjx.Data`` with its shared contact buffers sized for the batch.
 
 MJX-Warp's ``mjx.Data`` holds buffers that every copy of a batch shares (the contacts, sized
 for the whole batch), so a task keeps each copy's physics state as a :class:`WarpData` and runs
@@ -32,6 +36,8 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from flax import struct
 
 from envs.mjx_import import import_mjx
@@ -39,6 +45,131 @@ from envs.mjx_import import import_mjx
 import_mjx()  # mujoco.mjx without its notice that Warp is absent
 
 from mujoco import mjx  # noqa: E402
+
+# --- buffer sizes ----------------------------------------------------------------------------
+# Most contacts one geom pair gets from MuJoCo-Warp's primitive colliders (the contacts each
+# function of ``collision_primitive._PRIMITIVE_COLLISIONS`` writes), by sorted geom types.
+_G = mujoco.mjtGeom
+_PAIR_CONTACTS = {
+    (int(a), int(b)): n
+    for (a, b), n in {
+        (_G.mjGEOM_PLANE, _G.mjGEOM_SPHERE): 1,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_CAPSULE): 2,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_ELLIPSOID): 1,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_CYLINDER): 4,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_BOX): 8,
+        (_G.mjGEOM_PLANE, _G.mjGEOM_MESH): 4,
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_SPHERE): 1,
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_CAPSULE): 1,
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_CYLINDER): 1,
+        (_G.mjGEOM_SPHERE, _G.mjGEOM_BOX): 1,
+        (_G.mjGEOM_CAPSULE, _G.mjGEOM_CAPSULE): 2,
+        (_G.mjGEOM_CAPSULE, _G.mjGEOM_BOX): 2,
+        (_G.mjGEOM_BOX, _G.mjGEOM_BOX): 8,
+    }.items()
+}
+# Other pairs of these types go through convex collision (GJK/EPA): one contact, up to four
+# with multi-point convex collision (``multicontact``; on unless mjDSBL_MULTICCD).
+_CONVEX = {
+    int(g)
+    for g in (
+        _G.mjGEOM_SPHERE,
+        _G.mjGEOM_CAPSULE,
+        _G.mjGEOM_ELLIPSOID,
+        _G.mjGEOM_CYLINDER,
+        _G.mjGEOM_BOX,
+        _G.mjGEOM_MESH,
+    )
+}
+
+
+def contact_pairs(model: mujoco.MjModel) -> list[tuple[int, int]]:
+    """The geom pairs ``(g1, g2)``, ``g1 < g2``, that collision detection tests.
+
+    MuJoCo's filter as MuJoCo-Warp applies it (``io.put_model``): ``contype``/``conaffinity``
+    bits that match, geoms on different weld bodies that are not both without dofs, not
+    parent and child (unless ``mjDSBL_FILTERPARENT``), bodies not excluded; and every
+    explicit ``<pair>``. None when contacts or constraints are disabled.
+    """
+    dsbl = mujoco.mjtDisableBit
+    if model.opt.disableflags & (int(dsbl.mjDSBL_CONTACT) | int(dsbl.mjDSBL_CONSTRAINT)):
+        return []
+    g1, g2 = np.triu_indices(model.ngeom, k=1)
+    b1, b2 = model.geom_bodyid[g1], model.geom_bodyid[g2]
+    w1, w2 = model.body_weldid[b1], model.body_weldid[b2]
+    p1, p2 = model.body_weldid[model.body_parentid[w1]], model.body_weldid[model.body_parentid[w2]]
+    filterparent = not model.opt.disableflags & int(dsbl.mjDSBL_FILTERPARENT)
+    bits = (model.geom_contype[g1] & model.geom_conaffinity[g2]) | (
+        model.geom_contype[g2] & model.geom_conaffinity[g1]
+    )
+    keep = (
+        (bits != 0)
+        & (w1 != w2)
+        & ~((model.body_dofnum[w1] == 0) & (model.body_dofnum[w2] == 0))
+        & ~(filterparent & (w1 != 0) & (w2 != 0) & ((w1 == p2) | (w2 == p1)))
+        & ~np.isin((b1 << 16) + b2, model.exclude_signature)
+    )
+    pairs = {(int(a), int(b)) for a, b in zip(g1[keep], g2[keep])}
+    pairs |= {(min(a, b), max(a, b)) for a, b in zip(model.pair_geom1, model.pair_geom2)}
+    return sorted((int(a), int(b)) for a, b in pairs)
+
+
+def warp_buffer_sizes(model: mujoco.MjModel) -> tuple[int, int]:
+    """``(contacts, constraint rows)``: the most one copy of ``model`` can have in MuJoCo-Warp.
+
+    MuJoCo-Warp allocates its buffers ahead: ``naconmax`` contacts for all copies of a batch
+    together (``mjx.put_data(naconmax=...)``) and ``njmax`` constraint rows for each copy
+    (``njmax=``); what does not fit is dropped (an overflow notice), and the physics is wrong.
+    The bound: each pair of :func:`contact_pairs` at the most contacts its collider writes
+    (box–box 8, plane–box 8, plane–sphere 1, ...; other convex pairs 4, or 1 with
+    ``mjDSBL_MULTICCD``; height fields and SDFs ``mjMAXCONPAIR``), and the rows of every
+    equality (connect 3, weld 6, the others 1), limited joint or tendon, dof or tendon with
+    friction loss, and of those contacts (pyramidal cone ``2 (condim - 1)``, 1 for condim 1;
+    elliptic ``condim``; the pair's ``condim`` the larger of its geoms', or the ``<pair>``'s).
+    """
+    multiccd = not model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
+    pyramidal = int(model.opt.cone) == int(mujoco.mjtCone.mjCONE_PYRAMIDAL)
+    pair_dim = {
+        (min(int(a), int(b)), max(int(a), int(b))): int(d)
+        for a, b, d in zip(model.pair_geom1, model.pair_geom2, model.pair_dim)
+    }
+    ncon = rows = 0
+    for g1, g2 in contact_pairs(model):
+        types = tuple(sorted((int(model.geom_type[g1]), int(model.geom_type[g2]))))
+        if types in _PAIR_CONTACTS:
+            n = _PAIR_CONTACTS[types]
+        elif types[0] in _CONVEX and types[1] in _CONVEX:
+            n = 4 if multiccd else 1
+        else:
+            n = int(mujoco.mjMAXCONPAIR)
+        dim = pair_dim.get((g1, g2), max(int(model.geom_condim[g1]), int(model.geom_condim[g2])))
+        ncon += n
+        rows += n * (max(1, 2 * (dim - 1)) if pyramidal else dim)
+    if model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
+        return ncon, 0
+    eq_rows = {int(mujoco.mjtEq.mjEQ_CONNECT): 3, int(mujoco.mjtEq.mjEQ_WELD): 6}
+    rows += sum(eq_rows.get(int(t), 1) for t in model.eq_type)
+    rows += int(np.sum(model.jnt_limited)) + int(np.sum(model.tendon_limited))
+    rows += int(np.sum(model.dof_frictionloss > 0)) + int(np.sum(model.tendon_frictionloss > 0))
+    return ncon, rows
+
+
+def batch_data(d1: mjx.Data, n: int, ncon: int) -> mjx.Data:
+    """MJX-Warp ``mjx.Data`` for a batch of ``n`` copies from ``d1``, one copy's (made by
+    ``mjx.put_data(..., naconmax=ncon)``), unbatched: each copy's arrays those of ``d1``, the
+    shared contact buffers (``naconmax = n · ncon``) empty, as ``mjx.put_data`` pads them
+    (traced, no constants)."""
+    impl = d1._impl
+    nacon = n * ncon
+    fill = {"contact__efc_address": -1, "contact__type": 1}
+    new: dict[str, Any] = {"naconmax": nacon, "naccdmax": nacon}
+    for f in dataclasses.fields(impl):
+        x = getattr(impl, f.name)
+        if f.name.startswith("contact__") and x.shape[:1] == (impl.naconmax,):
+            new[f.name] = jnp.full((nacon, *x.shape[1:]), fill.get(f.name, 0), x.dtype)
+    new["nacon"] = jnp.zeros_like(impl.nacon)
+    new["ncollision"] = jnp.zeros_like(impl.ncollision)
+    return d1.replace(_impl=impl.replace(**new))
 
 
 @struct.dataclass

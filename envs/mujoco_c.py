@@ -272,7 +272,7 @@ IMPL_PHYSICS = {"jax": "mjx", "warp": "warp"}
 
 
 #: The tasks that have an MJX-Warp backend (``physics="warp"``).
-WARP_TASKS = frozenset({"FetchReach-v4"})
+WARP_TASKS = frozenset({"FetchReach-v4", "PointUMaze-v1"})
 
 
 def has_warp(task: str) -> bool:
@@ -286,6 +286,19 @@ def warp_installed() -> bool:
     import importlib.util
 
     return importlib.util.find_spec("warp") is not None
+
+
+def require_warp(task: str) -> None:
+    """Raise a clear error where ``task`` is built on MJX-Warp without ``warp-lang``.
+
+    Raises:
+      ValueError: ``warp-lang`` is not installed (:func:`warp_installed`).
+    """
+    if not warp_installed():
+        raise ValueError(
+            f"{task}: MJX-Warp needs warp-lang, which is not installed "
+            "(pip install 'pe_jax[warp]'; an NVIDIA GPU with a CUDA 13 driver runs it fast)"
+        )
 
 
 def warp_usable() -> bool:

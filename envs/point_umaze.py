@@ -73,7 +73,10 @@ Physics backends (``envs.make("PointUMaze-v1", physics=...)``): ``"mjx"`` is the
 (:class:`PointUMaze`); ``"c"`` (:class:`PointUMazeC`) runs the whole step on the MuJoCo C
 engine and NumPy in float64 from inside ``jit`` (one batched host callback,
 :func:`envs.mujoco_c.batched_callback`), the same computation as the reference loop of
-``benchmarks/reference_loops.py``; ``"auto"`` (default) is C on the CPU, MJX on accelerators.
+``benchmarks/reference_loops.py``; ``"warp"`` (:class:`PointUMazeWarp`) is the MJX port with
+the physics step on MJX-Warp (MuJoCo-Warp's own RK4 ``step``, one call per env step for the
+batch; NVIDIA GPUs, the CPU too, slowly); ``"auto"`` (default) is C on the CPU and, on an
+accelerator, MJX-Warp where it can run (:func:`envs.mujoco_c.warp_usable`), else MJX.
 
 Parity with the recording (``tests/data/point_umaze_v1.npz``, measured in
 ``tests/test_point_umaze.py``): with ``point.xml``'s ``solimp="0.9 0.99 0.001"`` on the robot
@@ -116,6 +119,7 @@ from mujoco import mjx
 from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
+from envs.mjx_warp import WarpData, batch_data, over_copies, warp_buffer_sizes
 
 #: The U maze of mujoco-maze's ``GoalRewardUMaze.create_maze`` (rows are y, columns x).
 U_LAYOUT: tuple[str, ...] = ("BBBBB", "BREEB", "BBBEB", "BEEEB", "BBBBB")
@@ -645,7 +649,7 @@ class PointMaze(Env):
 
     @property
     def backend(self) -> str:
-        """The physics backend, ``"mjx"`` or ``"c"``."""
+        """The physics backend, ``"mjx"``, ``"warp"`` or ``"c"``."""
         return self.physics
 
     # -- task facts --------------------------------------------------------------------------
@@ -727,13 +731,65 @@ class PointMaze(Env):
         action = jnp.asarray(action, jnp.float32)
         old_xy = data.qpos[:2]
         qpos, qvel = kinematic_update(data.qpos, data.qvel, action)
-        data = rk4_step(self.mjx_model, data.replace(qpos=qpos, qvel=qvel))
+        data = self._physics(data.replace(qpos=qpos, qvel=qvel))
         xy = resolve_collision(old_xy, data.qpos[:2], jnp.asarray(self.segments, jnp.float32))
         data = data.replace(qpos=data.qpos.at[:2].set(xy))
         step_count = state.info["step_count"] + 1
         reached = self.success(xy, jnp.asarray(self.goal))
         reward = jnp.where(reached, 1.0, self.maze.penalty)
         return self._state(data, step_count, reward)
+
+    def _physics(self, data: mjx.Data) -> mjx.Data:
+        """One MuJoCo RK4 step of ``data`` (:func:`rk4_step`)."""
+        return rk4_step(self.mjx_model, data)
+
+
+class PointMazeWarp(PointMaze):
+    """:class:`PointMaze` with its physics step on MJX-Warp (``physics="warp"``).
+
+    The step is :class:`PointMaze`'s (kinematic update, clip, manual collision, reward in JAX,
+    float32); only the physics step differs: MuJoCo-Warp's ``step`` with the model's RK4
+    integrator (its four ``forward`` passes inside the one call), run once for the whole batch
+    (:func:`envs.mjx_warp.over_copies`), with the contact and constraint buffers sized by
+    :func:`envs.mjx_warp.warp_buffer_sizes`. ``state.pipeline_state`` is a
+    :class:`envs.mjx_warp.WarpData`. Solver caps default to MJX's (10, 10), as on
+    :class:`PointMaze`; MuJoCo-Warp's notices that a cap was reached are off, its overflow
+    notices on.
+    """
+
+    physics = "warp"
+
+    def _build_physics(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
+        mujoco_c.require_warp(self.maze.task_id)
+        from mujoco.mjx.third_party.mujoco_warp import OverflowType
+
+        its = SOLVER_ITERATIONS if solver_iterations is None else solver_iterations
+        ls_its = SOLVER_ITERATIONS if ls_iterations is None else ls_iterations
+        self.mj_model.opt.iterations = int(its)
+        self.mj_model.opt.ls_iterations = int(ls_its)
+        model = mjx.put_model(self.mj_model, impl="warp")
+        quiet = int(OverflowType.ITERATIONS) | int(OverflowType.LS_ITERATIONS)
+        opt = model.opt._impl
+        opt = opt.replace(warn_overflow=int(opt.warn_overflow) & ~quiet)
+        self.mjx_model = model.replace(opt=model.opt.replace(_impl=opt))
+        ncon, njmax = warp_buffer_sizes(self.mj_model)
+        #: Contacts (of the shared buffer, per copy) and constraint rows of one copy.
+        self.warp_ncon, self.warp_njmax = max(ncon, 1), max(njmax, 1)
+        data = mujoco.MjData(self.mj_model)
+        self._warp_data1 = mjx.put_data(
+            self.mj_model, data, impl="warp", naconmax=self.warp_ncon, njmax=self.warp_njmax
+        )
+        self._data0 = WarpData.of(self._warp_data1)
+        self._warp_step = over_copies(self._warp_step_batch)
+
+    def _warp_step_batch(self, n: int, w: WarpData) -> WarpData:
+        """MuJoCo-Warp's ``step`` of ``n`` copies (leading axis) in one call."""
+        shared = batch_data(self._warp_data1, n, self.warp_ncon)
+        return jax.vmap(lambda w: WarpData.of(mjx.step(self.mjx_model, w.into(shared))))(w)
+
+    def _physics(self, data: WarpData) -> WarpData:
+        """One MuJoCo-Warp step (RK4) of ``data``."""
+        return self._warp_step(data)
 
 
 class PointMazeC(PointMaze):
@@ -914,6 +970,11 @@ class PointUMazeC(PointMazeC, PointUMaze):
     :class:`PointUMaze`)."""
 
 
+class PointUMazeWarp(PointMazeWarp, PointUMaze):
+    """``PointUMaze-v1`` with the physics step on MJX-Warp: :class:`PointMazeWarp` of
+    :data:`U_MAZE` (and a :class:`PointUMaze`)."""
+
+
 def state_offsets(model: mujoco.MjModel) -> tuple[int, int]:
     """Where ``qpos`` and ``qvel`` start in ``model``'s ``mjSTATE_INTEGRATION`` vector: after
     the components of lower bits (``mj_stateSize`` of time, and of time and qpos)."""
@@ -1020,8 +1081,9 @@ def make_point_umaze(physics: str = "auto", **opts: Any) -> PointUMaze:
     """Factory registered as ``"PointUMaze-v1"`` (options: see :class:`PointUMaze`).
 
     ``physics``: ``"mjx"`` (:class:`PointUMaze`), ``"c"`` (:class:`PointUMazeC`, the MuJoCo C
-    engine inside ``jit``) or ``"auto"`` (C on the CPU, MJX on an accelerator).
+    engine inside ``jit``), ``"warp"`` (:class:`PointUMazeWarp`, MJX-Warp) or ``"auto"`` (C on
+    the CPU; on an accelerator MJX-Warp where it can run, else MJX).
     """
     check_options("PointUMaze-v1", PointUMaze.__init__, opts, extra=("physics",))
     kind = mujoco_c.resolve_physics("PointUMaze-v1", physics)
-    return (PointUMazeC if kind == "c" else PointUMaze)(**opts)
+    return {"c": PointUMazeC, "warp": PointUMazeWarp}.get(kind, PointUMaze)(**opts)

@@ -456,6 +456,12 @@ def _auto_device(args: argparse.Namespace) -> None:
         log_line("[workers] JAX's default device here is a GPU: arms placed as with --device gpu")
 
 
+#: The deep tasks that ``--workers`` places on the GPU (on MJX-Warp, where it can run): those
+#: whose MJX-Warp arm was timed faster there than on the host's C engine. PointUMaze has an
+#: MJX-Warp backend too, not yet timed on a GPU: its arms stay on the host.
+GPU_TASKS = frozenset({"FetchReach-v4"})
+
+
 #: ``--mps``: NVIDIA's Multi-Process Service for the GPU's deep arms (:func:`mps_arms`).
 MPS_CHOICES = ("auto", "on", "off")
 
@@ -605,8 +611,8 @@ def _placement(
 ) -> tuple[list[str], list[tuple[str, str]], list[str], int]:
     """Where ``--workers`` runs the arms: ``(gpu_tasks, host_arms, tabular_tasks, parts)``.
 
-    On a GPU (``device == "gpu"``) a deep task runs there when it has MJX-Warp and
-    ``warp-lang`` is installed (:func:`envs.mujoco_c.has_warp`,
+    On a GPU (``device == "gpu"``) a deep task of :data:`GPU_TASKS` runs there when it has
+    MJX-Warp and ``warp-lang`` is installed (:func:`envs.mujoco_c.has_warp`,
     :func:`envs.mujoco_c.warp_installed`); the arms of the other deep tasks, ``(task, arm)``,
     run on the host's C engine in at most ``parts`` seed parts each (the fewest runs of those
     arms). On MJX's JAX implementation a PointUMaze env step is bound by launch latency (an
@@ -621,7 +627,7 @@ def _placement(
     if device != "gpu":
         return deep, [], tabular, 1
     warp = mujoco_c.warp_installed()
-    gpu = [t for t in deep if warp and mujoco_c.has_warp(t)]
+    gpu = [t for t in deep if warp and mujoco_c.has_warp(t) and t in GPU_TASKS]
     host = [a for a in arms if a.task in deep and a.task not in gpu]
     host_arms = list(dict.fromkeys((a.task, a.arm) for a in host))
     parts = min((a.n_runs for a in host), default=1)
@@ -670,9 +676,14 @@ def _run_plan(
     if args.device == "gpu" and host_arms:
         from envs import mujoco_c
 
-        why = "no MJX-Warp backend" if mujoco_c.warp_installed() else "warp-lang not installed"
-        tasks = ", ".join(dict.fromkeys(t for t, _ in host_arms))
-        log_line(f"[workers] {tasks} on the host's MuJoCo C engine ({why})")
+        for task in dict.fromkeys(t for t, _ in host_arms):
+            if not mujoco_c.warp_installed():
+                why = "warp-lang not installed"
+            elif mujoco_c.has_warp(task):
+                why = "its MJX-Warp backend is not timed faster on a GPU yet"
+            else:
+                why = "no MJX-Warp backend"
+            log_line(f"[workers] {task} on the host's MuJoCo C engine ({why})")
     started = time.monotonic()
     previous = _on_sigterm(_terminated)
     try:

@@ -129,19 +129,22 @@ FETCH_OVERRIDES = dict(total_steps=2000, eval_every=1000, eval_goal_set=False)
 
 
 @pytest.mark.slow
-def test_warp_physics_learning_curves_match_c():
-    """8 seeds of FetchReach on MJX-Warp and on MuJoCo's C engine: coverage, entropy and task
-    success agree per evaluation (needs warp-lang; on a CPU its CPU build, some minutes)."""
+@pytest.mark.parametrize("task", ["FetchReach-v4", "PointUMaze-v1"])
+def test_warp_physics_learning_curves_match_c(task):
+    """8 seeds on MJX-Warp and on MuJoCo's C engine: coverage, entropy and task success agree
+    per evaluation (needs warp-lang; on a CPU its CPU build, some minutes: PointUMaze's Warp
+    runs took 271 s on the 2-core CPU)."""
     from envs.mujoco_c import warp_installed
 
     if not warp_installed():
         pytest.skip("needs the warp-lang package")
-    warp = curves("warp", "FetchReach-v4", **FETCH_OVERRIDES)
-    c = curves("c", "FetchReach-v4", **FETCH_OVERRIDES)
+    extra = FETCH_OVERRIDES if task == "FetchReach-v4" else {}
+    warp = curves("warp", task, **extra)
+    c = curves("c", task, **extra)
     assert not np.array_equal(warp["coverage"], c["coverage"])
     rows = compare(warp, c)
     assert {r["metric"] for r in rows} >= {"coverage", "entropy", "task_success"}
-    assert len({r["eval"] for r in rows}) == 2
+    assert len({r["eval"] for r in rows}) == (2 if task == "FetchReach-v4" else 3)
     bad = violations(rows)
     assert not bad, "MJX-Warp and C curves differ:\n" + "\n".join(map(str, bad))
 

@@ -50,6 +50,7 @@ from scipy import stats
 
 import envs
 from benchmarks.reference_loops import np_detect, reference_mujoco_loop, reference_step
+from envs import mujoco_c
 from envs import point_umaze as pu
 from envs.mujoco_c import from_bits
 
@@ -57,8 +58,8 @@ DATA = pathlib.Path(__file__).parent / "data" / "point_umaze_v1.npz"
 BATCH = 64
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 #: Bound on the longest replay within 1e-3 through float32 (see
-#: ``_check_episodes_follow_recording``): MJX measured 94 steps, C 22.
-LONGEST_1E3 = {"mjx": 40, "c": 15}
+#: ``_check_episodes_follow_recording``): MJX measured 94 steps, C 22, MJX-Warp 11 (CPU build).
+LONGEST_1E3 = {"mjx": 40, "c": 15, "warp": 8}
 
 
 @pytest.fixture(scope="module")
@@ -67,10 +68,22 @@ def golden():
     return {k: d[k] for k in d.files}
 
 
-@pytest.fixture(scope="module", params=["mjx", "c"])
+@pytest.fixture(
+    scope="module",
+    params=[
+        "mjx",
+        "c",
+        pytest.param(
+            "warp",
+            marks=pytest.mark.skipif(
+                not mujoco_c.warp_installed(), reason="warp-lang is not installed"
+            ),
+        ),
+    ],  # fmt: skip
+)
 def physics(request):
-    """Every task-level test runs on both physics backends, with the same bounds (but
-    :data:`LONGEST_1E3`)."""
+    """Every task-level test runs on every physics backend (MJX-Warp where ``warp-lang`` is
+    installed), with the same bounds (but :data:`LONGEST_1E3`)."""
     return request.param
 
 
@@ -629,10 +642,10 @@ def test_one_step_parity_all(fns, golden):
     ref = golden["obs"][:, 1:].reshape(-1, 7)
     pos = np.abs(out[:, :2] - ref[:, :2]).max(1)
     vel = np.abs(out[:, 3:6] - ref[:, 3:6]).max(1)
-    assert np.quantile(pos, 0.5) < 5e-4  # measured MJX 7.5e-5, C 1.1e-5
-    assert np.quantile(pos, 0.9) < 1.5e-2  # measured MJX 6.2e-3, C 5.2e-3
-    assert pos.max() < 0.5  # measured MJX 0.23, C 0.056
-    assert np.quantile(vel, 0.5) < 0.2  # measured MJX 0.039, C 9.6e-3
+    assert np.quantile(pos, 0.5) < 5e-4  # measured MJX 7.5e-5, C 1.1e-5, Warp 4.4e-7
+    assert np.quantile(pos, 0.9) < 1.5e-2  # measured MJX 6.2e-3, C 5.2e-3, Warp 5.5e-3
+    assert pos.max() < 0.5  # measured MJX 0.23, C 0.056, Warp 0.082
+    assert np.quantile(vel, 0.5) < 0.2  # measured MJX 0.039, C 9.6e-3, Warp 0.012
     np.testing.assert_allclose(rew, golden["reward"].reshape(-1))
 
 

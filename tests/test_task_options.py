@@ -92,14 +92,26 @@ def test_auto_physics_picks_warp_on_a_gpu_where_it_is_installed(monkeypatch, war
     assert mujoco_c.warp_usable() is warp_installed
     expected = "warp" if warp_installed else "mjx"
     assert mujoco_c.resolve_physics("FetchReach-v4", "auto") == expected
-    assert mujoco_c.resolve_physics("PointUMaze-v1", "auto") == "mjx"
+    assert mujoco_c.resolve_physics("PointUMaze-v1", "auto") == expected
+    assert mujoco_c.resolve_physics("Point4Rooms-v1", "auto") == "mjx"  # no MJX-Warp backend
     # asked for by name, impl or physics, the choice does not depend on the machine
     assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "jax") == "mjx"
     assert mujoco_c.resolve_physics("FetchReach-v4", "mjx") == "mjx"
     assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "warp") == "warp"
 
 
-def test_warp_physics_is_refused_for_the_point_mazes():
-    for name in ("PointUMaze-v1", "Point4Rooms-v1"):
+def test_warp_physics_is_refused_for_the_point_mazes_without_it():
+    for name in ("Point4Rooms-v1", "PointLongCorridor-v1"):
         with pytest.raises(ValueError, match="physics='warp' .* not available for this task"):
             envs.make(name, physics="warp")
+
+
+def test_warp_physics_without_warp_lang_is_a_clear_error(monkeypatch):
+    from envs import mujoco_c
+
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: False)
+    for name in ("PointUMaze-v1", "FetchReach-v4"):
+        with pytest.raises(ValueError, match="MJX-Warp needs warp-lang, which is not installed"):
+            envs.make(name, physics="warp")
+    with pytest.raises(ValueError, match="needs warp-lang"):
+        envs.make("FetchReach-v4", impl="warp")

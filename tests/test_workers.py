@@ -223,6 +223,8 @@ def test_placement_puts_the_tasks_with_warp_on_the_gpu(monkeypatch):
     arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     gpu, host, tabular, parts = S._placement(arms, "gpu")
+    # PointUMaze has MJX-Warp too, but only the tasks of GPU_TASKS go to the GPU
+    assert mujoco_c.has_warp("PointUMaze-v1") and "PointUMaze-v1" not in S.GPU_TASKS
     assert gpu == ["FetchReach-v4"]
     assert host == [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
     assert parts == min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
