@@ -9,6 +9,7 @@ Usage::
                                 [--no-figures] [--total-steps N] [--shard p/P]
                                 [--tabular-device cpu|default] [--time-limit S]
                                 [--fuse-arms off|on|auto] [--workers N] [--mps auto|on|off]
+                                [--gpu-tasks T,...]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -264,6 +265,14 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         "per evaluation interval at once, against 12.5 s fused), on (an error without it) or "
         "off (one GPU worker, the arms fused by --fuse-arms)",
     )
+    p.add_argument(
+        "--gpu-tasks",
+        default=None,
+        metavar="T,...",
+        help="with --workers on a GPU machine: the deep tasks whose arms run on the GPU (on "
+        "MJX-Warp, where warp-lang is installed); the others run on the host's C engine in "
+        f"seed parts (default {','.join(sorted(GPU_TASKS))}: those timed faster on the GPU)",
+    )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument(
         "--no-progress",
@@ -305,6 +314,18 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             args.shard = parse_shard(args.shard)
         except ValueError as e:
             p.error(str(e))
+    if args.gpu_tasks is not None:
+        from envs import mujoco_c
+
+        args.gpu_tasks = frozenset(t for t in args.gpu_tasks.split(",") if t)
+        bad = sorted(t for t in args.gpu_tasks if not mujoco_c.has_warp(t))
+        if bad:
+            known = ", ".join(sorted(mujoco_c.WARP_TASKS))
+            p.error(
+                f"--gpu-tasks: {', '.join(bad)} has no MJX-Warp backend (tasks with one: {known})"
+            )
+    else:
+        args.gpu_tasks = GPU_TASKS
     if args.workers == "auto" and (args.force or args.shard or args.cpu_devices is not None):
         args.workers = 1  # auto: one process where workers cannot be used
     if args.workers not in (1, "auto"):
@@ -503,7 +524,9 @@ def _run(
     """The sweep of ``main`` after the arms are selected, in workers or in this process:
     ``(exit status, whether to draw the figures and report, lines to log after them)``."""
     if args.workers == "auto":
-        args.workers = auto_workers(arms, args.out, args.device, mps=args.mps)
+        args.workers = auto_workers(
+            arms, args.out, args.device, mps=args.mps, gpu_tasks=args.gpu_tasks
+        )
     if args.workers > 1:
         return _with_workers(args, argv, arms)
     distributed.initialize()  # joins a multi-host JAX cluster when one is configured
@@ -559,7 +582,12 @@ def _workers_value(text: str) -> int | str:
 
 
 def auto_workers(
-    arms: Sequence[ArmSpec], out: Path, device: str | None, *, mps: str = "off"
+    arms: Sequence[ArmSpec],
+    out: Path,
+    device: str | None,
+    *,
+    mps: str = "off",
+    gpu_tasks: frozenset[str] = GPU_TASKS,
 ) -> int:
     """``--workers auto``: one worker per CPU this process may use, but no more than there are
     unfinished arms to take; 1 means the sweep runs in this process.
@@ -574,7 +602,7 @@ def auto_workers(
     cpus = len(W.available_cpus())
     if device != "gpu":
         return max(1, min(cpus, len(pending)))
-    gpu, host_arms, tabular, parts = _placement(pending, device)
+    gpu, host_arms, tabular, parts = _placement(pending, device, gpu_tasks)
     n_gpu = len(mps_arms(pending, out, device, mps, gpu)) or int(bool(gpu))
     n_tab = sum(a.task in tabular for a in pending)
     want = n_gpu + parts * len(host_arms) + n_tab
@@ -607,11 +635,12 @@ def mps_arms(
 
 
 def _placement(
-    arms: Sequence[ArmSpec], device: str | None
+    arms: Sequence[ArmSpec], device: str | None, gpu_tasks: frozenset[str] = GPU_TASKS
 ) -> tuple[list[str], list[tuple[str, str]], list[str], int]:
     """Where ``--workers`` runs the arms: ``(gpu_tasks, host_arms, tabular_tasks, parts)``.
 
-    On a GPU (``device == "gpu"``) a deep task of :data:`GPU_TASKS` runs there when it has
+    On a GPU (``device == "gpu"``) a deep task of ``gpu_tasks`` (``--gpu-tasks``, default
+    :data:`GPU_TASKS`) runs there when it has
     MJX-Warp and ``warp-lang`` is installed (:func:`envs.mujoco_c.has_warp`,
     :func:`envs.mujoco_c.warp_installed`); the arms of the other deep tasks, ``(task, arm)``,
     run on the host's C engine in at most ``parts`` seed parts each (the fewest runs of those
@@ -627,7 +656,7 @@ def _placement(
     if device != "gpu":
         return deep, [], tabular, 1
     warp = mujoco_c.warp_installed()
-    gpu = [t for t in deep if warp and mujoco_c.has_warp(t) and t in GPU_TASKS]
+    gpu = [t for t in deep if warp and mujoco_c.has_warp(t) and t in gpu_tasks]
     host = [a for a in arms if a.task in deep and a.task not in gpu]
     host_arms = list(dict.fromkeys((a.task, a.arm) for a in host))
     parts = min((a.n_runs for a in host), default=1)
@@ -641,7 +670,7 @@ def _with_workers(
     figures and report are drawn here afterwards (:func:`_run`'s triple). The exit status is
     the sweep's: 130 if interrupted, 4 if a worker reached ``--time-limit``, else 0 when every
     selected arm is finished on disk and 3 when not."""
-    gpu, host_arms, tabular, parts = _placement(arms, args.device)
+    gpu, host_arms, tabular, parts = _placement(arms, args.device, args.gpu_tasks)
     if args.mps == "on" and args.device == "gpu" and W.mps_control() is None:
         log_line(f"[sweep] error: --mps on needs NVIDIA's {W.MPS_CONTROL}, not found on PATH")
         return EXIT_USAGE, False, []

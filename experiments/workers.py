@@ -44,7 +44,13 @@ from typing import Any, NamedTuple
 
 #: Options of the parent's command line that a worker does not get (with whether each takes a
 #: value): the worker count itself, and the selection of tasks, which each worker gets anew.
-_PARENT_ONLY = {"--workers": True, "--tasks": True, "--no-figures": False, "--mps": True}
+_PARENT_ONLY = {
+    "--workers": True,
+    "--tasks": True,
+    "--no-figures": False,
+    "--mps": True,
+    "--gpu-tasks": True,
+}
 
 
 #: Set in a worker's environment (to its index): a worker does not record the sweep call.

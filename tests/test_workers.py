@@ -205,6 +205,29 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
     assert S.mps_arms(arms, tmp_path, "gpu", "on", gpu) == fr  # on: the sweep refuses (below)
 
 
+def test_gpu_tasks_choose_the_deep_tasks_placed_on_the_gpu(tmp_path, monkeypatch, capsys):
+    from envs import mujoco_c
+
+    assert S.parse_args([]).gpu_tasks == S.GPU_TASKS
+    both = S.parse_args(["--gpu-tasks", "FetchReach-v4,PointUMaze-v1"]).gpu_tasks
+    assert both == {"FetchReach-v4", "PointUMaze-v1"}
+    with pytest.raises(SystemExit) as e:
+        S.parse_args(["--gpu-tasks", "FetchReach-v4,Point4Rooms-v1"])
+    assert e.value.code == 2
+    assert "Point4Rooms-v1 has no MJX-Warp backend" in capsys.readouterr().err
+    arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    gpu, host, _, _ = S._placement(arms, "gpu", both)
+    assert gpu == ["FetchReach-v4", "PointUMaze-v1"] and host == []
+    monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    pairs = S.mps_arms(arms, tmp_path, "gpu", "auto", gpu)
+    assert [t for t, _ in pairs] == ["FetchReach-v4"] * 2 + ["PointUMaze-v1"] * 2
+    # four GPU workers of two CPUs each, one worker per gridworld arm on the other eight
+    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=both) == 4 + 6
+    assert "--gpu-tasks" not in W.strip_options(["--gpu-tasks", "A,B", "--smoke"])
+
+
 def test_mps_on_without_the_control_program_is_refused(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(W, "mps_control", lambda: None)
     monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])

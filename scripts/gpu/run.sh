@@ -226,6 +226,8 @@ env_report() {
   {
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>&1
     "$PY" --version 2>&1; uname -m
+    lscpu 2>/dev/null | grep -E "^(CPU\(s\)|Thread\(s\) per core|Core\(s\) per socket|Socket\(s\)|Model name)"
+    command -v nvidia-cuda-mps-control || echo "nvidia-cuda-mps-control: not found"
     (cd "$SRC" && "$PY" - << 'EOF' 2>&1
 import importlib.metadata as md
 for p in ("jax", "jaxlib", "jax-cuda13-plugin", "jax-cuda12-plugin", "flax", "optax", "mujoco",
@@ -260,6 +262,9 @@ bench_cmd() {
     # JAX_PLATFORMS=cpu in the environment, on the GPU machine's host CPU with the C engine
     arm-fr)       echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on --chunks 2" ;;
     arm-pu)       echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_on --chunks 2" ;;
+    # a PointUMaze arm on MJX-Warp (GPU), and both of its arms side by side with FetchReach's
+    # (concurrent_arms.sh with MPS=1 times processes at once)
+    arm-pu-warp)  echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_on --chunks 2 --physics warp" ;;
     # both arms of a task in one program (--fuse-arms)
     arm-fr-fused) echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
     arm-fourrooms-evals) echo "-m benchmarks.time_arm --figure fig3 --task MiniGrid-FourRooms-v0 --arm pe_on --chunks 2" ;;
@@ -268,6 +273,8 @@ bench_cmd() {
     # the paper's sweep on the GPU machine, resumable across calls (its out folder stays while
     # the machine does; pass --time-limit S to bound a call, exit 4 = stopped in time)
     sweep)        echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep --fuse-arms auto --no-figures --no-progress" ;;
+    # the same with PointUMaze on the GPU too (MJX-Warp; one worker per arm through MPS)
+    sweep-gpu-pu) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-gpu-pu --gpu-tasks FetchReach-v4,PointUMaze-v1 --no-figures --no-progress" ;;
     # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
     tests-fetch-warp) echo "$s -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
     tests-fetch-carry) echo "$s --option FetchReach-v4:warp_velocities=carry -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
@@ -284,7 +291,7 @@ bench_cmd() {
     *) return 1 ;;
   esac
 }
-NAMES="curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+NAMES="arm-pu-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
 bench() {
   local name="${1:-}"; shift || true
