@@ -90,6 +90,7 @@ from envs.mjx_warp import (  # noqa: F401  (contact_pairs, warp_buffer_sizes: re
     over_copies,
     warp_buffer_sizes,
 )
+from envs.mjx_warp import put_model as put_warp_model
 
 # --- reference constants (gymnasium_robotics/envs/fetch/reach.py, fetch_env.py) ----------
 N_SUBSTEPS = 20
@@ -477,13 +478,7 @@ class FetchReach(Env):
         notices stay on.
         """
         mujoco_c.require_warp("FetchReach-v4")
-        from mujoco.mjx.third_party.mujoco_warp import OverflowType
-
-        model = mjx.put_model(self.mj_model, impl="warp")
-        quiet = int(OverflowType.ITERATIONS) | int(OverflowType.LS_ITERATIONS)
-        opt = model.opt._impl
-        opt = opt.replace(warn_overflow=int(opt.warn_overflow) & ~quiet)
-        self.mjx_model = model.replace(opt=model.opt.replace(_impl=opt))
+        self.mjx_model = put_warp_model(self.mj_model)
         self._setup_weld(self.mj_model)
         ncon, njmax = warp_buffer_sizes(self.mj_model)
         #: Contacts (of the shared buffer, per copy) and constraint rows of one copy.

@@ -154,6 +154,19 @@ def warp_buffer_sizes(model: mujoco.MjModel) -> tuple[int, int]:
     return ncon, rows
 
 
+def put_model(mj_model: mujoco.MjModel) -> mjx.Model:
+    """``mjx.put_model(mj_model, impl="warp")`` with MuJoCo-Warp's notices that the solver
+    reached its ``iterations`` or ``ls_iterations`` turned off (the caps are the task's
+    choice); its overflow notices stay on."""
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType
+
+    model = mjx.put_model(mj_model, impl="warp")
+    quiet = int(OverflowType.ITERATIONS) | int(OverflowType.LS_ITERATIONS)
+    opt = model.opt._impl
+    opt = opt.replace(warn_overflow=int(opt.warn_overflow) & ~quiet)
+    return model.replace(opt=model.opt.replace(_impl=opt))
+
+
 def batch_data(d1: mjx.Data, n: int, ncon: int) -> mjx.Data:
     """MJX-Warp ``mjx.Data`` for a batch of ``n`` copies from ``d1``, one copy's (made by
     ``mjx.put_data(..., naconmax=ncon)``), unbatched: each copy's arrays those of ``d1``, the

@@ -120,6 +120,7 @@ from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
 from envs.mjx_warp import WarpData, batch_data, over_copies, warp_buffer_sizes
+from envs.mjx_warp import put_model as put_warp_model
 
 #: The U maze of mujoco-maze's ``GoalRewardUMaze.create_maze`` (rows are y, columns x).
 U_LAYOUT: tuple[str, ...] = ("BBBBB", "BREEB", "BBBEB", "BEEEB", "BBBBB")
@@ -629,12 +630,16 @@ class PointMaze(Env):
 
     def _build_physics(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
         """The MJX model (solver caps default 10/10) and the zero state."""
+        self._set_solver_caps(solver_iterations, ls_iterations)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self._data0 = mjx.make_data(self.mjx_model)
+
+    def _set_solver_caps(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
+        """The model's Newton caps: the given ones, MJX's :data:`SOLVER_ITERATIONS` for ``None``."""
         its = SOLVER_ITERATIONS if solver_iterations is None else solver_iterations
         ls_its = SOLVER_ITERATIONS if ls_iterations is None else ls_iterations
         self.mj_model.opt.iterations = int(its)
         self.mj_model.opt.ls_iterations = int(ls_its)
-        self.mjx_model = mjx.put_model(self.mj_model)
-        self._data0 = mjx.make_data(self.mjx_model)
 
     # -- Brax Env properties ---------------------------------------------------------------
     @property
@@ -761,17 +766,8 @@ class PointMazeWarp(PointMaze):
 
     def _build_physics(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
         mujoco_c.require_warp(self.maze.task_id)
-        from mujoco.mjx.third_party.mujoco_warp import OverflowType
-
-        its = SOLVER_ITERATIONS if solver_iterations is None else solver_iterations
-        ls_its = SOLVER_ITERATIONS if ls_iterations is None else ls_iterations
-        self.mj_model.opt.iterations = int(its)
-        self.mj_model.opt.ls_iterations = int(ls_its)
-        model = mjx.put_model(self.mj_model, impl="warp")
-        quiet = int(OverflowType.ITERATIONS) | int(OverflowType.LS_ITERATIONS)
-        opt = model.opt._impl
-        opt = opt.replace(warn_overflow=int(opt.warn_overflow) & ~quiet)
-        self.mjx_model = model.replace(opt=model.opt.replace(_impl=opt))
+        self._set_solver_caps(solver_iterations, ls_iterations)
+        self.mjx_model = put_warp_model(self.mj_model)
         ncon, njmax = warp_buffer_sizes(self.mj_model)
         #: Contacts (of the shared buffer, per copy) and constraint rows of one copy.
         self.warp_ncon, self.warp_njmax = max(ncon, 1), max(njmax, 1)

@@ -146,6 +146,8 @@ def test_warp_cache_builder_checks_its_arguments_and_needs_warp():
     assert run().returncode == 2
     bad = run("--out", "x", "--arch", "9")
     assert bad.returncode == 2 and "CUDA architecture" in bad.stderr
+    no_warp = run("--out", "x", "--tasks", "FetchReach-v4,Point4Rooms-v1")
+    assert no_warp.returncode == 2 and "--tasks must name tasks with MJX-Warp" in no_warp.stderr
     if importlib.util.find_spec("warp") is None:
         missing = run("--out", "x")
         assert missing.returncode == 2 and "warp-lang is not installed" in missing.stderr

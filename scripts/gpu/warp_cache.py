@@ -1,11 +1,12 @@
 """Build Warp's kernel cache for a GPU architecture on a machine without a GPU.
 
-    python scripts/gpu/warp_cache.py --out DIR [--arch 90] [--copies 2]
+    python scripts/gpu/warp_cache.py --out DIR [--arch 90] [--copies 2] [--tasks T,...]
 
 MJX-Warp compiles MuJoCo-Warp's kernels on first use, about 100 s on a fresh GPU machine for
 FetchReach. ``warp-lang``'s CUDA build compiles CUDA code with NVRTC, which needs no GPU and no
-driver, so the kernels can be built where the packages are prepared: this script steps
-FetchReach on MJX-Warp on this machine's CPU (which defines the Warp modules the step uses and
+driver, so the kernels can be built where the packages are prepared: this script steps each of
+``--tasks`` (default FetchReach-v4 and PointUMaze-v1, the tasks with MJX-Warp) on MJX-Warp on
+this machine's CPU (which defines the Warp modules the step uses and
 compiles them for the CPU), then compiles every module that has kernels for each ``--arch``
 (PTX and CUBIN, :func:`warp.compile_aot_module`) into ``DIR/warp-cache/<warp version>``, the
 layout of ``WARP_CACHE_PATH=DIR/warp-cache``. The CPU's own artifacts are left out. Where a
@@ -29,8 +30,12 @@ from pathlib import Path
 KEEP = (".ptx", ".cubin", ".meta")
 
 
-def build(out: Path, archs: list[int], copies: int) -> dict:
-    """Compile the modules of a FetchReach MJX-Warp step for ``archs`` into
+#: The tasks whose MJX-Warp step the cache holds by default (those with an MJX-Warp backend).
+TASKS = ("FetchReach-v4", "PointUMaze-v1")
+
+
+def build(out: Path, archs: list[int], copies: int, tasks: tuple[str, ...] = TASKS) -> dict:
+    """Compile the modules of the MJX-Warp steps of ``tasks`` for ``archs`` into
     ``out/warp-cache/<version>``; returns counts and timings."""
     import os
 
@@ -44,10 +49,11 @@ def build(out: Path, archs: list[int], copies: int) -> dict:
     import envs
 
     t0 = time.perf_counter()
-    task = envs.make("FetchReach-v4", physics="warp")
-    state = jax.vmap(task.reset)(jax.random.split(jax.random.key(0), copies))
-    state = jax.jit(jax.vmap(task.step))(state, jnp.zeros((copies, task.action_size)))
-    jax.block_until_ready(state.obs)
+    for name in tasks:
+        task = envs.make(name, physics="warp")
+        state = jax.vmap(task.reset)(jax.random.split(jax.random.key(0), copies))
+        state = jax.jit(jax.vmap(task.step))(state, jnp.zeros((copies, task.action_size)))
+        jax.block_until_ready(state.obs)
     traced = time.perf_counter() - t0
     compiled = helpers = 0
     for module in list(context.user_modules.values()):
@@ -82,16 +88,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="writes OUT/warp-cache/<version>")
     p.add_argument("--arch", type=int, action="append", help="CUDA arch, e.g. 90 (H100, H200)")
     p.add_argument("--copies", type=int, default=2, help="batch of the traced step")
+    p.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks with MJX-Warp")
     a = p.parse_args(argv)
     archs = a.arch or [90]
     if any(x < 50 for x in archs) or a.copies < 1:
         p.error("--arch must name a CUDA architecture (e.g. 90) and --copies be >= 1")
-    from envs.mujoco_c import warp_installed
+    from envs.mujoco_c import WARP_TASKS, warp_installed
+
+    tasks = tuple(t for t in a.tasks.split(",") if t)
+    bad = [t for t in tasks if t not in WARP_TASKS]
+    if not tasks or bad:
+        p.error(
+            f"--tasks must name tasks with MJX-Warp ({', '.join(sorted(WARP_TASKS))}), "
+            f"got {a.tasks!r}"
+        )
 
     if not warp_installed():
         print("warp_cache: warp-lang is not installed", file=sys.stderr)
         return 2
-    print(build(a.out, archs, a.copies))
+    print(build(a.out, archs, a.copies, tasks))
     return 0
 
 
