@@ -1,16 +1,18 @@
 #!/bin/bash
-# Several time_arm processes of FetchReach's Fig. 5 arms on one GPU at once, each pinned to two
-# host CPUs, to see whether the GPU runs their kernel chains side by side.
+# Several time_arm processes of Fig. 5 arms on one GPU at once, each pinned to two host CPUs,
+# to see whether the GPU runs their kernel chains side by side.
 #
-#   bash scripts/gpu/concurrent_arms.sh TAG SEEDS ARMS...
+#   bash scripts/gpu/concurrent_arms.sh TAG SEEDS [TASK:]ARMS...
 #
-# One process per ARMS word (an arm, or arms fused: pe_on,pe_off), each with --seeds SEEDS
-# (10: the sweep's), logging to $OUT/concurrent-TAG-K.log; with MPS=1 the processes share the
+# One process per word: ARMS an arm, or arms fused (pe_on,pe_off), of TASK (default
+# FetchReach-v4; e.g. PointUMaze-v1:pe_on), each with --seeds SEEDS (10: the sweep's) and,
+# with PHYSICS set, --physics PHYSICS (e.g. warp), logging to $OUT/concurrent-TAG-K.log; with
+# MPS=1 the processes share the
 # GPU through an NVIDIA MPS daemon that the script starts in .gpu/mps and stops afterwards
 # (without it, the processes of one GPU are time-sliced). Prints each process's per-interval
 # line and the GPU utilization sampled every 15 s.
 set -u
-[ $# -ge 3 ] || { sed -n '2,12p' "$0"; exit 2; }
+[ $# -ge 3 ] || { sed -n '2,13p' "$0"; exit 2; }
 tag=$1; seeds=$2; shift 2
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 OUT=${OUT:-$ROOT/.gpu/out}; mkdir -p "$OUT"
@@ -29,9 +31,12 @@ if [ "${MPS:-0}" = 1 ]; then
   echo "MPS daemon started"
 fi
 k=0
-for arm in "$@"; do
+for word in "$@"; do
+  task=FetchReach-v4; arm=$word
+  case "$word" in *:*) task=${word%%:*}; arm=${word#*:} ;; esac
   taskset -c $((2 * k)),$((2 * k + 1)) python -m benchmarks.time_arm --figure go_phase \
-    --task FetchReach-v4 --arm "$arm" --seeds "$seeds" --chunks 3 > "$OUT/concurrent-$tag-$k.log" 2>&1 &
+    --task "$task" --arm "$arm" --seeds "$seeds" --chunks 3 ${PHYSICS:+--physics "$PHYSICS"} \
+    > "$OUT/concurrent-$tag-$k.log" 2>&1 &
   pids+=($!); k=$((k + 1))
 done
 (while sleep 15; do nvidia-smi --query-gpu=utilization.gpu --format=csv,noheader; done) \
