@@ -99,14 +99,32 @@ def mps_daemon(log: Callable[[str], None], timeout_s: float = 30.0) -> Iterator[
     for d in env.values():
         Path(d).mkdir()
     run_env = dict(os.environ, **env)
+
+    def quit_daemon() -> None:
+        try:
+            subprocess.run([ctl], input="quit\n", env=run_env, capture_output=True, text=True,
+                           timeout=timeout_s)  # fmt: skip
+        except (OSError, subprocess.TimeoutExpired) as e:  # pragma: no cover - a stuck daemon
+            log(f"[workers] the MPS daemon did not quit ({e})")
+
+    # Its output goes to a file, not a pipe: the daemon it forks may keep the pipe open.
+    said = folder / "start.txt"
     try:
-        done = subprocess.run([ctl, "-d"], env=run_env, capture_output=True, text=True,
-                              timeout=timeout_s)  # fmt: skip
-        ok, why = done.returncode == 0, (done.stdout + done.stderr).strip()
+        with open(said, "w") as out:
+            done = subprocess.run(
+                [ctl, "-d"],
+                env=run_env,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                timeout=timeout_s,
+            )
+        ok, why = done.returncode == 0, said.read_text().strip()
     except (OSError, subprocess.TimeoutExpired) as e:
         ok, why = False, str(e)
     if not ok:
         log(f"[workers] the MPS daemon did not start ({why or 'no reason given'})")
+        quit_daemon()  # in case it started after all
         shutil.rmtree(folder, ignore_errors=True)
         yield False
         return
@@ -124,11 +142,7 @@ def mps_daemon(log: Callable[[str], None], timeout_s: float = 30.0) -> Iterator[
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-        try:
-            subprocess.run([ctl], input="quit\n", env=run_env, capture_output=True, text=True,
-                           timeout=timeout_s)  # fmt: skip
-        except (OSError, subprocess.TimeoutExpired) as e:  # pragma: no cover - a stuck daemon
-            log(f"[workers] the MPS daemon did not quit ({e})")
+        quit_daemon()
         shutil.rmtree(folder, ignore_errors=True)
 
 

@@ -121,16 +121,18 @@ def test_plan_with_mps_gives_each_gpu_arm_a_worker_of_its_own():
     assert not any("--mps" in w.argv for w in plan)  # the parent's option
 
 
-def _fake_mps_control(tmp_path: Path, monkeypatch, rc: int = 0) -> Path:
+def _fake_mps_control(tmp_path: Path, monkeypatch, rc: int = 0, fork: bool = False) -> Path:
     """A stand-in for nvidia-cuda-mps-control on PATH that logs its calls to the returned
-    file: ``start PIPE`` for ``-d``, ``COMMAND PIPE`` for a command read from stdin."""
+    file: ``start PIPE`` for ``-d``, ``COMMAND PIPE`` for a command read from stdin; with
+    ``fork``, ``-d`` leaves a background process holding its stdout, as a daemon may."""
     bin_dir, calls = tmp_path / "bin", tmp_path / "calls.txt"
     bin_dir.mkdir()
     fake = bin_dir / W.MPS_CONTROL
     fake.write_text(
         "#!/bin/sh\n"
         f'if [ "$1" = "-d" ]; then echo "start $CUDA_MPS_PIPE_DIRECTORY" >> {calls}; '
-        f'[ -d "$CUDA_MPS_PIPE_DIRECTORY" ] || exit 5; echo "refused" >&2; exit {rc}; fi\n'
+        f'[ -d "$CUDA_MPS_PIPE_DIRECTORY" ] || exit 5; {"sleep 20 &" if fork else ""} '
+        f'echo "refused" >&2; exit {rc}; fi\n'
         f'read cmd; echo "$cmd $CUDA_MPS_PIPE_DIRECTORY" >> {calls}\n'
     )
     fake.chmod(0o755)
@@ -158,12 +160,21 @@ def test_mps_daemon_starts_its_own_daemon_and_quits_it(tmp_path, monkeypatch):
     assert not any(k in os.environ for k in W.MPS_ENV)
 
 
+def test_mps_daemon_start_does_not_wait_for_the_daemon_it_forks(tmp_path, monkeypatch):
+    _fake_mps_control(tmp_path, monkeypatch, fork=True)
+    lines: list[str] = []
+    # a pipe held open by the forked process would outlast this timeout
+    with W.mps_daemon(lines.append, timeout_s=5.0) as started:
+        assert started is True, lines
+
+
 def test_mps_daemon_that_fails_to_start_changes_nothing(tmp_path, monkeypatch):
     calls = _fake_mps_control(tmp_path, monkeypatch, rc=1)
     lines: list[str] = []
     with W.mps_daemon(lines.append) as started:
         assert started is False and not any(k in os.environ for k in W.MPS_ENV)
-    assert len(calls.read_text().splitlines()) == 1  # started once, never told to quit
+    # started once, then told to quit in case it started after all
+    assert [c.split()[0] for c in calls.read_text().splitlines()] == ["start", "quit"]
     assert "did not start (refused)" in lines[-1]
     monkeypatch.setattr(W, "mps_control", lambda: None)
     with W.mps_daemon(lines.append) as started:
