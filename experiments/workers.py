@@ -74,6 +74,11 @@ MPS_CONTROL = "nvidia-cuda-mps-control"
 MPS_ENV = ("CUDA_MPS_PIPE_DIRECTORY", "CUDA_MPS_LOG_DIRECTORY")
 
 
+#: JAX's settings of how much GPU memory a process takes; :func:`mps_daemon` turns the
+#: preallocation off for the processes sharing the GPU where neither is set.
+_XLA_MEMORY = ("XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_PYTHON_CLIENT_MEM_FRACTION")
+
+
 def mps_control() -> str | None:
     """The path of :data:`MPS_CONTROL` on ``PATH``, or ``None`` where MPS is not installed."""
     return shutil.which(MPS_CONTROL)
@@ -85,7 +90,10 @@ def mps_daemon(log: Callable[[str], None], timeout_s: float = 30.0) -> Iterator[
 
     Its pipe and log folders are a fresh temporary folder (a private daemon: one that another
     program runs is not touched), set in this process's environment (:data:`MPS_ENV`) so that
-    the processes started in the block connect to it. On leaving, also on an exception, the
+    the processes started in the block connect to it; so is
+    ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` where neither it nor
+    ``XLA_PYTHON_CLIENT_MEM_FRACTION`` is set, since each JAX process would otherwise take 75 %
+    of the GPU's memory at its start. On leaving, also on an exception, the
     daemon is told to quit, the environment restored and the folder removed. Where it does not
     start (no :data:`MPS_CONTROL`, or it fails), the reason is logged and nothing is changed.
     """
@@ -128,6 +136,8 @@ def mps_daemon(log: Callable[[str], None], timeout_s: float = 30.0) -> Iterator[
         shutil.rmtree(folder, ignore_errors=True)
         yield False
         return
+    if not any(k in os.environ for k in _XLA_MEMORY):
+        env[_XLA_MEMORY[0]] = "false"  # JAX would take 75 % of the GPU's memory per process
     before = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     log(

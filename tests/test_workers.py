@@ -145,14 +145,21 @@ def _fake_mps_control(tmp_path: Path, monkeypatch, rc: int = 0, fork: bool = Fal
 def test_mps_daemon_starts_its_own_daemon_and_quits_it(tmp_path, monkeypatch):
     calls = _fake_mps_control(tmp_path, monkeypatch)
     lines: list[str] = []
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_PREALLOCATE", raising=False)
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
     with W.mps_daemon(lines.append) as started:
         assert started is True
+        assert os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false"  # processes share it
         pipe = os.environ["CUDA_MPS_PIPE_DIRECTORY"]
         assert Path(pipe).is_dir() and Path(os.environ["CUDA_MPS_LOG_DIRECTORY"]).is_dir()
         assert calls.read_text().split() == ["start", pipe]
     assert calls.read_text().splitlines() == [f"start {pipe}", f"quit {pipe}"]
     assert not any(k in os.environ for k in W.MPS_ENV) and not Path(pipe).exists()
+    assert "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ
     assert "MPS daemon started" in lines[0]
+    monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.3")  # the user's choice stays
+    with W.mps_daemon(lines.append):
+        assert "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ
     # quit also when the block raises
     with pytest.raises(RuntimeError, match="boom"), W.mps_daemon(lines.append):
         raise RuntimeError("boom")
