@@ -126,7 +126,7 @@ def test_concurrent_arms_needs_its_arguments_and_an_mps_daemon_when_asked(tmp_pa
     on a machine without ``nvidia-cuda-mps-control`` it starts nothing and exits 3."""
     script = ROOT / "scripts" / "gpu" / "concurrent_arms.sh"
     bare = subprocess.run(["bash", str(script)], capture_output=True, text=True)
-    assert bare.returncode == 2 and "concurrent_arms.sh TAG SEEDS ARMS" in bare.stdout
+    assert bare.returncode == 2 and "concurrent_arms.sh TAG SEEDS [TASK:]ARMS" in bare.stdout
     env = {"PATH": "/usr/bin:/bin", "MPS": "1", "OUT": str(tmp_path)}
     mps = subprocess.run(["bash", str(script), "t", "1", "pe_on"], capture_output=True, text=True,
                          env=env)  # fmt: skip
