@@ -90,6 +90,7 @@ from envs.mjx_warp import (  # noqa: F401  (contact_pairs, warp_buffer_sizes: re
     over_copies,
     warp_buffer_sizes,
 )
+from envs.mjx_warp import put_data as put_warp_data
 from envs.mjx_warp import put_model as put_warp_model
 
 # --- reference constants (gymnasium_robotics/envs/fetch/reach.py, fetch_env.py) ----------
@@ -480,13 +481,8 @@ class FetchReach(Env):
         mujoco_c.require_warp("FetchReach-v4")
         self.mjx_model = put_warp_model(self.mj_model)
         self._setup_weld(self.mj_model)
-        ncon, njmax = warp_buffer_sizes(self.mj_model)
         #: Contacts (of the shared buffer, per copy) and constraint rows of one copy.
-        self.warp_ncon = max(ncon, int(data.ncon), 1)
-        self.warp_njmax = max(njmax, int(data.nefc), 1)
-        self._warp_data1 = mjx.put_data(
-            self.mj_model, data, impl="warp", naconmax=self.warp_ncon, njmax=self.warp_njmax
-        )
+        self._warp_data1, self.warp_ncon, self.warp_njmax = put_warp_data(self.mj_model, data)
         self._data0 = WarpData.of(self._warp_data1)
         self._float = self._data0.qpos.dtype
         # MJX's JAX model and data, for com_vel only (_warp_velocities).

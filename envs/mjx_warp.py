@@ -167,6 +167,15 @@ def put_model(mj_model: mujoco.MjModel) -> mjx.Model:
     return model.replace(opt=model.opt.replace(_impl=opt))
 
 
+def put_data(mj_model: mujoco.MjModel, data: mujoco.MjData) -> tuple[mjx.Data, int, int]:
+    """One copy's MJX-Warp ``mjx.Data`` of ``data``, its buffers sized by
+    :func:`warp_buffer_sizes` (at least what ``data`` holds, at least 1):
+    ``(data, contacts per copy, constraint rows)``; :func:`batch_data` makes a batch of it."""
+    ncon, njmax = warp_buffer_sizes(mj_model)
+    ncon, njmax = max(ncon, int(data.ncon), 1), max(njmax, int(data.nefc), 1)
+    return mjx.put_data(mj_model, data, impl="warp", naconmax=ncon, njmax=njmax), ncon, njmax
+
+
 def batch_data(d1: mjx.Data, n: int, ncon: int) -> mjx.Data:
     """MJX-Warp ``mjx.Data`` for a batch of ``n`` copies from ``d1``, one copy's (made by
     ``mjx.put_data(..., naconmax=ncon)``), unbatched: each copy's arrays those of ``d1``, the

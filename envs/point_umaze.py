@@ -119,7 +119,8 @@ from mujoco import mjx
 from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
-from envs.mjx_warp import WarpData, batch_data, over_copies, warp_buffer_sizes
+from envs.mjx_warp import WarpData, batch_data, over_copies
+from envs.mjx_warp import put_data as put_warp_data
 from envs.mjx_warp import put_model as put_warp_model
 
 #: The U maze of mujoco-maze's ``GoalRewardUMaze.create_maze`` (rows are y, columns x).
@@ -768,12 +769,9 @@ class PointMazeWarp(PointMaze):
         mujoco_c.require_warp(self.maze.task_id)
         self._set_solver_caps(solver_iterations, ls_iterations)
         self.mjx_model = put_warp_model(self.mj_model)
-        ncon, njmax = warp_buffer_sizes(self.mj_model)
         #: Contacts (of the shared buffer, per copy) and constraint rows of one copy.
-        self.warp_ncon, self.warp_njmax = max(ncon, 1), max(njmax, 1)
-        data = mujoco.MjData(self.mj_model)
-        self._warp_data1 = mjx.put_data(
-            self.mj_model, data, impl="warp", naconmax=self.warp_ncon, njmax=self.warp_njmax
+        self._warp_data1, self.warp_ncon, self.warp_njmax = put_warp_data(
+            self.mj_model, mujoco.MjData(self.mj_model)
         )
         self._data0 = WarpData.of(self._warp_data1)
         self._warp_step = over_copies(self._warp_step_batch)
