@@ -87,7 +87,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -269,9 +269,10 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         "--gpu-tasks",
         default=None,
         metavar="T,...",
-        help="with --workers on a GPU machine: the deep tasks whose arms run on the GPU (on "
-        "MJX-Warp, where warp-lang is installed); the others run on the host's C engine in "
-        f"seed parts (default {','.join(sorted(GPU_TASKS))}: those timed faster on the GPU)",
+        help="with --workers on a GPU machine: the deep tasks (TASK) or single arms of them "
+        "(TASK:ARM) that run on the GPU (on MJX-Warp, where warp-lang is installed); the other "
+        "deep arms run on the host's C engine in seed parts (default "
+        f"{','.join(sorted(GPU_TASKS))}: those timed faster on the GPU)",
     )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument(
@@ -317,8 +318,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.gpu_tasks is not None:
         from envs import mujoco_c
 
-        args.gpu_tasks = frozenset(t for t in args.gpu_tasks.split(",") if t)
-        bad = sorted(t for t in args.gpu_tasks if not mujoco_c.has_warp(t))
+        args.gpu_tasks = frozenset(w.strip() for w in args.gpu_tasks.split(",") if w.strip())
+        malformed = sorted(w for w in args.gpu_tasks if w.count(":") > 1 or w.endswith(":"))
+        if malformed:
+            p.error(f"--gpu-tasks: {', '.join(malformed)}: expected TASK or TASK:ARM")
+        bad = sorted(w for w in args.gpu_tasks if not mujoco_c.has_warp(w.split(":")[0]))
         if bad:
             known = ", ".join(sorted(mujoco_c.WARP_TASKS))
             p.error(
@@ -414,6 +418,16 @@ def _selected_arms(args: argparse.Namespace, cfgs: dict) -> list[ArmSpec]:
         arms = expand(cfgs, args.only or None, smoke=args.smoke, seeds=args.seeds)
     except ValueError as e:
         raise ValueError(f"--only: {e}") from None
+    named = sorted(w for w in getattr(args, "gpu_tasks", ()) if ":" in w)
+    if named:
+        every = expand(cfgs, None, smoke=args.smoke)
+        for word in named:
+            task, arm = word.split(":")
+            known = list(dict.fromkeys(a.arm for a in every if a.task == task))
+            if known and arm not in known:  # a task the sweep lacks has nothing to place
+                raise ValueError(
+                    f"--gpu-tasks: {word}: {task} has no arm {arm!r} (its arms: {', '.join(known)})"
+                )
     arms = select(arms, args.tasks, args.arms)
     if args.total_steps is not None:
         arms = with_budget(arms, args.total_steps)
@@ -477,10 +491,14 @@ def _auto_device(args: argparse.Namespace) -> None:
         log_line("[workers] JAX's default device here is a GPU: arms placed as with --device gpu")
 
 
-#: The deep tasks that ``--workers`` places on the GPU (on MJX-Warp, where it can run): those
-#: whose MJX-Warp arm was timed faster there than on the host's C engine. PointUMaze has an
-#: MJX-Warp backend too, not yet timed on a GPU: its arms stay on the host.
-GPU_TASKS = frozenset({"FetchReach-v4"})
+#: The deep arms that ``--workers`` places on the GPU (on MJX-Warp, where it can run), as
+#: ``--gpu-tasks`` words (``TASK`` or ``TASK:ARM``): FetchReach, whose MJX-Warp arms were timed
+#: faster there than on the host's C engine, and PointUMaze's PE off arm. A PointUMaze arm on
+#: MJX-Warp took 9.9 s (PE off) and 15.0 s (PE on) per evaluation interval on an H200 beside
+#: the other GPU arms, and a one-seed part of PE on 6.3 min on one host core (the whole arm in
+#: ten such parts at once), so PE on stays on the host and PE off takes the GPU's spare room
+#: (``docs/benchmarks.md``, "One PointUMaze arm on the GPU").
+GPU_TASKS = frozenset({"FetchReach-v4", "PointUMaze-v1:pe_off"})
 
 
 #: ``--mps``: NVIDIA's Multi-Process Service for the GPU's deep arms (:func:`mps_arms`).
@@ -593,28 +611,61 @@ def auto_workers(
     unfinished arms to take; 1 means the sweep runs in this process.
 
     With ``device == "gpu"`` (:func:`_placement`): one worker for the GPU's deep arms (one per
-    such arm with an MPS daemon, :func:`mps_arms`), one per seed part of each deep arm that
-    runs on the host, one per unfinished gridworld arm, and one CPU fewer per GPU worker where
-    the workers are four or more (so that a GPU worker's share is two CPUs when the others
-    have one: its process keeps a host core busy launching kernels).
+    such arm with an MPS daemon, :func:`mps_arms`, or per task split between GPU and host,
+    :func:`experiments.workers.gpu_worker_groups`), one per seed part of each deep arm that
+    runs on the host, one per unfinished gridworld arm. Where no deep arm runs on the host
+    and the workers are four or more, one CPU fewer per GPU worker, so that a GPU worker's
+    share is two CPUs when the others have one (its process keeps a host core busy launching
+    kernels). Deep arms on the host take the CPUs first, one per seed run where there are
+    enough: a seed part of two runs on one core takes about twice as long as a part of one,
+    and with one CPU each the sweep's GPU workers kept 10-13 s per evaluation interval on an
+    H100 (``docs/benchmarks.md``).
     """
     pending = [a for a in arms if not finished_on_disk(a, out, None)]
     cpus = len(W.available_cpus())
     if device != "gpu":
         return max(1, min(cpus, len(pending)))
     gpu, host_arms, tabular, parts = _placement(pending, device, gpu_tasks)
-    n_gpu = len(mps_arms(pending, out, device, mps, gpu)) or int(bool(gpu))
+    pairs = mps_arms(pending, out, device, mps, _placed(gpu_tasks, gpu))
+    n_gpu = len(pairs) or len(W.gpu_worker_groups(gpu, _partial(pending, gpu, host_arms)))
     n_tab = sum(a.task in tabular for a in pending)
     want = n_gpu + parts * len(host_arms) + n_tab
-    cap = cpus - n_gpu if n_gpu and want >= 4 and cpus >= 2 * n_gpu + 2 else cpus
+    spare = n_gpu and not host_arms and want >= 4 and cpus >= 2 * n_gpu + 2
+    cap = cpus - n_gpu if spare else cpus
     return max(1, min(cap, want))
 
 
+def on_gpu(gpu_tasks: Collection[str], task: str, arm: str) -> bool:
+    """Whether ``--gpu-tasks`` (words ``TASK`` or ``TASK:ARM``) names ``task``'s ``arm``."""
+    return task in gpu_tasks or f"{task}:{arm}" in gpu_tasks
+
+
+def _placed(gpu_tasks: Collection[str], gpu: Sequence[str]) -> list[str]:
+    """The words of ``gpu_tasks`` whose task is among ``gpu``, those placed on the GPU."""
+    return [w for w in gpu_tasks if w.split(":")[0] in gpu]
+
+
+def _partial(
+    arms: Sequence[ArmSpec], gpu: Sequence[str], host_arms: Sequence[tuple[str, str]]
+) -> dict[str, list[str]]:
+    """The GPU tasks of :func:`_placement` some of whose arms run on the host: task -> its arms
+    on the GPU."""
+    split = {t for t, _ in host_arms} & set(gpu)
+    out: dict[str, list[str]] = {}
+    for a in arms:
+        if a.task in split and (a.task, a.arm) not in host_arms:
+            out.setdefault(a.task, [])
+            if a.arm not in out[a.task]:
+                out[a.task].append(a.arm)
+    return out
+
+
 def mps_arms(
-    arms: Sequence[ArmSpec], out: Path, device: str | None, mps: str, gpu_tasks: Sequence[str]
+    arms: Sequence[ArmSpec], out: Path, device: str | None, mps: str, gpu_tasks: Collection[str]
 ) -> list[tuple[str, str]]:
     """The ``(task, arm)`` pairs of ``--mps``: each a GPU worker of its own beside an MPS
-    daemon; ``[]`` for one GPU worker (the arms fused as ``--fuse-arms`` says).
+    daemon; ``[]`` for one GPU worker (the arms fused as ``--fuse-arms`` says). ``gpu_tasks``
+    holds ``--gpu-tasks`` words (``TASK`` or ``TASK:ARM``, :func:`on_gpu`).
 
     Pairs are given on a GPU (``device == "gpu"``) with ``mps`` ``"on"`` or ``"auto"`` (the
     latter only where :func:`experiments.workers.mps_control` finds the program), when two or
@@ -623,7 +674,9 @@ def mps_arms(
     """
     if device != "gpu" or mps == "off" or (mps == "auto" and W.mps_control() is None):
         return []
-    todo = [a for a in arms if a.task in gpu_tasks and not finished_on_disk(a, out, None)]
+    todo = [
+        a for a in arms if on_gpu(gpu_tasks, a.task, a.arm) and not finished_on_disk(a, out, None)
+    ]
     groups: dict[tuple[str, str], list[ArmSpec]] = {}
     for a in todo:
         groups.setdefault((a.config, a.task), []).append(a)
@@ -639,15 +692,16 @@ def _placement(
 ) -> tuple[list[str], list[tuple[str, str]], list[str], int]:
     """Where ``--workers`` runs the arms: ``(gpu_tasks, host_arms, tabular_tasks, parts)``.
 
-    On a GPU (``device == "gpu"``) a deep task of ``gpu_tasks`` (``--gpu-tasks``, default
-    :data:`GPU_TASKS`) runs there when it has
+    On a GPU (``device == "gpu"``) an arm that ``gpu_tasks`` (``--gpu-tasks``, default
+    :data:`GPU_TASKS`) names, by its task or as ``TASK:ARM``, runs there when its task has
     MJX-Warp and ``warp-lang`` is installed (:func:`envs.mujoco_c.has_warp`,
-    :func:`envs.mujoco_c.warp_installed`); the arms of the other deep tasks, ``(task, arm)``,
-    run on the host's C engine in at most ``parts`` seed parts each (the fewest runs of those
-    arms). On MJX's JAX implementation a PointUMaze env step is bound by launch latency (an
-    H100 took 29.9 s per evaluation interval of 10k env steps, 3 ms a batched step) where the
-    C engine takes 1.1-1.4 ms a batched step on a 2-core CPU; a FetchReach interval took 10.1 s
-    on MJX-Warp (H200) against 13.5 s on that CPU (``docs/benchmarks.md``). Elsewhere every
+    :func:`envs.mujoco_c.warp_installed`); ``gpu_tasks`` returned are the tasks with an arm
+    there. The other deep arms, ``(task, arm)``, run on the host's C engine in at most
+    ``parts`` seed parts each (the fewest runs of those arms). On MJX's JAX implementation a
+    PointUMaze env step is bound by launch latency (an H100 took 29.9 s per evaluation
+    interval of 10k env steps, 3 ms a batched step) where the C engine takes 1.1-1.4 ms a
+    batched step on a 2-core CPU; a FetchReach interval took 10.1 s on MJX-Warp (H200)
+    against 13.5 s on that CPU (``docs/benchmarks.md``). Elsewhere every
     deep task is in ``gpu_tasks`` (taken as any task), ``host_arms`` is empty, ``parts`` 1.
     """
     from envs import mujoco_c
@@ -656,8 +710,10 @@ def _placement(
     if device != "gpu":
         return deep, [], tabular, 1
     warp = mujoco_c.warp_installed()
-    gpu = [t for t in deep if warp and mujoco_c.has_warp(t) and t in gpu_tasks]
-    host = [a for a in arms if a.task in deep and a.task not in gpu]
+    eligible = [t for t in deep if warp and mujoco_c.has_warp(t)]
+    on = [a for a in arms if a.task in eligible and on_gpu(gpu_tasks, a.task, a.arm)]
+    gpu = list(dict.fromkeys(a.task for a in on))
+    host = [a for a in arms if a.task in deep and not any(a is b for b in on)]
     host_arms = list(dict.fromkeys((a.task, a.arm) for a in host))
     parts = min((a.n_runs for a in host), default=1)
     return gpu, host_arms, tabular, parts
@@ -674,7 +730,8 @@ def _with_workers(
     if args.mps == "on" and args.device == "gpu" and W.mps_control() is None:
         log_line(f"[sweep] error: --mps on needs NVIDIA's {W.MPS_CONTROL}, not found on PATH")
         return EXIT_USAGE, False, []
-    pairs = mps_arms(arms, args.out, args.device, args.mps, gpu)
+    pairs = mps_arms(arms, args.out, args.device, args.mps, _placed(args.gpu_tasks, gpu))
+    partial = _partial(arms, gpu, host_arms)
     if len(pairs) + bool(host_arms or tabular) > args.workers:
         pairs = []  # too few workers for a GPU worker per arm and the host's work
     with contextlib.ExitStack() as daemon:
@@ -691,6 +748,7 @@ def _with_workers(
             host_arms=host_arms,
             parts=parts,
             gpu_arms=pairs,
+            gpu_partial=partial,
         )
         return _run_plan(args, arms, plan, host_arms)
 
@@ -705,14 +763,20 @@ def _run_plan(
     if args.device == "gpu" and host_arms:
         from envs import mujoco_c
 
+        gpu = _placement(arms, args.device, args.gpu_tasks)[0]
         for task in dict.fromkeys(t for t, _ in host_arms):
             if not mujoco_c.warp_installed():
                 why = "warp-lang not installed"
             elif mujoco_c.has_warp(task):
-                why = "its MJX-Warp backend is not timed faster on a GPU yet"
+                why = "its MJX-Warp arm is not timed faster on a GPU yet"
             else:
                 why = "no MJX-Warp backend"
-            log_line(f"[workers] {task} on the host's MuJoCo C engine ({why})")
+            if task in gpu:  # some arms on the GPU, these on the host
+                names = ", ".join(a for t, a in host_arms if t == task)
+                log_line(f"[workers] {task} {names} on the host's MuJoCo C engine (not in "
+                         "--gpu-tasks; its other arms on the GPU)")  # fmt: skip
+            else:
+                log_line(f"[workers] {task} on the host's MuJoCo C engine ({why})")
     started = time.monotonic()
     previous = _on_sigterm(_terminated)
     try:

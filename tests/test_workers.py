@@ -205,8 +205,18 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
 
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     runs = min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
-    # two GPU workers of two CPUs each: two CPUs fewer
-    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == min(14, 2 + 2 * runs + 6)
+    # the default: three GPU workers (FetchReach's arms, PointUMaze's PE off), a part per run
+    # of PointUMaze's PE on arm on the host, a worker per gridworld arm
+    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == 3 + runs + 6
+    # PointUMaze's runs on the host take CPUs before the GPU workers' second ones
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(8)))
+    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == min(8, 3 + runs + 6)
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    # FetchReach alone on the GPU, its two workers of two CPUs each: two CPUs fewer
+    fr_only = frozenset({"FetchReach-v4"})
+    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=fr_only) == min(
+        16, 2 + 2 * runs + 6
+    )
     # a fused checkpoint of the pair is resumed by one fused program
     fr_arms = [a for a in arms if a.task == "FetchReach-v4"]
     ckpt = C.path_for(S.fused_spec(fr_arms).path(tmp_path))
@@ -246,6 +256,51 @@ def test_gpu_tasks_choose_the_deep_tasks_placed_on_the_gpu(tmp_path, monkeypatch
     assert "--gpu-tasks" not in W.strip_options(["--gpu-tasks", "A,B", "--smoke"])
 
 
+def test_gpu_tasks_words_place_single_arms(tmp_path, monkeypatch, capsys):
+    from envs import mujoco_c
+
+    words = S.parse_args(["--gpu-tasks", "FetchReach-v4, PointUMaze-v1:pe_off"]).gpu_tasks
+    assert words == {"FetchReach-v4", "PointUMaze-v1:pe_off"}
+    for bad, message in [
+        ("PointUMaze-v1:pe_off:x", "expected TASK or TASK:ARM"),
+        ("PointUMaze-v1:", "expected TASK or TASK:ARM"),
+        ("Point4Rooms-v1:pe_on", "Point4Rooms-v1:pe_on has no MJX-Warp backend"),
+    ]:
+        with pytest.raises(SystemExit) as e:
+            S.parse_args(["--gpu-tasks", bad])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    # an arm the sweep does not have: an error before anything runs
+    argv = ["--smoke", "--only", "go_phase", "--gpu-tasks", "PointUMaze-v1:pe_of", "--out",
+            str(tmp_path), "--no-figures", "--no-progress", "--list"]  # fmt: skip
+    assert S.main(argv) == S.EXIT_USAGE
+    out = capsys.readouterr().out
+    assert "PointUMaze-v1 has no arm 'pe_of' (its arms: pe_on, pe_off)" in out
+    assert not list(tmp_path.rglob("*.npz"))
+    arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    gpu, host, tabular, parts = S._placement(arms, "gpu", words)
+    assert gpu == ["FetchReach-v4", "PointUMaze-v1"] and host == [("PointUMaze-v1", "pe_on")]
+    partial = S._partial(arms, gpu, host)
+    assert partial == {"PointUMaze-v1": ["pe_off"]}
+    # with MPS: a GPU worker per arm placed there
+    monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
+    pairs = S.mps_arms(arms, tmp_path, "gpu", "auto", S._placed(words, gpu))
+    assert pairs == [("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off"),
+                     ("PointUMaze-v1", "pe_off")]  # fmt: skip
+    # without: FetchReach's arms in one GPU worker, PointUMaze's PE off in another; the host
+    # runs PE on in seed parts, never PE off
+    plan = W.plan_workers([], 8, gpu, tabular, "gpu", cpus=range(8), host_arms=host,
+                          parts=parts, gpu_partial=partial)  # fmt: skip
+    gpu_argv = [w.argv for w in plan if w.role == "gpu"]
+    pu_off = ["--no-figures", "--tasks", "PointUMaze-v1", "--arms", "pe_off"]
+    assert gpu_argv == [["--no-figures", "--tasks", "FetchReach-v4"], pu_off]
+    host_pu = [w.argv for w in plan if w.role == "cpu" and "PointUMaze-v1" in w.argv]
+    assert host_pu and all(a[a.index("--arms") + 1] == "pe_on" for a in host_pu)
+    assert W.gpu_worker_groups(["A", "B"], {"B": ["x"]}) == [(["A"], []), (["B"], ["x"])]
+    assert W.gpu_worker_groups(["B"], {"B": ["x", "y"]}) == [(["B"], ["x", "y"])]
+    assert W.gpu_worker_groups([], None) == []
+
+
 def test_mps_on_without_the_control_program_is_refused(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(W, "mps_control", lambda: None)
     monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])
@@ -264,11 +319,14 @@ def test_placement_puts_the_tasks_with_warp_on_the_gpu(monkeypatch):
     arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     gpu, host, tabular, parts = S._placement(arms, "gpu")
-    # PointUMaze has MJX-Warp too, but only the tasks of GPU_TASKS go to the GPU
-    assert mujoco_c.has_warp("PointUMaze-v1") and "PointUMaze-v1" not in S.GPU_TASKS
+    # the default: FetchReach's arms and PointUMaze's PE off arm on the GPU, PE on on the host
+    assert "PointUMaze-v1" not in S.GPU_TASKS and "PointUMaze-v1:pe_off" in S.GPU_TASKS
+    assert gpu == ["FetchReach-v4", "PointUMaze-v1"]
+    assert host == [("PointUMaze-v1", "pe_on")]
+    assert parts == min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
+    gpu, host, _, _ = S._placement(arms, "gpu", frozenset({"FetchReach-v4"}))
     assert gpu == ["FetchReach-v4"]
     assert host == [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
-    assert parts == min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
     assert tabular and all(t.startswith("MiniGrid") for t in tabular)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: False)
     gpu, host, _, _ = S._placement(arms, "gpu")
@@ -395,8 +453,12 @@ def test_workers_auto_counts_cpus_and_unfinished_arms(tmp_path, monkeypatch, cap
 
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     runs = min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
-    # one for FetchReach on the GPU, one per part of each PointUMaze arm, one per gridworld arm
-    assert S.auto_workers(arms, tmp_path, "gpu") == min(15, 1 + 2 * runs + 6)
+    # without MPS: one GPU worker for FetchReach, one for PointUMaze's PE off, one per part of
+    # PointUMaze's PE on, one per gridworld arm
+    assert S.auto_workers(arms, tmp_path, "gpu") == 2 + runs + 6
+    # PointUMaze on the host: one per part of each of its arms
+    fr = frozenset({"FetchReach-v4"})
+    assert S.auto_workers(arms, tmp_path, "gpu", gpu_tasks=fr) == min(16, 1 + 2 * runs + 6)
     assert S.auto_workers([a for a in arms if a.task == "FetchReach-v4"], tmp_path, "gpu") == 1
     monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])
     assert S.auto_workers(arms, tmp_path, None) == 2
