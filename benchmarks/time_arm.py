@@ -94,7 +94,7 @@ def time_arm(
         raise SystemExit(f"--breakdown splits a deep arm's interval; {spec.name} is tabular")
     num_evals = int(configs[0].num_evals)
     t0 = time.perf_counter()
-    c0 = RU.compile_seconds()
+    c0 = RU.compile_stages()
     plan = RU.plan_arm(configs, S.make_keys(spec))
     state = jax.block_until_ready(RU.init_arm(plan))
     walls, cpus, steps, grads = [], [], [], []
@@ -107,7 +107,8 @@ def time_arm(
         steps.append(int(jax.numpy.max(metrics["env_steps"][:, -1])))
         if deep:
             grads.append(np.asarray(metrics["grad_steps"])[: plan.n_runs, -1])
-    compile_s = RU.compile_seconds() - c0
+    stages = {k: v - c0[k] for k, v in RU.compile_stages().items()}
+    compile_s = sum(stages.values())
     steady = walls[1:] or walls
     per_eval = statistics.median(steady) / chunk_evals
     per_eval_cpu = statistics.median(cpus[1:] or cpus) / chunk_evals
@@ -118,6 +119,7 @@ def time_arm(
         "total_steps": int(configs[0].total_steps),
         "eval_every": int(configs[0].eval_every),
         "compile_s": compile_s,
+        "compile_stages_s": stages,
         "chunk_wall_s": walls,
         "env_steps_after_chunk": steps,
         "per_eval_s": per_eval,
@@ -253,7 +255,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(
         f"{r['arm']}: {r['runs']} runs × {r['total_steps']} steps, {r['num_evals']} evals "
-        f"(every {r['eval_every']}); compile {r['compile_s']:.1f} s; chunks "
+        f"(every {r['eval_every']}); compile {r['compile_s']:.1f} s ("
+        + ", ".join(f"{k} {v:.1f} s" for k, v in r["compile_stages_s"].items())
+        + "); chunks "
         + ", ".join(f"{w:.1f} s" for w in r["chunk_wall_s"])
         + f" (env steps {r['env_steps_after_chunk']}); per eval interval {r['per_eval_s']:.1f} s;"
         f" whole arm ≈ {r['estimate_arm_s'] / 60:.1f} min (measured {r['measured_s']:.0f} s);"

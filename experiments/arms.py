@@ -390,6 +390,11 @@ class _PartTimer:
             "parts_wall_s": [*prior.get("parts_wall_s", []), time.perf_counter() - self.t0],
             "cpu_time_s": prior.get("cpu_time_s", 0.0) + time.process_time() - self.c0,
             "compile_s": prior.get("compile_s", 0.0) + _compile_seconds() - self.compiled0,
+            # per part (a call that resumed a checkpoint compiles again, or reads JAX's cache)
+            "parts_compile_s": [
+                *prior.get("parts_compile_s", []),
+                _compile_seconds() - self.compiled0,
+            ],
             # first chunk of each part includes compilation (and restoring the checkpoint)
             "chunk_wall_s": [
                 *prior.get("chunk_wall_s", []),
@@ -532,6 +537,8 @@ def _results_meta(
         "command": list(cli),
         "cpu_time_s": timing["cpu_time_s"],  # CPU seconds of every thread of this process
         "compile_s": timing["compile_s"],
+        # per part; a checkpoint written before this key existed has none for its parts
+        "compile_parts_s": timing.get("parts_compile_s", []),
         "chunk_wall_s": timing["chunk_wall_s"],
         "resumed_from": int(resumed_from),
         "wall_time_parts_s": timing["parts_wall_s"],
@@ -550,10 +557,12 @@ def _log_finished(
         log(f"[ckpt] {job.name}: note: its parts ran at different commits {sorted(commits)}")
     num_evals = meta["num_evals"]
     resumed = f", resumed at {resumed_from}/{num_evals}" if resumed_from else ""
+    parts = timing.get("parts_compile_s", [])
+    by_call = " = " + " + ".join(f"{c:.1f}" for c in parts) + " s" if len(parts) > 1 else ""
     log(
         summary_line(arm, arrays, meta["wall_time_s"], meta["device"], name=job.name)
         + f" (CPU time {meta['cpu_time_s']:.1f} s, compilation {meta['compile_s']:.1f} s"
-        + f"{resumed})"
+        + f"{by_call}{resumed})"
     )
     if shard is not None:
         done = parts_done(arm.path(job.out), job.h).get(shard[1], [])

@@ -340,24 +340,34 @@ COMPILE_EVENTS = (
     "/jax/core/compile/jaxpr_to_mlir_module_duration",
     "/jax/core/compile/backend_compile_duration",
 )
-_compile_seconds = [0.0]  # running total of COMPILE_EVENTS in this process
+#: The short names of :data:`COMPILE_EVENTS` in :func:`compile_stages`.
+COMPILE_STAGES = dict(zip(COMPILE_EVENTS, ("trace", "lower", "xla")))
+_compile_seconds = dict.fromkeys(COMPILE_EVENTS, 0.0)  # running totals in this process
 _listening = [False]
 
 
 def _on_duration(event: str, duration: float, **kwargs: Any) -> None:
-    if event in COMPILE_EVENTS:
-        _compile_seconds[0] += float(duration)
+    if event in _compile_seconds:
+        _compile_seconds[event] += float(duration)
 
 
-def compile_seconds() -> float:
-    """Seconds this process has spent tracing, lowering and compiling JAX programs since the
-    first call of this function (a :mod:`jax.monitoring` listener, registered once)."""
+def compile_stages() -> dict[str, float]:
+    """:func:`compile_seconds` by stage: ``{"trace": ..., "lower": ..., "xla": ...}`` (Python
+    tracing to a jaxpr, lowering to MLIR, the backend's compilation or its retrieval from
+    JAX's persistent compilation cache), running totals since the first call of this
+    function or of :func:`compile_seconds`."""
     if not _listening[0]:
         from jax import monitoring
 
         monitoring.register_event_duration_secs_listener(_on_duration)
         _listening[0] = True
-    return _compile_seconds[0]
+    return {COMPILE_STAGES[e]: v for e, v in _compile_seconds.items()}
+
+
+def compile_seconds() -> float:
+    """Seconds this process has spent tracing, lowering and compiling JAX programs since the
+    first call of this function (a :mod:`jax.monitoring` listener, registered once)."""
+    return sum(compile_stages().values())
 
 
 # --------------------------------------------------------------------------------------------

@@ -594,8 +594,15 @@ def test_sweep_resumes_bitwise_with_summed_wall_time(tmp_path, walk_arm):
     outcome, logs = _run_one(arm, out)
     assert outcome.status == "done" and not ckpt.exists()
     assert f"[ckpt] {arm.name}: resumed at 4/10 evaluations ({ckpt})" in logs
-    assert "resumed at 4/10)" in [line for line in logs if line.startswith("[done]")][0]
+    done = [line for line in logs if line.startswith("[done]")][0]
+    assert "resumed at 4/10)" in done
     res = R.load(arm.path(out))
+    # the compilation of each call, summing to the arm's
+    parts = res.meta["compile_parts_s"]
+    assert len(parts) == 2 and all(c >= 0 for c in parts)  # 0: compiled by a run before
+    assert sum(parts) == pytest.approx(res.meta["compile_s"])
+    assert f"compilation {res.meta['compile_s']:.1f} s = {parts[0]:.1f} + {parts[1]:.1f} s" in done
+    assert len(ref.meta["compile_parts_s"]) == 1
     _assert_same(res.arrays, ref.arrays)
     meta = res.meta
     assert meta["resumed_from"] == 4 and len(meta["wall_time_parts_s"]) == 2

@@ -122,3 +122,12 @@ def test_time_arm_times_a_gridworld_arm_and_refuses_its_breakdown(capsys):
         and "CPU (" in line
         and "physics" not in line
     )
+    # the compilation split by stage, the stages summing to the total
+    import re
+
+    total, trace, lower, xla = map(
+        float,
+        re.search(r"compile ([\d.]+) s \(trace ([\d.]+) s, lower ([\d.]+) s, xla ([\d.]+) s\)",
+                  line).groups(),
+    )  # fmt: skip
+    assert total > 0 and abs(trace + lower + xla - total) <= 0.15
