@@ -131,6 +131,12 @@ def test_concurrent_arms_needs_its_arguments_and_an_mps_daemon_when_asked(tmp_pa
     mps = subprocess.run(["bash", str(script), "t", "1", "pe_on"], capture_output=True, text=True,
                          env=env)  # fmt: skip
     assert mps.returncode == 3 and "nvidia-cuda-mps-control not found" in mps.stdout
+    # CPUS: a whole number, and no more CPUs for all processes than the machine has
+    for cpus, message in [("x", "CPUS must be a whole number >= 1"), ("0", "CPUS must be"),
+                          ("100000", "processes of CPUS=100000 need more than")]:  # fmt: skip
+        bad = subprocess.run(["bash", str(script), "t", "1", "pe_on"], capture_output=True,
+                             text=True, env={**env, "MPS": "0", "CPUS": cpus})  # fmt: skip
+        assert bad.returncode == 2 and message in bad.stdout, bad.stdout
     assert not list(tmp_path.glob("concurrent-*"))
 
 

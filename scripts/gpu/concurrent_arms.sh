@@ -1,6 +1,6 @@
 #!/bin/bash
-# Several time_arm processes of Fig. 5 arms on one GPU at once, each pinned to two host CPUs,
-# to see whether the GPU runs their kernel chains side by side.
+# Several time_arm processes of Fig. 5 arms on one GPU at once, each pinned to CPUS host CPUs
+# (default 2), to see whether the GPU runs their kernel chains side by side.
 #
 #   bash scripts/gpu/concurrent_arms.sh TAG SEEDS [TASK:]ARMS...
 #
@@ -9,10 +9,15 @@
 # with PHYSICS set, --physics PHYSICS (e.g. warp), logging to $OUT/concurrent-TAG-K.log; with
 # MPS=1 the processes share the
 # GPU through an NVIDIA MPS daemon that the script starts in .gpu/mps and stops afterwards
-# (without it, the processes of one GPU are time-sliced). Prints each process's per-interval
-# line and the GPU utilization sampled every 15 s.
+# (without it, the processes of one GPU are time-sliced); with FRESH=1 each process compiles
+# into an empty JAX compilation cache of its own (.gpu/jax-cache-TAG-K), so that its compile
+# time is its own (XLA_FLAGS, e.g. --xla_gpu_autotune_level=0, reaches every process). Prints
+# each process's per-interval line and the GPU utilization sampled every 15 s.
 set -u
-[ $# -ge 3 ] || { sed -n '2,13p' "$0"; exit 2; }
+[ $# -ge 3 ] || { sed -n '2,15p' "$0"; exit 2; }
+cpus=${CPUS:-2}
+case "$cpus" in ''|*[!0-9]*|0) echo "CPUS must be a whole number >= 1, got '$cpus'"; exit 2 ;; esac
+[ $(( cpus * ($# - 2) )) -le "$(nproc)" ] || { echo "$(( $# - 2 )) processes of CPUS=$cpus need more than $(nproc) CPUs"; exit 2; }
 tag=$1; seeds=$2; shift 2
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 OUT=${OUT:-$ROOT/.gpu/out}; mkdir -p "$OUT"
@@ -34,7 +39,11 @@ k=0
 for word in "$@"; do
   task=FetchReach-v4; arm=$word
   case "$word" in *:*) task=${word%%:*}; arm=${word#*:} ;; esac
-  taskset -c $((2 * k)),$((2 * k + 1)) python -m benchmarks.time_arm --figure go_phase \
+  if [ "${FRESH:-0}" = 1 ]; then
+    export JAX_COMPILATION_CACHE_DIR="$ROOT/.gpu/jax-cache-$tag-$k"
+    rm -rf "$JAX_COMPILATION_CACHE_DIR"
+  fi
+  taskset -c "$((cpus * k))-$((cpus * k + cpus - 1))" python -m benchmarks.time_arm --figure go_phase \
     --task "$task" --arm "$arm" --seeds "$seeds" --chunks 3 ${PHYSICS:+--physics "$PHYSICS"} \
     > "$OUT/concurrent-$tag-$k.log" 2>&1 &
   pids+=($!); k=$((k + 1))
