@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 
+from pe_jax.config import DEEP_TASKS  # the deep agent's tasks, one column each
+
 TABULAR_TASKS = (
     "MiniGrid-FourRooms-v0",
     "MiniGrid-LavaCrossingS9N1-v0",
     "MiniGrid-LavaGapS7-v0",
 )
-DEEP_TASKS = ("FetchReach-v4", "PointUMaze-v1", "Point4Rooms-v1", "PointLongCorridor-v1")
 BEGIN = "<!-- config-table:begin -->"
 END = "<!-- config-table:end -->"
 
