@@ -611,8 +611,8 @@ def auto_workers(
     unfinished arms to take; 1 means the sweep runs in this process.
 
     With ``device == "gpu"`` (:func:`_placement`): one worker for the GPU's deep arms (one per
-    such arm with an MPS daemon, :func:`mps_arms`, or per task split between GPU and host,
-    :func:`experiments.workers.gpu_worker_groups`), one per seed part of each deep arm that
+    such arm with an MPS daemon, :func:`mps_arms`; without, :func:`_one_gpu_worker`), one per
+    seed part of each deep arm that
     runs on the host, one per unfinished gridworld arm. Where no deep arm runs on the host
     and the workers are four or more, one CPU fewer per GPU worker, so that a GPU worker's
     share is two CPUs when the others have one (its process keeps a host core busy launching
@@ -627,7 +627,9 @@ def auto_workers(
         return max(1, min(cpus, len(pending)))
     gpu, host_arms, tabular, parts = _placement(pending, device, gpu_tasks)
     pairs = mps_arms(pending, out, device, mps, _placed(gpu_tasks, gpu))
-    n_gpu = len(pairs) or len(W.gpu_worker_groups(gpu, _partial(pending, gpu, host_arms)))
+    if not pairs:
+        gpu, host_arms, parts, _ = _one_gpu_worker(pending, gpu, host_arms, parts)
+    n_gpu = len(pairs) or int(bool(gpu))
     n_tab = sum(a.task in tabular for a in pending)
     want = n_gpu + parts * len(host_arms) + n_tab
     spare = n_gpu and not host_arms and want >= 4 and cpus >= 2 * n_gpu + 2
@@ -645,19 +647,26 @@ def _placed(gpu_tasks: Collection[str], gpu: Sequence[str]) -> list[str]:
     return [w for w in gpu_tasks if w.split(":")[0] in gpu]
 
 
-def _partial(
-    arms: Sequence[ArmSpec], gpu: Sequence[str], host_arms: Sequence[tuple[str, str]]
-) -> dict[str, list[str]]:
-    """The GPU tasks of :func:`_placement` some of whose arms run on the host: task -> its arms
-    on the GPU."""
+def _one_gpu_worker(
+    arms: Sequence[ArmSpec], gpu: Sequence[str], host_arms: Sequence[tuple[str, str]], parts: int
+) -> tuple[list[str], list[tuple[str, str]], int, list[tuple[str, str]]]:
+    """:func:`_placement`'s ``(gpu, host_arms, parts)`` for one GPU worker (no MPS daemon),
+    and the arms moved: a task split between the GPU and the host (``--gpu-tasks TASK:ARM``)
+    runs all its arms on the host, since a second GPU worker would take turns on the GPU with
+    the first instead of running beside it."""
     split = {t for t, _ in host_arms} & set(gpu)
-    out: dict[str, list[str]] = {}
-    for a in arms:
-        if a.task in split and (a.task, a.arm) not in host_arms:
-            out.setdefault(a.task, [])
-            if a.arm not in out[a.task]:
-                out[a.task].append(a.arm)
-    return out
+    if not split:
+        return list(gpu), list(host_arms), parts, []
+    moved = list(
+        dict.fromkeys(
+            (a.task, a.arm) for a in arms if a.task in split and (a.task, a.arm) not in host_arms
+        )
+    )
+    host = list(
+        dict.fromkeys((a.task, a.arm) for a in arms if (a.task, a.arm) in {*host_arms, *moved})
+    )
+    parts = min([parts, *(a.n_runs for a in arms if (a.task, a.arm) in moved)])
+    return [t for t in gpu if t not in split], host, parts, moved
 
 
 def mps_arms(
@@ -731,7 +740,6 @@ def _with_workers(
         log_line(f"[sweep] error: --mps on needs NVIDIA's {W.MPS_CONTROL}, not found on PATH")
         return EXIT_USAGE, False, []
     pairs = mps_arms(arms, args.out, args.device, args.mps, _placed(args.gpu_tasks, gpu))
-    partial = _partial(arms, gpu, host_arms)
     if len(pairs) + bool(host_arms or tabular) > args.workers:
         pairs = []  # too few workers for a GPU worker per arm and the host's work
     with contextlib.ExitStack() as daemon:
@@ -739,6 +747,9 @@ def _with_workers(
             if args.mps == "on":
                 return EXIT_USAGE, False, []
             pairs = []  # auto: one GPU worker, as without MPS
+        moved: list[tuple[str, str]] = []
+        if not pairs:
+            gpu, host_arms, parts, moved = _one_gpu_worker(arms, gpu, host_arms, parts)
         plan = W.plan_workers(
             list(argv if argv is not None else sys.argv[1:]),
             args.workers,
@@ -748,9 +759,8 @@ def _with_workers(
             host_arms=host_arms,
             parts=parts,
             gpu_arms=pairs,
-            gpu_partial=partial,
         )
-        return _run_plan(args, arms, plan, host_arms)
+        return _run_plan(args, arms, plan, host_arms, gpu, moved)
 
 
 def _run_plan(
@@ -758,13 +768,21 @@ def _run_plan(
     arms: Sequence[ArmSpec],
     plan: Sequence[W.Worker],
     host_arms: Sequence[tuple[str, str]],
+    gpu: Sequence[str],
+    moved: Sequence[tuple[str, str]],
 ) -> tuple[int, bool, list[str]]:
-    """:func:`_with_workers` once the workers are planned: run them, then the exit status."""
+    """:func:`_with_workers` once the workers are planned (``gpu`` the GPU's tasks, ``moved``
+    the arms :func:`_one_gpu_worker` put on the host): run them, then the exit status."""
     if args.device == "gpu" and host_arms:
         from envs import mujoco_c
 
-        gpu = _placement(arms, args.device, args.gpu_tasks)[0]
         for task in dict.fromkeys(t for t, _ in host_arms):
+            if any(t == task for t, _ in moved):
+                names = ", ".join(a for t, a in moved if t == task)
+                log_line(f"[workers] {task} on the host's MuJoCo C engine, {names} too: without "
+                         "an MPS daemon a second GPU worker would take turns on the GPU with the "
+                         "first")  # fmt: skip
+                continue
             if not mujoco_c.warp_installed():
                 why = "warp-lang not installed"
             elif mujoco_c.has_warp(task):

@@ -38,7 +38,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -218,19 +218,6 @@ def strip_options(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def gpu_worker_groups(
-    deep_tasks: Sequence[str], partial: Mapping[str, Sequence[str]] | None = None
-) -> list[tuple[list[str], list[str]]]:
-    """The GPU workers of :func:`plan_workers` without an MPS daemon, as ``(tasks, arms)``:
-    one for the tasks of ``deep_tasks`` that run all their arms on the GPU (``arms`` empty:
-    every arm, fused as ``--fuse-arms`` says), then one per task of ``partial`` (task -> its
-    arms on the GPU) with those arms."""
-    partial = partial or {}
-    whole = [t for t in deep_tasks if t not in partial]
-    groups = [(whole, [])] if whole else []
-    return groups + [([t], list(partial[t])) for t in deep_tasks if t in partial]
-
-
 def plan_workers(
     argv: Sequence[str],
     n: int,
@@ -242,7 +229,6 @@ def plan_workers(
     host_arms: Sequence[tuple[str, str]] = (),
     parts: int = 1,
     gpu_arms: Sequence[tuple[str, str]] = (),
-    gpu_partial: Mapping[str, Sequence[str]] | None = None,
 ) -> list[Worker]:
     """The workers of ``--workers n`` for the parent's ``argv``, given the selected arms' deep
     and gridworld tasks.
@@ -253,10 +239,7 @@ def plan_workers(
 
     - worker 0, the GPU worker (``JAX_PLATFORMS=cuda,cpu``), takes ``deep_tasks``; with
       ``gpu_arms`` (``(task, arm)`` pairs of those tasks, for an MPS daemon), each pair gets a
-      GPU worker of its own instead (``--tasks T --arms A --fuse-arms off``); without
-      ``gpu_arms``, a task of ``gpu_partial`` (task -> its arms on the GPU, the others among
-      ``host_arms``) gets a GPU worker of its own for those arms (``--tasks T --arms A,...``),
-      the processes of one GPU taking turns on it (:func:`gpu_worker_groups`);
+      GPU worker of its own instead (``--tasks T --arms A --fuse-arms off``);
     - ``host_arms``, the ``(task, arm)`` deep arms that run faster on the host's MuJoCo C engine
       than on the GPU, are cut into seed parts (``--tasks T --arms A --shard k/p``, ``p <=
       parts``), one host worker per part of an arm, after one host worker is kept for the
@@ -283,10 +266,8 @@ def plan_workers(
     if gpu_arms:
         plan += [([*base, "--tasks", task, "--arms", arm, "--fuse-arms", "off"], "cuda,cpu", "gpu")
                  for task, arm in gpu_arms]  # fmt: skip
-    else:
-        for tasks, arms in gpu_worker_groups(deep_tasks, gpu_partial):
-            only = ["--arms", ",".join(arms)] if arms else []
-            plan.append(([*base, "--tasks", ",".join(tasks), *only], "cuda,cpu", "gpu"))
+    elif deep_tasks:
+        plan.append(([*base, "--tasks", ",".join(deep_tasks)], "cuda,cpu", "gpu"))
     host = n - len(plan)
     if not host_arms and not tabular_tasks:
         host = 0  # deep arms only: one process on the GPU

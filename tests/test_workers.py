@@ -280,25 +280,47 @@ def test_gpu_tasks_words_place_single_arms(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     gpu, host, tabular, parts = S._placement(arms, "gpu", words)
     assert gpu == ["FetchReach-v4", "PointUMaze-v1"] and host == [("PointUMaze-v1", "pe_on")]
-    partial = S._partial(arms, gpu, host)
-    assert partial == {"PointUMaze-v1": ["pe_off"]}
     # with MPS: a GPU worker per arm placed there
     monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
     pairs = S.mps_arms(arms, tmp_path, "gpu", "auto", S._placed(words, gpu))
     assert pairs == [("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off"),
                      ("PointUMaze-v1", "pe_off")]  # fmt: skip
-    # without: FetchReach's arms in one GPU worker, PointUMaze's PE off in another; the host
-    # runs PE on in seed parts, never PE off
-    plan = W.plan_workers([], 8, gpu, tabular, "gpu", cpus=range(8), host_arms=host,
-                          parts=parts, gpu_partial=partial)  # fmt: skip
-    gpu_argv = [w.argv for w in plan if w.role == "gpu"]
-    pu_off = ["--no-figures", "--tasks", "PointUMaze-v1", "--arms", "pe_off"]
-    assert gpu_argv == [["--no-figures", "--tasks", "FetchReach-v4"], pu_off]
+    # without: one GPU worker (a second would take turns with it on the GPU), so the split
+    # task goes to the host whole, in seed parts of each of its arms
+    gpu1, host1, parts1, moved = S._one_gpu_worker(arms, gpu, host, parts)
+    assert gpu1 == ["FetchReach-v4"] and moved == [("PointUMaze-v1", "pe_off")]
+    assert host1 == [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")] and parts1 == parts
+    plan = W.plan_workers([], 8, gpu1, tabular, "gpu", cpus=range(8), host_arms=host1,
+                          parts=parts1)  # fmt: skip
+    assert [w.argv for w in plan if w.role == "gpu"] == [
+        ["--no-figures", "--tasks", "FetchReach-v4"]
+    ]
     host_pu = [w.argv for w in plan if w.role == "cpu" and "PointUMaze-v1" in w.argv]
-    assert host_pu and all(a[a.index("--arms") + 1] == "pe_on" for a in host_pu)
-    assert W.gpu_worker_groups(["A", "B"], {"B": ["x"]}) == [(["A"], []), (["B"], ["x"])]
-    assert W.gpu_worker_groups(["B"], {"B": ["x", "y"]}) == [(["B"], ["x", "y"])]
-    assert W.gpu_worker_groups([], None) == []
+    assert {a[a.index("--arms") + 1] for a in host_pu} == {"pe_on", "pe_off"}
+    # nothing split: nothing moved
+    assert S._one_gpu_worker(arms, ["FetchReach-v4"], [], 1) == (["FetchReach-v4"], [], 1, [])
+
+
+def test_without_mps_a_split_task_runs_on_the_host_whole(tmp_path, monkeypatch, capsys):
+    """The default placement splits PointUMaze (PE off on the GPU, PE on on the host); without
+    an MPS daemon the sweep keeps one GPU worker and says that PointUMaze runs on the host."""
+    from envs import mujoco_c
+
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    monkeypatch.setattr(W, "mps_control", lambda: None)
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    seen: list = []
+    monkeypatch.setattr(W, "run_workers", lambda plan, log: seen.extend(plan) or [0] * len(plan))
+    argv = ["--smoke", "--only", "go_phase", "--device", "gpu", "--workers", "8", "--out",
+            str(tmp_path), "--no-figures", "--no-progress"]  # fmt: skip
+    args = S.parse_args(argv)
+    S._with_workers(args, argv, S._selected_arms(args, S.load_configs()))
+    gpu = [w.argv for w in seen if w.role == "gpu"]
+    assert len(gpu) == 1 and gpu[0][gpu[0].index("--tasks") + 1] == "FetchReach-v4"
+    host_pu = [w.argv for w in seen if w.role == "cpu" and "PointUMaze-v1" in w.argv]
+    assert {a[a.index("--arms") + 1] for a in host_pu} == {"pe_on", "pe_off"}
+    out = capsys.readouterr().out
+    assert "PointUMaze-v1 on the host's MuJoCo C engine, pe_off too: without an MPS daemon" in out
 
 
 def test_mps_on_without_the_control_program_is_refused(tmp_path, monkeypatch, capsys):
@@ -453,12 +475,11 @@ def test_workers_auto_counts_cpus_and_unfinished_arms(tmp_path, monkeypatch, cap
 
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     runs = min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
-    # without MPS: one GPU worker for FetchReach, one for PointUMaze's PE off, one per part of
-    # PointUMaze's PE on, one per gridworld arm
-    assert S.auto_workers(arms, tmp_path, "gpu") == 2 + runs + 6
-    # PointUMaze on the host: one per part of each of its arms
+    # without MPS: one GPU worker for FetchReach; PointUMaze, split by the default placement,
+    # goes to the host whole (one per part of each of its arms); one per gridworld arm
+    assert S.auto_workers(arms, tmp_path, "gpu") == 1 + 2 * runs + 6
     fr = frozenset({"FetchReach-v4"})
-    assert S.auto_workers(arms, tmp_path, "gpu", gpu_tasks=fr) == min(16, 1 + 2 * runs + 6)
+    assert S.auto_workers(arms, tmp_path, "gpu", gpu_tasks=fr) == 1 + 2 * runs + 6
     assert S.auto_workers([a for a in arms if a.task == "FetchReach-v4"], tmp_path, "gpu") == 1
     monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])
     assert S.auto_workers(arms, tmp_path, None) == 2
