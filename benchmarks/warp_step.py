@@ -1,4 +1,4 @@
-"""Where the time of one FetchReach env step goes on MJX-Warp: the step and its parts, timed apart.
+"""Where the time of one MuJoCo env step goes on MJX-Warp: the step and its parts, timed apart.
 
 For each batch size ``N`` in ``--n`` (default ``20 200 1350``), the rows time one jitted
 function each, which runs ``--steps`` (default 10) iterations in one ``lax.scan`` so that
@@ -36,12 +36,20 @@ loops counted once) and in the whole program (:func:`hlo_counts`). On a GPU each
 copy is a kernel launch and each custom-call a Warp FFI call (or a library call): the launch
 floor of one substep, beside its time.
 
-Without ``warp-lang`` (no module ``warp`` to import) the MJX-Warp rows (1-4) are skipped with a
-message and row 5 still runs.
+With ``--task PointUMaze-v1`` the rows are the env step on MJX-Warp, ``mjx.step (RK4)`` (the
+physics alone: the batch's ``mjx.Data`` rebuilt from its :class:`envs.mjx_warp.WarpData` and
+MuJoCo-Warp's one RK4 ``step``, ``PointMazeWarp._physics``) and the env step on MJX-JAX; the
+line below the table gives what the physics leaves of the env step (the kinematic update,
+the maze's collision, the reward), and the HLO counts are those of one iteration of the
+``--steps`` loop (one env step). ``--variant`` is FetchReach's only.
+
+Without ``warp-lang`` (no module ``warp`` to import) the MJX-Warp rows are skipped with a
+message and the MJX-JAX row still runs.
 
 Usage::
 
-    python -m benchmarks.warp_step [--n 20 200 1350] [--steps 10] [--repeats 5] [--no-jax]
+    python -m benchmarks.warp_step [--task FetchReach-v4|PointUMaze-v1] [--n 20 200 1350]
+                                   [--steps 10] [--repeats 5] [--no-jax]
                                    [--variant KEY=VALUE[,KEY=VALUE] ...] [--json PATH]
                                    [--trace DIR]
 
@@ -89,6 +97,9 @@ ROW_FIX = f"{N_SUBSTEPS} x velocity fix"
 ROW_KIN = f"{N_SUBSTEPS} x kinematics+com_pos"
 ROW_JAX = "env step (mjx-jax)"
 WARP_ROWS = (ROW_WARP, ROW_STEP, ROW_FIX, ROW_KIN)
+ROW_RK4 = "mjx.step (RK4)"
+#: The tasks timed: FetchReach (20 substeps an env step) and PointUMaze (one RK4 step).
+TASKS = ("FetchReach-v4", "PointUMaze-v1")
 #: ``mjx.Data`` fields that the velocity fix sets and :class:`WarpData` leaves out.
 VELOCITIES = ("cvel", "cdof_dot")
 
@@ -280,6 +291,19 @@ def env_step_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable,
     return fn, (states, actions)
 
 
+def physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, tuple]:
+    """``(fn, args)``: ``steps`` times, a point maze's physics alone (``task._physics``: the
+    batch's ``mjx.Data`` rebuilt from its :class:`WarpData` and one MuJoCo-Warp RK4 ``step``)
+    of ``n`` copies, from ``jax.vmap(task.reset)``'s states, in one ``lax.scan``."""
+    w0 = _states(task, n, seed).pipeline_state
+    physics = jax.vmap(task._physics)
+
+    def fn(w):
+        return jax.lax.scan(lambda w, _: (physics(w), None), w, None, length=steps)[0]
+
+    return fn, (w0,)
+
+
 def substep_program(task, n: int, steps: int, part: str, seed: int = 0) -> tuple[Callable, tuple]:
     """``(fn, args)``: ``steps`` times, the ``n`` copies' ``mjx.Data`` rebuilt as the env step
     does and ``N_SUBSTEPS`` calls of one part of its substep in a ``lax.scan``.
@@ -324,13 +348,19 @@ def substep_program(task, n: int, steps: int, part: str, seed: int = 0) -> tuple
 
 
 def time_program(
-    fn: Callable, args: tuple, repeats: int, trace_dir: str | None = None, label: str = ""
+    fn: Callable,
+    args: tuple,
+    repeats: int,
+    trace_dir: str | None = None,
+    label: str = "",
+    trip_count: int = N_SUBSTEPS,
 ) -> dict[str, Any]:
     """Compile, warm up and time ``jax.jit(fn)(*args)``.
 
     Returns ``compile_s`` (lower + compile + the first call), ``run_s`` (median of
     ``repeats`` calls, ``block_until_ready``), ``runs_s`` (all of them) and ``hlo``
-    (:func:`hlo_counts` of the compiled program). With ``trace_dir``, one more call runs in
+    (:func:`hlo_counts` of the compiled program, its loop the one of ``trip_count``
+    iterations). With ``trace_dir``, one more call runs in
     ``jax.profiler.trace(trace_dir)`` under a ``TraceAnnotation(label)``.
     """
     t0 = time.perf_counter()
@@ -349,7 +379,7 @@ def time_program(
         "compile_s": compile_s,
         "run_s": statistics.median(times),
         "runs_s": times,
-        "hlo": hlo_counts(compiled.as_text()),
+        "hlo": hlo_counts(compiled.as_text(), trip_count),
     }
 
 
@@ -361,6 +391,7 @@ def run(
     trace_dir: str | None = None,
     log: Callable[[str], None] = print,
     variants: Sequence[dict[str, Any]] = (),
+    task_id: str = "FetchReach-v4",
 ) -> tuple[list[dict], list[str]]:
     """All rows (see the module docstring): ``(rows, skipped)``, ``skipped`` the messages of
     rows that could not run (no ``warp-lang``: the MJX-Warp rows).
@@ -370,11 +401,19 @@ def run(
     ``env_steps_per_s`` (rows 1 and 5), ``pct_of_warp_step`` and ``hlo``. ``log`` gets one
     line per row as it is done. Each of ``variants`` (FetchReach options, e.g.
     ``{"warp_calls": "step"}``) adds an env step row on MJX-Warp with those options, after
-    row 1, named ``env step (warp, KEY=VALUE ...)``.
+    row 1, named ``env step (warp, KEY=VALUE ...)``. ``task_id``: one of :data:`TASKS`; for
+    PointUMaze the rows are ``ROW_WARP``, ``ROW_RK4`` and ``ROW_JAX`` (module docstring).
 
     Raises:
-      ValueError: a batch size, ``steps`` or ``repeats`` below 1.
+      ValueError: a batch size, ``steps`` or ``repeats`` below 1, an unknown task, or
+        ``variants`` for a task other than FetchReach.
     """
+    if task_id not in TASKS:
+        raise ValueError(f"task must be one of {TASKS}, got {task_id!r}")
+    if variants and task_id != "FetchReach-v4":
+        raise ValueError(f"variants are FetchReach options; {task_id} takes none")
+    maze = task_id != "FetchReach-v4"
+    trip = steps if maze else N_SUBSTEPS
     if not n_list or min(n_list) < 1:
         raise ValueError(f"batch sizes must be >= 1, got {list(n_list)}")
     if steps < 1 or repeats < 1:
@@ -382,19 +421,25 @@ def run(
     skipped = []
     missing = warp_missing()
     warp_task, variant_tasks = None, []
+    names = (ROW_WARP, ROW_RK4) if maze else WARP_ROWS
     if missing:
-        skipped.append(f"skipped the MJX-Warp rows ({', '.join(WARP_ROWS)}): {missing}")
+        skipped.append(f"skipped the MJX-Warp rows ({', '.join(names)}): {missing}")
         log(skipped[-1])
     else:
-        warp_task = envs.make("FetchReach-v4", physics="warp")
+        warp_task = envs.make(task_id, physics="warp")
         variant_tasks = [
-            (variant_row(v), envs.make("FetchReach-v4", physics="warp", **v)) for v in variants
+            (variant_row(v), envs.make(task_id, physics="warp", **v)) for v in variants
         ]
-    jax_task = envs.make("FetchReach-v4", physics="mjx") if jax_rows else None
+    jax_task = envs.make(task_id, physics="mjx") if jax_rows else None
     rows: list[dict] = []
     for n in n_list:
         programs: list[tuple[str, str, Callable[[], tuple[Callable, tuple]]]] = []
-        if warp_task is not None:
+        if warp_task is not None and maze:
+            programs += [
+                (ROW_WARP, "warp", functools.partial(env_step_program, warp_task, n, steps)),
+                (ROW_RK4, "warp", functools.partial(physics_program, warp_task, n, steps)),
+            ]
+        elif warp_task is not None:
             sub = functools.partial(substep_program, warp_task, n, steps)
             programs += [
                 (ROW_WARP, "warp", functools.partial(env_step_program, warp_task, n, steps)),
@@ -413,9 +458,10 @@ def run(
         warp_ms = None
         for name, physics, build in programs:
             fn, args = build()
-            t = time_program(fn, args, repeats, trace_dir, f"{name} N={n}")
+            t = time_program(fn, args, repeats, trace_dir, f"{name} N={n}", trip)
             ms = 1e3 * t["run_s"] / steps
             row = {"row": name, "n": n, "steps": steps, "repeats": repeats, "physics": physics}
+            row["task"] = task_id
             row |= {k: t[k] for k in ("compile_s", "run_s", "runs_s")}
             row["ms_per_env_step"] = ms
             row["ms_per_substep"] = ms / N_SUBSTEPS if name in WARP_ROWS[1:] else None
@@ -449,12 +495,16 @@ def parse_variant(text: str) -> dict[str, Any]:
 
 
 def rest_of_step(rows: Sequence[dict], n: int) -> float | None:
-    """ms per env step that rows 2 and 3 leave of row 1 at batch size ``n`` (``None`` without
-    them): the mocap update, the last kinematics, the observation, the rebuild, the loop."""
+    """ms per env step that the physics rows leave of the MJX-Warp env step at batch size
+    ``n`` (``None`` without them): FetchReach's row 1 less rows 2 and 3 (the mocap update, the
+    last kinematics, the observation, the rebuild, the loop); a point maze's env step less
+    ``ROW_RK4`` (the kinematic update, the collision, the reward, the loop)."""
     by = {r["row"]: r["ms_per_env_step"] for r in rows if r["n"] == n}
-    if not all(k in by for k in (ROW_WARP, ROW_STEP, ROW_FIX)):
-        return None
-    return by[ROW_WARP] - by[ROW_STEP] - by[ROW_FIX]
+    if all(k in by for k in (ROW_WARP, ROW_STEP, ROW_FIX)):
+        return by[ROW_WARP] - by[ROW_STEP] - by[ROW_FIX]
+    if all(k in by for k in (ROW_WARP, ROW_RK4)):
+        return by[ROW_WARP] - by[ROW_RK4]
+    return None
 
 
 def _fmt(x: float | None, spec: str, width: int) -> str:
@@ -469,6 +519,7 @@ def table(rows: Sequence[dict]) -> str:
         f"{'% warp step':>11s} {'env steps/s':>11s}"
     )
     lines = [head]
+    maze = bool(rows) and rows[0].get("task", TASKS[0]) != TASKS[0]
     for n in dict.fromkeys(r["n"] for r in rows):
         for r in (r for r in rows if r["n"] == n):
             lines.append(
@@ -479,14 +530,20 @@ def table(rows: Sequence[dict]) -> str:
         rest = rest_of_step(rows, n)
         if rest is not None:
             warp = next(r["ms_per_env_step"] for r in rows if r["n"] == n and r["row"] == ROW_WARP)
-            lines.append(
-                f"  N={n}: rest of the warp env step (row 1 - row 2 - row 3: mocap, last "
-                f"kinematics, obs, rebuild, loop) {rest:.4g} ms ({100 * rest / warp:.1f} %)"
+            what = (
+                "env step - mjx.step: kinematic update, collision, reward, loop"
+                if maze
+                else "row 1 - row 2 - row 3: mocap, last kinematics, obs, rebuild, loop"
             )
+            lines.append(
+                f"  N={n}: rest of the warp env step ({what}) {rest:.4g} ms "
+                f"({100 * rest / warp:.1f} %)"
+            )
+    loop = "the env-step loop" if maze else f"the {N_SUBSTEPS}-substep loop"
     lines += [
         "",
-        "HLO instructions of each compiled program, in one iteration of the "
-        f"{N_SUBSTEPS}-substep loop and in the whole program (static counts):",
+        f"HLO instructions of each compiled program, in one iteration of {loop} and in the "
+        "whole program (static counts):",
     ]
     kinds = "".join(f" {k:>11s}" for k in KINDS)
     lines.append(f"{'row':{w}s} {'N':>6s} {'where':>7s}{kinds}")
@@ -514,6 +571,7 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="python -m benchmarks.warp_step", description=__doc__.splitlines()[0]
     )
+    ap.add_argument("--task", choices=TASKS, default=TASKS[0], help="the task whose step is timed")
     ap.add_argument(
         "--n",
         type=_positive_int,
@@ -546,7 +604,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
         ``--no-jax``).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser().parse_args(argv)
+    ap = parser()
+    args = ap.parse_args(argv)
+    if args.variant and args.task != TASKS[0]:
+        ap.error(f"--variant takes FetchReach options; {args.task} has none")
     missing = warp_missing()
     if missing and args.no_jax:
         raise SystemExit(f"warp_step: nothing to time: {missing}, and --no-jax")
@@ -560,6 +621,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
         trace_dir=args.trace,
         log=lambda s: print(s, flush=True),
         variants=args.variant,
+        task_id=args.task,
     )
     print()
     print(table(rows))

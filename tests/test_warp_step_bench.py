@@ -206,3 +206,31 @@ def test_variants_parse_and_name_their_rows():
             WS.parse_variant(bad)
     args = WS.parser().parse_args(["--variant", "warp_calls=step", "--variant", "a=b"])
     assert args.variant == [{"warp_calls": "step"}, {"a": "b"}]
+
+
+def test_point_umaze_rows_checks_and_table(monkeypatch, capsys):
+    """``--task PointUMaze-v1``: its MJX-Warp rows are the env step and the physics alone;
+    FetchReach's variants and unknown tasks are refused; the table says what the physics
+    leaves of the env step."""
+    with pytest.raises(ValueError, match="task must be one of"):
+        W.run([2], jax_rows=False, task_id="Point4Rooms-v1")
+    with pytest.raises(ValueError, match="variants are FetchReach options"):
+        W.run([2], jax_rows=False, variants=[{"warp_calls": "step"}], task_id="PointUMaze-v1")
+    with pytest.raises(SystemExit) as e:
+        W.main(["--task", "PointUMaze-v1", "--variant", "warp_calls=step"])
+    assert e.value.code == 2 and "--variant takes FetchReach options" in capsys.readouterr().err
+    monkeypatch.setattr(W, "warp_missing", lambda: "warp-lang is not installed (test)")
+    rows, skipped = W.run([2], steps=1, repeats=1, jax_rows=False, log=lambda s: None,
+                          task_id="PointUMaze-v1")  # fmt: skip
+    assert rows == [] and W.ROW_RK4 in skipped[0] and W.ROW_FIX not in skipped[0]
+    counts = {k: 1 for k in W.KINDS}
+    fake = [
+        {"row": name, "n": 20, "task": "PointUMaze-v1", "compile_s": 1.0, "ms_per_env_step": ms,
+         "ms_per_substep": None, "pct_of_warp_step": None, "env_steps_per_s": None,
+         "hlo": {"loop": counts, "overall": counts}}
+        for name, ms in ((W.ROW_WARP, 2.0), (W.ROW_RK4, 1.5))
+    ]  # fmt: skip
+    assert W.rest_of_step(fake, 20) == pytest.approx(0.5)
+    text = W.table(fake)
+    assert "env step - mjx.step: kinematic update, collision, reward, loop) 0.5 ms (25.0 %)" in text
+    assert "in one iteration of the env-step loop" in text

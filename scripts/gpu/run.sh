@@ -280,6 +280,8 @@ bench_cmd() {
     tests-fetch-carry) echo "$s --option FetchReach-v4:warp_velocities=carry -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
     # where a MJX-Warp env step's time goes (benchmarks.warp_step), and with warp_velocities=carry
     warp-step)    echo "-m benchmarks.warp_step --n 20 200 1350 --json $OUT/warp-step.json" ;;
+    # PointUMaze's MJX-Warp env step against its physics alone (the batch rebuild and one RK4 call)
+    warp-step-pu) echo "-m benchmarks.warp_step --task PointUMaze-v1 --n 20 200 --no-jax --json $OUT/warp-step-pu.json" ;;
     warp-step-carry) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_velocities=carry -m benchmarks.warp_step --n 20 200 1350 --no-jax --json $OUT/warp-step-carry.json" ;;
     # the default env step beside its variants, in one process (same machine, same run)
     warp-step-variants) echo "-m benchmarks.warp_step --n 20 200 1350 --no-jax --variant warp_calls=step --variant warp_velocities=carry --variant warp_calls=step,warp_velocities=carry --json $OUT/warp-step-variants.json" ;;
@@ -291,7 +293,7 @@ bench_cmd() {
     *) return 1 ;;
   esac
 }
-NAMES="arm-pu-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+NAMES="arm-pu-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
 bench() {
   local name="${1:-}"; shift || true
