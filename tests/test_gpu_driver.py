@@ -157,3 +157,45 @@ def test_warp_cache_builder_checks_its_arguments_and_needs_warp():
     if importlib.util.find_spec("warp") is None:
         missing = run("--out", "x")
         assert missing.returncode == 2 and "warp-lang is not installed" in missing.stderr
+
+
+def test_warp_cache_out_archives_only_the_modules_built_after_the_install(tmp_path):
+    """``run.sh warp-cache-out``: the CUDA files of Warp modules newer than the last unpacked
+    archive (built on the GPU machine) go into ``$OUT/site-4-warp-gpu-cache.tar.xz``, those that
+    came in an archive and other files do not; without a cache or an install it says why."""
+    import lzma
+    import os
+    import tarfile
+    import time
+
+    repo = _repo(tmp_path)
+    site = repo / ".gpu" / "site"
+    out = _in(repo, "warp-cache-out")
+    assert out.returncode == 2 and "no Warp kernel cache" in out.stderr
+    old = site / "warp-cache" / "1.18.0" / "wp_old_abc"
+    old.mkdir(parents=True)
+    (old / "wp_old_abc.sm90.cubin").write_bytes(b"old")
+    out = _in(repo, "warp-cache-out")
+    assert out.returncode == 2 and "run install first" in out.stderr
+    marker = site / ".unpacked-site-3-warp-cache.tar.xz"
+    marker.touch()
+    past = time.time() - 60
+    os.utime(old / "wp_old_abc.sm90.cubin", (past, past))
+    os.utime(marker, (past + 30, past + 30))
+    assert "no module built here" in _in(repo, "warp-cache-out").stdout
+    new = site / "warp-cache" / "1.18.0" / "wp_tile_def"
+    new.mkdir()
+    for name in ("wp_tile_def.sm90.cubin", "wp_tile_def.sm90.meta", "wp_tile_def.cu"):
+        (new / name).write_bytes(name.encode())
+    done = _in(repo, "warp-cache-out")
+    assert done.returncode == 0, done.stderr
+    assert "2 files of modules built here" in done.stdout
+    archive = repo / ".gpu" / "out" / "site-4-warp-gpu-cache.tar.xz"
+    with lzma.open(archive) as xz, tarfile.open(fileobj=xz) as tar:
+        names = sorted(tar.getnames())
+        assert names == [
+            "warp-cache/1.18.0/wp_tile_def/wp_tile_def.sm90.cubin",
+            "warp-cache/1.18.0/wp_tile_def/wp_tile_def.sm90.meta",
+        ]
+        got = tar.extractfile(names[0]).read()
+    assert got == b"wp_tile_def.sm90.cubin"

@@ -27,6 +27,11 @@
 #                         every complete wheel into $SITE and unpack every complete archive
 #                         there (each skipped when already done)
 #   env                   GPU, Python and package versions into $OUT/env.txt
+#   warp-cache-out        the Warp modules built on this machine since the last archive was
+#                         unpacked (MuJoCo-Warp's tile kernels, which warp-cache cannot build
+#                         without a GPU), as $OUT/site-4-warp-gpu-cache.tar.xz: put it beside
+#                         the other archives here and `pack` again, and a fresh machine loads
+#                         them instead of building them
 #   bench NAME [ARGS...]  run a named benchmark (list: `run.sh names`), log in $OUT/NAME.log
 #   all NAME...           stage, install, env, then each NAME in turn (no ARGS)
 #
@@ -90,6 +95,24 @@ warp_cache() {
     > "$dir/site-3-warp-cache.tar.xz" || { rm -rf "$tmp"; die "warp-cache: archive failed"; }
   rm -rf "$tmp"
   ls -l "$dir/site-3-warp-cache.tar.xz"
+}
+
+warp_cache_out() {
+  local cache="$SITE/warp-cache" dst="$OUT/site-4-warp-gpu-cache.tar.xz" marker list n
+  [ -d "$cache" ] || die "warp-cache-out: no Warp kernel cache in $cache"
+  # the newest unpacked archive: files older than it came in archives, newer ones were built here
+  marker=$(ls -t "$SITE"/.unpacked-* 2> /dev/null | head -1)
+  [ -n "$marker" ] || die "warp-cache-out: no archive unpacked into $SITE (run install first)"
+  list=$(mktemp) || die "warp-cache-out: mktemp failed"
+  (cd "$SITE" && find warp-cache -type f \( -name '*.ptx' -o -name '*.cubin' -o -name '*.meta' \) \
+    -newer "$marker" | sort) > "$list"
+  n=$(wc -l < "$list")
+  if [ "$n" -eq 0 ]; then rm -f "$list"; say "warp-cache-out: no module built here"; return 0; fi
+  (cd "$SITE" && tar -cf - -T "$list") | "$PY" -c \
+    'import lzma, shutil, sys; shutil.copyfileobj(sys.stdin.buffer, lzma.open(sys.stdout.buffer, "w"))' \
+    > "$dst" || { rm -f "$list" "$dst"; die "warp-cache-out: archive failed"; }
+  rm -f "$list"
+  say "warp-cache-out: $n files of modules built here in $dst ($(wc -c < "$dst") bytes)"
 }
 
 pack() {
@@ -320,11 +343,12 @@ case "$cmd" in
   stage) stage ;;
   install) install ;;
   env) env_report ;;
+  warp-cache-out) warp_cache_out ;;
   names) echo "$NAMES"; for n in $NAMES; do echo "  $n: python $(bench_cmd "$n")"; done ;;
   bench) bench "$@" ;;
   all)
     stage; install || say "install incomplete"; env_report
     for n in "$@"; do bench "$n"; done
     say done ;;
-  *) sed -n '2,35p' "$0"; [ -z "$cmd" ] || die "unknown command '$cmd'"; exit 2 ;;
+  *) sed -n '2,40p' "$0"; [ -z "$cmd" ] || die "unknown command '$cmd'"; exit 2 ;;
 esac
