@@ -764,11 +764,21 @@ def _calls_line(calls: Sequence[dict]) -> list[str]:
         return []
     wall = sum(float(c["wall_s"]) for c in calls)
     workers = sorted({str(c.get("workers")) for c in calls})
+    machines = sorted({_machine(c["machine"]) for c in calls if isinstance(c.get("machine"), dict)})
+    on = f"; on {'; '.join(machines)}" if machines else ""
     return [
         f"Wall time of the sweep calls on this folder: {_fmt_wall(wall)} in {len(calls)} "
-        f"call(s) (workers: {', '.join(workers)}; arms that ran side by side count once; "
+        f"call(s) (workers: {', '.join(workers)}{on}; arms that ran side by side count once; "
         "`sweep_calls.jsonl`)."
     ]
+
+
+def _machine(m: dict) -> str:
+    """A sweep call's machine in words: its GPUs (counted by name), else none, and its CPUs."""
+    gpus = m.get("gpus") or []
+    names = [f"{gpus.count(g)}× {g}" for g in dict.fromkeys(gpus)]
+    cpu = f"{m.get('cpu', '?')}, {m.get('cpu_count', '?')} CPUs"
+    return f"{', '.join(names)} with {cpu}" if names else cpu
 
 
 def write_report(

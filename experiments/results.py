@@ -156,6 +156,27 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def gpu_names(timeout_s: float = 10.0) -> list[str]:
+    """The NVIDIA GPUs of this machine by name (``nvidia-smi --query-gpu=name``), without
+    starting JAX; ``[]`` where ``nvidia-smi`` is missing or fails."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("nvidia-smi")
+    if exe is None:
+        return []
+    try:
+        done = subprocess.run(
+            [exe, "--query-gpu=name", "--format=csv,noheader"],
+            capture_output=True, text=True, timeout=timeout_s,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return []
+    if done.returncode != 0:
+        return []
+    return [line.strip() for line in done.stdout.splitlines() if line.strip()]
+
+
 def device_info() -> dict[str, Any]:
     """The machine: JAX backend and devices, CPU model and core count, the CPUs this process
     may run on (``cpus_allowed``: fewer than the cores when pinned, as a ``--workers`` worker

@@ -84,6 +84,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import platform
 import signal
 import sys
 import time
@@ -518,9 +519,10 @@ def record_call(
     workers: int | str,
 ) -> None:
     """Append this call to ``<out>/`` :data:`CALLS_FILE`: start (UTC), wall time, exit status,
-    command line, worker count and git commit. A sweep carried through several calls (each
-    bounded by ``--time-limit``, or resumed after a stop) has its whole wall time there;
-    :func:`experiments.report.write_report` sums it."""
+    command line, worker count, git commit and the machine (CPU model and count, host, the
+    NVIDIA GPUs by name, :func:`experiments.results.gpu_names`). A sweep carried through
+    several calls (each bounded by ``--time-limit``, or resumed after a stop) has its whole
+    wall time there; :func:`experiments.report.write_report` sums it."""
     import json
 
     line = {
@@ -530,6 +532,12 @@ def record_call(
         "argv": list(argv if argv is not None else sys.argv[1:]),
         "workers": workers,
         "git": R.git_info(),
+        "machine": {
+            "cpu": R.cpu_model(),
+            "cpu_count": os.cpu_count(),
+            "host": platform.node(),
+            "gpus": R.gpu_names(),
+        },
     }
     Path(out).mkdir(parents=True, exist_ok=True)
     with open(Path(out) / CALLS_FILE, "a") as f:

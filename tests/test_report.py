@@ -485,3 +485,9 @@ def test_report_sums_the_recorded_sweep_calls(synthetic_results):
     text = Rep.build_report(out, cfgs, n_resamples=200)
     wall = Rep._fmt_wall(120.5)
     assert f"Wall time of the sweep calls on this folder: {wall} in 2 call(s)" in text
+    assert "; on " not in text  # calls recorded without their machine
+    machine = '"machine": {"cpu": "Xeon", "cpu_count": 16, "gpus": ["NVIDIA H100", "NVIDIA H100"]}'
+    lines[-1] = '{"started": "z", "wall_s": 20.5, "exit": 0, "workers": 8, ' + machine + "}"
+    (out / "sweep_calls.jsonl").write_text("\n".join(lines) + "\n")
+    text = Rep.build_report(out, cfgs, n_resamples=200)
+    assert "(workers: 8; on 2× NVIDIA H100 with Xeon, 16 CPUs;" in text

@@ -541,3 +541,28 @@ def test_default_backend_is_asked_of_a_child_process():
 
     assert W.default_backend() == jax.default_backend()
     assert W.default_backend(timeout_s=1e-3) is None  # no answer in time
+
+
+def test_a_sweep_call_records_its_machine(tmp_path, monkeypatch):
+    """``sweep_calls.jsonl`` names the machine of each call: CPU model and count, host and
+    the NVIDIA GPUs by name (``nvidia-smi``; none where it is missing or fails)."""
+    import json
+
+    from experiments import results as R
+
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    smi = fake / "nvidia-smi"
+    smi.write_text("#!/bin/sh\necho 'NVIDIA H200'\necho 'NVIDIA H200'\n")
+    smi.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{fake}:/usr/bin:/bin")
+    assert R.gpu_names() == ["NVIDIA H200", "NVIDIA H200"]
+    S.record_call(tmp_path / "out", ["--workers", "2"], "2026-01-01T00:00:00+00:00", 1.5, 0, 2)
+    smi.write_text("#!/bin/sh\nexit 9\n")
+    assert R.gpu_names() == []
+    monkeypatch.setenv("PATH", "/nonexistent")
+    assert R.gpu_names() == []
+    S.record_call(tmp_path / "out", [], "2026-01-01T00:01:00+00:00", 2.0, 3, 1)
+    lines = [json.loads(x) for x in (tmp_path / "out" / S.CALLS_FILE).read_text().splitlines()]
+    assert [c["machine"]["gpus"] for c in lines] == [["NVIDIA H200", "NVIDIA H200"], []]
+    assert all(c["machine"]["cpu_count"] >= 1 and c["machine"]["cpu"] for c in lines)
