@@ -111,6 +111,9 @@ def test_time_arm_times_a_gridworld_arm_and_refuses_its_breakdown(capsys):
 
     with pytest.raises(SystemExit, match="tabular"):
         T.time_arm("fig3", "MiniGrid-FourRooms-v0", "pe_on", smoke=True, breakdown=True)
+    import jax
+
+    jax.clear_caches()  # compiled anew here, whatever an earlier test of this process compiled
     assert (
         T.main(["--figure", "fig3", "--task", "MiniGrid-FourRooms-v0", "--smoke", "--chunks", "2"])
         == 0
