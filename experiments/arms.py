@@ -386,15 +386,13 @@ class _PartTimer:
 
     def __call__(self) -> dict[str, Any]:
         prior = self.ckpt.restored_extra
+        compiled = _compile_seconds() - self.compiled0  # this part's
         return {
             "parts_wall_s": [*prior.get("parts_wall_s", []), time.perf_counter() - self.t0],
             "cpu_time_s": prior.get("cpu_time_s", 0.0) + time.process_time() - self.c0,
-            "compile_s": prior.get("compile_s", 0.0) + _compile_seconds() - self.compiled0,
+            "compile_s": prior.get("compile_s", 0.0) + compiled,
             # per part (a call that resumed a checkpoint compiles again, or reads JAX's cache)
-            "parts_compile_s": [
-                *prior.get("parts_compile_s", []),
-                _compile_seconds() - self.compiled0,
-            ],
+            "parts_compile_s": [*prior.get("parts_compile_s", []), compiled],
             # first chunk of each part includes compilation (and restoring the checkpoint)
             "chunk_wall_s": [
                 *prior.get("chunk_wall_s", []),

@@ -177,11 +177,11 @@ def gpu_names(timeout_s: float = 10.0) -> list[str]:
     return [line.strip() for line in done.stdout.splitlines() if line.strip()]
 
 
-def device_info() -> dict[str, Any]:
-    """The machine: JAX backend and devices, CPU model and core count, the CPUs this process
-    may run on (``cpus_allowed``: fewer than the cores when pinned, as a ``--workers`` worker
+def host_info() -> dict[str, Any]:
+    """The machine without starting JAX: CPU model and core count, the CPUs this process may
+    run on (``cpus_allowed``: fewer than the cores when pinned, as a ``--workers`` worker
     is), OS, host name."""
-    info: dict[str, Any] = {
+    return {
         "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
         "cpus_allowed": len(os.sched_getaffinity(0))
@@ -190,6 +190,11 @@ def device_info() -> dict[str, Any]:
         "platform": platform.platform(),
         "host": platform.node(),
     }
+
+
+def device_info() -> dict[str, Any]:
+    """The machine: :func:`host_info`, and JAX's backend and devices."""
+    info = host_info()
     try:
         import jax
 

@@ -84,7 +84,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import platform
 import signal
 import sys
 import time
@@ -519,8 +518,8 @@ def record_call(
     workers: int | str,
 ) -> None:
     """Append this call to ``<out>/`` :data:`CALLS_FILE`: start (UTC), wall time, exit status,
-    command line, worker count, git commit and the machine (CPU model and count, host, the
-    NVIDIA GPUs by name, :func:`experiments.results.gpu_names`). A sweep carried through
+    command line, worker count, git commit and the machine (:func:`experiments.results.host_info`
+    and the NVIDIA GPUs by name, :func:`experiments.results.gpu_names`). A sweep carried through
     several calls (each bounded by ``--time-limit``, or resumed after a stop) has its whole
     wall time there; :func:`experiments.report.write_report` sums it."""
     import json
@@ -532,12 +531,7 @@ def record_call(
         "argv": list(argv if argv is not None else sys.argv[1:]),
         "workers": workers,
         "git": R.git_info(),
-        "machine": {
-            "cpu": R.cpu_model(),
-            "cpu_count": os.cpu_count(),
-            "host": platform.node(),
-            "gpus": R.gpu_names(),
-        },
+        "machine": R.host_info() | {"gpus": R.gpu_names()},
     }
     Path(out).mkdir(parents=True, exist_ok=True)
     with open(Path(out) / CALLS_FILE, "a") as f:
@@ -670,9 +664,8 @@ def _one_gpu_worker(
             (a.task, a.arm) for a in arms if a.task in split and (a.task, a.arm) not in host_arms
         )
     )
-    host = list(
-        dict.fromkeys((a.task, a.arm) for a in arms if (a.task, a.arm) in {*host_arms, *moved})
-    )
+    both = {*host_arms, *moved}
+    host = list(dict.fromkeys((a.task, a.arm) for a in arms if (a.task, a.arm) in both))
     parts = min([parts, *(a.n_runs for a in arms if (a.task, a.arm) in moved)])
     return [t for t in gpu if t not in split], host, parts, moved
 
@@ -727,10 +720,10 @@ def _placement(
     if device != "gpu":
         return deep, [], tabular, 1
     warp = mujoco_c.warp_installed()
-    eligible = [t for t in deep if warp and mujoco_c.has_warp(t)]
-    on = [a for a in arms if a.task in eligible and on_gpu(gpu_tasks, a.task, a.arm)]
-    gpu = list(dict.fromkeys(a.task for a in on))
-    host = [a for a in arms if a.task in deep and not any(a is b for b in on)]
+    eligible = {t for t in deep if warp and mujoco_c.has_warp(t)}
+    placed = [a.task in eligible and on_gpu(gpu_tasks, a.task, a.arm) for a in arms]
+    gpu = list(dict.fromkeys(a.task for a, p in zip(arms, placed) if p))
+    host = [a for a, p in zip(arms, placed) if a.task in deep and not p]
     host_arms = list(dict.fromkeys((a.task, a.arm) for a in host))
     parts = min((a.n_runs for a in host), default=1)
     return gpu, host_arms, tabular, parts
@@ -791,18 +784,18 @@ def _run_plan(
                          "an MPS daemon a second GPU worker would take turns on the GPU with the "
                          "first")  # fmt: skip
                 continue
+            if task in gpu:  # some arms on the GPU, these on the host
+                names = ", ".join(a for t, a in host_arms if t == task)
+                log_line(f"[workers] {task} {names} on the host's MuJoCo C engine (not in "
+                         "--gpu-tasks; its other arms on the GPU)")  # fmt: skip
+                continue
             if not mujoco_c.warp_installed():
                 why = "warp-lang not installed"
             elif mujoco_c.has_warp(task):
                 why = "its MJX-Warp arm is not timed faster on a GPU yet"
             else:
                 why = "no MJX-Warp backend"
-            if task in gpu:  # some arms on the GPU, these on the host
-                names = ", ".join(a for t, a in host_arms if t == task)
-                log_line(f"[workers] {task} {names} on the host's MuJoCo C engine (not in "
-                         "--gpu-tasks; its other arms on the GPU)")  # fmt: skip
-            else:
-                log_line(f"[workers] {task} on the host's MuJoCo C engine ({why})")
+            log_line(f"[workers] {task} on the host's MuJoCo C engine ({why})")
     started = time.monotonic()
     previous = _on_sigterm(_terminated)
     try:
