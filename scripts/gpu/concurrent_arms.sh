@@ -15,10 +15,14 @@
 # each process's per-interval line and the GPU utilization sampled every 15 s.
 set -u
 [ $# -ge 3 ] || { sed -n '2,15p' "$0"; exit 2; }
-cpus=${CPUS:-2}
-case "$cpus" in ''|*[!0-9]*|0) echo "CPUS must be a whole number >= 1, got '$cpus'"; exit 2 ;; esac
-[ $(( cpus * ($# - 2) )) -le "$(nproc)" ] || { echo "$(( $# - 2 )) processes of CPUS=$cpus need more than $(nproc) CPUs"; exit 2; }
 tag=$1; seeds=$2; shift 2
+widths=(); need=0
+for ((k = 0; k < $#; k++)); do
+  name=CPUS_$k; cpus=${!name:-${CPUS:-2}}
+  case "$cpus" in ''|*[!0-9]*|0) echo "$name (or CPUS) must be a whole number >= 1, got '$cpus'"; exit 2 ;; esac
+  widths+=("$cpus"); need=$((need + cpus))
+done
+[ "$need" -le "$(nproc)" ] || { echo "$# processes need $need CPUs, more than $(nproc)"; exit 2; }
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 OUT=${OUT:-$ROOT/.gpu/out}; mkdir -p "$OUT"
 export PYTHONPATH="$ROOT:$ROOT/.gpu/site" PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -35,7 +39,7 @@ if [ "${MPS:-0}" = 1 ]; then
   trap 'exit 143' TERM INT
   echo "MPS daemon started"
 fi
-k=0
+k=0; first=0
 for word in "$@"; do
   task=FetchReach-v4; arm=$word
   case "$word" in *:*) task=${word%%:*}; arm=${word#*:} ;; esac
@@ -43,10 +47,11 @@ for word in "$@"; do
     export JAX_COMPILATION_CACHE_DIR="$ROOT/.gpu/jax-cache-$tag-$k"
     rm -rf "$JAX_COMPILATION_CACHE_DIR"
   fi
-  taskset -c "$((cpus * k))-$((cpus * k + cpus - 1))" python -m benchmarks.time_arm --figure go_phase \
-    --task "$task" --arm "$arm" --seeds "$seeds" --chunks 3 ${PHYSICS:+--physics "$PHYSICS"} \
-    > "$OUT/concurrent-$tag-$k.log" 2>&1 &
-  pids+=($!); k=$((k + 1))
+  flags=XLA_FLAGS_$k; cpus=${widths[$k]}
+  XLA_FLAGS=${!flags-${XLA_FLAGS:-}} taskset -c "$first-$((first + cpus - 1))" \
+    python -m benchmarks.time_arm --figure go_phase --task "$task" --arm "$arm" --seeds "$seeds" \
+    --chunks 3 ${PHYSICS:+--physics "$PHYSICS"} > "$OUT/concurrent-$tag-$k.log" 2>&1 &
+  pids+=($!); first=$((first + cpus)); k=$((k + 1))
 done
 (while sleep 15; do nvidia-smi --query-gpu=utilization.gpu --format=csv,noheader; done) \
   > "$OUT/concurrent-$tag-utilization.txt" 2> /dev/null &
