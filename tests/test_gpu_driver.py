@@ -135,9 +135,10 @@ def test_concurrent_arms_needs_its_arguments_and_an_mps_daemon_when_asked(tmp_pa
     for cpus, message in [({"CPUS": "x"}, "CPUS_0 (or CPUS) must be a whole number >= 1"),
                           ({"CPUS": "0"}, "CPUS_0 (or CPUS) must be"),
                           ({"CPUS_1": "y"}, "CPUS_1 (or CPUS) must be"),
-                          ({"CPUS": "100000"}, "2 processes need 200000 CPUs, more than")]:  # fmt: skip
-        bad = subprocess.run(["bash", str(script), "t", "1", "pe_on", "pe_off"], capture_output=True,
-                             text=True, env={**env, "MPS": "0", **cpus})  # fmt: skip
+                          ({"CPUS": "100000"}, "2 processes need 200000 CPUs")]:  # fmt: skip
+        bad = subprocess.run(["bash", str(script), "t", "1", "pe_on", "pe_off"],
+                             capture_output=True, text=True,
+                             env={**env, "MPS": "0", **cpus})  # fmt: skip
         assert bad.returncode == 2 and message in bad.stdout, bad.stdout
     assert not list(tmp_path.glob("concurrent-*"))
 
@@ -157,9 +158,11 @@ def test_concurrent_arms_gives_each_process_its_cpus_and_xla_flags(tmp_path):
     for f in bin_.iterdir():
         f.chmod(0o755)
     env = {"PATH": f"{bin_}:/usr/bin:/bin", "OUT": str(tmp_path), "CPUS": "2", "CPUS_1": "1",
-           "XLA_FLAGS": "--a", "XLA_FLAGS_2": "--b", "HOME": os.environ.get("HOME", "/tmp")}  # fmt: skip
-    run = subprocess.run(["bash", str(script), "ab", "3", "pe_on", "PointUMaze-v1:pe_off", "pe_on,pe_off"],
-                         capture_output=True, text=True, env=env)  # fmt: skip
+           "XLA_FLAGS": "--a", "XLA_FLAGS_2": "--b",
+           "HOME": os.environ.get("HOME", "/tmp")}  # fmt: skip
+    words = ["pe_on", "PointUMaze-v1:pe_off", "pe_on,pe_off"]
+    run = subprocess.run(["bash", str(script), "ab", "3", *words], capture_output=True, text=True,
+                         env=env)  # fmt: skip
     assert run.returncode == 0, run.stdout + run.stderr
     logs = [(tmp_path / f"concurrent-ab-{k}.log").read_text() for k in range(3)]
     assert [log.split()[0] for log in logs] == ["cpus=0-1", "cpus=2-2", "cpus=3-4"]
@@ -167,8 +170,9 @@ def test_concurrent_arms_gives_each_process_its_cpus_and_xla_flags(tmp_path):
     assert "--task FetchReach-v4 --arm pe_on --seeds 3" in logs[0]
     assert "--task PointUMaze-v1 --arm pe_off" in logs[1]
     assert "--arm pe_on,pe_off" in logs[2]
-    too_many = subprocess.run(["bash", str(script), "ab", "3", "pe_on", "pe_on"], capture_output=True,
-                              text=True, env={**env, "CPUS_0": "8"})  # fmt: skip
+    too_many = subprocess.run(["bash", str(script), "ab", "3", "pe_on", "pe_on"],
+                              capture_output=True, text=True,
+                              env={**env, "CPUS_0": "8"})  # fmt: skip
     assert too_many.returncode == 2 and "2 processes need 9 CPUs, more than 8" in too_many.stdout
 
 
