@@ -621,7 +621,11 @@ def auto_workers(
     kernels). Deep arms on the host take the CPUs first, one per seed run where there are
     enough: a seed part of two runs on one core takes about twice as long as a part of one,
     and with one CPU each the sweep's GPU workers kept 10-13 s per evaluation interval on an
-    H100 (``docs/benchmarks.md``).
+    H100 (``docs/benchmarks.md``). Beside deep arms on the host, the gridworld arms get as
+    many workers as the CPUs left once each GPU worker could have two (at least one worker):
+    they are minutes of work in all, where the GPU workers compile their programs on the CPUs
+    they share (:func:`experiments.workers.plan_workers`) at the start of the sweep's critical
+    path.
     """
     pending = [a for a in arms if not finished_on_disk(a, out, None)]
     cpus = len(W.available_cpus())
@@ -633,6 +637,8 @@ def auto_workers(
         gpu, host_arms, parts, _ = _one_gpu_worker(pending, gpu, host_arms, parts)
     n_gpu = len(pairs) or int(bool(gpu))
     n_tab = sum(a.task in tabular for a in pending)
+    if n_gpu and host_arms and n_tab:  # fewer gridworld workers before GPU workers go short
+        n_tab = max(1, min(n_tab, cpus - 2 * n_gpu - parts * len(host_arms)))
     want = n_gpu + parts * len(host_arms) + n_tab
     spare = n_gpu and not host_arms and want >= 4 and cpus >= 2 * n_gpu + 2
     cap = cpus - n_gpu if spare else cpus

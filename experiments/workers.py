@@ -249,7 +249,10 @@ def plan_workers(
     - a host worker gets ``--device cpu`` and ``JAX_PLATFORMS=cpu``.
 
     With one worker it takes every task. The CPUs are shared out evenly, the larger shares
-    first (:func:`split_cpus`), so the GPU worker never has fewer than another worker.
+    first (:func:`split_cpus`), so the GPU worker never has fewer than another worker; several
+    GPU workers (``gpu_arms``) share their shares, each pinned to all of them: a GPU worker
+    keeps about one host core busy while its arm runs, but compiles its program first on as
+    many as it may use (XLA's compilation of the GPU programs runs on a thread per CPU).
 
     Raises:
       ValueError: more workers than CPUs.
@@ -287,7 +290,9 @@ def plan_workers(
     if tabular_tasks:
         plan += [([*on_host, ",".join(tabular_tasks)], "cpu", "cpu") for _ in range(host)]
     groups = split_cpus(cpus, len(plan))
-    return [Worker(a, g, platforms, role) for (a, platforms, role), g in zip(plan, groups)]
+    pool = sorted(c for g, (_, _, role) in zip(groups, plan) if role == "gpu" for c in g)
+    return [Worker(a, pool if role == "gpu" else g, platforms, role)
+            for (a, platforms, role), g in zip(plan, groups)]  # fmt: skip
 
 
 def _pump(stream: Any, prefix: str, log: Callable[[str], None]) -> None:

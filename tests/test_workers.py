@@ -108,9 +108,9 @@ def test_plan_with_mps_gives_each_gpu_arm_a_worker_of_its_own():
     plan = W.plan_workers(argv, 14, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
                           host_arms=pu, parts=10, gpu_arms=fr)  # fmt: skip
     assert [w.role for w in plan] == ["gpu"] * 2 + ["cpu"] * 12
-    assert [w.cpus for w in plan[:2]] == [[0, 1], [2, 3]] and all(
-        len(w.cpus) == 1 for w in plan[2:]
-    )
+    # the GPU workers share their two CPUs each (to compile on); the host workers have one
+    assert [w.cpus for w in plan[:2]] == [[0, 1, 2, 3]] * 2
+    assert [w.cpus for w in plan[2:]] == [[c] for c in range(4, 16)]
     assert all(w.platforms == "cuda,cpu" for w in plan[:2])
     base = ["--device", "gpu", "--fuse-arms", "auto", "--no-figures", "--tasks", "FetchReach-v4"]
     assert [w.argv for w in plan[:2]] == [[*base, "--arms", a, "--fuse-arms", "off"]
@@ -208,9 +208,24 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
     # the default: three GPU workers (FetchReach's arms, PointUMaze's PE off), a part per run
     # of PointUMaze's PE on arm on the host, a worker per gridworld arm
     assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == 3 + runs + 6
-    # PointUMaze's runs on the host take CPUs before the GPU workers' second ones
+    # on 8 CPUs PointUMaze's runs on the host take theirs first, the gridworld arms share one
+    # worker, and the GPU workers the CPUs left (five of them)
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(8)))
-    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == min(8, 3 + runs + 6)
+    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == 3 + runs + 1
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    # the paper's sweep (ten runs an arm): ten parts of PointUMaze's PE on arm, its three GPU
+    # workers sharing five CPUs, one worker left for the six gridworld arms
+    full = S.expand(S.load_configs(), ["fig3", "go_phase"])
+    assert {a.n_runs for a in full if a.task == "PointUMaze-v1"} == {10}
+    assert S.auto_workers(full, tmp_path, "gpu", mps="auto") == 3 + 10 + 1
+    plan = W.plan_workers([], 14, ["FetchReach-v4", "PointUMaze-v1"], ["G1"], "gpu",
+                          cpus=range(16), host_arms=[("PointUMaze-v1", "pe_on")], parts=10,
+                          gpu_arms=[("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off"),
+                                    ("PointUMaze-v1", "pe_off")])  # fmt: skip
+    assert [w.cpus for w in plan[:3]] == [list(range(5))] * 3
+    assert [len(w.cpus) for w in plan[3:]] == [1] * 11
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(32)))  # room for all six
+    assert S.auto_workers(full, tmp_path, "gpu", mps="auto") == 3 + 10 + 6
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
     # FetchReach alone on the GPU, its two workers of two CPUs each: two CPUs fewer
     fr_only = frozenset({"FetchReach-v4"})
