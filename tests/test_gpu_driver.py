@@ -167,13 +167,19 @@ def test_concurrent_arms_gives_each_process_its_cpus_and_xla_flags(tmp_path):
     logs = [(tmp_path / f"concurrent-ab-{k}.log").read_text() for k in range(3)]
     assert [log.split()[0] for log in logs] == ["cpus=0-1", "cpus=2-2", "cpus=3-4"]
     assert [log.split()[1] for log in logs] == ["flags=--a", "flags=--a", "flags=--b"]
-    assert "--task FetchReach-v4 --arm pe_on --seeds 3" in logs[0]
+    assert "--task FetchReach-v4 --arm pe_on --seeds 3 --chunks 3" in logs[0]
     assert "--task PointUMaze-v1 --arm pe_off" in logs[1]
     assert "--arm pe_on,pe_off" in logs[2]
     too_many = subprocess.run(["bash", str(script), "ab", "3", "pe_on", "pe_on"],
                               capture_output=True, text=True,
                               env={**env, "CPUS_0": "8"})  # fmt: skip
     assert too_many.returncode == 2 and "2 processes need 9 CPUs, more than 8" in too_many.stdout
+    one = subprocess.run(["bash", str(script), "c", "3", "pe_on"], capture_output=True,
+                         text=True, env={**env, "CHUNKS": "1"})  # fmt: skip
+    assert one.returncode == 0 and "--chunks 1" in (tmp_path / "concurrent-c-0.log").read_text()
+    bad = subprocess.run(["bash", str(script), "c", "3", "pe_on"], capture_output=True,
+                         text=True, env={**env, "CHUNKS": "x"})  # fmt: skip
+    assert bad.returncode == 2 and "CHUNKS must be a whole number" in bad.stdout
 
 
 def test_warp_cache_builder_checks_its_arguments_and_needs_warp():

@@ -16,6 +16,7 @@
 set -u
 [ $# -ge 3 ] || { sed -n '2,15p' "$0"; exit 2; }
 tag=$1; seeds=$2; shift 2
+case "${CHUNKS:-3}" in *[!0-9]*|0) echo "CHUNKS must be a whole number >= 1, got '$CHUNKS'"; exit 2 ;; esac
 widths=(); need=0
 for ((k = 0; k < $#; k++)); do
   name=CPUS_$k; cpus=${!name:-${CPUS:-2}}
@@ -50,7 +51,7 @@ for word in "$@"; do
   flags=XLA_FLAGS_$k; cpus=${widths[$k]}
   XLA_FLAGS=${!flags-${XLA_FLAGS:-}} taskset -c "$first-$((first + cpus - 1))" \
     python -m benchmarks.time_arm --figure go_phase --task "$task" --arm "$arm" --seeds "$seeds" \
-    --chunks 3 ${PHYSICS:+--physics "$PHYSICS"} > "$OUT/concurrent-$tag-$k.log" 2>&1 &
+    --chunks "${CHUNKS:-3}" ${PHYSICS:+--physics "$PHYSICS"} > "$OUT/concurrent-$tag-$k.log" 2>&1 &
   pids+=($!); first=$((first + cpus)); k=$((k + 1))
 done
 (while sleep 15; do nvidia-smi --query-gpu=utilization.gpu --format=csv,noheader; done) \
