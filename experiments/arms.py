@@ -428,8 +428,15 @@ def _train(
     )
 
     def _saved(done: int) -> None:
-        job.log(f"[ckpt] {job.name}: saved at {prog.describe()} ({job.ckpt_path})")
+        line = f"[ckpt] {job.name}: saved at {prog.describe()} ({job.ckpt_path})"
+        if not told and timer.chunk_ends:  # this call's start: where a bounded call's time went
+            line += (f"; first chunk {timer.chunk_ends[0] - timer.t0:.0f} s, compilation "
+                     f"{_compile_seconds() - timer.compiled0:.0f} s")  # fmt: skip
+            told.append(done)
+        job.log(line)
         prog.saved()
+
+    told: list[int] = []  # the save whose line gave the call's start
 
     physics = _physics(arm, configs)
     ckpt = C.ArmCheckpoint(
