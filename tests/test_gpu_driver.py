@@ -241,3 +241,26 @@ def test_warp_cache_out_archives_only_the_modules_built_after_the_install(tmp_pa
         ]
         got = tar.extractfile(names[0]).read()
     assert got == b"wp_tile_def.sm90.cubin"
+
+
+def test_sweep_out_copies_the_records_but_not_the_checkpoints(tmp_path):
+    """``run.sh sweep-out``: ``sweep_calls.jsonl``, the results files and the report of
+    ``.gpu/sweep`` into ``$OUT/sweep``, folders kept; a checkpoint stays; without a sweep it
+    says so and exits 2."""
+    repo = _repo(tmp_path)
+    none = _in(repo, "sweep-out")
+    assert none.returncode == 2 and "no sweep results" in none.stderr
+    sweep = repo / ".gpu" / "sweep"
+    (sweep / "go_phase").mkdir(parents=True)
+    (sweep / "sweep_calls.jsonl").write_text("{}\n")
+    (sweep / "go_phase" / "FetchReach-v4__pe_on.npz").write_bytes(b"r")
+    (sweep / "go_phase" / "FetchReach-v4__pe_off.npz.ckpt").write_bytes(b"c" * 1000)
+    (sweep / "go_phase" / "FetchReach-v4__pe_off.npz.ckpt.lock").write_text("")
+    done = _in(repo, "sweep-out")
+    assert done.returncode == 0 and "sweep-out: 2 files" in done.stdout, done.stdout + done.stderr
+    out = repo / ".gpu" / "out" / "sweep"
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) == [
+        "go_phase/FetchReach-v4__pe_on.npz",
+        "sweep_calls.jsonl",
+    ]
+    assert (out / "go_phase" / "FetchReach-v4__pe_on.npz").read_bytes() == b"r"

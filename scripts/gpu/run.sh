@@ -32,6 +32,9 @@
 #                         without a GPU), as $OUT/site-4-warp-gpu-cache.tar.xz: put it beside
 #                         the other archives here and `pack` again, and a fresh machine loads
 #                         them instead of building them
+#   sweep-out             the records of `bench sweep` (.gpu/sweep: sweep_calls.jsonl, the
+#                         finished arms' results files, REPORT.md) into $OUT/sweep, without the
+#                         checkpoints (a deep arm's holds its replay buffers)
 #   bench NAME [ARGS...]  run a named benchmark (list: `run.sh names`), log in $OUT/NAME.log
 #   all NAME...           stage, install, env, then each NAME in turn (no ARGS)
 #
@@ -113,6 +116,18 @@ warp_cache_out() {
     > "$dst" || { rm -f "$list" "$dst"; die "warp-cache-out: archive failed"; }
   rm -f "$list"
   say "warp-cache-out: $n files of modules built here in $dst ($(wc -c < "$dst") bytes)"
+}
+
+sweep_out() {
+  local src="$ROOT/.gpu/sweep" dst="$OUT/sweep" list n
+  [ -d "$src" ] || die "sweep-out: no sweep results in $src (run bench sweep first)"
+  mkdir -p "$dst" && list=$(mktemp) || die "sweep-out: cannot write $dst"
+  (cd "$src" && find . -type f \( -name '*.npz' -o -name sweep_calls.jsonl -o -name REPORT.md \) \
+    | sort) > "$list"
+  n=$(wc -l < "$list")
+  (cd "$src" && tar -cf - -T "$list") | tar -xf - -C "$dst" || { rm -f "$list"; die "sweep-out: copy failed"; }
+  rm -f "$list"
+  say "sweep-out: $n files of $src in $dst"
 }
 
 pack() {
@@ -344,6 +359,7 @@ case "$cmd" in
   install) install ;;
   env) env_report ;;
   warp-cache-out) warp_cache_out ;;
+  sweep-out) sweep_out ;;
   names) echo "$NAMES"; for n in $NAMES; do echo "  $n: python $(bench_cmd "$n")"; done ;;
   bench) bench "$@" ;;
   all)
