@@ -64,8 +64,11 @@ def test_sweep_to_a_log_file_shows_progress_and_checkpoint_saves(tmp_path, capsy
 
     def run_arm(configs, keys, *, progress=None, checkpoint=None, **kw):
         out = fake_run_arm(configs, keys, **kw)
+        checkpoint.on_save(0)  # before any chunk: no start to give yet
         progress(1, 2)
         checkpoint.on_save(1)
+        progress(2, 2)
+        checkpoint.on_save(2)
         return out
 
     logs: list[str] = []
@@ -77,29 +80,11 @@ def test_sweep_to_a_log_file_shows_progress_and_checkpoint_saves(tmp_path, capsy
         line for line in logs if line.startswith(f"[ckpt] {arm.name}: saved at 1/2 evaluations")
     ]
     assert len(saved) == 1 and "left" in saved[0] and str(arm.path(tmp_path / "r")) in saved[0]
-    # the call's first save says what its start cost: the first chunk, compilation inside
+    # the call's first save after a chunk says what its start cost: the first chunk's wall
+    # time, compilation inside; the other saves do not repeat it
     assert re.search(r"; first chunk \d+ s, compilation \d+ s$", saved[0]), saved[0]
-
-
-def test_only_the_first_checkpoint_line_of_a_call_gives_its_start(tmp_path):
-    """One line per call with the start's figures: the first save after a chunk."""
-    arm = S.expand(S.load_configs(_cfgs(tmp_path)), ["figa"], smoke=True)[0]
-
-    def run_arm(configs, keys, *, progress=None, checkpoint=None, **kw):
-        out = fake_run_arm(configs, keys, **kw)
-        checkpoint.on_save(0)  # before any chunk: no start to give yet
-        progress(1, 2)
-        checkpoint.on_save(1)
-        progress(2, 2)
-        checkpoint.on_save(2)
-        return out
-
-    logs: list[str] = []
-    S.run_one(arm, tmp_path / "r", make_config=fake_make_config, run_arm=run_arm,
-              log=logs.append)  # fmt: skip
-    saved = [line for line in logs if line.startswith(f"[ckpt] {arm.name}: saved at")]
-    assert len(saved) == 3
-    assert ["first chunk" in line for line in saved] == [False, True, False]
+    saves = [line for line in logs if line.startswith(f"[ckpt] {arm.name}: saved at")]
+    assert ["first chunk" in line for line in saves] == [False, True, False]
 
 
 def test_the_sweep_eta_is_never_before_the_running_arms_end():
