@@ -16,7 +16,8 @@ run no faster than one after another. Where NVIDIA's Multi-Process Service is in
 (:data:`MPS_CONTROL` on ``PATH``), ``--mps`` (auto by default) instead gives each such arm a
 GPU worker of its own and starts an MPS daemon for them (:func:`mps_daemon`), through which
 their kernels run on the GPU at the same time: each arm's step is a chain of small kernels
-bound by launch latency, so arms side by side cost about one. The deep arms
+bound by launch latency, so arms side by side cost about one. These GPU workers share their
+CPUs (:func:`plan_workers`). The deep arms
 without it (the point mazes: on MJX's JAX implementation a GPU ran a PointUMaze arm at about
 half the speed of a 2-core CPU) run on the host's MuJoCo C engine, cut into seed parts
 (``--shard``), one worker per part, and the remaining workers run the gridworld arms on the host
