@@ -384,9 +384,13 @@ class _PartTimer:
         self.t0, self.c0 = time.perf_counter(), time.process_time()
         self.chunk_ends: list[float] = []  # perf_counter at the end of each chunk (this part)
 
+    def compiled(self) -> float:
+        """Seconds of compilation in this part so far."""
+        return _compile_seconds() - self.compiled0
+
     def __call__(self) -> dict[str, Any]:
         prior = self.ckpt.restored_extra
-        compiled = _compile_seconds() - self.compiled0  # this part's
+        compiled = self.compiled()
         return {
             "parts_wall_s": [*prior.get("parts_wall_s", []), time.perf_counter() - self.t0],
             "cpu_time_s": prior.get("cpu_time_s", 0.0) + time.process_time() - self.c0,
@@ -427,16 +431,17 @@ def _train(
         enabled=progress,
     )
 
+    told = False  # whether a save's line gave this call's start
+
     def _saved(done: int) -> None:
+        nonlocal told
         line = f"[ckpt] {job.name}: saved at {prog.describe()} ({job.ckpt_path})"
         if not told and timer.chunk_ends:  # this call's start: where a bounded call's time went
             line += (f"; first chunk {timer.chunk_ends[0] - timer.t0:.0f} s, compilation "
-                     f"{_compile_seconds() - timer.compiled0:.0f} s")  # fmt: skip
-            told.append(done)
+                     f"{timer.compiled():.0f} s")  # fmt: skip
+            told = True
         job.log(line)
         prog.saved()
-
-    told: list[int] = []  # the save whose line gave the call's start
 
     physics = _physics(arm, configs)
     ckpt = C.ArmCheckpoint(

@@ -119,14 +119,12 @@ warp_cache_out() {
 }
 
 sweep_out() {
-  local src="$ROOT/.gpu/sweep" dst="$OUT/sweep" list n
+  local src="$ROOT/.gpu/sweep" dst="$OUT/sweep" n
   [ -d "$src" ] || die "sweep-out: no sweep results in $src (run bench sweep first)"
-  mkdir -p "$dst" && list=$(mktemp) || die "sweep-out: cannot write $dst"
+  mkdir -p "$dst" || die "sweep-out: cannot write $dst"
   (cd "$src" && find . -type f \( -name '*.npz' -o -name sweep_calls.jsonl -o -name REPORT.md \) \
-    | sort) > "$list"
-  n=$(wc -l < "$list")
-  (cd "$src" && tar -cf - -T "$list") | tar -xf - -C "$dst" || { rm -f "$list"; die "sweep-out: copy failed"; }
-  rm -f "$list"
+    -exec cp --parents -t "$dst" {} +) || die "sweep-out: copy failed"
+  n=$(find "$dst" -type f | wc -l)
   say "sweep-out: $n files of $src in $dst"
 }
 
