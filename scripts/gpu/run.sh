@@ -50,6 +50,8 @@ cd "$ROOT" || exit 2
 OUT="${OUT:-$ROOT/.gpu/out}"
 STAGE="${STAGE:-$ROOT/.gpu/stage}"
 SITE="${SITE:-$ROOT/.gpu/site}"
+# The out folder of `bench sweep`, which `sweep-out` brings back.
+SWEEP="$ROOT/.gpu/sweep"
 if [ -z "${SRC:-}" ]; then
   if [ -d "$ROOT/.gpu/src" ]; then SRC="$ROOT/.gpu/src"; else SRC="$ROOT"; fi
 fi
@@ -119,7 +121,7 @@ warp_cache_out() {
 }
 
 sweep_out() {
-  local src="$ROOT/.gpu/sweep" dst="$OUT/sweep" n
+  local src="$SWEEP" dst="$OUT/sweep" n
   [ -d "$src" ] || die "sweep-out: no sweep results in $src (run bench sweep first)"
   mkdir -p "$dst" || die "sweep-out: cannot write $dst"
   (cd "$src" && find . -type f \( -name '*.npz' -o -name sweep_calls.jsonl -o -name REPORT.md \) \
@@ -308,7 +310,7 @@ bench_cmd() {
     arm-fourrooms) echo "-m experiments.sweep --only fig3 --tasks MiniGrid-FourRooms-v0 --arms pe_on --device gpu --out $OUT/sweep --no-figures --no-progress" ;;
     # the paper's sweep on the GPU machine, resumable across calls (its out folder stays while
     # the machine does; pass --time-limit S to bound a call, exit 4 = stopped in time)
-    sweep)        echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep --fuse-arms auto --no-figures --no-progress" ;;
+    sweep)        echo "-m experiments.sweep --device gpu --out $SWEEP --fuse-arms auto --no-figures --no-progress" ;;
     # the same with PointUMaze on the GPU too (MJX-Warp; one worker per arm through MPS)
     sweep-gpu-pu) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-gpu-pu --gpu-tasks FetchReach-v4,PointUMaze-v1 --no-figures --no-progress" ;;
     # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
