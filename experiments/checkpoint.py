@@ -51,6 +51,7 @@ from experiments import results as R
 __all__ = [
     "FORMAT",
     "SUFFIX",
+    "IGNORED_SUFFIX",
     "DEFAULT_EVERY_S",
     "ArmCheckpoint",
     "Invalid",
@@ -65,6 +66,9 @@ __all__ = [
 
 FORMAT = 1
 SUFFIX = ".ckpt"
+#: Appended to a checkpoint that a run could not resume, which it moves aside rather than
+#: overwrite (:func:`experiments.runner._try_resume`).
+IGNORED_SUFFIX = ".ignored"
 #: Default seconds between two checkpoints of an arm.
 DEFAULT_EVERY_S = 120.0
 META = "__meta__"

@@ -35,6 +35,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -568,6 +569,19 @@ def _same_on_all_hosts(value: int) -> tuple[bool, int]:
     return bool(np.all(got == got[0])), int(got[0])
 
 
+def _set_aside(path: Path) -> Path | None:
+    """Move a checkpoint that this run cannot resume to ``<checkpoint>.ignored`` (replacing an
+    older one there), so that this run's saves do not overwrite it: a checkpoint of another
+    backend or machine resumes again where it was made, once renamed back. ``None`` when the
+    file could not be moved (another host of a cluster moved it first)."""
+    kept = path.with_name(path.name + C.IGNORED_SUFFIX)
+    try:
+        os.replace(path, kept)
+    except OSError:
+        return None
+    return kept
+
+
 def _try_resume(ckpt: C.ArmCheckpoint, plan: ArmPlan, identity: dict, chunks: Sequence[int]):
     """``restore_checkpoint`` when the file exists (and every host resumes from the same
     evaluation), else ``None``; a rejected checkpoint is reported through ``ckpt.log``."""
@@ -576,7 +590,9 @@ def _try_resume(ckpt: C.ArmCheckpoint, plan: ArmPlan, identity: dict, chunks: Se
         try:
             found = restore_checkpoint(ckpt, plan, identity, chunks)
         except C.Invalid as e:
-            ckpt.say(f"checkpoint {ckpt.path} ignored: {e}; starting from 0")
+            kept = _set_aside(ckpt.path)
+            where = f"; kept as {kept.name}" if kept is not None else ""
+            ckpt.say(f"checkpoint {ckpt.path} ignored: {e}{where}; starting from 0")
     same, _ = _same_on_all_hosts(found[2] if found is not None else -1)
     if not same:
         if found is not None:

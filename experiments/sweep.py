@@ -742,11 +742,13 @@ def _with_workers(
     figures and report are drawn here afterwards (:func:`_run`'s triple). The exit status is
     the sweep's: 130 if interrupted, 4 if a worker reached ``--time-limit``, else 0 when every
     selected arm is finished on disk and 3 when not."""
-    gpu, host_arms, tabular, parts = _placement(arms, args.device, args.gpu_tasks)
+    # placed as auto_workers counts them: the unfinished arms (the workers skip the others)
+    pending = [a for a in arms if not finished_on_disk(a, args.out, None)] or list(arms)
+    gpu, host_arms, tabular, parts = _placement(pending, args.device, args.gpu_tasks)
     if args.mps == "on" and args.device == "gpu" and W.mps_control() is None:
         log_line(f"[sweep] error: --mps on needs NVIDIA's {W.MPS_CONTROL}, not found on PATH")
         return EXIT_USAGE, False, []
-    pairs = mps_arms(arms, args.out, args.device, args.mps, _placed(args.gpu_tasks, gpu))
+    pairs = mps_arms(pending, args.out, args.device, args.mps, _placed(args.gpu_tasks, gpu))
     if len(pairs) + bool(host_arms or tabular) > args.workers:
         pairs = []  # too few workers for a GPU worker per arm and the host's work
     with contextlib.ExitStack() as daemon:
@@ -756,7 +758,7 @@ def _with_workers(
             pairs = []  # auto: one GPU worker, as without MPS
         moved: list[tuple[str, str]] = []
         if not pairs:
-            gpu, host_arms, parts, moved = _one_gpu_worker(arms, gpu, host_arms, parts)
+            gpu, host_arms, parts, moved = _one_gpu_worker(pending, gpu, host_arms, parts)
         plan = W.plan_workers(
             list(argv if argv is not None else sys.argv[1:]),
             args.workers,

@@ -287,10 +287,13 @@ def test_foreign_or_damaged_checkpoint_is_ignored(tmp_path, monkeypatch, change,
         {"truncated": _damage_truncate, "flipped": _damage_flip, "garbage": _damage_garbage}[
             change
         ](path)
+    before = path.read_bytes()
     out, ck, logs = _rerun(path, configs, keys, chunk=chunk, **ident)
     assert ck.resumed_from == 0 and len(logs) == 1, logs
     assert logs[0].startswith(f"checkpoint {path} ignored: ") and expect in logs[0], logs
-    assert logs[0].endswith("; starting from 0")
+    kept = path.with_name(path.name + C.IGNORED_SUFFIX)
+    assert logs[0].endswith(f"; kept as {kept.name}; starting from 0"), logs
+    assert kept.read_bytes() == before  # moved aside whole, not overwritten by this run
     _assert_same(out, runner.run_arm(configs, keys, trainer=toy, chunk_evals=chunk))
 
 
@@ -338,6 +341,8 @@ else:
     ck = C.ArmCheckpoint(path, every_s=1e9, log=logs.append)
     runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck, mesh=one)
     assert ck.resumed_from == 0 and "runner.devices" in logs[0], logs
+    assert logs[0].endswith("; kept as four.ckpt.ignored; starting from 0"), logs
+    os.replace(path + C.IGNORED_SUFFIX, path)  # renamed back, it resumes on its own mesh
     ck = C.ArmCheckpoint(path, every_s=1e9)
     out = runner.run_arm(configs, keys, trainer=toy, chunk_evals=2, checkpoint=ck)
     assert ck.resumed_from == 2
@@ -352,7 +357,8 @@ else:
 def test_four_cpu_devices_resume_in_a_new_process_and_refuse_other_mesh(tmp_path):
     """An arm sharded over 4 devices (6 runs padded to 8) is interrupted in one process and
     resumed in another, onto the same mesh, bit for bit equal to the uninterrupted run (fresh
-    compilations); the checkpoint is refused on a 1-device mesh (another device list)."""
+    compilations); the checkpoint is refused on a 1-device mesh (another device list) and kept
+    aside, and renamed back it resumes on the 4-device mesh."""
     env = {"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT)}
     for mode in ("interrupt", "resume"):
         proc = subprocess.run(

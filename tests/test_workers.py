@@ -338,6 +338,46 @@ def test_without_mps_a_split_task_runs_on_the_host_whole(tmp_path, monkeypatch, 
     assert "PointUMaze-v1 on the host's MuJoCo C engine, pe_off too: without an MPS daemon" in out
 
 
+def test_a_resumed_gpu_sweep_places_its_unfinished_arms_as_it_counted_them(
+    tmp_path, monkeypatch, capsys
+):
+    """The second call of a GPU sweep, with every gridworld arm and PointUMaze's host arm
+    done: ``--workers auto`` counts a GPU worker per unfinished GPU arm (FetchReach PE on,
+    PointUMaze PE off) and the placement agrees, so PointUMaze PE off stays on the GPU where
+    its checkpoint was made, beside an MPS daemon, instead of moving to the host's C engine
+    (whose run cannot resume a GPU checkpoint) because finished arms were counted as work."""
+    import contextlib
+
+    from envs import mujoco_c
+
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    started: list = []
+
+    @contextlib.contextmanager
+    def daemon(log):
+        started.append(1)
+        yield True
+
+    monkeypatch.setattr(W, "mps_daemon", daemon)
+    left = {("FetchReach-v4", "pe_on"), ("PointUMaze-v1", "pe_off")}
+    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: (a.task, a.arm) not in left)
+    seen: list = []
+    monkeypatch.setattr(W, "run_workers", lambda plan, log: seen.extend(plan) or [0] * len(plan))
+    argv = ["--smoke", "--only", "fig3,go_phase", "--device", "gpu", "--workers", "auto",
+            "--out", str(tmp_path), "--no-figures", "--no-progress"]  # fmt: skip
+    args = S.parse_args(argv)
+    arms = S._selected_arms(args, S.load_configs())
+    # the stand-in workers train nothing, so the two arms are left unfinished
+    assert S._run(args, argv, S.load_configs(), arms)[0] == S.EXIT_INCOMPLETE
+    assert args.workers == 2 and started == [1]
+    placed = {(w.argv[w.argv.index("--tasks") + 1], w.argv[w.argv.index("--arms") + 1], w.role)
+              for w in seen}  # fmt: skip
+    assert placed == {("FetchReach-v4", "pe_on", "gpu"), ("PointUMaze-v1", "pe_off", "gpu")}
+    assert "MuJoCo C engine" not in capsys.readouterr().out
+
+
 def test_mps_on_without_the_control_program_is_refused(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(W, "mps_control", lambda: None)
     monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])
