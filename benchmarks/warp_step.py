@@ -38,7 +38,9 @@ floor of one substep, beside its time.
 
 With ``--task PointUMaze-v1`` the rows are the env step on MJX-Warp, ``mjx.step (RK4)`` (the
 physics alone: the batch's ``mjx.Data`` rebuilt from its :class:`envs.mjx_warp.WarpData` and
-MuJoCo-Warp's one RK4 ``step``, ``PointMazeWarp._physics``) and the env step on MJX-JAX; the
+MuJoCo-Warp's one RK4 ``step``, ``PointMazeWarp._physics``), ``mjx.step (RK4), Data
+carried`` (the same physics with the batch's whole ``mjx.Data`` carried from step to step,
+:func:`carried_physics_program`: what the rebuild costs) and the env step on MJX-JAX; the
 line below the table gives what the physics leaves of the env step (the kinematic update,
 the maze's collision, the reward), and the HLO counts are those of one iteration of the
 ``--steps`` loop (one env step). ``--variant`` is FetchReach's only.
@@ -69,6 +71,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import functools
 import json
 import re
@@ -85,7 +88,7 @@ import jax.numpy as jnp
 import envs  # (sets the XLA CPU flags before JAX starts)
 from benchmarks.bench import _version, device_name, metadata
 from envs.fetch_reach import N_SUBSTEPS
-from envs.mjx_warp import WarpData
+from envs.mjx_warp import WarpData, batch_data
 from experiments.diagnose import parse_set
 
 N_DEFAULT = (20, 200, 1350)
@@ -98,6 +101,8 @@ ROW_KIN = f"{N_SUBSTEPS} x kinematics+com_pos"
 ROW_JAX = "env step (mjx-jax)"
 WARP_ROWS = (ROW_WARP, ROW_STEP, ROW_FIX, ROW_KIN)
 ROW_RK4 = "mjx.step (RK4)"
+#: PointUMaze's physics with the batch's whole ``mjx.Data`` carried from step to step.
+ROW_RK4_CARRIED = "mjx.step (RK4), Data carried"
 #: The tasks timed: FetchReach (20 substeps an env step) and PointUMaze (one RK4 step).
 TASKS = ("FetchReach-v4", "PointUMaze-v1")
 #: ``mjx.Data`` fields that the velocity fix sets and :class:`WarpData` leaves out.
@@ -304,6 +309,63 @@ def physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, 
     return fn, (w0,)
 
 
+def _shared_leaf(path: Any) -> bool:
+    """Whether a leaf of a batch's ``mjx.Data`` is one that all its copies share (MJX-Warp's
+    contact buffers, ``naconmax`` long, and their counters), not one copy's."""
+    names = [getattr(k, "name", "") for k in path]
+    return any(n.startswith("contact__") or n in ("nacon", "ncollision") for n in names)
+
+
+def carried_physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, tuple]:
+    """``(fn, args)``: :func:`physics_program` with the batch's whole MJX-Warp ``mjx.Data``
+    carried from one RK4 ``step`` to the next instead of rebuilt from the copies'
+    :class:`WarpData` each step.
+
+    The batch is built once, from ``jax.vmap(task.reset)``'s states (each copy's fields, the
+    shared contact buffers sized for ``n``), and each iteration of the ``lax.scan`` is one
+    ``jax.vmap(mjx.step)`` of it, the shared leaves unbatched (``in_axes``/``out_axes``
+    ``None``), the contact counters zeroed as a rebuild does. MuJoCo-Warp then updates every
+    buffer in place: no field is broadcast or copied per step. ``fn`` returns the carried
+    ``WarpData`` fields (:func:`carried_matches` compares them with the rebuilt run's).
+    """
+    from mujoco import mjx
+
+    model = task.mjx_model
+    w0 = _states(task, n, seed).pipeline_state
+    shared = batch_data(task._warp_data1, n, task.warp_ncon)
+    paths, treedef = jax.tree_util.tree_flatten_with_path(shared)
+    axes = [None if _shared_leaf(p) else 0 for p, _ in paths]
+    counters = [i for i, (p, _) in enumerate(paths) if p[-1].name in ("nacon", "ncollision")]
+
+    def one(*leaves):
+        return jax.tree_util.tree_leaves(
+            mjx.step(model, jax.tree_util.tree_unflatten(treedef, leaves))
+        )
+
+    step = jax.vmap(one, in_axes=axes, out_axes=axes)
+
+    state = {f.name for f in dataclasses.fields(WarpData)}
+
+    def fn(w):
+        full = []  # the batch, built once: the copies' state, the rest one copy's, broadcast
+        for (p, x), a in zip(paths, axes):
+            if len(p) == 1 and p[0].name in state:
+                full.append(getattr(w, p[0].name))
+            else:
+                full.append(x if a is None else jnp.broadcast_to(x, (n, *x.shape)))
+
+        def body(leaves, _):
+            leaves = list(leaves)
+            for i in counters:
+                leaves[i] = jnp.zeros_like(leaves[i])
+            return step(*leaves), None
+
+        out = jax.lax.scan(body, full, None, length=steps)[0]
+        return WarpData.of(jax.tree_util.tree_unflatten(treedef, list(out)))
+
+    return fn, (w0,)
+
+
 def substep_program(task, n: int, steps: int, part: str, seed: int = 0) -> tuple[Callable, tuple]:
     """``(fn, args)``: ``steps`` times, the ``n`` copies' ``mjx.Data`` rebuilt as the env step
     does and ``N_SUBSTEPS`` calls of one part of its substep in a ``lax.scan``.
@@ -402,7 +464,8 @@ def run(
     line per row as it is done. Each of ``variants`` (FetchReach options, e.g.
     ``{"warp_calls": "step"}``) adds an env step row on MJX-Warp with those options, after
     row 1, named ``env step (warp, KEY=VALUE ...)``. ``task_id``: one of :data:`TASKS`; for
-    PointUMaze the rows are ``ROW_WARP``, ``ROW_RK4`` and ``ROW_JAX`` (module docstring).
+    PointUMaze the rows are ``ROW_WARP``, ``ROW_RK4``, ``ROW_RK4_CARRIED`` and ``ROW_JAX``
+    (module docstring).
 
     Raises:
       ValueError: a batch size, ``steps`` or ``repeats`` below 1, an unknown task, or
@@ -421,7 +484,7 @@ def run(
     skipped = []
     missing = warp_missing()
     warp_task, variant_tasks = None, []
-    names = (ROW_WARP, ROW_RK4) if maze else WARP_ROWS
+    names = (ROW_WARP, ROW_RK4, ROW_RK4_CARRIED) if maze else WARP_ROWS
     if missing:
         skipped.append(f"skipped the MJX-Warp rows ({', '.join(names)}): {missing}")
         log(skipped[-1])
@@ -438,6 +501,11 @@ def run(
             programs += [
                 (ROW_WARP, "warp", functools.partial(env_step_program, warp_task, n, steps)),
                 (ROW_RK4, "warp", functools.partial(physics_program, warp_task, n, steps)),
+                (
+                    ROW_RK4_CARRIED,
+                    "warp",
+                    functools.partial(carried_physics_program, warp_task, n, steps),
+                ),
             ]
         elif warp_task is not None:
             sub = functools.partial(substep_program, warp_task, n, steps)

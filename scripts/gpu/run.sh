@@ -320,6 +320,8 @@ bench_cmd() {
     warp-step)    echo "-m benchmarks.warp_step --n 20 200 1350 --json $OUT/warp-step.json" ;;
     # PointUMaze's MJX-Warp env step against its physics alone (the batch rebuild and one RK4 call)
     warp-step-pu) echo "-m benchmarks.warp_step --task PointUMaze-v1 --n 20 200 --no-jax --json $OUT/warp-step-pu.json" ;;
+    # the same with XLA's command buffers (CUDA graphs) for every kind of command, loops included
+    warp-step-pu-graphs) echo "-m benchmarks.warp_step --task PointUMaze-v1 --n 20 200 --no-jax --json $OUT/warp-step-pu-graphs.json" ;;
     warp-step-carry) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_velocities=carry -m benchmarks.warp_step --n 20 200 1350 --no-jax --json $OUT/warp-step-carry.json" ;;
     # the default env step beside its variants, in one process (same machine, same run)
     warp-step-variants) echo "-m benchmarks.warp_step --n 20 200 1350 --no-jax --variant warp_calls=step --variant warp_velocities=carry --variant warp_calls=step,warp_velocities=carry --json $OUT/warp-step-variants.json" ;;
@@ -331,7 +333,11 @@ bench_cmd() {
     *) return 1 ;;
   esac
 }
-NAMES="arm-pu-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+NAMES="arm-pu-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+
+# What the benchmarks named *-graphs add to XLA_FLAGS: XLA's command buffers (CUDA graphs) for
+# every kind of command, loops and conditionals included, however short the sequence.
+GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
 
 bench() {
   local name="${1:-}"; shift || true
@@ -339,8 +345,11 @@ bench() {
   local left=$(( LIMIT - ($(date +%s) - T0) ))
   [ "$left" -ge 30 ] || { say "skip $name: $left s left of LIMIT=$LIMIT"; return 0; }
   setup_env
-  say "$name: $PY $cmd $* (limit $left s)"
-  (cd "$SRC" && eval timeout "$left" "$PY" $cmd '"$@"') > "$OUT/$name.log" 2>&1
+  local xla=""
+  case "$name" in *-graphs) xla="$GRAPH_FLAGS" ;; esac
+  say "$name: ${xla:+XLA_FLAGS+=\"$xla\" }$PY $cmd $* (limit $left s)"
+  (cd "$SRC" && if [ -n "$xla" ]; then export XLA_FLAGS="${XLA_FLAGS:+$XLA_FLAGS }$xla"; fi &&
+    eval timeout "$left" "$PY" $cmd '"$@"') > "$OUT/$name.log" 2>&1
   local rc=$?
   echo "rc=$rc" >> "$OUT/$name.log"
   grep -v -i -E "^Module |adroit|^Warp .*initialized|^   " "$OUT/$name.log" | tail -12
