@@ -303,6 +303,8 @@ bench_cmd() {
     # a PointUMaze arm on MJX-Warp (GPU), and both of its arms side by side with FetchReach's
     # (concurrent_arms.sh with MPS=1 times processes at once)
     arm-pu-warp)  echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_on --chunks 2 --physics warp" ;;
+    # PointUMaze's PE off arm on MJX-Warp, the critical path of the sweep on a GPU machine
+    arm-puoff-warp) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 3 --physics warp" ;;
     # both arms of a task in one program (--fuse-arms)
     arm-fr-fused) echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
     arm-fourrooms-evals) echo "-m benchmarks.time_arm --figure fig3 --task MiniGrid-FourRooms-v0 --arm pe_on --chunks 2" ;;
@@ -333,7 +335,7 @@ bench_cmd() {
     *) return 1 ;;
   esac
 }
-NAMES="arm-pu-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS: XLA's command buffers (CUDA graphs) for
 # every kind of command, loops and conditionals included, however short the sequence.
