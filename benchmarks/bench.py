@@ -24,7 +24,6 @@ import importlib.metadata
 import json
 import math
 import platform
-import subprocess
 import sys
 import time
 import traceback
@@ -54,43 +53,23 @@ def _version(name: str) -> str | None:
         return None
 
 
-def _git(*args: str) -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=10, check=True
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip()
-
-
-def _source_digest() -> str:
-    """:func:`experiments.results.source_digest` of this checkout ("unknown" where unreadable)."""
-    from experiments.results import source_digest
-
-    try:
-        return source_digest()
-    except OSError:
-        return "unknown"
-
-
 def metadata(argv: Sequence[str], quick: bool) -> dict:
     """Versions, devices, host, git commit and date of this benchmark run."""
     import os
 
     import jax
 
-    from experiments.results import cpu_model
+    from experiments.results import cpu_model, git_info
 
     devices = jax.devices()
-    status = _git("status", "--porcelain", "--untracked-files=no")
+    git = git_info(ROOT)
     return {
         "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": "python -m benchmarks.bench " + " ".join(argv),
         "quick": quick,
-        "git_commit": _git("rev-parse", "HEAD"),
-        "git_dirty": bool(status) if status is not None else None,
-        "source": _source_digest(),
+        "git_commit": git["commit"],
+        "git_dirty": git["dirty"],
+        "source": git["source"],
         "versions": {name: _version(name) for name in PACKAGES}
         | {"python": sys.version.split()[0]},
         "backend": jax.default_backend(),

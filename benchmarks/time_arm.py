@@ -4,7 +4,7 @@ Usage::
 
     python -m benchmarks.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on[,pe_off]]
                                    [--chunks 2] [--chunk-evals 1] [--seeds N] [--smoke]
-                                   [--physics auto|mjx|warp|c] [--breakdown]
+                                   [--physics auto|mjx|warp|c] [--breakdown] [--trace DIR]
                                    [--set KEY=VALUE ...]
 
 Builds the arm exactly as ``python -m experiments.sweep`` does (same configs, keys, runner), then
@@ -28,7 +28,9 @@ training physics, training rollouts' policy and bookkeeping, gradient steps, rep
 sampling, evaluation physics and the rest of the evaluation, goal space, and what is left (the
 interval's loop, storage, normaliser): a cycle's piece times the cycles of the interval (the
 most of any run: the vmapped loop runs until the last run is done), physics as the loop's
-batched steps times the time of one batched step at that shape.
+batched steps times the time of one batched step at that shape. ``--trace DIR`` records one
+more chunk in ``jax.profiler.trace(DIR)`` and prints its kernels, their time and the idle
+time between them (:mod:`benchmarks.trace_summary`).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import time
 from collections.abc import Sequence
@@ -64,6 +67,7 @@ def time_arm(
     physics: str | None = None,
     breakdown: bool = False,
     overrides: dict | None = None,
+    trace_dir: str | None = None,
 ) -> dict:
     """Run the first ``chunks`` chunks of an arm; timings and the whole-arm estimate (s).
 
@@ -71,7 +75,10 @@ def time_arm(
     ``--fuse-arms`` runs them (:func:`experiments.arms.run_fused`).
     ``physics``: the task's physics backend (``None``: the config's); ``breakdown``: also the
     split of one interval (:func:`interval_breakdown`) under ``"breakdown"``; ``overrides``:
-    config fields set in every run on top of the arm's (e.g. ``{"early_stop": False}``).
+    config fields set in every run on top of the arm's (e.g. ``{"early_stop": False}``);
+    ``trace_dir``: after the timed chunks (and the breakdown), one more chunk runs in
+    ``jax.profiler.trace(trace_dir)`` under a ``TraceAnnotation`` named ``"<arm> chunk"``,
+    summarised (:func:`benchmarks.trace_summary.summarize_dir`) under ``"trace"``.
 
     Raises:
       SystemExit: no such arm; ValueError: an override that is not a field of the config."""
@@ -112,39 +119,57 @@ def time_arm(
     steady = walls[1:] or walls
     per_eval = statistics.median(steady) / chunk_evals
     per_eval_cpu = statistics.median(cpus[1:] or cpus) / chunk_evals
-    return {
-        "arm": spec.name,
-        "runs": spec.n_runs,
-        "num_evals": num_evals,
-        "total_steps": int(configs[0].total_steps),
-        "eval_every": int(configs[0].eval_every),
-        "compile_s": compile_s,
-        "compile_stages_s": stages,
-        "chunk_wall_s": walls,
-        "env_steps_after_chunk": steps,
-        "per_eval_s": per_eval,
-        "chunk_cpu_s": cpus,
-        "per_eval_cpu_s": per_eval_cpu,
-        "estimate_arm_cpu_s": num_evals * per_eval_cpu,
-        "estimate_arm_s": compile_s + num_evals * per_eval,
-        "measured_s": time.perf_counter() - t0,
-        "physics": getattr(_task_of(configs[0]), "physics", None),
-        "load": [round(x, 2) for x in os.getloadavg()],
-        "device": RS.describe_device(RS.device_info()),
-    } | (
+    return (
         {
-            "breakdown": interval_breakdown(
-                configs[0],
-                state,
-                plan.n_runs,
-                (grads[-1] - (grads[-2] if len(grads) > 1 else 0)) / chunk_evals,
-                per_eval,
-                per_eval_cpu,
-            )
+            "arm": spec.name,
+            "runs": spec.n_runs,
+            "num_evals": num_evals,
+            "total_steps": int(configs[0].total_steps),
+            "eval_every": int(configs[0].eval_every),
+            "compile_s": compile_s,
+            "compile_stages_s": stages,
+            "chunk_wall_s": walls,
+            "env_steps_after_chunk": steps,
+            "per_eval_s": per_eval,
+            "chunk_cpu_s": cpus,
+            "per_eval_cpu_s": per_eval_cpu,
+            "estimate_arm_cpu_s": num_evals * per_eval_cpu,
+            "estimate_arm_s": compile_s + num_evals * per_eval,
+            "measured_s": time.perf_counter() - t0,
+            "physics": getattr(_task_of(configs[0]), "physics", None),
+            "load": [round(x, 2) for x in os.getloadavg()],
+            "device": RS.describe_device(RS.device_info()),
         }
-        if breakdown
-        else {}
+        | (
+            {
+                "breakdown": interval_breakdown(
+                    configs[0],
+                    state,
+                    plan.n_runs,
+                    (grads[-1] - (grads[-2] if len(grads) > 1 else 0)) / chunk_evals,
+                    per_eval,
+                    per_eval_cpu,
+                )
+            }
+            if breakdown
+            else {}
+        )
+        | (
+            {"trace": _traced_chunk(plan, state, chunk_evals, trace_dir, spec.name)}
+            if trace_dir
+            else {}
+        )
     )
+
+
+def _traced_chunk(plan, state, chunk_evals: int, trace_dir: str, name: str) -> list[dict]:
+    """One more chunk from ``state`` in ``jax.profiler.trace(trace_dir)``; its summary."""
+    from benchmarks import trace_summary
+
+    label = f"{name} chunk"
+    with jax.profiler.trace(trace_dir), jax.profiler.TraceAnnotation(label):
+        jax.block_until_ready(RU.run_chunk(plan, state, chunk_evals)[1])
+    return trace_summary.summarize_dir(trace_dir, label=re.escape(label))
 
 
 def _task_of(config):
@@ -219,6 +244,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--physics", choices=PHYSICS, default=None)
     p.add_argument("--breakdown", action="store_true", help="split one interval into its parts")
     p.add_argument(
+        "--trace",
+        default=None,
+        metavar="DIR",
+        help="trace one more chunk with jax.profiler into DIR and print where its time went",
+    )
+    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -252,6 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         physics=a.physics,
         breakdown=a.breakdown,
         overrides=overrides,
+        trace_dir=a.trace,
     )
     print(
         f"{r['arm']}: {r['runs']} runs × {r['total_steps']} steps, {r['num_evals']} evals "
@@ -276,6 +308,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 flush=True,
             )
         print(json.dumps(r, default=float), flush=True)
+    if a.trace:
+        from benchmarks import trace_summary
+
+        print(trace_summary.table(r["trace"]), flush=True)
     return 0
 
 

@@ -37,11 +37,10 @@ copy is a kernel launch and each custom-call a Warp FFI call (or a library call)
 floor of one substep, beside its time.
 
 With ``--task PointUMaze-v1`` the rows are the env step on MJX-Warp, ``mjx.step (RK4)`` (the
-physics alone, ``PointMazeWarp._physics``: MuJoCo-Warp's one RK4 ``step`` of the batch's
-``mjx.Data``, carried from step to step as :class:`envs.mjx_warp.WarpCarry`), ``mjx.step
-(RK4), Data rebuilt`` (the same step with the batch's ``mjx.Data`` rebuilt each step from the
-copies' :class:`envs.mjx_warp.WarpData`, :func:`rebuilt_physics_program`: what carrying it
-saves) and the env step on MJX-JAX; the
+physics alone: the batch's ``mjx.Data`` rebuilt from its :class:`envs.mjx_warp.WarpData` and
+MuJoCo-Warp's one RK4 ``step``, ``PointMazeWarp._physics``), ``mjx.step (RK4), Data
+carried`` (the same physics with the batch's whole ``mjx.Data`` carried from step to step,
+:func:`carried_physics_program`: what the rebuild costs) and the env step on MJX-JAX; the
 line below the table gives what the physics leaves of the env step (the kinematic update,
 the maze's collision, the reward), and the HLO counts are those of one iteration of the
 ``--steps`` loop (one env step). ``--variant`` is FetchReach's only.
@@ -65,13 +64,16 @@ Usage::
 ``--json PATH`` writes the rows, the HLO counts, the device and the versions
 (:func:`benchmarks.bench.metadata`, warp-lang added). ``--trace DIR`` records one more call of
 each row (not one of the timed ones) in ``jax.profiler.trace(DIR)``, annotated with the row
-and ``N`` (open with TensorBoard's profile plugin or Perfetto).
+and ``N`` (open with TensorBoard's profile plugin or Perfetto), and prints (and puts in the
+``--json`` file) each traced call's kernels per env step, their time and the GPU's idle time
+between them (:mod:`benchmarks.trace_summary`).
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import functools
 import json
 import re
@@ -101,8 +103,8 @@ ROW_KIN = f"{N_SUBSTEPS} x kinematics+com_pos"
 ROW_JAX = "env step (mjx-jax)"
 WARP_ROWS = (ROW_WARP, ROW_STEP, ROW_FIX, ROW_KIN)
 ROW_RK4 = "mjx.step (RK4)"
-#: PointUMaze's physics with the batch's ``mjx.Data`` rebuilt each step from the copies' state.
-ROW_RK4_REBUILT = "mjx.step (RK4), Data rebuilt"
+#: PointUMaze's physics with the batch's whole ``mjx.Data`` carried from step to step.
+ROW_RK4_CARRIED = "mjx.step (RK4), Data carried"
 #: The tasks timed: FetchReach (20 substeps an env step) and PointUMaze (one RK4 step).
 TASKS = ("FetchReach-v4", "PointUMaze-v1")
 #: ``mjx.Data`` fields that the velocity fix sets and :class:`WarpData` leaves out.
@@ -297,9 +299,9 @@ def env_step_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable,
 
 
 def physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, tuple]:
-    """``(fn, args)``: ``steps`` times, a point maze's physics alone (``task._physics``: one
-    MuJoCo-Warp RK4 ``step`` of the batch's carried ``mjx.Data``) of ``n`` copies, from
-    ``jax.vmap(task.reset)``'s states, in one ``lax.scan``."""
+    """``(fn, args)``: ``steps`` times, a point maze's physics alone (``task._physics``: the
+    batch's ``mjx.Data`` rebuilt from its :class:`WarpData` and one MuJoCo-Warp RK4 ``step``)
+    of ``n`` copies, from ``jax.vmap(task.reset)``'s states, in one ``lax.scan``."""
     w0 = _states(task, n, seed).pipeline_state
     physics = jax.vmap(task._physics)
 
@@ -309,23 +311,59 @@ def physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, 
     return fn, (w0,)
 
 
-def rebuilt_physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, tuple]:
-    """``(fn, args)``: :func:`physics_program` with the batch's MJX-Warp ``mjx.Data`` rebuilt
-    each step from the copies' :class:`WarpData` (one copy's other fields broadcast to the
-    batch, the shared contact buffers refilled: :func:`envs.mjx_warp.batch_data`) instead of
-    carried (:class:`envs.mjx_warp.WarpCarry`): what carrying it saves. ``fn`` returns the
-    copies' :class:`WarpData` after ``steps`` steps from ``jax.vmap(task.reset)``'s states."""
+def _shared_leaf(path: Any) -> bool:
+    """Whether a leaf of a batch's ``mjx.Data`` is one that all its copies share (MJX-Warp's
+    contact buffers, ``naconmax`` long, and their counters), not one copy's."""
+    names = [getattr(k, "name", "") for k in path]
+    return any(n.startswith("contact__") or n in ("nacon", "ncollision") for n in names)
+
+
+def carried_physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, tuple]:
+    """``(fn, args)``: :func:`physics_program` with the batch's whole MJX-Warp ``mjx.Data``
+    carried from one RK4 ``step`` to the next instead of rebuilt from the copies'
+    :class:`WarpData` each step.
+
+    The batch is built once, from ``jax.vmap(task.reset)``'s states (each copy's fields, the
+    shared contact buffers sized for ``n``), and each iteration of the ``lax.scan`` is one
+    ``jax.vmap(mjx.step)`` of it, the shared leaves unbatched (``in_axes``/``out_axes``
+    ``None``), the contact counters zeroed as a rebuild does. MuJoCo-Warp then updates every
+    buffer in place: no field is broadcast or copied per step. ``fn`` returns the carried
+    ``WarpData`` fields (:func:`carried_matches` compares them with the rebuilt run's).
+    """
     from mujoco import mjx
 
     model = task.mjx_model
-    w0 = _states(task, n, seed).pipeline_state.state()
+    w0 = _states(task, n, seed).pipeline_state
     shared = batch_data(task._warp_data1, n, task.warp_ncon)
+    paths, treedef = jax.tree_util.tree_flatten_with_path(shared)
+    axes = [None if _shared_leaf(p) else 0 for p, _ in paths]
+    counters = [i for i, (p, _) in enumerate(paths) if p[-1].name in ("nacon", "ncollision")]
 
-    def physics(w: WarpData) -> WarpData:
-        return jax.vmap(lambda w1: WarpData.of(mjx.step(model, w1.into(shared))))(w)
+    def one(*leaves):
+        return jax.tree_util.tree_leaves(
+            mjx.step(model, jax.tree_util.tree_unflatten(treedef, leaves))
+        )
+
+    step = jax.vmap(one, in_axes=axes, out_axes=axes)
+
+    state = {f.name for f in dataclasses.fields(WarpData)}
 
     def fn(w):
-        return jax.lax.scan(lambda w, _: (physics(w), None), w, None, length=steps)[0]
+        full = []  # the batch, built once: the copies' state, the rest one copy's, broadcast
+        for (p, x), a in zip(paths, axes):
+            if len(p) == 1 and p[0].name in state:
+                full.append(getattr(w, p[0].name))
+            else:
+                full.append(x if a is None else jnp.broadcast_to(x, (n, *x.shape)))
+
+        def body(leaves, _):
+            leaves = list(leaves)
+            for i in counters:
+                leaves[i] = jnp.zeros_like(leaves[i])
+            return step(*leaves), None
+
+        out = jax.lax.scan(body, full, None, length=steps)[0]
+        return WarpData.of(jax.tree_util.tree_unflatten(treedef, list(out)))
 
     return fn, (w0,)
 
@@ -428,7 +466,7 @@ def run(
     line per row as it is done. Each of ``variants`` (FetchReach options, e.g.
     ``{"warp_calls": "step"}``) adds an env step row on MJX-Warp with those options, after
     row 1, named ``env step (warp, KEY=VALUE ...)``. ``task_id``: one of :data:`TASKS`; for
-    PointUMaze the rows are ``ROW_WARP``, ``ROW_RK4``, ``ROW_RK4_REBUILT`` and ``ROW_JAX``
+    PointUMaze the rows are ``ROW_WARP``, ``ROW_RK4``, ``ROW_RK4_CARRIED`` and ``ROW_JAX``
     (module docstring).
 
     Raises:
@@ -448,7 +486,7 @@ def run(
     skipped = []
     missing = warp_missing()
     warp_task, variant_tasks = None, []
-    names = (ROW_WARP, ROW_RK4, ROW_RK4_REBUILT) if maze else WARP_ROWS
+    names = (ROW_WARP, ROW_RK4, ROW_RK4_CARRIED) if maze else WARP_ROWS
     if missing:
         skipped.append(f"skipped the MJX-Warp rows ({', '.join(names)}): {missing}")
         log(skipped[-1])
@@ -466,9 +504,9 @@ def run(
                 (ROW_WARP, "warp", functools.partial(env_step_program, warp_task, n, steps)),
                 (ROW_RK4, "warp", functools.partial(physics_program, warp_task, n, steps)),
                 (
-                    ROW_RK4_REBUILT,
+                    ROW_RK4_CARRIED,
                     "warp",
-                    functools.partial(rebuilt_physics_program, warp_task, n, steps),
+                    functools.partial(carried_physics_program, warp_task, n, steps),
                 ),
             ]
         elif warp_task is not None:
@@ -659,12 +697,21 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     print(table(rows))
     for line in skipped:
         print(line)
+    traced = None
+    if args.trace:
+        from benchmarks import trace_summary
+
+        traced = trace_summary.summarize_dir(args.trace, per=args.steps)
+        print(f"\ntraced calls, per env step ({args.steps} a call):")
+        print(trace_summary.table(traced, per=args.steps))
     if args.json:
         meta = metadata(argv, quick=False)
         meta["command"] = "python -m benchmarks.warp_step " + " ".join(argv)
         meta["versions"]["warp-lang"] = _version("warp-lang")
         out = {"metadata": meta, "device": device, "skipped": skipped, "rows": rows}
         out["rest_of_warp_step_ms"] = {n: rest_of_step(rows, n) for n in args.n}
+        if traced is not None:
+            out["trace_per_env_step"] = traced
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=1, default=str) + "\n")
         print(f"wrote {args.json}")

@@ -27,12 +27,9 @@ import inspect
 from typing import Any
 
 from envs import xla_flags
+from envs.base import step_where as step_where
 
 xla_flags.apply()
-
-from envs.base import Scratch as Scratch  # noqa: E402 (after the XLA flags)
-from envs.base import select_state as select_state  # noqa: E402
-from envs.base import step_where as step_where  # noqa: E402
 
 # name -> (module, factory attribute, fixed keyword options)
 _REGISTRY: dict[str, tuple[str, str, dict[str, Any]]] = {}

@@ -62,64 +62,21 @@ GOAL_INFO_KEYS = (
 )
 
 
-class Scratch:
-    """Buffers of a task's state that its next step overwrites before it reads them.
-
-    A physics engine's state can hold, beside what the next step reads (positions,
-    velocities, warm starts), everything the last step derived (body poses, inertias,
-    constraint rows, contact buffers). Carried from step to step the engine updates those in
-    place; rebuilt, or selected between two states, each is a kernel of its own on a GPU.
-    :func:`select_state` (and so :func:`step_where`) therefore never selects a ``Scratch``:
-    it passes on the newer one. ``leaves`` is a tuple of arrays (a pytree node, so it is
-    carried, batched and reshaped like any other part of the state).
-    """
-
-    __slots__ = ("leaves",)
-
-    def __init__(self, leaves: Any) -> None:
-        self.leaves = tuple(leaves)
-
-    def __repr__(self) -> str:
-        return f"Scratch({len(self.leaves)} arrays)"
-
-
-def _register_scratch() -> None:
-    import jax
-
-    jax.tree_util.register_pytree_node(
-        Scratch, lambda s: (s.leaves, None), lambda _, leaves: Scratch(leaves)
-    )
-
-
-_register_scratch()
-
-
-def select_state(pred: Any, new: Any, old: Any) -> Any:
-    """``jnp.where(pred, new, old)`` for every leaf of two states of the same structure, but
-    each :class:`Scratch` of ``new`` as it is (whatever ``pred``)."""
-    import jax
-    import jax.numpy as jnp
-
-    pred = jnp.asarray(pred, bool)
-
-    def pick(n: Any, o: Any) -> Any:
-        return n if isinstance(n, Scratch) else jnp.where(pred, n, o)
-
-    return jax.tree.map(pick, new, old, is_leaf=lambda x: isinstance(x, Scratch))
-
-
 def step_where(task: Any, state: Any, action: Any, live: Any) -> Any:
     """``task.step(state, action)`` where ``live``, ``state`` unchanged elsewhere.
 
     ``live`` is a bool scalar per copy (vmap it with the state). Tasks with a
     ``step_live(state, action, live)`` method (the MuJoCo tasks' C backend) are asked to skip
     the dead copies (their outputs there are unspecified); the select then puts the input
-    state back, all but its :class:`Scratch` (:func:`select_state`). The live copies' results
-    are bitwise those of ``task.step``.
+    state back. The live copies' results are bitwise those of ``task.step``.
     """
+    import jax
+    import jax.numpy as jnp
+
     fn = getattr(task, "step_live", None)
     nxt = task.step(state, action) if fn is None else fn(state, action, live)
-    return select_state(live, nxt, state)
+    live = jnp.asarray(live, bool)
+    return jax.tree.map(lambda n, o: jnp.where(live, n, o), nxt, state)
 
 
 @runtime_checkable

@@ -8,11 +8,7 @@ batch's ``mjx.Data`` with its shared contact buffers sized for the batch.
 MJX-Warp's ``mjx.Data`` holds buffers that every copy of a batch shares (the contacts, sized
 for the whole batch), so a task keeps each copy's physics state as a :class:`WarpData` and runs
 its physics through :func:`over_copies`, which turns every enclosing ``vmap`` into one explicit
-batch whose size is known when the program is traced. The point mazes carry more: a
-:class:`WarpCarry`, the :class:`WarpData` and the rest of the copy's ``mjx.Data`` as an
-:class:`envs.base.Scratch`, so that MuJoCo-Warp updates those buffers in place from step to step
-instead of their being rebuilt each step (:class:`CarryLayout`: about 100 fewer XLA kernels a
-PointUMaze step).
+batch whose size is known when the program is traced.
 
 :func:`multi_step` runs several MuJoCo-Warp physics steps in one MJX-Warp call.
 ``mjx.step`` on MJX-Warp is one XLA custom call into MuJoCo-Warp, and MJX marshals the 168
@@ -44,7 +40,6 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from envs.base import Scratch
 from envs.mjx_import import import_mjx
 
 import_mjx()  # mujoco.mjx without its notice that Warp is absent
@@ -227,94 +222,11 @@ class WarpData:
     @classmethod
     def of(cls, d: mjx.Data) -> WarpData:
         """The state fields of an ``mjx.Data``."""
-        return WarpData(**{f.name: getattr(d, f.name) for f in dataclasses.fields(WarpData)})
+        return cls(**{f.name: getattr(d, f.name) for f in dataclasses.fields(cls)})
 
     def into(self, d: mjx.Data) -> mjx.Data:
         """``d`` with these state fields."""
-        return d.replace(**{f.name: getattr(self, f.name) for f in dataclasses.fields(WarpData)})
-
-
-@struct.dataclass
-class WarpCarry(WarpData):
-    """A copy's :class:`WarpData` and the rest of its MJX-Warp ``mjx.Data`` (``rest``, a
-    :class:`envs.base.Scratch`): what a point maze on MJX-Warp carries from step to step.
-
-    With the whole ``mjx.Data`` carried, MuJoCo-Warp updates every buffer in place, as
-    MuJoCo's own ``mjData`` lives on from step to step; rebuilding the rest from one copy's
-    fields each step (as :class:`WarpData` does) costs a broadcast or a copy per field, about
-    170 small kernels a step on a GPU beside one MuJoCo-Warp call. The rest is what the step
-    derives (poses, inertias, constraint rows, contacts): :func:`envs.base.select_state` does
-    not select it, so the copy that is not stepped keeps its state and gets the batch's fresh
-    buffers. Built and stepped by :class:`CarryLayout`.
-    """
-
-    rest: Scratch
-
-    def state(self) -> WarpData:
-        """The :class:`WarpData` fields alone."""
-        return WarpData(**{f.name: getattr(self, f.name) for f in dataclasses.fields(WarpData)})
-
-
-class CarryLayout:
-    """Where each leaf of a copy's MJX-Warp ``mjx.Data`` goes in a :class:`WarpCarry`, and
-    the step of a batch of them.
-
-    ``d1`` is one copy's ``mjx.Data`` (``mjx.put_data(..., naconmax=ncon)``). Its leaves are
-    the :class:`WarpData` fields, the leaves that the copies of a batch share (the contact
-    buffers, ``n · ncon`` rows for the batch, and their counters) and the rest, one copy's
-    each, which ``rest`` carries. The shared leaves are not carried: each step starts them as
-    :func:`batch_data` does (empty contact buffers, zero counters), since their rows belong to
-    no copy (MuJoCo-Warp numbers the batch's contacts as it finds them), so a copy's state
-    could not select them; carried, they would also be reshaped between the copies' rows and
-    the batch's at every step, a copy each way.
-    """
-
-    def __init__(self, d1: mjx.Data, ncon: int) -> None:
-        self.d1, self.ncon = d1, int(ncon)
-        paths = jax.tree_util.tree_flatten_with_path(d1)[0]
-        state = {f.name for f in dataclasses.fields(WarpData)}
-        self._names = [getattr(p[-1], "name", "") for p, _ in paths]
-        self._kinds = []
-        for (p, _), name in zip(paths, self._names):
-            if len(p) == 1 and name in state:
-                self._kinds.append("state")
-            elif name.startswith("contact__") or name in ("nacon", "ncollision"):
-                self._kinds.append("shared")
-            else:
-                self._kinds.append("rest")
-        self._leaves1 = [x for _, x in paths]
-
-    def carry0(self) -> WarpCarry:
-        """``d1`` as a :class:`WarpCarry` (a task's reset state)."""
-        rest = [x for x, k in zip(self._leaves1, self._kinds) if k == "rest"]
-        state = WarpData.of(self.d1)
-        fields = {f.name: getattr(state, f.name) for f in dataclasses.fields(WarpData)}
-        return WarpCarry(**fields, rest=Scratch(rest))
-
-    def step(self, model: Any, n: int, w: WarpCarry) -> WarpCarry:
-        """MuJoCo-Warp's ``step`` of ``n`` copies (leading axis of every leaf of ``w``) in one
-        call, the copies' buffers updated in place."""
-        shared = batch_data(self.d1, n, self.ncon)
-        fresh, treedef = jax.tree_util.tree_flatten(shared)
-        rest = iter(w.rest.leaves)
-        leaves = []
-        for name, kind, x in zip(self._names, self._kinds, fresh):
-            if kind == "state":
-                leaves.append(getattr(w, name))
-            elif kind == "rest":
-                leaves.append(next(rest))
-            else:
-                leaves.append(x)
-        axes = [None if k == "shared" else 0 for k in self._kinds]
-
-        def one(*xs: jax.Array) -> list[jax.Array]:
-            d = jax.tree_util.tree_unflatten(treedef, xs)
-            return jax.tree_util.tree_leaves(mjx.step(model, d))
-
-        out = jax.vmap(one, in_axes=axes, out_axes=axes)(*leaves)
-        state = {m: x for m, k, x in zip(self._names, self._kinds, out) if k == "state"}
-        new_rest = [x for k, x in zip(self._kinds, out) if k == "rest"]
-        return WarpCarry(**state, rest=Scratch(new_rest))
+        return d.replace(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
 
 
 def over_copies(fn: Callable[..., Any]) -> Callable[..., Any]:

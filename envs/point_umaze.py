@@ -119,7 +119,7 @@ from mujoco import mjx
 from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
-from envs.mjx_warp import CarryLayout, WarpCarry, over_copies
+from envs.mjx_warp import WarpData, batch_data, over_copies
 from envs.mjx_warp import put_data as put_warp_data
 from envs.mjx_warp import put_model as put_warp_model
 
@@ -758,10 +758,9 @@ class PointMazeWarp(PointMaze):
     integrator (its four ``forward`` passes inside the one call), run once for the whole batch
     (:func:`envs.mjx_warp.over_copies`), with the contact and constraint buffers sized by
     :func:`envs.mjx_warp.warp_buffer_sizes`. ``state.pipeline_state`` is a
-    :class:`envs.mjx_warp.WarpCarry`: the copy's state and, carried from step to step so that
-    MuJoCo-Warp updates it in place, the rest of its ``mjx.Data``. Solver caps default to
-    MJX's (10, 10), as on :class:`PointMaze`; MuJoCo-Warp's notices that a cap was reached are
-    off, its overflow notices on.
+    :class:`envs.mjx_warp.WarpData`. Solver caps default to MJX's (10, 10), as on
+    :class:`PointMaze`; MuJoCo-Warp's notices that a cap was reached are off, its overflow
+    notices on.
     """
 
     physics = "warp"
@@ -774,17 +773,15 @@ class PointMazeWarp(PointMaze):
         self._warp_data1, self.warp_ncon, self.warp_njmax = put_warp_data(
             self.mj_model, mujoco.MjData(self.mj_model)
         )
-        #: Where each leaf of a copy's ``mjx.Data`` goes in the carried state.
-        self.warp_layout = CarryLayout(self._warp_data1, self.warp_ncon)
-        self._data0 = self.warp_layout.carry0()
+        self._data0 = WarpData.of(self._warp_data1)
         self._warp_step = over_copies(self._warp_step_batch)
 
-    def _warp_step_batch(self, n: int, w: WarpCarry) -> WarpCarry:
-        """MuJoCo-Warp's ``step`` of ``n`` copies (leading axis) in one call, the batch's
-        ``mjx.Data`` carried (:class:`envs.mjx_warp.CarryLayout`)."""
-        return self.warp_layout.step(self.mjx_model, n, w)
+    def _warp_step_batch(self, n: int, w: WarpData) -> WarpData:
+        """MuJoCo-Warp's ``step`` of ``n`` copies (leading axis) in one call."""
+        shared = batch_data(self._warp_data1, n, self.warp_ncon)
+        return jax.vmap(lambda w: WarpData.of(mjx.step(self.mjx_model, w.into(shared))))(w)
 
-    def _physics(self, data: WarpCarry) -> WarpCarry:
+    def _physics(self, data: WarpData) -> WarpData:
         """One MuJoCo-Warp step (RK4) of ``data``."""
         return self._warp_step(data)
 

@@ -253,22 +253,48 @@ def git_info(root: Path = REPO_ROOT) -> dict[str, Any]:
     return info
 
 
+#: The file of an exported tree (``git archive``, as ``scripts/gpu/run.sh snapshot`` writes
+#: one) that names the commit it was exported from.
+REVISION_FILE = "REVISION"
+
+
+def _exported_commit(root: Path) -> dict[str, Any] | None:
+    """``{"commit": ..., "dirty": None}`` of a tree exported from git with a
+    :data:`REVISION_FILE` (its edits since are unknown: :func:`source_digest` tells its
+    content), None for any other folder."""
+    f = root / REVISION_FILE
+    try:
+        sha = f.read_text().strip()
+    except OSError:
+        return None
+    if len(sha) != 40 or any(c not in "0123456789abcdef" for c in sha):
+        return None
+    return {"commit": sha, "dirty": None}
+
+
 def _git_commit(root: Path) -> dict[str, Any]:
-    """``{"commit": ..., "dirty": ...}`` of :func:`git_info`."""
+    """``{"commit": ..., "dirty": ...}`` of :func:`git_info`: the checkout's, where ``root`` is
+    the top of a git checkout; else the exported tree's :data:`REVISION_FILE` (a folder
+    without a ``.git`` of its own inside another checkout is not that checkout's code);
+    else unknown."""
 
     def _git(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run(
             ["git", *args], cwd=root, capture_output=True, text=True, timeout=10, check=False
         )
 
+    unknown = {"commit": "unknown", "dirty": None}
     try:
+        top = _git("rev-parse", "--show-toplevel")
+        if top.returncode != 0 or Path(top.stdout.strip()).resolve() != root.resolve():
+            return _exported_commit(root) or unknown
         head = _git("rev-parse", "HEAD")
         if head.returncode != 0:
-            return {"commit": "unknown", "dirty": None}
+            return unknown
         dirty = _git("diff", "--quiet", "HEAD", "--").returncode != 0
         return {"commit": head.stdout.strip(), "dirty": dirty}
     except (OSError, subprocess.SubprocessError):
-        return {"commit": "unknown", "dirty": None}
+        return unknown
 
 
 def utc_now() -> str:

@@ -46,7 +46,7 @@ import jax.numpy as jnp
 from flax import struct
 
 import envs
-from pe_jax import goal_bins, loops, replay, rules
+from pe_jax import goal_bins, replay, rules
 from pe_jax.agents import ddpg
 from pe_jax.config import check_scalar_leaves
 from pe_jax.config_deep import DeepConfig
@@ -73,18 +73,6 @@ class _Static(NamedTuple):
     goal_low: jax.Array
     goal_high: jax.Array
     n_bins_total: int
-
-
-def _arrays(st: _Static) -> tuple:
-    """The arrays of ``st`` (traced when ``st`` is built inside ``jit``), which a loop whose
-    functions must not close over tracers (:func:`pe_jax.loops.masked_while`) takes in."""
-    return st.box, st.goal_low, st.goal_high
-
-
-def _with_arrays(st: _Static, arrays: tuple) -> _Static:
-    """``st`` with the arrays of :func:`_arrays`."""
-    box, goal_low, goal_high = arrays
-    return st._replace(box=box, goal_low=goal_low, goal_high=goal_high)
 
 
 def _static(config: DeepConfig) -> _Static:
@@ -161,32 +149,6 @@ class _StepOut(NamedTuple):
 # --- one episode ------------------------------------------------------------------------
 
 
-def _has_scratch(tree: Any) -> bool:
-    """Whether a state holds an :class:`envs.Scratch` (a task's buffers carried in place)."""
-    leaves = jax.tree_util.tree_leaves(tree, is_leaf=lambda x: isinstance(x, envs.Scratch))
-    return any(isinstance(x, envs.Scratch) for x in leaves)
-
-
-def _early_stopping_loop(cond, body, c0, consts):
-    """``while cond(consts, c): c = body(consts, c)`` from ``c0``, for loops whose copies end
-    at different times (under ``vmap`` the batch runs until its last copy is done, the others
-    keeping their carry).
-
-    Where the carry holds a task's :class:`envs.Scratch` (MJX-Warp point mazes) the loop is a
-    :func:`pe_jax.loops.masked_while` whose body selects the carry itself, all but the scratch
-    (:func:`envs.select_state`): ``lax.while_loop`` under ``vmap`` would select the whole
-    carry, and so copy each scratch buffer before the step that updates it in place. Every
-    other carry keeps ``lax.while_loop`` (the loop structure the reference-scan equalities
-    were measured with). ``cond`` and ``body`` must not close over tracers (``consts``)."""
-    if not _has_scratch(c0):
-        return jax.lax.while_loop(lambda c: cond(consts, c), lambda c: body(consts, c), c0)
-
-    def masked(cs, c, on):
-        return envs.select_state(on, body(cs, c), c)
-
-    return loops.masked_while(cond, masked, c0, consts)
-
-
 def _rollout(
     config: DeepConfig,
     st: _Static,
@@ -228,69 +190,53 @@ def _rollout(
 
     With ``config.imgep = False`` the goal is the task's own desired goal from ``reset``.
     """
-    task, st0 = st.task, st
+    task = st.task
     k_reset, k_steps = jax.random.split(key)
     s0 = task.reset(k_reset)
     if not config.imgep:
         goal = s0.info["desired_goal"].astype(jnp.float32)
     stop_at_goal = config.imgep
     full_go = config.go_phase == "full_episode"  # the go phase runs on after the goal
+    pe_on = config.post_explore > 0.5
     rule_decides = stop_at_goal and config.pe_rule != "fixed"
 
-    def steps_of(config: DeepConfig, agent, goal, random_policy, counts, arrays):
-        # the step and the loop condition of these values (closures over them): the
-        # early-stopping loop passes them in as its constants (loops.masked_while)
-        st = _with_arrays(st0, arrays)
-        pe_on = config.post_explore > 0.5
+    def phases(c: _StepCarry, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+        # (go, pe) of the step at t, before ``alive``
+        if full_go:
+            go = t < config.go_limit
+            pe = c.reached & (c.pe_steps < c.pe_len) & pe_on & (t >= config.go_limit)
+        else:
+            go = ~c.reached & (t < config.go_limit)
+            pe = c.reached & (c.pe_steps < c.pe_len) & pe_on
+        return go, pe
 
-        def phases(c: _StepCarry, t: jax.Array) -> tuple[jax.Array, jax.Array]:
-            # (go, pe) of the step at t, before ``alive``
-            if full_go:
-                go = t < config.go_limit
-                pe = c.reached & (c.pe_steps < c.pe_len) & pe_on & (t >= config.go_limit)
-            else:
-                go = ~c.reached & (t < config.go_limit)
-                pe = c.reached & (c.pe_steps < c.pe_len) & pe_on
-            return go, pe
-
-        def step(c: _StepCarry, t: jax.Array, masked: bool = False):
-            # masked (the early-stopping loop): only valid steps are simulated (envs.step_where)
-            k, k_act, k_rand = jax.random.split(c.key, 3)
-            obs = c.env_state.obs
-            ag = c.env_state.info["achieved_goal"]
-            go, pe = phases(c, t)
-            go, pe = c.alive & go, c.alive & pe
-            a_rand = jax.random.uniform(
-                k_rand, (st.spec.action_dim,), minval=st.box.low, maxval=st.box.high
-            )
-            pi = ddpg.act_deterministic(st.spec, agent, obs, goal, st.box)
-            a_go = ddpg.explore_action(k_act, pi, st.box, config.noise_eps, config.random_eps)
-            a = jnp.where(pe | random_policy, a_rand, a_go)
-            valid = go | pe
-            if masked:
-                nxt = envs.step_where(task, c.env_state, a, valid)
-            else:
-                nxt = task.step(c.env_state, a)
-            ag_next = nxt.info["achieved_goal"]
-            if stop_at_goal:
-                reached = c.reached | (go & ~random_policy & task.success(ag_next, goal))
-            else:
-                reached = c.reached
-            pe_len = c.pe_len
-            if rule_decides:
-                d = rules.decide(config, _space(config, st, counts), ag_next, t + 1)
-                pe_len = jnp.where(reached & ~c.reached, jnp.where(d.do_pe, d.n_pe, 0), pe_len)
-            alive = valid & ~nxt.info["terminated"]
-            out = _StepOut(obs, ag, a, valid, nxt.obs, ag_next)
-            carry = _StepCarry(nxt, reached, c.pe_steps + pe.astype(jnp.int32), pe_len, alive, k)
-            return carry, out
-
-        def valid_next(c: _StepCarry, t: jax.Array) -> jax.Array:
-            # the step at t is in the go or pe phase (the ``valid`` of ``step``)
-            go, pe = phases(c, t)
-            return c.alive & (t < config.slot_len) & (go | pe)
-
-        return step, valid_next
+    def step(c: _StepCarry, t: jax.Array, masked: bool = False):
+        # masked (the early-stopping loop): only valid steps are simulated (envs.step_where)
+        k, k_act, k_rand = jax.random.split(c.key, 3)
+        obs = c.env_state.obs
+        ag = c.env_state.info["achieved_goal"]
+        go, pe = phases(c, t)
+        go, pe = c.alive & go, c.alive & pe
+        a_rand = jax.random.uniform(
+            k_rand, (st.spec.action_dim,), minval=st.box.low, maxval=st.box.high
+        )
+        pi = ddpg.act_deterministic(st.spec, agent, obs, goal, st.box)
+        a_go = ddpg.explore_action(k_act, pi, st.box, config.noise_eps, config.random_eps)
+        a = jnp.where(pe | random_policy, a_rand, a_go)
+        valid = go | pe
+        nxt = envs.step_where(task, c.env_state, a, valid) if masked else task.step(c.env_state, a)
+        ag_next = nxt.info["achieved_goal"]
+        if stop_at_goal:
+            reached = c.reached | (go & ~random_policy & task.success(ag_next, goal))
+        else:
+            reached = c.reached
+        pe_len = c.pe_len
+        if rule_decides:
+            d = rules.decide(config, _space(config, st, counts), ag_next, t + 1)
+            pe_len = jnp.where(reached & ~c.reached, jnp.where(d.do_pe, d.n_pe, 0), pe_len)
+        alive = valid & ~nxt.info["terminated"]
+        out = _StepOut(obs, ag, a, valid, nxt.obs, ag_next)
+        return _StepCarry(nxt, reached, c.pe_steps + pe.astype(jnp.int32), pe_len, alive, k), out
 
     carry0 = _StepCarry(
         env_state=s0,
@@ -301,7 +247,6 @@ def _rollout(
         key=k_steps,
     )
     if not config.early_stop:  # reference: every slot step computed, the tail discarded
-        step = steps_of(config, agent, goal, random_policy, counts, _arrays(st))[0]
         _, out = jax.lax.scan(step, carry0, jnp.arange(config.slot_len))
         length = jnp.sum(out.valid).astype(jnp.int32)
         # RA: the random episode is labelled with its last achieved goal
@@ -314,11 +259,13 @@ def _rollout(
             length=length,
         )
 
-    def cond(consts, c: _RolloutCarry) -> jax.Array:
-        return steps_of(*consts)[1](c.step, c.t)
+    def valid_next(c: _StepCarry, t: jax.Array) -> jax.Array:
+        # the step at t is in the go or pe phase (the ``valid`` of ``step``)
+        go, pe = phases(c, t)
+        return c.alive & (t < config.slot_len) & (go | pe)
 
-    def body(consts, c: _RolloutCarry) -> _RolloutCarry:
-        step_c, out = steps_of(*consts)[0](c.step, c.t, masked=True)
+    def body(c: _RolloutCarry) -> _RolloutCarry:
+        step_c, out = step(c.step, c.t, masked=True)
         return _RolloutCarry(
             step=step_c,
             t=c.t + 1,
@@ -336,8 +283,7 @@ def _rollout(
         ag=jnp.zeros((T + 1, spec.goal_dim), jnp.float32).at[0].set(s0.info["achieved_goal"]),
         actions=jnp.zeros((T, spec.action_dim), jnp.float32),
     )
-    consts = (config, agent, goal, random_policy, counts, _arrays(st))
-    c = _early_stopping_loop(cond, body, c0, consts)
+    c = jax.lax.while_loop(lambda c: valid_next(c.step, c.t), body, c0)
     length = c.t  # the steps taken are the valid prefix
     # RA: the random episode is labelled with its last achieved goal (ag[L] = ag_next[L - 1])
     goal = jnp.where(random_policy, c.ag[length], goal)
@@ -509,27 +455,22 @@ def _eval_episode(
     s0 = st.task.reset(key)
     g = jnp.where(own_goal, s0.info["desired_goal"].astype(jnp.float32), goal)
 
-    def step_of(agent, g, box):
-        def step(s, live=None):
-            a = ddpg.act_deterministic(st.spec, agent, s.obs, g, box)
-            nxt = st.task.step(s, a) if live is None else envs.step_where(st.task, s, a, live)
-            return nxt, st.task.success(nxt.info["achieved_goal"], g)
-
-        return step
+    def step(s, live=None):
+        a = ddpg.act_deterministic(st.spec, agent, s.obs, g, st.box)
+        nxt = st.task.step(s, a) if live is None else envs.step_where(st.task, s, a, live)
+        return nxt, st.task.success(nxt.info["achieved_goal"], g)
 
     if config.eval_success == "any" and config.early_stop:
 
-        def running(consts, c: _EvalCarry) -> jax.Array:
-            return ~c.hit & (c.t < consts[0].go_limit)
-
-        def body(consts, c: _EvalCarry) -> _EvalCarry:
+        def body(c: _EvalCarry) -> _EvalCarry:
             # only the episodes still running are simulated (envs.step_where)
-            nxt, hit = step_of(*consts[1:])(c.env_state, running(consts, c))
+            nxt, hit = step(c.env_state, ~c.hit & (c.t < config.go_limit))
             return _EvalCarry(nxt, c.t + 1, c.hit | hit)
 
         c0 = _EvalCarry(s0, jnp.zeros((), jnp.int32), jnp.zeros((), bool))
-        return _early_stopping_loop(running, body, c0, (config, agent, g, st.box)).hit
-    _, hits = jax.lax.scan(step_of(agent, g, st.box), s0, None, length=config.go_limit)
+        c = jax.lax.while_loop(lambda c: ~c.hit & (c.t < config.go_limit), body, c0)
+        return c.hit
+    _, hits = jax.lax.scan(step, s0, None, length=config.go_limit)
     return hits[-1] if config.eval_success == "last" else jnp.any(hits)
 
 

@@ -256,3 +256,38 @@ def test_source_digest_names_the_code_on_disk(tmp_path):
     info = R.git_info(tmp_path)  # not a repository: no commit, but the code's digest
     assert info["commit"] == "unknown" and info["source"] == R.source_digest(tmp_path)
     assert R.git_info()["source"] == R.source_digest()
+
+
+def test_git_info_of_an_exported_tree_names_its_revision_not_the_enclosing_checkout(tmp_path):
+    """A tree exported with ``git archive`` into a folder of another checkout (as the GPU
+    driver's snapshot is) names the commit of its ``REVISION`` file, not the checkout's HEAD;
+    without a valid one its commit is unknown; a checkout's own root names its HEAD."""
+    import subprocess
+
+    from experiments import results as R
+
+    def git(*args):
+        return subprocess.run(
+            ["git", "-c", "user.name=t", "-c", "user.email=t@example.org", *args],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+
+    git("init", "-q")
+    (tmp_path / "a.txt").write_text("a\n")
+    git("add", "a.txt")
+    git("commit", "-q", "-m", "a")
+    head = git("rev-parse", "HEAD")
+    assert R.git_info(tmp_path)["commit"] == head
+    assert R.git_info(tmp_path)["dirty"] is False
+    snap = tmp_path / "snap"
+    snap.mkdir()
+    assert R.git_info(snap)["commit"] == "unknown"  # no REVISION: not the checkout's code
+    other = "0123456789abcdef0123456789abcdef01234567"
+    (snap / R.REVISION_FILE).write_text(other + "\n")
+    info = R.git_info(snap)
+    assert info["commit"] == other and info["dirty"] is None
+    (snap / R.REVISION_FILE).write_text("not a commit\n")
+    assert R.git_info(snap)["commit"] == "unknown"

@@ -134,3 +134,17 @@ def test_time_arm_times_a_gridworld_arm_and_refuses_its_breakdown(capsys):
                   line).groups(),
     )  # fmt: skip
     assert total > 0 and abs(trace + lower + xla - total) <= 0.15
+
+
+def test_time_arm_traces_one_more_chunk(tmp_path, capsys):
+    """``--trace DIR`` writes a profiler trace of one more chunk (after the timed ones, which
+    it leaves as they were) and prints its summary, labelled with the arm (on the CPU: no
+    accelerator plane)."""
+    from benchmarks import time_arm as T
+
+    argv = ["--figure", "fig3", "--task", "MiniGrid-FourRooms-v0", "--smoke", "--chunks", "1"]
+    assert T.main([*argv, "--trace", str(tmp_path / "tr")]) == 0
+    out = capsys.readouterr().out
+    assert list((tmp_path / "tr").rglob("*.xplane.pb"))
+    assert "fig3/MiniGrid-FourRooms-v0__pe_on chunk: no accelerator plane" in out
+    assert "chunks " in out and out.count(" s (env steps") == 1  # one timed chunk

@@ -237,16 +237,16 @@ def test_point_umaze_rows_checks_and_table(monkeypatch, capsys):
 
 
 @pytest.mark.skipif(not HAS_WARP, reason="warp-lang is not installed")
-def test_point_maze_physics_carries_its_data_and_equals_the_rebuilt_one():
-    """PointUMaze's physics on MJX-Warp, which carries the batch's ``mjx.Data`` from step to
-    step, gives the state of the physics that rebuilds it from the copies' ``WarpData`` each
-    step, bit for bit, and its step loop has none of the rebuild's fusions (broadcasts of
-    one copy's fields)."""
+def test_carried_point_maze_physics_equals_the_rebuilt_one_without_its_rebuild():
+    """PointUMaze's physics with the batch's ``mjx.Data`` carried from step to step gives
+    the state of the physics that rebuilds it from the copies' ``WarpData`` each step, bit
+    for bit, and its step loop has none of the rebuild's fusions (broadcasts of one copy's
+    fields)."""
     import envs
 
     task = envs.make("PointUMaze-v1", physics="warp")
-    carried_fn, carried_args = W.physics_program(task, 3, 6)
-    rebuilt_fn, rebuilt_args = W.rebuilt_physics_program(task, 3, 6)
+    rebuilt_fn, rebuilt_args = W.physics_program(task, 3, 6)
+    carried_fn, carried_args = W.carried_physics_program(task, 3, 6)
     a, b = jax.jit(rebuilt_fn)(*rebuilt_args), jax.jit(carried_fn)(*carried_args)
     for field in ("time", "qpos", "qvel", "qacc_warmstart", "xpos", "xquat"):
         x, y = np.asarray(getattr(a, field)), np.asarray(getattr(b, field))
@@ -256,8 +256,5 @@ def test_point_maze_physics_carries_its_data_and_equals_the_rebuilt_one():
         W.hlo_counts(jax.jit(fn).lower(*args).compile().as_text(), 6)["loop"]
         for fn, args in ((rebuilt_fn, rebuilt_args), (carried_fn, carried_args))
     ]
-    shared = task.warp_layout._kinds.count("shared")
-    assert counts[1]["fusion"] <= shared < 25 and counts[0]["fusion"] >= counts[1]["fusion"] + 80, (
-        counts
-    )
+    assert counts[0]["fusion"] > 50 and counts[1]["fusion"] == 0, counts
     assert counts[0]["custom-call"] == counts[1]["custom-call"] == 1, counts
