@@ -9,8 +9,10 @@ Two measurements, side by side, on the device JAX runs on:
    line (kernel and launch dimensions). Launches with a zero dimension (the features this
    model lacks: flexes, tendons, equality constraints, ...) are skipped by Warp and counted
    apart. On a GPU, MJX-Warp runs its calls as CUDA graphs captured at the first execution
-   (``JaxCallableGraphMode.WARP``), so the lines are the kernel nodes of the graph that each
-   later call replays; memsets and copies inside the call are not logged.
+   (``JaxCallableGraphMode.WARP``, MJX's default there), so the lines are the kernel nodes of
+   the graph that each later call replays, the Newton solver's iterations a conditional
+   while node whose body is logged once (on the CPU the same loop runs on the host and each
+   iteration it runs is logged); memsets and copies inside the call are not logged.
 2. **A chain of trivial kernels.** ``--chain`` launches (default: the non-empty count of
    step 1) of a kernel that adds one to each of ``--n`` floats, each depending on the one
    before, timed over ``--repeats`` calls (median) ended by ``wp.synchronize_device``:
