@@ -4,7 +4,8 @@ Two measurements, side by side, on the device JAX runs on:
 
 1. **Launches of one physics call.** The point maze's physics alone
    (:func:`benchmarks.warp_step.physics_program` with one step: the batch's ``mjx.Data``
-   rebuilt and one MuJoCo-Warp RK4 ``step`` of ``--n`` copies), executed once with
+   rebuilt and one MuJoCo-Warp RK4 ``step`` of ``--n`` copies; for ``--task FetchReach-v4``
+   one whole env step, its 20 substeps and their velocity refreshes), executed once with
    ``warp.config.print_launches`` on and Warp's logger captured: each ``wp.launch`` is one
    line (kernel and launch dimensions). Launches with a zero dimension (the features this
    model lacks: flexes, tendons, equality constraints, ...) are skipped by Warp and counted
@@ -24,7 +25,7 @@ Two measurements, side by side, on the device JAX runs on:
 
 Usage::
 
-    python -m benchmarks.warp_launches [--task PointUMaze-v1] [--n 20] [--chain K]
+    python -m benchmarks.warp_launches [--task PointUMaze-v1|FetchReach-v4] [--n 20] [--chain K]
                                        [--repeats 20] [--json PATH]
 """
 
@@ -44,7 +45,11 @@ from typing import Any
 
 from benchmarks.bench import _version, device_name, metadata
 
-TASKS = ("PointUMaze-v1",)
+TASKS = ("PointUMaze-v1", "FetchReach-v4")
+#: Physics substeps in one counted execution: PointUMaze's one RK4 step; FetchReach's env step,
+#: 20 substeps (each ``mjx.step`` after the velocity refresh's ``kinematics`` and ``com_pos``,
+#: and one more ``kinematics`` at the end).
+SUBSTEPS = {"PointUMaze-v1": 1, "FetchReach-v4": 20}
 
 _LINE = re.compile(r"kernel: (\S+) dim: (\([^)]*\)|\[[^\]]*\]|\d+) ")
 
@@ -110,18 +115,26 @@ def count_launches(call: Callable[[], Any]) -> dict[str, Any]:
 
 
 def physics_launches(task_id: str, n: int) -> dict[str, Any]:
-    """:func:`count_launches` of the first execution of one step of ``task_id``'s MJX-Warp
-    physics alone for ``n`` copies (compiled first, its input state built before)."""
+    """:func:`count_launches` of the first execution of one step of ``task_id`` on MJX-Warp
+    for ``n`` copies (compiled first, its input state built before): PointUMaze's physics
+    alone (:func:`benchmarks.warp_step.physics_program`), FetchReach's whole env step
+    (:func:`benchmarks.warp_step.env_step_program`, its 20 substeps). ``per_substep``: the
+    non-empty launches over :data:`SUBSTEPS` (on a GPU only the graphs captured in that
+    execution are logged, so FetchReach's count there is not an env step's)."""
     import jax
 
     import envs
-    from benchmarks.warp_step import physics_program
+    from benchmarks.warp_step import env_step_program, physics_program
 
+    if task_id not in TASKS:
+        raise ValueError(f"task must be one of {TASKS}, got {task_id!r}")
     task = envs.make(task_id, physics="warp")
-    fn, args = physics_program(task, n, 1)
+    program = physics_program if task_id == "PointUMaze-v1" else env_step_program
+    fn, args = program(task, n, 1)
     compiled = jax.jit(fn).lower(*args).compile()
     out = count_launches(lambda: jax.block_until_ready(compiled(*args)))
-    out.update(task=task_id, n=n, non_empty=out["launches"] - out["empty"])
+    non_empty = out["launches"] - out["empty"]
+    out.update(task=task_id, n=n, non_empty=non_empty, per_substep=non_empty / SUBSTEPS[task_id])
     return out
 
 
@@ -229,10 +242,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     device = device_name()
     print(f"device: {device}; warp-lang {_version('warp-lang')}", flush=True)
     counts = physics_launches(args.task, args.n)
+    what = "one physics call" if args.task == "PointUMaze-v1" else "one env step"
     print(
-        f"{args.task}, {args.n} copies, one physics call: {counts['launches']} wp.launch calls, "
+        f"{args.task}, {args.n} copies, {what}: {counts['launches']} wp.launch calls, "
         f"{counts['empty']} of them empty (skipped), {counts['non_empty']} kernels run, "
-        f"{len(counts['kernels'])} distinct",
+        f"{len(counts['kernels'])} distinct, {counts['per_substep']:.2f} a substep",
         flush=True,
     )
     k = args.chain or counts["non_empty"]

@@ -17,7 +17,8 @@ the task has it and :func:`envs.mujoco_c.warp_usable`, else MJX); that option is
 task a deep-agent task (``pe_jax.task_kind``). The point mazes also take ``geom_solimp=``:
 ``"reference"`` (default, ``point.xml``'s ``solimp`` on the robot geoms) or
 ``"mujoco_default"`` (without it, the model of the PointUMaze runs recorded before it was
-added; :mod:`envs.point_umaze`).
+added; :mod:`envs.point_umaze`), and ``box_box=``: on MJX-Warp, ``"primitive"`` (default, the
+box-box collider of MuJoCo's C engine) or ``"ccd"`` (MuJoCo-Warp's general convex collision).
 """
 
 from __future__ import annotations

@@ -160,6 +160,12 @@ _MIN_MOVE = 1e-8
 #: default ``0.9 0.95 0.001 0.5 2``), the model of every PointUMaze run recorded before the
 #: attribute was added (``docs/recorded/``).
 GEOM_SOLIMP: dict[str, str | None] = {"reference": "0.9 0.99 0.001", "mujoco_default": None}
+#: ``box_box`` of the point mazes on MJX-Warp: how MuJoCo-Warp collides the robot's arrow (a
+#: box) with the maze's blocks. ``"primitive"``: its box-box collider, the algorithm of MuJoCo's
+#: C engine (``mjc_BoxBox``, which the C engine runs for every box-box pair whatever
+#: ``mjDSBL_NATIVECCD`` says); ``"ccd"``: MuJoCo-Warp's own default, its general convex
+#: collision (GJK/EPA).
+BOX_BOX = ("primitive", "ccd")
 
 
 def _cell_centre(i: int, j: int, layout: tuple[str, ...], scaling: float) -> tuple[float, float]:
@@ -571,6 +577,7 @@ class PointMaze(Env):
         solver_iterations: int | None = None,
         ls_iterations: int | None = None,
         geom_solimp: str = "reference",
+        box_box: str = "primitive",
     ):
         """Build the MuJoCo model and its physics (MJX here, MuJoCo C in :class:`PointMazeC`).
 
@@ -590,6 +597,11 @@ class PointMaze(Env):
             ``"reference"`` (default) is ``point.xml``'s ``0.9 0.99 0.001``;
             ``"mujoco_default"`` leaves it out, the model of the PointUMaze runs recorded
             before it was added (``docs/recorded/``): with it they are reproduced bit for bit.
+          box_box: on MJX-Warp, the collider of the arrow-block pairs (:data:`BOX_BOX`):
+            ``"primitive"`` (default), the C engine's algorithm, follows the recorded episodes
+            as closely as the C engine and MJX do; ``"ccd"``, MuJoCo-Warp's default, parts
+            from them sooner and costs more (``docs/benchmarks.md``, "One PointUMaze arm on
+            the GPU"). MJX and the C engine run their own box-box colliders and ignore it.
         """
         if not isinstance(maze, MazeSpec):
             raise ValueError(f"maze must be a MazeSpec, got {maze!r}")
@@ -611,6 +623,9 @@ class PointMaze(Env):
                 f"geom_solimp must be one of {tuple(GEOM_SOLIMP)}, got {geom_solimp!r}"
             )
         self.geom_solimp = geom_solimp
+        if box_box not in BOX_BOX:
+            raise ValueError(f"box_box must be one of {BOX_BOX}, got {box_box!r}")
+        self.box_box = box_box
         self.mj_model = mujoco.MjModel.from_xml_string(
             maze.xml(floor_contact=floor_contact, geom_solimp=geom_solimp)
         )
@@ -760,7 +775,8 @@ class PointMazeWarp(PointMaze):
     :func:`envs.mjx_warp.warp_buffer_sizes`. ``state.pipeline_state`` is a
     :class:`envs.mjx_warp.WarpData`. Solver caps default to MJX's (10, 10), as on
     :class:`PointMaze`; MuJoCo-Warp's notices that a cap was reached are off, its overflow
-    notices on.
+    notices on. The arrow-block pairs take the C engine's box-box collider unless
+    ``box_box="ccd"`` (:data:`BOX_BOX`).
     """
 
     physics = "warp"
@@ -768,13 +784,25 @@ class PointMazeWarp(PointMaze):
     def _build_physics(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
         mujoco_c.require_warp(self.maze.task_id)
         self._set_solver_caps(solver_iterations, ls_iterations)
-        self.mjx_model = put_warp_model(self.mj_model)
+        self.mjx_model = self._put_warp_model()
         #: Contacts (of the shared buffer, per copy) and constraint rows of one copy.
         self._warp_data1, self.warp_ncon, self.warp_njmax = put_warp_data(
             self.mj_model, mujoco.MjData(self.mj_model)
         )
         self._data0 = WarpData.of(self._warp_data1)
         self._warp_step = over_copies(self._warp_step_batch)
+
+    def _put_warp_model(self) -> mjx.Model:
+        """The MJX-Warp model of ``mj_model`` with the :attr:`box_box` collider: for
+        ``"primitive"``, ``mjDSBL_NATIVECCD`` set in the Warp model's flags alone (MuJoCo-Warp
+        reads it only to pick its box-box collider); ``mj_model`` stays the task's model."""
+        flags = self.mj_model.opt.disableflags
+        if self.box_box == "primitive":
+            self.mj_model.opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
+        try:
+            return put_warp_model(self.mj_model)
+        finally:
+            self.mj_model.opt.disableflags = flags
 
     def _warp_step_batch(self, n: int, w: WarpData) -> WarpData:
         """MuJoCo-Warp's ``step`` of ``n`` copies (leading axis) in one call."""
@@ -946,6 +974,7 @@ class PointUMaze(PointMaze):
         solver_iterations: int | None = None,
         ls_iterations: int | None = None,
         geom_solimp: str = "reference",
+        box_box: str = "primitive",
     ):
         """The U maze's task; the options are those of :class:`PointMaze`."""
         super().__init__(
@@ -956,6 +985,7 @@ class PointUMaze(PointMaze):
             solver_iterations=solver_iterations,
             ls_iterations=ls_iterations,
             geom_solimp=geom_solimp,
+            box_box=box_box,
         )
 
 

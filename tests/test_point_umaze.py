@@ -58,7 +58,8 @@ DATA = pathlib.Path(__file__).parent / "data" / "point_umaze_v1.npz"
 BATCH = 64
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 #: Bound on the longest replay within 1e-3 through float32 (see
-#: ``_check_episodes_follow_recording``): MJX measured 94 steps, C 22, MJX-Warp 11 (CPU build).
+#: ``_check_episodes_follow_recording``): MJX measured 94 steps, C 22, MJX-Warp 12 (CPU build;
+#: 11 with ``box_box="ccd"``).
 LONGEST_1E3 = {"mjx": 40, "c": 15, "warp": 8}
 
 
@@ -652,10 +653,11 @@ def test_one_step_parity_all(fns, golden):
     ref = golden["obs"][:, 1:].reshape(-1, 7)
     pos = np.abs(out[:, :2] - ref[:, :2]).max(1)
     vel = np.abs(out[:, 3:6] - ref[:, 3:6]).max(1)
-    assert np.quantile(pos, 0.5) < 5e-4  # measured MJX 7.5e-5, C 1.1e-5, Warp 4.4e-7
-    assert np.quantile(pos, 0.9) < 1.5e-2  # measured MJX 6.2e-3, C 5.2e-3, Warp 5.5e-3
-    assert pos.max() < 0.5  # measured MJX 0.23, C 0.056, Warp 0.082
-    assert np.quantile(vel, 0.5) < 0.2  # measured MJX 0.039, C 9.6e-3, Warp 0.012
+    # Warp: box_box="primitive" (default); "ccd" measured 4.3e-7, 5.6e-3, 0.083 and 0.012
+    assert np.quantile(pos, 0.5) < 5e-4  # measured MJX 7.5e-5, C 1.1e-5, Warp 3.9e-7
+    assert np.quantile(pos, 0.9) < 1.5e-2  # measured MJX 6.2e-3, C 5.2e-3, Warp 4.0e-3
+    assert pos.max() < 0.5  # measured MJX 0.23, C 0.056, Warp 0.056
+    assert np.quantile(vel, 0.5) < 0.2  # measured MJX 0.039, C 9.6e-3, Warp 2.8e-3
     np.testing.assert_allclose(rew, golden["reward"].reshape(-1))
 
 
@@ -667,7 +669,7 @@ def test_episodes_full_length(fns, golden, task):
     assert k3.max() >= LONGEST_1E3[task.backend], k3  # measured max MJX 94, C 22
     assert np.median(k3) >= 2, k3  # measured median MJX 4, C 7
     assert np.median(_steps_within(err, 1e-1)) >= 12  # measured MJX 25.5, C 21
-    assert np.median(_steps_within(err, 1.0)) >= 50  # measured MJX 83, C 84.5
+    assert np.median(_steps_within(err, 1.0)) >= 50  # measured MJX 83, C 84.5, Warp 86 (50.5 ccd)
     np.testing.assert_allclose(rew, golden["reward"])
     np.testing.assert_array_equal(done.astype(bool), golden["done"])
     _assert_in_free_area(xy)
@@ -702,3 +704,61 @@ def test_gym_adapter_check_env(task):
     assert obs.shape == (7,) and obs.dtype == np.float32
     _, r, term, trunc, info = env.step(np.array([0.5, 0.1], np.float32))
     assert np.isclose(r, -0.0001) and not term and not trunc and info["step_count"] == 1
+
+
+# --- MJX-Warp's box-box collider ------------------------------------------------------------
+
+
+def _arrow_contact_states(golden, n=64):
+    """The first ``n`` recorded states in which the C engine finds a contact of the robot's
+    arrow (a box) with a block, and the C engine's one physics step (RK4, the Warp task's
+    solver caps 10/10, float64) from each."""
+    mj_model = envs.make("PointUMaze-v1", physics="c").mj_model
+    mj_model.opt.iterations = mj_model.opt.ls_iterations = 10
+    data = mujoco.MjData(mj_model)
+    arrow = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, "pointarrow")
+    states, after = [], []
+    for o in golden["obs"][:, :300].reshape(-1, 7):
+        mujoco.mj_resetData(mj_model, data)
+        data.qpos[:], data.qvel[:] = o[:3], o[3:6]
+        mujoco.mj_forward(mj_model, data)
+        if not any(arrow in (c.geom[0], c.geom[1]) for c in data.contact[: data.ncon]):
+            continue
+        mujoco.mj_step(mj_model, data)
+        states.append(o[:6])
+        after.append(np.r_[data.qpos, data.qvel])
+        if len(states) == n:
+            break
+    return np.array(states), np.array(after)
+
+
+@pytest.mark.skipif(not mujoco_c.warp_installed(), reason="warp-lang is not installed")
+def test_warp_box_box_primitive_follows_the_c_engine_where_the_arrow_touches_a_block(golden):
+    """With ``box_box="primitive"`` (the default) MJX-Warp's step from a state where the
+    arrow touches a block lands where the C engine's does (float32 against float64), and
+    with MuJoCo-Warp's general convex collision (``"ccd"``) it does not: measured median
+    error 5.7e-6 against 0.044 over the first 64 such recorded states. The task's own
+    ``mj_model`` keeps its flags (the model is the C engine's, whatever the collider)."""
+    states, want = _arrow_contact_states(golden)
+    assert len(states) == 64
+    medians = {}
+    for box_box in pu.BOX_BOX:
+        task = envs.make("PointUMaze-v1", physics="warp", box_box=box_box)
+        assert task.mj_model.opt.disableflags == 0
+        native_off = int(task.mjx_model.opt.disableflags) & mujoco.mjtDisableBit.mjDSBL_NATIVECCD
+        assert bool(native_off) == (box_box == "primitive")
+        s = jax.jit(jax.vmap(task.reset_to))(
+            jnp.asarray(states[:, :3], jnp.float32),
+            jnp.asarray(states[:, 3:], jnp.float32),
+            jnp.zeros(len(states), jnp.int32),
+        )
+        w = jax.jit(jax.vmap(task._physics))(s.pipeline_state)
+        got = np.c_[np.asarray(w.qpos), np.asarray(w.qvel)]
+        medians[box_box] = float(np.median(np.abs(got - want).max(1)))
+    assert medians["primitive"] < 1e-4, medians
+    assert medians["ccd"] > 100 * medians["primitive"], medians
+
+
+def test_box_box_option_is_checked():
+    with pytest.raises(ValueError, match="box_box must be one of"):
+        envs.make("PointUMaze-v1", physics="mjx", box_box="gjk")

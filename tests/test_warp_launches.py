@@ -68,6 +68,12 @@ def test_point_umaze_physics_launches_one_rk4_step():
     assert k["_next_time_builder__locals___next_time"] == 1
     assert k["_cinert"] == 4  # the model's smooth dynamics, once per stage
     assert out["non_empty"] == sum(k.values()) and 0 < out["empty"] < out["launches"]
+    assert out["per_substep"] == out["non_empty"]  # one RK4 step
+
+
+def test_physics_launches_rejects_other_tasks():
+    with pytest.raises(ValueError, match="task must be one of"):
+        L.physics_launches("MiniGrid-FourRooms-v0", 3)
 
 
 def test_main_without_warp_exits_with_the_reason(monkeypatch):
