@@ -317,6 +317,9 @@ bench_cmd() {
     sweep-gpu-pu) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-gpu-pu --gpu-tasks FetchReach-v4,PointUMaze-v1 --no-figures --no-progress" ;;
     # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
     tests-fetch-warp) echo "$s -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
+    # PointUMaze's tests on MJX-Warp (the warp-parametrised ones, both tiers: the recorded
+    # episodes, the C engine's box-box contacts)
+    tests-pu-warp) echo "-m pytest tests/test_point_umaze.py -k warp -q -rA -p no:cacheprovider" ;;
     tests-fetch-carry) echo "$s --option FetchReach-v4:warp_velocities=carry -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
     # where a MJX-Warp env step's time goes (benchmarks.warp_step), and with warp_velocities=carry
     warp-step)    echo "-m benchmarks.warp_step --n 20 200 1350 --json $OUT/warp-step.json" ;;
@@ -340,7 +343,7 @@ bench_cmd() {
     *) return 1 ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS: XLA's command buffers (CUDA graphs) for
 # every kind of command, loops and conditionals included, however short the sequence.
