@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.bench import _version, device_name, metadata
+from benchmarks.warp_step import _positive_int
 
 TASKS = ("PointUMaze-v1", "FetchReach-v4")
 #: Physics substeps in one counted execution: PointUMaze's one RK4 step; FetchReach's env step,
@@ -200,16 +201,6 @@ def chain_floor(k: int, n: int, repeats: int, device: str | None = None) -> list
             }
         )
     return rows
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
 
 
 def parser() -> argparse.ArgumentParser:
