@@ -12,6 +12,7 @@ import pytest
 from experiments import arms as A
 from experiments import checkpoint as C
 from experiments import results as R
+from experiments import runner
 from experiments import sweep as S
 from tests.test_checkpoint import _assert_same, _walk_cfgs
 from tests.test_time_limit import walk_sweep
@@ -40,14 +41,18 @@ def test_fused_arms_write_each_arm_as_a_separate_run_does(tmp_path):
     assert [o.status for o in _sweep(arms, out, [], fuse_arms="off")] == ["skipped"] * 2
 
 
-def test_fused_program_resumes_from_its_own_checkpoint(tmp_path):
+def test_fused_program_resumes_from_its_own_checkpoint(tmp_path, monkeypatch):
     arms = S.expand(_walk_cfgs(tmp_path))
     ref, out = tmp_path / "ref", tmp_path / "fused"
     _sweep(arms, ref, [], checkpoint_every_s=None)
     logs = []
+    # the fused program starts (its deadline is far) and stops after its first chunk, as at a
+    # deadline that chunk reached, however long the machine took to get there
+    monkeypatch.setattr(runner, "_past_deadline", lambda checkpoint, last_chunk_s: True)
     with pytest.raises(C.TimeLimit):
         _sweep(arms, out, logs, checkpoint_every_s=3600.0, fuse_arms="on",
-               deadline=time.monotonic() + 1e-3)  # fmt: skip
+               deadline=time.monotonic() + 3600.0)  # fmt: skip
+    monkeypatch.undo()
     ckpt = out / arms[0].config / f"{arms[0].task}__pe_on+pe_off.npz.ckpt"
     done, total = C.peek(ckpt)
     assert 1 <= done < total and not any(a.path(out).exists() for a in arms)
