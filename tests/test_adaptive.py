@@ -19,6 +19,11 @@ from pe_jax.goal_space import GoalSpace
 from pe_jax.rules import PE_RULES, RULE_NAMES, decide
 
 FOUR_ROOMS = "MiniGrid-FourRooms-v0"
+#: XLA's backend optimisation off for the tabular runs the ``runs`` fixture compares with each
+#: other (compiled alike; compiling is most of their cost). The deep runs of
+#: ``test_deep_limits_reduce_exactly`` keep the default: at level 0 their limits differ in
+#: the last bits.
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 # A 4×5 board (H=4, W=5), walls on the border row 0 and column 0; cells y·W + x.
 #   y\x 0 1 2 3 4
@@ -282,7 +287,7 @@ def runs():
         def per_value(v):
             return jax.vmap(lambda k: pe_jax.train(cfg.replace(**{field: v}), k)[1])(keys)
 
-        f = jax.jit(jax.vmap(per_value))
+        f = jax.jit(jax.vmap(per_value), compiler_options=FAST_COMPILE)
         m = jax.tree.map(np.asarray, f(jnp.asarray(values, jnp.float32)))
         for i, v in enumerate(values):
             out[(name, v)] = jax.tree.map(lambda a: a[i], m)  # noqa: B023
@@ -303,7 +308,7 @@ def _same(a: dict, b: dict) -> bool:
 
 
 # The tests using the ``runs`` fixture share one xdist worker (``--dist loadgroup`` in the
-# Makefile), so its ~1 min of compiling and training happens once, not once per worker.
+# Makefile), so its compiling and training happens once, not once per worker.
 @pytest.mark.xdist_group("adaptive_runs")
 @pytest.mark.parametrize(
     ("arm", "reference"),
