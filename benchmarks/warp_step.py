@@ -328,7 +328,8 @@ def carried_physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Ca
     ``jax.vmap(mjx.step)`` of it, the shared leaves unbatched (``in_axes``/``out_axes``
     ``None``), the contact counters zeroed as a rebuild does. MuJoCo-Warp then updates every
     buffer in place: no field is broadcast or copied per step. ``fn`` returns the carried
-    ``WarpData`` fields (:func:`carried_matches` compares them with the rebuilt run's).
+    ``WarpData`` fields (``tests/test_warp_step_bench.py`` compares them with the rebuilt
+    run's).
     """
     from mujoco import mjx
 

@@ -154,17 +154,23 @@ def warp_buffer_sizes(model: mujoco.MjModel) -> tuple[int, int]:
     return ncon, rows
 
 
-def put_model(mj_model: mujoco.MjModel) -> mjx.Model:
+def put_model(mj_model: mujoco.MjModel, native_ccd: bool = True) -> mjx.Model:
     """``mjx.put_model(mj_model, impl="warp")`` with MuJoCo-Warp's notices that the solver
     reached its ``iterations`` or ``ls_iterations`` turned off (the caps are the task's
-    choice); its overflow notices stay on."""
+    choice); its overflow notices stay on. ``native_ccd=False`` sets ``mjDSBL_NATIVECCD`` in
+    the Warp model's flags alone (``mj_model`` keeps its own), which MuJoCo-Warp reads only to
+    collide box-box pairs with its port of the C engine's ``mjc_BoxBox`` instead of its
+    general convex collision."""
     from mujoco.mjx.third_party.mujoco_warp import OverflowType
 
     model = mjx.put_model(mj_model, impl="warp")
     quiet = int(OverflowType.ITERATIONS) | int(OverflowType.LS_ITERATIONS)
     opt = model.opt._impl
     opt = opt.replace(warn_overflow=int(opt.warn_overflow) & ~quiet)
-    return model.replace(opt=model.opt.replace(_impl=opt))
+    flags = model.opt.disableflags
+    if not native_ccd:
+        flags = type(flags)(int(flags) | int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD))
+    return model.replace(opt=model.opt.replace(_impl=opt, disableflags=flags))
 
 
 def put_data(mj_model: mujoco.MjModel, data: mujoco.MjData) -> tuple[mjx.Data, int, int]:

@@ -784,25 +784,13 @@ class PointMazeWarp(PointMaze):
     def _build_physics(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
         mujoco_c.require_warp(self.maze.task_id)
         self._set_solver_caps(solver_iterations, ls_iterations)
-        self.mjx_model = self._put_warp_model()
+        self.mjx_model = put_warp_model(self.mj_model, native_ccd=self.box_box == "ccd")
         #: Contacts (of the shared buffer, per copy) and constraint rows of one copy.
         self._warp_data1, self.warp_ncon, self.warp_njmax = put_warp_data(
             self.mj_model, mujoco.MjData(self.mj_model)
         )
         self._data0 = WarpData.of(self._warp_data1)
         self._warp_step = over_copies(self._warp_step_batch)
-
-    def _put_warp_model(self) -> mjx.Model:
-        """The MJX-Warp model of ``mj_model`` with the :attr:`box_box` collider: for
-        ``"primitive"``, ``mjDSBL_NATIVECCD`` set in the Warp model's flags alone (MuJoCo-Warp
-        reads it only to pick its box-box collider); ``mj_model`` stays the task's model."""
-        flags = self.mj_model.opt.disableflags
-        if self.box_box == "primitive":
-            self.mj_model.opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
-        try:
-            return put_warp_model(self.mj_model)
-        finally:
-            self.mj_model.opt.disableflags = flags
 
     def _warp_step_batch(self, n: int, w: WarpData) -> WarpData:
         """MuJoCo-Warp's ``step`` of ``n`` copies (leading axis) in one call."""
