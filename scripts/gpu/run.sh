@@ -331,6 +331,7 @@ bench_cmd() {
     # (benchmarks.trace_summary of a jax.profiler trace, kept in .gpu/trace on that machine)
     warp-launches-pu) echo "-m benchmarks.warp_launches --task PointUMaze-v1 --n 20 --json $OUT/warp-launches-pu.json" ;;
     trace-step-pu) echo "-m benchmarks.warp_step --task PointUMaze-v1 --n 20 --steps 10 --repeats 3 --no-jax --trace $ROOT/.gpu/trace/step-pu --json $OUT/trace-step-pu.json" ;;
+    trace-step-fr) echo "-m benchmarks.warp_step --n 20 --steps 5 --repeats 2 --no-jax --trace $ROOT/.gpu/trace/step-fr --json $OUT/trace-step-fr.json" ;;
     trace-arm-puoff) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics warp --trace $ROOT/.gpu/trace/arm-puoff" ;;
     warp-step-carry) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_velocities=carry -m benchmarks.warp_step --n 20 200 1350 --no-jax --json $OUT/warp-step-carry.json" ;;
     # the default env step beside its variants, in one process (same machine, same run)
@@ -343,7 +344,7 @@ bench_cmd() {
     *) return 1 ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
+NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS: XLA's command buffers (CUDA graphs) for
 # every kind of command, loops and conditionals included, however short the sequence.
