@@ -43,6 +43,7 @@ import mujoco
 import numpy as np
 
 import envs
+from envs import mujoco_c
 from benchmarks.bench_tasks import time_rollout
 
 TASKS = ("FetchReach-v4", "PointUMaze-v1")
@@ -224,7 +225,7 @@ def run(
     tasks: Sequence[str] = TASKS,
     gpu: bool = False,
     impl: str | None = None,
-    physics: str = "mjx",
+    physics: str | None = None,
 ) -> list[dict]:
     """All rows of the ``mjx`` part (see the module docstring).
 
@@ -236,7 +237,8 @@ def run(
       gpu: large-``N`` mode (1024–16384 copies) for an accelerator.
       impl: FetchReach's MJX implementation (``"jax"``, the default; ``"warp"`` on NVIDIA
         GPUs); MJX only.
-      physics: the tasks' ``physics=`` (``"mjx"``, ``"c"`` or ``"auto"``). With ``"c"`` the
+      physics: the tasks' ``physics=`` (``"mjx"``, ``"c"``, ``"warp"`` or ``"auto"``); default
+        the physics ``impl`` names (``"warp"`` for ``impl="warp"``), else ``"mjx"``. With ``"c"`` the
         FetchReach rows also time the C engine's own loop (:func:`time_c_engine`) on the
         same model and ``N`` in the same run: ``c_engine_steps_per_s`` and ``c_ratio``.
     """
@@ -249,7 +251,12 @@ def run(
     base_steps = 200 if quick else 1_000
     rows = []
     for name in tasks:
-        options = {"physics": physics}
+        if physics is not None:
+            options = {"physics": physics}
+        elif name == "FetchReach-v4" and impl is not None:
+            options = {"physics": mujoco_c.IMPL_PHYSICS[impl]}
+        else:
+            options = {"physics": "mjx"}
         if name == "FetchReach-v4" and impl is not None:
             options["impl"] = impl
         task = envs.make(name, **options)
@@ -288,9 +295,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--impl", default=None, choices=("jax", "warp"), help="FetchReach MJX impl")
     ap.add_argument(
         "--physics",
-        default="mjx",
-        choices=("mjx", "c", "auto"),
-        help="physics backend of the tasks (c: the MuJoCo C engine inside jit)",
+        default=None,
+        choices=("mjx", "c", "warp", "auto"),
+        help="physics backend of the tasks (c: the MuJoCo C engine inside jit); default the "
+        "one --impl names, else mjx",
     )
     ap.add_argument(
         "--deep-steps",
