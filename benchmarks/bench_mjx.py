@@ -43,8 +43,8 @@ import mujoco
 import numpy as np
 
 import envs
-from envs import mujoco_c
 from benchmarks.bench_tasks import time_rollout
+from envs import mujoco_c
 
 TASKS = ("FetchReach-v4", "PointUMaze-v1")
 N_CPU = (1, 16, 64)
@@ -218,6 +218,20 @@ BASELINES = {
 }
 
 
+def task_options(name: str, impl: str | None, physics: str | None) -> dict:
+    """The ``envs.make`` options of one task of :func:`run`.
+
+    ``impl`` (FetchReach's MJX implementation) applies to FetchReach alone. ``physics=None``
+    means the physics ``impl`` names (``"warp"`` for ``impl="warp"``), else ``"mjx"``; an
+    explicit ``physics`` is passed on as it is, so that ``envs.make`` rejects a pair that
+    disagrees (``physics="mjx"`` with ``impl="warp"``).
+    """
+    impl = impl if name == "FetchReach-v4" else None
+    if physics is None:
+        physics = mujoco_c.IMPL_PHYSICS[impl] if impl is not None else "mjx"
+    return {"physics": physics} | ({"impl": impl} if impl is not None else {})
+
+
 def run(
     quick: bool = False,
     n_parallel: Sequence[int] | None = None,
@@ -238,8 +252,8 @@ def run(
       impl: FetchReach's MJX implementation (``"jax"``, the default; ``"warp"`` on NVIDIA
         GPUs); MJX only.
       physics: the tasks' ``physics=`` (``"mjx"``, ``"c"``, ``"warp"`` or ``"auto"``); default
-        the physics ``impl`` names (``"warp"`` for ``impl="warp"``), else ``"mjx"``. With ``"c"`` the
-        FetchReach rows also time the C engine's own loop (:func:`time_c_engine`) on the
+        the physics ``impl`` names (``"warp"`` for ``impl="warp"``), else ``"mjx"``. With
+        ``"c"`` the FetchReach rows also time the C engine's own loop (:func:`time_c_engine`) on the
         same model and ``N`` in the same run: ``c_engine_steps_per_s`` and ``c_ratio``.
     """
     device = str(jax.devices()[0])
@@ -251,15 +265,7 @@ def run(
     base_steps = 200 if quick else 1_000
     rows = []
     for name in tasks:
-        if physics is not None:
-            options = {"physics": physics}
-        elif name == "FetchReach-v4" and impl is not None:
-            options = {"physics": mujoco_c.IMPL_PHYSICS[impl]}
-        else:
-            options = {"physics": "mjx"}
-        if name == "FetchReach-v4" and impl is not None:
-            options["impl"] = impl
-        task = envs.make(name, **options)
+        task = envs.make(name, **task_options(name, impl, physics))
         fn, base_note = BASELINES[name]
         baseline = fn(base_steps, repeats)
         for n in n_parallel:
