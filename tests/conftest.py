@@ -3,6 +3,13 @@
 A persistent XLA compilation cache inside the checkout (``.jax_cache/``, git-ignored) lets
 the test workers, and the processes they start, share compiled programs within a run and
 across runs of one checkout; a fresh clone starts cold. It changes compile time only, never results.
+
+The tests compile with XLA's backend (LLVM) optimisation at level 1 instead of XLA's default 3
+(``--xla_backend_optimization_level``, added to ``XLA_FLAGS`` for the tests and the processes
+they start): compiling is most of a cold run's time, and level 1 compiles the trainers about
+twice as fast. The tests compare programs with each other or with references, each side
+compiled alike, so they test the same behaviour. ``PE_JAX_TEST_XLA_OPT_LEVEL=3`` (or any
+level) runs them at another level; an ``XLA_FLAGS`` that already sets the level is kept.
 """
 
 import os
@@ -11,6 +18,13 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+#: XLA's backend optimisation level of the tests' programs (see the module docstring).
+XLA_OPT_LEVEL = os.environ.get("PE_JAX_TEST_XLA_OPT_LEVEL", "1")
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_backend_optimization_level={XLA_OPT_LEVEL}"
+    ).strip()
 
 from envs import xla_flags  # noqa: E402
 
