@@ -781,6 +781,14 @@ class PointMazeWarp(PointMaze):
 
     physics = "warp"
 
+    @property
+    def physics_options(self) -> tuple[tuple[str, str], ...]:
+        """What this physics takes beyond ``mj_model``: the arrow-block collider (``box_box``;
+        the Warp model alone carries it). A results file's model fingerprint includes it
+        (:func:`experiments.results.model_fingerprint`), so parts made with the two colliders
+        are not merged."""
+        return (("box_box", self.box_box),)
+
     def _build_physics(self, solver_iterations: int | None, ls_iterations: int | None) -> None:
         mujoco_c.require_warp(self.maze.task_id)
         self._set_solver_caps(solver_iterations, ls_iterations)

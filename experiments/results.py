@@ -44,7 +44,7 @@ import platform
 import re
 import subprocess
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -424,17 +424,23 @@ MODEL_FIELDS = (
 )  # fmt: skip
 
 
-def model_fingerprint(mj_model: Any) -> str:
+def model_fingerprint(mj_model: Any, physics_options: Sequence[tuple[str, str]] = ()) -> str:
     """A 16-hex-digit SHA-256 fingerprint of a compiled ``mujoco.MjModel``'s physics: the
     dtype, shape and bytes of each of :data:`MODEL_FIELDS`. Two models with the same bodies,
     joints, geoms, actuators, constraints and options have the same fingerprint; a change of
-    any of those values (e.g. one geom's ``solimp``) changes it."""
+    any of those values (e.g. one geom's ``solimp``) changes it.
+
+    ``physics_options``: ``(name, value)`` pairs of what a backend takes beyond ``mj_model``
+    (a task's ``physics_options``, e.g. the point mazes' box-box collider on MJX-Warp), hashed
+    after the fields; without them the fingerprint is the model's alone."""
     h = hashlib.sha256()
     for name in MODEL_FIELDS:
         owner, attr = (mj_model.opt, name[4:]) if name.startswith("opt.") else (mj_model, name)
         value = np.ascontiguousarray(np.asarray(getattr(owner, attr)))
         h.update(f"{name}:{value.dtype.str}:{value.shape};".encode())
         h.update(value.tobytes())
+    for name, value in sorted(physics_options):
+        h.update(f"physics option {name}={value};".encode())
     return h.hexdigest()[:16]
 
 
@@ -442,8 +448,11 @@ def model_fingerprint(mj_model: Any) -> str:
 def _built_model(task: str, options: tuple) -> str | None:
     import envs
 
-    mj_model = getattr(envs.make(task, **dict(options)), "mj_model", None)
-    return None if mj_model is None else model_fingerprint(mj_model)
+    built = envs.make(task, **dict(options))
+    mj_model = getattr(built, "mj_model", None)
+    if mj_model is None:
+        return None
+    return model_fingerprint(mj_model, getattr(built, "physics_options", ()))
 
 
 def task_model(task: str, task_options: Any = ()) -> str | None:

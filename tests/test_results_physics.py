@@ -18,6 +18,7 @@ import pytest
 
 import envs
 import pe_jax
+from envs import mujoco_c
 from experiments import checkpoint as C
 from experiments import results as R
 from experiments import runner
@@ -260,6 +261,28 @@ def test_sweep_skips_a_part_that_would_not_merge_with_the_parts_on_disk(tmp_path
     assert any(line.startswith("[skip] figX/PointUMaze-v1__a part 2/4") for line in lines)
     after = {f: f.read_bytes() for f in tmp_path.rglob("*.npz*") if f.suffix != ".lock"}
     assert after == before  # no results file changed, no checkpoint written
+
+
+def test_the_model_fingerprint_names_what_a_backend_takes_beyond_the_model():
+    """A backend's own options (``physics_options``: the point mazes' box-box collider, which
+    the Warp model alone carries) enter the fingerprint; without them it is the model's."""
+    task = envs.make(MAZE, physics="c")
+    assert not getattr(task, "physics_options", ())
+    alone = R.model_fingerprint(task.mj_model)
+    assert R.model_fingerprint(task.mj_model, ()) == alone == NOW["c"]
+    primitive = R.model_fingerprint(task.mj_model, (("box_box", "primitive"),))
+    ccd = R.model_fingerprint(task.mj_model, (("box_box", "ccd"),))
+    assert len({alone, primitive, ccd}) == 3
+
+
+@pytest.mark.skipif(not mujoco_c.warp_installed(), reason="warp-lang is not installed")
+def test_point_maze_parts_made_with_the_two_warp_colliders_have_two_models():
+    """On MJX-Warp the collider is part of the task's model fingerprint, so a part made with
+    ``box_box="ccd"`` is not merged with one made with the default primitive."""
+    model = R.task_model(MAZE, (("physics", "warp"),))
+    assert model == R.task_model(MAZE, (("box_box", "primitive"), ("physics", "warp")))
+    assert model != R.task_model(MAZE, (("box_box", "ccd"), ("physics", "warp")))
+    assert model != NOW["c"]  # the same mj_model: the collider tells the backends' models apart
 
 
 def test_the_model_fingerprint_tells_the_point_robots_geoms_apart():
