@@ -10,7 +10,9 @@ from the cache, Warp's kernels: minutes on the CPU the first time). Rows:
 1. ``env step (warp)``: ``jax.vmap(task.step)`` of ``envs.make("FetchReach-v4",
    physics="warp")``, the whole env step (mocap update, 20 substeps, finger reset, kinematics,
    observation, the batch's ``mjx.Data`` rebuilt from its :class:`envs.fetch_reach.WarpData`);
-   an action of ``U(-1, 1)^4`` per copy and step, drawn before the call.
+   an action of ``U(-1, 1)^4`` per copy and step, drawn before the call. By default its 20
+   substeps are one MJX-Warp call (``warp_calls="step"``); rows 2-4 are the parts of the env
+   step with a call a substep, whose own row ``--variant warp_calls=substep`` adds.
 2. ``20 x mjx.step``: the 20 substeps' ``mjx.step`` alone, without the velocity fix and the
    mocap update.
 3. ``20 x velocity fix``: ``task._warp_velocities`` alone, 20 times (Warp ``kinematics`` and
@@ -26,8 +28,8 @@ with ``shared = task.warp_data(N)`` (contact buffers sized for ``N`` copies), st
 calls in a ``lax.scan`` and keeps the ``WarpData`` and the last ``cvel`` and ``cdof_dot``
 (else XLA drops the fix's JAX ``com_vel`` as dead code). ``ms/env step`` is a call's time over
 ``--steps`` (the whole batch); ``ms/substep`` that over 20 more; ``% warp step`` the share of
-row 1. A line below the table gives what rows 2 and 3 leave of row 1 (mocap update, the last
-kinematics, observation, the rebuild, the loop).
+row 1. With the ``warp_calls=substep`` row, a line below the table gives what rows 2 and 3
+leave of it (mocap update, the last kinematics, observation, the rebuild, the loop).
 
 A second table counts, in each row's compiled program (``compiled.as_text()``), the HLO
 instructions ``fusion``, ``copy``, ``custom-call`` and ``while`` in the substep loop (the
@@ -55,8 +57,8 @@ Usage::
                                    [--variant KEY=VALUE[,KEY=VALUE] ...] [--json PATH]
                                    [--trace DIR]
 
-    # the env step with an env step's 20 substeps in one MJX-Warp call, in the same run
-    python -m benchmarks.warp_step --n 20 --no-jax --variant warp_calls=step
+    # the env step beside the same with a MJX-Warp call a substep, in the same run
+    python -m benchmarks.warp_step --n 20 --no-jax --variant warp_calls=substep
 
     # a quick look on a CPU (warp-lang's CPU build; slow):
     python -m benchmarks.warp_step --n 4 --steps 2 --repeats 2
@@ -550,6 +552,11 @@ def variant_row(options: dict[str, Any]) -> str:
     return f"env step (warp, {' '.join(f'{k}={v}' for k, v in options.items())})"
 
 
+#: The row of FetchReach's env step with a MJX-Warp call a substep (``--variant
+#: warp_calls=substep``), the step whose parts rows 2-4 time.
+ROW_SUBSTEP = variant_row({"warp_calls": "substep"})
+
+
 def parse_variant(text: str) -> dict[str, Any]:
     """``"KEY=VALUE[,KEY=VALUE]"`` (``--variant``) as a dict of FetchReach options, values read
     as :func:`experiments.diagnose.parse_set` reads them (JSON where it parses, else the text).
@@ -567,12 +574,14 @@ def parse_variant(text: str) -> dict[str, Any]:
 
 def rest_of_step(rows: Sequence[dict], n: int) -> float | None:
     """ms per env step that the physics rows leave of the MJX-Warp env step at batch size
-    ``n`` (``None`` without them): FetchReach's row 1 less rows 2 and 3 (the mocap update, the
-    last kinematics, the observation, the rebuild, the loop); a point maze's env step less
+    ``n`` (``None`` without them): FetchReach's env step with a MJX-Warp call a substep (the
+    row of ``--variant warp_calls=substep``, :data:`ROW_SUBSTEP`, whose parts rows 2-4 time) less
+    rows 2 and 3 (the mocap update, the last kinematics, the observation, the rebuild, the
+    loop); a point maze's env step less
     ``ROW_RK4`` (the kinematic update, the collision, the reward, the loop)."""
     by = {r["row"]: r["ms_per_env_step"] for r in rows if r["n"] == n}
-    if all(k in by for k in (ROW_WARP, ROW_STEP, ROW_FIX)):
-        return by[ROW_WARP] - by[ROW_STEP] - by[ROW_FIX]
+    if all(k in by for k in (ROW_SUBSTEP, ROW_STEP, ROW_FIX)):
+        return by[ROW_SUBSTEP] - by[ROW_STEP] - by[ROW_FIX]
     if all(k in by for k in (ROW_WARP, ROW_RK4)):
         return by[ROW_WARP] - by[ROW_RK4]
     return None
@@ -600,11 +609,12 @@ def table(rows: Sequence[dict]) -> str:
             )
         rest = rest_of_step(rows, n)
         if rest is not None:
-            warp = next(r["ms_per_env_step"] for r in rows if r["n"] == n and r["row"] == ROW_WARP)
+            base = ROW_WARP if maze else ROW_SUBSTEP
+            warp = next(r["ms_per_env_step"] for r in rows if r["n"] == n and r["row"] == base)
             what = (
                 "env step - mjx.step: kinematic update, collision, reward, loop"
                 if maze
-                else "row 1 - row 2 - row 3: mocap, last kinematics, obs, rebuild, loop"
+                else f"{base} - rows 2 and 3: mocap, last kinematics, obs, rebuild, loop"
             )
             lines.append(
                 f"  N={n}: rest of the warp env step ({what}) {rest:.4g} ms "

@@ -114,7 +114,7 @@ BASE_GEOM = "robot0:base_link"
 CONTACT_CHOICES = ("reduced", "none", "all")
 #: ``warp_calls`` of :class:`FetchReach` on MJX-Warp (``warp_velocities``:
 #: :data:`WARP_VELOCITIES`, those of :func:`envs.mjx_warp.multi_step`).
-WARP_CALLS = ("substep", "step")
+WARP_CALLS = ("step", "substep")
 BASE_SPHERE_RADIUS = 0.01
 EVAL_GRID = 5
 
@@ -339,7 +339,7 @@ class FetchReach(Env):
         episode_length: int = EPISODE_LENGTH,
         impl: str | None = None,
         warp_velocities: str = "refresh",
-        warp_calls: str = "substep",
+        warp_calls: str = "step",
     ):
         """Build the physics model and the start state.
 
@@ -361,11 +361,11 @@ class FetchReach(Env):
             before the others runs ``com_vel`` alone, from the substep's velocities and the
             ``cdof`` that the step before computed (one MJX-Warp call a substep instead of
             three). MJX-Warp only.
-          warp_calls: on MJX-Warp, ``"substep"`` (the default) makes each substep (and each
-            velocity refresh) its own MJX-Warp call; ``"step"`` runs an env step's 20 substeps,
-            their velocity terms as ``warp_velocities`` says, in one call
-            (:func:`envs.mjx_warp.multi_step`: MuJoCo-Warp's ``com_vel`` in place of
-            MJX's JAX one). MJX-Warp only.
+          warp_calls: on MJX-Warp, ``"step"`` (the default) runs an env step's 20 substeps,
+            their velocity terms as ``warp_velocities`` says, in one MJX-Warp call
+            (:func:`envs.mjx_warp.multi_step`: MuJoCo-Warp's ``com_vel`` in place of MJX's
+            JAX one, and no stage computed twice); ``"substep"`` makes each substep (and each
+            velocity refresh) its own call. MJX-Warp only.
         """
         warp_options = (("warp_calls", warp_calls, WARP_CALLS),
                         ("warp_velocities", warp_velocities, WARP_VELOCITIES))  # fmt: skip

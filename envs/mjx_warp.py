@@ -19,10 +19,14 @@ call beside MuJoCo-Warp's own (34 fusions and 47 copies in FetchReach's substep 
 each after the velocity terms its ``velocities`` asks for (``"refresh"``: ``kinematics``,
 ``com_pos`` and ``com_vel``, so that the weld's ``J̇v`` reads those of the step's own state, as
 :meth:`envs.fetch_reach.FetchReach._warp_velocities` gives them, here with MuJoCo-Warp's
-``com_vel``). Warp captures the loop as one CUDA graph. It is built from MJX's private
-functions (``mujoco.mjx.warp.forward._step_jax_impl`` and ``_step_shim``, of ``mujoco-mjx``
-3.17): a copy of each with its module's names, where the name of MuJoCo-Warp's module resolves
-to :class:`_Loop`; :func:`available` says whether this ``mujoco-mjx`` has them.
+``com_vel``). A step right after those terms does not compute them again
+(:func:`_step_after_velocities`: MuJoCo-Warp's step stages, copied with its ``smooth``
+module's three functions skipped), so a refreshed substep costs what a bare one does. Warp
+captures the loop as one CUDA graph. It is built from MJX's private functions
+(``mujoco.mjx.warp.forward._step_jax_impl`` and ``_step_shim``, of ``mujoco-mjx`` 3.17) and
+MuJoCo-Warp's ``_src.forward`` stages: a copy of each with its module's names, where the name
+of MuJoCo-Warp's module resolves to :class:`_Loop`; :func:`available` says whether this
+``mujoco-mjx`` has them.
 """
 
 from __future__ import annotations
@@ -281,7 +285,11 @@ VELOCITIES = ("refresh", "carry")
 class _Loop:
     """Stands for MuJoCo-Warp's module inside the copied shim: ``step`` runs ``n`` steps, each
     after the velocity terms of ``velocities`` (:data:`VELOCITIES`); every other name is
-    MuJoCo-Warp's."""
+    MuJoCo-Warp's.
+
+    A step right after kinematics, ``com_pos`` and ``com_vel`` of its own state (every step
+    with ``"refresh"``, the first with ``"carry"``) is :func:`_step_after_velocities`, which
+    does not compute them again."""
 
     def __init__(self, module: Any, n: int, velocities: str):
         self._module, self._n, self._velocities = module, int(n), velocities
@@ -289,23 +297,76 @@ class _Loop:
     def step(self, m: Any, d: Any) -> None:
         w = self._module
         for i in range(self._n):
-            if self._velocities == "refresh" or i == 0:
+            fresh = self._velocities == "refresh" or i == 0
+            if fresh:
                 w.kinematics(m, d)
                 w.com_pos(m, d)
             w.com_vel(m, d)
-            w.step(m, d)
+            (_step_after_velocities() if fresh else w.step)(m, d)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._module, name)
+
+
+#: The stages of MuJoCo-Warp's ``step`` that :func:`_step_after_velocities` runs as copies
+#: (MuJoCo-Warp's ``_src.forward``), and the functions of its ``smooth`` module they skip.
+_STAGES = ("step", "forward", "fwd_position", "fwd_kinematics", "fwd_velocity")
+_SKIPPED = ("kinematics", "com_pos", "com_vel")
+
+
+class _Skipping:
+    """A module whose functions named in ``skip`` do nothing; every other name is the module's."""
+
+    def __init__(self, module: Any, skip: tuple[str, ...]):
+        self._module, self._skip = module, frozenset(skip)
+
+    def __getattr__(self, name: str) -> Any:
+        if name in self._skip:
+            return lambda *args, **kwargs: None
+        return getattr(self._module, name)
+
+
+def _warp_forward_module() -> types.ModuleType:
+    """MuJoCo-Warp's ``_src.forward`` (the module of its ``step``), as MJX-Warp carries it."""
+    import sys
+
+    from mujoco.mjx.warp import forward
+
+    return sys.modules[forward.mjwarp.step.__module__]
+
+
+@functools.cache
+def _step_after_velocities() -> Callable[[Any, Any], None]:
+    """MuJoCo-Warp's ``step`` of a ``Data`` whose kinematics, ``com_pos`` and ``com_vel`` (its
+    ``cvel`` and ``cdof_dot``) are those of its own ``qpos`` and ``qvel``: the step without
+    computing them again (:data:`_SKIPPED`).
+
+    Each stage of :data:`_STAGES` is a copy of MuJoCo-Warp's function (unwrapped from its
+    timing scope) whose module names resolve to the copies and to ``smooth`` without the
+    skipped functions. They are deterministic functions of ``qpos``, ``qvel`` and the model,
+    and nothing in the step before its integration changes those, so the step writes what
+    MuJoCo-Warp's would, bit for bit (``tests/test_fetch_reach_warp.py``); the integrator's
+    own forward passes (RK4) are MuJoCo-Warp's.
+    """
+    fwd = _warp_forward_module()
+    names = dict(fwd.__dict__)
+    names["smooth"] = _Skipping(fwd.smooth, _SKIPPED)
+    for stage in _STAGES:
+        names[stage] = _copy(getattr(fwd, stage).__wrapped__, names)
+    return names["step"]
 
 
 def available() -> bool:
     """Whether MJX-Warp (``warp-lang`` importable) has the functions :func:`multi_step` needs."""
     try:
         from mujoco.mjx.warp import forward
-    except ImportError:
+
+        fwd = _warp_forward_module()
+    except (ImportError, AttributeError, KeyError):
         return False
-    return all(hasattr(forward, name) for name in _NEEDED)
+    stages = all(hasattr(getattr(fwd, s, None), "__wrapped__") for s in _STAGES)
+    smooth = all(hasattr(getattr(fwd, "smooth", None), f) for f in _SKIPPED)
+    return all(hasattr(forward, name) for name in _NEEDED) and stages and smooth
 
 
 def _copy(fn: types.FunctionType, names: dict) -> types.FunctionType:

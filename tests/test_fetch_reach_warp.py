@@ -232,7 +232,7 @@ def test_warp_velocities_and_calls_options_are_checked():
         with pytest.raises(ValueError, match="is an MJX-Warp option"):
             envs.make("FetchReach-v4", physics=physics, warp_velocities="carry")
         with pytest.raises(ValueError, match="is an MJX-Warp option"):
-            envs.make("FetchReach-v4", physics=physics, warp_calls="step")
+            envs.make("FetchReach-v4", physics=physics, warp_calls="substep")
 
 
 def test_multi_step_checks_its_arguments():
@@ -248,6 +248,57 @@ def test_multi_step_checks_its_arguments():
             mjx_warp.multi_step(2)
 
 
+def _warp_arrays(d) -> dict:
+    import dataclasses
+
+    import warp as wp
+
+    return {
+        f.name: getattr(d, f.name).numpy()
+        for f in dataclasses.fields(d)
+        if isinstance(getattr(d, f.name), wp.array)
+    }
+
+
+@needs_warp
+def test_step_after_velocities_is_mujoco_warps_step(warp_task):
+    """After kinematics, ``com_pos`` and ``com_vel`` of a state, the step that skips them
+    (:func:`envs.mjx_warp._step_after_velocities`, each substep of ``warp_calls="step"``)
+    writes every array of MuJoCo-Warp's ``Data`` as MuJoCo-Warp's own ``step`` does, bit for
+    bit, over three steps of three copies. Without those terms computed first it does not: the
+    step really skips them."""
+    import warp as wp
+    from mujoco.mjx.third_party import mujoco_warp as mjw
+
+    from envs import mjx_warp
+
+    mm = warp_task.mj_model
+    md = mujoco.MjData(mm)
+    md.qvel[:] = np.random.default_rng(0).normal(size=mm.nv) * 0.1
+    mujoco.mj_forward(mm, md)
+    with wp.ScopedDevice("cpu"):
+        m = mjw.put_model(mm)
+
+        def run(step, first: bool):
+            d = mjw.put_data(mm, md, nworld=3, nconmax=64, njmax=128)
+            wp.copy(d.qpos, wp.array(np.tile(md.qpos + 0.05, (3, 1)), dtype=float))
+            for _ in range(3):
+                if first:
+                    mjw.kinematics(m, d)
+                    mjw.com_pos(m, d)
+                    mjw.com_vel(m, d)
+                step(m, d)
+            return _warp_arrays(d)
+
+        ref = run(mjw.step, True)
+        new = run(mjx_warp._step_after_velocities(), True)
+        stale = run(mjx_warp._step_after_velocities(), False)
+    assert ref.keys() == new.keys() and len(ref) > 100
+    for name in ref:
+        np.testing.assert_array_equal(new[name], ref[name], err_msg=name)
+    assert not np.array_equal(stale["qpos"], ref["qpos"])
+
+
 @needs_warp
 @pytest.mark.slow
 @pytest.mark.parametrize("velocities", ["refresh", "carry"])
@@ -256,8 +307,9 @@ def test_substeps_in_one_call_equal_a_call_each(warp_task, velocities):
     call each) to float32 rounding over 10 random steps: the same MuJoCo-Warp kernels in the
     same order, MuJoCo-Warp's ``com_vel`` for MJX's JAX one."""
     kw = {"impl": "warp", "warp_velocities": velocities}
-    each = warp_task if velocities == "refresh" else envs.make("FetchReach-v4", **kw)
-    one = envs.make("FetchReach-v4", warp_calls="step", **kw)
+    each = envs.make("FetchReach-v4", warp_calls="substep", **kw)
+    one = warp_task if velocities == "refresh" else envs.make("FetchReach-v4", **kw)
+    assert one.warp_calls == "step"  # the default
     keys = jax.random.split(jax.random.key(5), 3)
     actions = jax.random.uniform(jax.random.key(6), (10, 3, 4), minval=-1.0, maxval=1.0)
 

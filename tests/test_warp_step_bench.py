@@ -236,6 +236,27 @@ def test_point_umaze_rows_checks_and_table(monkeypatch, capsys):
     assert "in one iteration of the env-step loop" in text
 
 
+def test_fetch_reach_rest_is_taken_from_the_step_with_a_call_a_substep():
+    """Rows 2-4 are the parts of the env step with a MJX-Warp call a substep: the rest line
+    is that row less rows 2 and 3, and absent without it (the default step is one call)."""
+    counts = {k: 1 for k in W.KINDS}
+
+    def fake(names_ms):
+        return [
+            {"row": name, "n": 20, "compile_s": 1.0, "ms_per_env_step": ms,
+             "ms_per_substep": None, "pct_of_warp_step": None, "env_steps_per_s": None,
+             "hlo": {"loop": counts, "overall": counts}}
+            for name, ms in names_ms
+        ]  # fmt: skip
+
+    parts = ((W.ROW_STEP, 8.0), (W.ROW_FIX, 2.0))
+    rows = fake(((W.ROW_WARP, 9.0), (W.ROW_SUBSTEP, 11.0), *parts))
+    assert W.ROW_SUBSTEP == "env step (warp, warp_calls=substep)"
+    assert W.rest_of_step(rows, 20) == pytest.approx(1.0)
+    assert f"({W.ROW_SUBSTEP} - rows 2 and 3: " in W.table(rows)
+    assert W.rest_of_step(fake(((W.ROW_WARP, 9.0), *parts)), 20) is None
+
+
 @pytest.mark.skipif(not HAS_WARP, reason="warp-lang is not installed")
 def test_carried_point_maze_physics_equals_the_rebuilt_one_without_its_rebuild():
     """PointUMaze's physics with the batch's ``mjx.Data`` carried from step to step gives

@@ -332,6 +332,8 @@ bench_cmd() {
     warp-launches-pu) echo "-m benchmarks.warp_launches --task PointUMaze-v1 --n 20 --json $OUT/warp-launches-pu.json" ;;
     trace-step-pu) echo "-m benchmarks.warp_step --task PointUMaze-v1 --n 20 --steps 10 --repeats 3 --no-jax --trace $ROOT/.gpu/trace/step-pu --json $OUT/trace-step-pu.json" ;;
     trace-step-fr) echo "-m benchmarks.warp_step --n 20 --steps 5 --repeats 2 --no-jax --trace $ROOT/.gpu/trace/step-fr --json $OUT/trace-step-fr.json" ;;
+    # the same beside warp_calls="substep" (a MJX-Warp call a substep), in one process
+    trace-step-fr-calls) echo "-m benchmarks.warp_step --n 20 --steps 5 --repeats 2 --no-jax --variant warp_calls=substep --trace $ROOT/.gpu/trace/step-fr-calls --json $OUT/trace-step-fr-calls.json" ;;
     trace-arm-puoff) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics warp --trace $ROOT/.gpu/trace/arm-puoff" ;;
     warp-step-carry) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_velocities=carry -m benchmarks.warp_step --n 20 200 1350 --no-jax --json $OUT/warp-step-carry.json" ;;
     # the default env step beside its variants, in one process (same machine, same run)
@@ -341,13 +343,26 @@ bench_cmd() {
     curves-warp) echo "-m tests.test_physics_curves --task FetchReach-v4 --physics warp,c" ;;
     arm-fr-one) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_calls=step -m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
     arm-fr-carry) echo "scripts/gpu/with_options.py --option FetchReach-v4:warp_velocities=carry -m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
+    # NAME-autotune0, NAME-opt1: NAME with XLA flags added (suffix_flags)
+    *-autotune0 | *-opt1) bench_cmd "${1%-*}" ;;
     *) return 1 ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep"
 
-# What the benchmarks named *-graphs add to XLA_FLAGS: XLA's command buffers (CUDA graphs) for
-# every kind of command, loops and conditionals included, however short the sequence.
+# The XLA flags a benchmark's name adds to its run: *-graphs XLA's command buffers (CUDA graphs)
+# for every kind of command, loops and conditionals included, however short the sequence;
+# *-autotune0 no autotuning of XLA's GPU kernels (cuBLAS, Triton) while compiling; *-opt1 XLA's
+# backend (LLVM) optimisation level 1.
+suffix_flags() {
+  case "$1" in
+    *-graphs) echo "$GRAPH_FLAGS" ;;
+    *-autotune0) echo "--xla_gpu_autotune_level=0" ;;
+    *-opt1) echo "--xla_backend_optimization_level=1" ;;
+  esac
+}
+NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
+
+# What the benchmarks named *-graphs add to XLA_FLAGS (suffix_flags).
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
 
 bench() {
@@ -356,8 +371,7 @@ bench() {
   local left=$(( LIMIT - ($(date +%s) - T0) ))
   [ "$left" -ge 30 ] || { say "skip $name: $left s left of LIMIT=$LIMIT"; return 0; }
   setup_env
-  local xla=""
-  case "$name" in *-graphs) xla="$GRAPH_FLAGS" ;; esac
+  local xla; xla=$(suffix_flags "$name")
   say "$name: ${xla:+XLA_FLAGS+=\"$xla\" }$PY $cmd $* (limit $left s)"
   (cd "$SRC" && if [ -n "$xla" ]; then export XLA_FLAGS="${XLA_FLAGS:+$XLA_FLAGS }$xla"; fi &&
     eval timeout "$left" "$PY" $cmd '"$@"') > "$OUT/$name.log" 2>&1
@@ -380,7 +394,7 @@ case "$cmd" in
   env) env_report ;;
   warp-cache-out) warp_cache_out ;;
   sweep-out) sweep_out ;;
-  names) echo "$NAMES"; for n in $NAMES; do echo "  $n: python $(bench_cmd "$n")"; done ;;
+  names) echo "$NAMES"; for n in $NAMES; do f=$(suffix_flags "$n"); echo "  $n: python $(bench_cmd "$n")${f:+ (XLA_FLAGS+=\"$f\")}"; done ;;
   bench) bench "$@" ;;
   all)
     stage; install || say "install incomplete"; env_report
