@@ -16,8 +16,8 @@ run no faster than one after another. Where NVIDIA's Multi-Process Service is in
 (:data:`MPS_CONTROL` on ``PATH``), ``--mps`` (auto by default) instead gives each such arm a
 GPU worker of its own and starts an MPS daemon for them (:func:`mps_daemon`), through which
 their kernels run on the GPU at the same time: each arm's step is a chain of small kernels
-bound by launch latency, so arms side by side cost about one. These GPU workers share their
-CPUs (:func:`plan_workers`). The deep arms
+bound by launch latency, so arms side by side cost about one. A GPU worker may use every CPU
+and the host workers beside it yield to it (:func:`plan_workers`). The deep arms
 without it (the point mazes: on MJX's JAX implementation a GPU ran a PointUMaze arm at about
 half the speed of a 2-core CPU) run on the host's MuJoCo C engine, cut into seed parts
 (``--shard``), one worker per part, and the remaining workers run the gridworld arms on the host
@@ -60,12 +60,19 @@ WORKER_ENV = "PE_JAX_SWEEP_WORKER"
 
 class Worker(NamedTuple):
     """One worker process to start: its ``argv`` (after ``python -m experiments.sweep``), the
-    CPUs it is pinned to, its ``JAX_PLATFORMS`` and what it is for (``"gpu"`` or ``"cpu"``)."""
+    CPUs it is pinned to, its ``JAX_PLATFORMS``, what it is for (``"gpu"`` or ``"cpu"``) and
+    its scheduling niceness (``os.setpriority``; 0: this process's own)."""
 
     argv: list[str]
     cpus: list[int]
     platforms: str
     role: str
+    niceness: int = 0
+
+
+#: The niceness of the host workers of a sweep with GPU workers (:func:`plan_workers`): on a
+#: CPU that both want, Linux gives a GPU worker's thread about nine tenths of it.
+HOST_NICENESS = 10
 
 
 #: NVIDIA's control program of the Multi-Process Service (MPS), part of the driver's utilities.
@@ -250,10 +257,14 @@ def plan_workers(
     - a host worker gets ``--device cpu`` and ``JAX_PLATFORMS=cpu``.
 
     With one worker it takes every task. The CPUs are shared out evenly, the larger shares
-    first (:func:`split_cpus`), so the GPU worker never has fewer than another worker; several
-    GPU workers (``gpu_arms``) share their shares, each pinned to all of them: a GPU worker
-    keeps about one host core busy while its arm runs, but compiles its program first on as
-    many as it may use (XLA's compilation of the GPU programs runs on a thread per CPU).
+    first (:func:`split_cpus`), and each host worker is pinned to its share. A GPU worker is
+    pinned to every CPU, and the host workers beside it run at niceness
+    :data:`HOST_NICENESS`: a GPU worker keeps about one host core busy while its arm runs (the
+    shares the plan gives the GPU workers), but compiles its program first on as many as it
+    may use (XLA's compilation of the GPU programs runs on a thread per CPU), ahead of the
+    host workers, whose arms are not the ones the sweep waits for. Pinned to their own share
+    of the CPUs, the GPU workers of a sweep on an H100 with 11 host workers beside them took
+    87-89 s to compile against 33 s alone.
 
     Raises:
       ValueError: more workers than CPUs.
@@ -291,8 +302,10 @@ def plan_workers(
     if tabular_tasks:
         plan += [([*on_host, ",".join(tabular_tasks)], "cpu", "cpu") for _ in range(host)]
     groups = split_cpus(cpus, len(plan))
-    pool = sorted(c for g, (_, _, role) in zip(groups, plan) if role == "gpu" for c in g)
-    return [Worker(a, pool if role == "gpu" else g, platforms, role)
+    gpu = any(role == "gpu" for _, _, role in plan)
+    nice = HOST_NICENESS if gpu else 0
+    return [Worker(a, sorted(cpus), platforms, role) if role == "gpu"
+            else Worker(a, g, platforms, role, nice)
             for (a, platforms, role), g in zip(plan, groups)]  # fmt: skip
 
 
@@ -321,6 +334,13 @@ def _start(w: Worker, i: int, log: Callable[[str], None]) -> tuple[subprocess.Po
             os.sched_setaffinity(proc.pid, set(w.cpus))
         except OSError:  # pragma: no cover - it has already ended
             pass
+    if w.niceness and hasattr(os, "setpriority"):  # its threads, started later, inherit it
+        try:
+            os.setpriority(
+                os.PRIO_PROCESS, proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + w.niceness
+            )
+        except OSError:  # pragma: no cover - it has already ended
+            pass
     reader = threading.Thread(target=_pump, args=(proc.stdout, f"[worker {i}] ", log), daemon=True)
     reader.start()
     return proc, reader
@@ -335,7 +355,8 @@ def run_workers(workers: Sequence[Worker], log: Callable[[str], None]) -> list[i
     started = []
     for i, w in enumerate(workers):
         cpus = f"CPU {w.cpus[0]}" if len(w.cpus) == 1 else f"CPUs {w.cpus[0]}-{w.cpus[-1]}"
-        log(f"[workers] worker {i} ({w.role}, {cpus}): python -m experiments.sweep "
+        nice = f", niceness +{w.niceness}" if w.niceness else ""
+        log(f"[workers] worker {i} ({w.role}, {cpus}{nice}): python -m experiments.sweep "
             + " ".join(w.argv))  # fmt: skip
         started.append(_start(w, i, log))
     interrupted = False

@@ -47,7 +47,13 @@ def test_plan_on_a_gpu_machine_keeps_the_deep_arms_on_one_gpu_worker():
     argv = ["--device", "gpu", "--workers", "4"]
     plan = W.plan_workers(argv, 4, ["FetchReach-v4"], ["G1", "G2"], "gpu", cpus=range(16))
     gpu, *cpu = plan
-    assert gpu.role == "gpu" and gpu.platforms == "cuda,cpu" and gpu.cpus == list(range(4))
+    assert gpu.role == "gpu" and gpu.platforms == "cuda,cpu" and gpu.cpus == list(range(16))
+    assert gpu.niceness == 0 and [w.cpus for w in cpu] == [
+        [4, 5, 6, 7],
+        [8, 9, 10, 11],
+        [12, 13, 14, 15],
+    ]
+    assert all(w.niceness == W.HOST_NICENESS > 0 for w in cpu)  # they yield to the GPU worker
     assert gpu.argv == ["--device", "gpu", "--no-figures", "--tasks", "FetchReach-v4"]
     assert len(cpu) == 3 and all(w.platforms == "cpu" and w.role == "cpu" for w in cpu)
     assert all(w.argv[-4:] == ["--device", "cpu", "--tasks", "G1,G2"] for w in cpu)
@@ -56,6 +62,7 @@ def test_plan_on_a_gpu_machine_keeps_the_deep_arms_on_one_gpu_worker():
     only_grid = W.plan_workers(argv, 4, [], ["G1"], "gpu", cpus=range(16))
     assert len(only_grid) == 4 and all(w.argv[-2:] == ["--tasks", "G1"] for w in only_grid)
     assert all(w.platforms == "cpu" for w in only_grid)  # no CUDA context per gridworld worker
+    assert all(w.niceness == 0 for w in only_grid)  # no GPU worker to yield to
 
 
 def test_plan_on_a_gpu_machine_cuts_the_host_deep_arms_into_seed_parts():
@@ -64,7 +71,8 @@ def test_plan_on_a_gpu_machine_cuts_the_host_deep_arms_into_seed_parts():
     plan = W.plan_workers(argv, 15, ["FetchReach-v4"], ["G1", "G2"], "gpu", cpus=range(16),
                           host_arms=pu, parts=10)  # fmt: skip
     assert len(plan) == 15 and [w.role for w in plan] == ["gpu"] + ["cpu"] * 14
-    assert plan[0].cpus == [0, 1] and all(len(w.cpus) == 1 for w in plan[1:])
+    assert plan[0].cpus == list(range(16)) and all(len(w.cpus) == 1 for w in plan[1:])
+    assert [w.cpus[0] for w in plan[1:]] == list(range(2, 16))
     assert plan[0].argv[-2:] == ["--tasks", "FetchReach-v4"]
     head = ["--device", "gpu", "--no-figures", "--device", "cpu", "--tasks", "PointUMaze-v1"]
     # 13 host workers after the gridworld one: 6 parts of each arm, the rest gridworld
@@ -94,7 +102,7 @@ def test_plan_on_a_gpu_machine_cuts_the_host_deep_arms_into_seed_parts():
         [arm, "--shard", f"{k}/2"] for arm in ("pe_on", "pe_off", "pe_on") for k in range(2)
     ]
     assert [w.argv[-5] for w in host] == ["PointUMaze-v1"] * 4 + ["FetchReach-v4"] * 2
-    assert all(w.platforms == "cpu" for w in host)
+    assert all(w.platforms == "cpu" and w.niceness == 0 for w in host)
     # a CPU machine: no parts, every worker every task
     cpu = W.plan_workers([], 2, ["FetchReach-v4"], ["G1"], None, cpus=[0, 1],
                          host_arms=pu, parts=10)  # fmt: skip
@@ -108,9 +116,11 @@ def test_plan_with_mps_gives_each_gpu_arm_a_worker_of_its_own():
     plan = W.plan_workers(argv, 14, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
                           host_arms=pu, parts=10, gpu_arms=fr)  # fmt: skip
     assert [w.role for w in plan] == ["gpu"] * 2 + ["cpu"] * 12
-    # the GPU workers share their two CPUs each (to compile on); the host workers have one
-    assert [w.cpus for w in plan[:2]] == [[0, 1, 2, 3]] * 2
+    # the GPU workers may use every CPU (to compile on); the host workers have one each,
+    # beside the two each the plan keeps for the GPU workers, and yield to them
+    assert [w.cpus for w in plan[:2]] == [list(range(16))] * 2
     assert [w.cpus for w in plan[2:]] == [[c] for c in range(4, 16)]
+    assert [w.niceness for w in plan] == [0, 0] + [W.HOST_NICENESS] * 12
     assert all(w.platforms == "cuda,cpu" for w in plan[:2])
     base = ["--device", "gpu", "--fuse-arms", "auto", "--no-figures", "--tasks", "FetchReach-v4"]
     assert [w.argv for w in plan[:2]] == [[*base, "--arms", a, "--fuse-arms", "off"]
@@ -222,8 +232,8 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
                           cpus=range(16), host_arms=[("PointUMaze-v1", "pe_on")], parts=10,
                           gpu_arms=[("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off"),
                                     ("PointUMaze-v1", "pe_off")])  # fmt: skip
-    assert [w.cpus for w in plan[:3]] == [list(range(5))] * 3
-    assert [len(w.cpus) for w in plan[3:]] == [1] * 11
+    assert [w.cpus for w in plan[:3]] == [list(range(16))] * 3
+    assert [w.cpus for w in plan[3:]] == [[c] for c in range(5, 16)]
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(32)))  # room for all six
     assert S.auto_workers(full, tmp_path, "gpu", mps="auto") == 3 + 10 + 6
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
@@ -621,3 +631,19 @@ def test_a_sweep_call_records_its_machine(tmp_path, monkeypatch):
     lines = [json.loads(x) for x in (tmp_path / "out" / S.CALLS_FILE).read_text().splitlines()]
     assert [c["machine"]["gpus"] for c in lines] == [["NVIDIA H200", "NVIDIA H200"], []]
     assert all(c["machine"]["cpu_count"] >= 1 and c["machine"]["cpu"] for c in lines)
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="needs os.setpriority")
+def test_a_worker_starts_at_its_niceness_and_pinned_to_its_cpus():
+    cpu = sorted(os.sched_getaffinity(0))[-1]
+    lines: list[str] = []
+    w = W.Worker(["--list", "--only", "fig3", "--smoke"], [cpu], "cpu", "cpu", niceness=3)
+    proc, reader = W._start(w, 0, lines.append)
+    try:  # the child is still importing JAX: its main thread, where the others start from
+        want = os.getpriority(os.PRIO_PROCESS, 0) + 3
+        assert os.getpriority(os.PRIO_PROCESS, proc.pid) == min(want, 19)
+        assert os.sched_getaffinity(proc.pid) == {cpu}
+    finally:
+        assert proc.wait(timeout=120) == 0
+        reader.join(timeout=5)
+    assert any("fig3" in line for line in lines)
