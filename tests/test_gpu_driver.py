@@ -264,3 +264,26 @@ def test_sweep_out_copies_the_records_but_not_the_checkpoints(tmp_path):
         "sweep_calls.jsonl",
     ]
     assert (out / "go_phase" / "FetchReach-v4__pe_on.npz").read_bytes() == b"r"
+
+
+def test_a_run_gets_its_suffix_flags_and_with_cache_per_run_a_cache_of_its_own(tmp_path):
+    fake = tmp_path / "python"
+    fake.write_text('#!/bin/sh\necho "cache=$JAX_COMPILATION_CACHE_DIR"\necho "xla=$XLA_FLAGS"\n'
+                    'echo "args=$*"\n')  # fmt: skip
+    fake.chmod(0o755)
+    out = tmp_path / "out"
+
+    def bench(name: str, per_run: str) -> str:
+        env = {"PATH": "/usr/bin:/bin", "PY": str(fake), "OUT": str(out), "SRC": str(ROOT),
+               "CACHE_PER_RUN": per_run, "XLA_FLAGS": "--mine"}  # fmt: skip
+        done = subprocess.run(["bash", str(RUN), "bench", name], cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        return (out / f"{name}.log").read_text()
+
+    log = bench("arm-fr-autotune0", "1")
+    assert f"cache={ROOT}/.gpu/jax-cache-runs/arm-fr-autotune0" in log
+    assert "xla=--mine --xla_gpu_autotune_level=0" in log
+    assert "args=-m benchmarks.time_arm --figure go_phase --task FetchReach-v4" in log
+    log = bench("arm-fr", "0")
+    assert f"cache={ROOT}/.gpu/jax-cache\n" in log and "xla=--mine\n" in log

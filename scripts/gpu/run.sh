@@ -40,7 +40,8 @@
 #
 # Environment: OUT (log folder, default .gpu/out), STAGE (default .gpu/stage), SITE (default
 # .gpu/site), SRC (code to run, default .gpu/src when it exists, else the repository root),
-# LIMIT (seconds for all benchmarks of one call, default 540), JAX_PLATFORMS (default cuda,cpu).
+# LIMIT (seconds for all benchmarks of one call, default 540), JAX_PLATFORMS (default cuda,cpu),
+# CACHE_PER_RUN (1: each benchmark compiles into a compilation cache folder of its own).
 set -u
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 # The script may run from a snapshot (.gpu/src/scripts/gpu): the repository root is then the
@@ -373,7 +374,12 @@ bench() {
   setup_env
   local xla; xla=$(suffix_flags "$name")
   say "$name: ${xla:+XLA_FLAGS+=\"$xla\" }$PY $cmd $* (limit $left s)"
+  # CACHE_PER_RUN=1: a compilation cache folder of the run's own (JAX keeps XLA's GPU
+  # autotuning results there too), so that no run compiles faster for finding another's
   (cd "$SRC" && if [ -n "$xla" ]; then export XLA_FLAGS="${XLA_FLAGS:+$XLA_FLAGS }$xla"; fi &&
+    if [ "${CACHE_PER_RUN:-0}" = 1 ]; then
+      export JAX_COMPILATION_CACHE_DIR="$ROOT/.gpu/jax-cache-runs/$name"
+    fi &&
     eval timeout "$left" "$PY" $cmd '"$@"') > "$OUT/$name.log" 2>&1
   local rc=$?
   echo "rc=$rc" >> "$OUT/$name.log"
