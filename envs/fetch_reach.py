@@ -46,8 +46,9 @@ is C on the CPU and, on an accelerator, ``"warp"`` where MJX-Warp can run
 (``"jax"``: ``"mjx"``, ``"warp"``: ``"warp"``). MJX-Warp (``physics="warp"`` or
 ``impl="warp"``, NVIDIA GPUs; the CPU too, slowly) sizes its contact and constraint buffers
 with :func:`warp_buffer_sizes` for each batch it steps (:func:`over_copies`), carries
-:class:`WarpData` as the state, and gives each step the velocities of its own state
-(:meth:`FetchReach._warp_velocities`).
+:class:`WarpData` as the state, gives each step the velocities of its own state
+(:meth:`FetchReach._warp_velocities`), and by default runs an env step's 20 physics steps in
+one MJX-Warp call (:func:`envs.mjx_warp.multi_step`).
 
 The start state is deterministic and computed once, at construction, on the CPU with plain
 MuJoCo and the unmodified reference model, exactly as the reference's ``_env_setup``: slides
