@@ -262,9 +262,10 @@ def plan_workers(
     :data:`HOST_NICENESS`: a GPU worker keeps about one host core busy while its arm runs (the
     shares the plan gives the GPU workers), but compiles its program first on as many as it
     may use (XLA's compilation of the GPU programs runs on a thread per CPU), ahead of the
-    host workers, whose arms are not the ones the sweep waits for. Pinned to their own share
-    of the CPUs, the GPU workers of a sweep on an H100 with 11 host workers beside them took
-    87-89 s to compile against 33 s alone.
+    host workers, whose arms are not the ones the sweep waits for. Pinned to five shared CPUs,
+    the three GPU workers of a sweep on an H100 with 11 host workers beside them took 87-89 s
+    to compile, against 33 s for one alone on the machine; on every CPU beside niced host
+    workers, 49 s (an H200 on a host of the same kind; docs/benchmarks.md).
 
     Raises:
       ValueError: more workers than CPUs.
