@@ -17,7 +17,8 @@ run no faster than one after another. Where NVIDIA's Multi-Process Service is in
 GPU worker of its own and starts an MPS daemon for them (:func:`mps_daemon`), through which
 their kernels run on the GPU at the same time: each arm's step is a chain of small kernels
 bound by launch latency, so arms side by side cost about one. A GPU worker may use every CPU
-and the host workers beside it yield to it (:func:`plan_workers`). The deep arms
+but the gridworld workers', and the host workers of deep arms yield to it
+(:func:`plan_workers`). The deep arms
 without it (the point mazes: on MJX's JAX implementation a GPU ran a PointUMaze arm at about
 half the speed of a 2-core CPU) run on the host's MuJoCo C engine, cut into seed parts
 (``--shard``), one worker per part, and the remaining workers run the gridworld arms on the host
@@ -70,8 +71,9 @@ class Worker(NamedTuple):
     niceness: int = 0
 
 
-#: The niceness of the host workers of a sweep with GPU workers (:func:`plan_workers`): on a
-#: CPU that both want, Linux gives a GPU worker's thread about nine tenths of it.
+#: The niceness of the host workers of deep arms' parts in a sweep with GPU workers
+#: (:func:`plan_workers`): on a CPU that both want, Linux gives a GPU worker's thread about
+#: nine tenths of it.
 HOST_NICENESS = 10
 
 
@@ -258,11 +260,12 @@ def plan_workers(
 
     With one worker it takes every task. The CPUs are shared out evenly, the larger shares
     first (:func:`split_cpus`), and each host worker is pinned to its share. A GPU worker is
-    pinned to every CPU, and the host workers beside it run at niceness
-    :data:`HOST_NICENESS`: a GPU worker keeps about one host core busy while its arm runs (the
-    shares the plan gives the GPU workers), but compiles its program first on as many as it
-    may use (XLA's compilation of the GPU programs runs on a thread per CPU), ahead of the
-    host workers, whose arms are not the ones the sweep waits for. Pinned to five shared CPUs,
+    pinned to every CPU but the gridworld workers', and the host workers of the deep arms'
+    parts run at niceness :data:`HOST_NICENESS`: a GPU worker keeps about one host core busy
+    while its arm runs (the shares the plan gives the GPU workers), but compiles its program
+    first on as many as it may use (XLA's compilation of the GPU programs runs on a thread per
+    CPU), ahead of the host parts, whose arms are not the ones the sweep waits for; a gridworld
+    arm, minutes of one core's work, runs as it would alone. Pinned to five shared CPUs,
     the three GPU workers of a sweep on an H100 with 11 host workers beside them took 87-89 s
     to compile, against 33 s for one alone on the machine; on every CPU beside niced host
     workers, 49 s (an H200 on a host of the same kind; docs/benchmarks.md).
@@ -300,14 +303,20 @@ def plan_workers(
                 cut = ["--shard", f"{k}/{p}"] if p > 1 else []
                 plan.append(([*on_host, task, "--arms", arm, *cut], "cpu", "cpu"))
         host -= p * len(host_arms)
+    grid_from = len(plan)  # the gridworld workers: plan[grid_from:]
     if tabular_tasks:
         plan += [([*on_host, ",".join(tabular_tasks)], "cpu", "cpu") for _ in range(host)]
     groups = split_cpus(cpus, len(plan))
+    grid = {c for g in groups[grid_from:] for c in g}
+    gpu_cpus = [c for c in sorted(cpus) if c not in grid] or sorted(cpus)
     gpu = any(role == "gpu" for _, _, role in plan)
-    nice = HOST_NICENESS if gpu else 0
-    return [Worker(a, sorted(cpus), platforms, role) if role == "gpu"
-            else Worker(a, g, platforms, role, nice)
-            for (a, platforms, role), g in zip(plan, groups)]  # fmt: skip
+    out = []
+    for i, ((a, platforms, role), g) in enumerate(zip(plan, groups)):
+        if role == "gpu":
+            out.append(Worker(a, gpu_cpus, platforms, role))
+        else:
+            out.append(Worker(a, g, platforms, role, HOST_NICENESS if gpu and i < grid_from else 0))
+    return out
 
 
 def _pump(stream: Any, prefix: str, log: Callable[[str], None]) -> None:

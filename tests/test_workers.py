@@ -47,13 +47,14 @@ def test_plan_on_a_gpu_machine_keeps_the_deep_arms_on_one_gpu_worker():
     argv = ["--device", "gpu", "--workers", "4"]
     plan = W.plan_workers(argv, 4, ["FetchReach-v4"], ["G1", "G2"], "gpu", cpus=range(16))
     gpu, *cpu = plan
-    assert gpu.role == "gpu" and gpu.platforms == "cuda,cpu" and gpu.cpus == list(range(16))
+    # the gridworld workers keep their CPUs to themselves and run as they would alone
+    assert gpu.role == "gpu" and gpu.platforms == "cuda,cpu" and gpu.cpus == list(range(4))
     assert gpu.niceness == 0 and [w.cpus for w in cpu] == [
         [4, 5, 6, 7],
         [8, 9, 10, 11],
         [12, 13, 14, 15],
     ]
-    assert all(w.niceness == W.HOST_NICENESS > 0 for w in cpu)  # they yield to the GPU worker
+    assert all(w.niceness == 0 for w in cpu)
     assert gpu.argv == ["--device", "gpu", "--no-figures", "--tasks", "FetchReach-v4"]
     assert len(cpu) == 3 and all(w.platforms == "cpu" and w.role == "cpu" for w in cpu)
     assert all(w.argv[-4:] == ["--device", "cpu", "--tasks", "G1,G2"] for w in cpu)
@@ -71,8 +72,11 @@ def test_plan_on_a_gpu_machine_cuts_the_host_deep_arms_into_seed_parts():
     plan = W.plan_workers(argv, 15, ["FetchReach-v4"], ["G1", "G2"], "gpu", cpus=range(16),
                           host_arms=pu, parts=10)  # fmt: skip
     assert len(plan) == 15 and [w.role for w in plan] == ["gpu"] + ["cpu"] * 14
-    assert plan[0].cpus == list(range(16)) and all(len(w.cpus) == 1 for w in plan[1:])
+    # the GPU worker may use every CPU but the gridworld workers' (14, 15); the deep arms'
+    # parts yield to it
+    assert plan[0].cpus == list(range(14)) and all(len(w.cpus) == 1 for w in plan[1:])
     assert [w.cpus[0] for w in plan[1:]] == list(range(2, 16))
+    assert [w.niceness for w in plan] == [0] + [W.HOST_NICENESS] * 12 + [0, 0]
     assert plan[0].argv[-2:] == ["--tasks", "FetchReach-v4"]
     head = ["--device", "gpu", "--no-figures", "--device", "cpu", "--tasks", "PointUMaze-v1"]
     # 13 host workers after the gridworld one: 6 parts of each arm, the rest gridworld
@@ -116,11 +120,12 @@ def test_plan_with_mps_gives_each_gpu_arm_a_worker_of_its_own():
     plan = W.plan_workers(argv, 14, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
                           host_arms=pu, parts=10, gpu_arms=fr)  # fmt: skip
     assert [w.role for w in plan] == ["gpu"] * 2 + ["cpu"] * 12
-    # the GPU workers may use every CPU (to compile on); the host workers have one each,
-    # beside the two each the plan keeps for the GPU workers, and yield to them
-    assert [w.cpus for w in plan[:2]] == [list(range(16))] * 2
+    # the GPU workers may use every CPU but the gridworld workers' (to compile on); the host
+    # workers have one each, beside the two each the plan keeps for the GPU workers, and the
+    # deep arms' parts among them yield to the GPU workers
+    assert [w.cpus for w in plan[:2]] == [list(range(14))] * 2
     assert [w.cpus for w in plan[2:]] == [[c] for c in range(4, 16)]
-    assert [w.niceness for w in plan] == [0, 0] + [W.HOST_NICENESS] * 12
+    assert [w.niceness for w in plan] == [0, 0] + [W.HOST_NICENESS] * 10 + [0, 0]
     assert all(w.platforms == "cuda,cpu" for w in plan[:2])
     base = ["--device", "gpu", "--fuse-arms", "auto", "--no-figures", "--tasks", "FetchReach-v4"]
     assert [w.argv for w in plan[:2]] == [[*base, "--arms", a, "--fuse-arms", "off"]
@@ -232,7 +237,7 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
                           cpus=range(16), host_arms=[("PointUMaze-v1", "pe_on")], parts=10,
                           gpu_arms=[("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off"),
                                     ("PointUMaze-v1", "pe_off")])  # fmt: skip
-    assert [w.cpus for w in plan[:3]] == [list(range(16))] * 3
+    assert [w.cpus for w in plan[:3]] == [list(range(15))] * 3
     assert [w.cpus for w in plan[3:]] == [[c] for c in range(5, 16)]
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(32)))  # room for all six
     assert S.auto_workers(full, tmp_path, "gpu", mps="auto") == 3 + 10 + 6
