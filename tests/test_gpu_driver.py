@@ -182,6 +182,33 @@ def test_concurrent_arms_gives_each_process_its_cpus_and_xla_flags(tmp_path):
     assert bad.returncode == 2 and "CHUNKS must be a whole number" in bad.stdout
 
 
+def test_concurrent_arms_adds_env_k_to_the_kth_process_and_refuses_other_words(tmp_path):
+    """``ENV_K`` (``NAME=VALUE`` words, e.g. ``CUDA_MPS_CLIENT_PRIORITY=1``) reaches the K-th
+    process's environment and no other; a word that is not ``NAME=VALUE`` is refused."""
+    import os
+
+    script = ROOT / "scripts" / "gpu" / "concurrent_arms.sh"
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    (bin_ / "taskset").write_text('#!/bin/bash\nshift 2; exec "$@"\n')
+    (bin_ / "python").write_text('#!/bin/bash\necho "prio=${CUDA_MPS_CLIENT_PRIORITY:-unset} '
+                                 'foo=${FOO:-unset} flags=$XLA_FLAGS"\n')  # fmt: skip
+    (bin_ / "nproc").write_text("#!/bin/bash\necho 8\n")
+    for f in bin_.iterdir():
+        f.chmod(0o755)
+    env = {"PATH": f"{bin_}:/usr/bin:/bin", "OUT": str(tmp_path), "CPUS": "1",
+           "XLA_FLAGS": "--a", "ENV_1": "CUDA_MPS_CLIENT_PRIORITY=1 FOO=x=y",
+           "HOME": os.environ.get("HOME", "/tmp")}  # fmt: skip
+    run = subprocess.run(["bash", str(script), "e", "3", "pe_on", "pe_off"], capture_output=True,
+                         text=True, env=env)  # fmt: skip
+    assert run.returncode == 0, run.stdout + run.stderr
+    logs = [(tmp_path / f"concurrent-e-{k}.log").read_text().strip() for k in range(2)]
+    assert logs == ["prio=unset foo=unset flags=--a", "prio=1 foo=x=y flags=--a"]
+    bad = subprocess.run(["bash", str(script), "e", "3", "pe_on"], capture_output=True,
+                         text=True, env={**env, "ENV_0": "oops"})  # fmt: skip
+    assert bad.returncode == 2 and "ENV_0 must hold NAME=VALUE words, got 'oops'" in bad.stdout
+
+
 def test_warp_cache_builder_checks_its_arguments_and_needs_warp():
     """``scripts/gpu/warp_cache.py``: ``--out`` is required, ``--arch`` must be a CUDA
     architecture, and without warp-lang it says so and exits 2 (warp-lang is not among the

@@ -11,10 +11,12 @@
 # GPU through an NVIDIA MPS daemon that the script starts in .gpu/mps and stops afterwards
 # (without it, the processes of one GPU are time-sliced); with FRESH=1 each process compiles
 # into an empty JAX compilation cache of its own (.gpu/jax-cache-TAG-K), so that its compile
-# time is its own (XLA_FLAGS, e.g. --xla_gpu_autotune_level=0, reaches every process). Prints
+# time is its own (XLA_FLAGS, e.g. --xla_gpu_autotune_level=0, reaches every process). CPUS_K
+# and XLA_FLAGS_K set those of the K-th process alone (from 0); ENV_K adds NAME=VALUE words to
+# its environment (e.g. ENV_0=CUDA_MPS_CLIENT_PRIORITY=1: MPS's lower client priority). Prints
 # each process's per-interval line and the GPU utilization sampled every 15 s.
 set -u
-[ $# -ge 3 ] || { sed -n '2,15p' "$0"; exit 2; }
+[ $# -ge 3 ] || { sed -n '2,17p' "$0"; exit 2; }
 tag=$1; seeds=$2; shift 2
 case "${CHUNKS:-3}" in *[!0-9]*|0) echo "CHUNKS must be a whole number >= 1, got '$CHUNKS'"; exit 2 ;; esac
 widths=(); need=0
@@ -22,6 +24,10 @@ for ((k = 0; k < $#; k++)); do
   name=CPUS_$k; cpus=${!name:-${CPUS:-2}}
   case "$cpus" in ''|*[!0-9]*|0) echo "$name (or CPUS) must be a whole number >= 1, got '$cpus'"; exit 2 ;; esac
   widths+=("$cpus"); need=$((need + cpus))
+  name=ENV_$k
+  for word in ${!name:-}; do
+    [[ "$word" =~ ^[A-Za-z_][A-Za-z0-9_]*=.*$ ]] || { echo "$name must hold NAME=VALUE words, got '$word'"; exit 2; }
+  done
 done
 [ "$need" -le "$(nproc)" ] || { echo "$# processes need $need CPUs, more than $(nproc)"; exit 2; }
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
@@ -48,8 +54,9 @@ for word in "$@"; do
     export JAX_COMPILATION_CACHE_DIR="$ROOT/.gpu/jax-cache-$tag-$k"
     rm -rf "$JAX_COMPILATION_CACHE_DIR"
   fi
-  flags=XLA_FLAGS_$k; cpus=${widths[$k]}
-  XLA_FLAGS=${!flags-${XLA_FLAGS:-}} taskset -c "$first-$((first + cpus - 1))" \
+  flags=XLA_FLAGS_$k; cpus=${widths[$k]}; extra=ENV_$k
+  # shellcheck disable=SC2086  # ENV_K: NAME=VALUE words, checked above
+  env ${!extra:-} XLA_FLAGS="${!flags-${XLA_FLAGS:-}}" taskset -c "$first-$((first + cpus - 1))" \
     python -m benchmarks.time_arm --figure go_phase --task "$task" --arm "$arm" --seeds "$seeds" \
     --chunks "${CHUNKS:-3}" ${PHYSICS:+--physics "$PHYSICS"} > "$OUT/concurrent-$tag-$k.log" 2>&1 &
   pids+=($!); first=$((first + cpus)); k=$((k + 1))
