@@ -251,9 +251,9 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="share the arms among N sweep processes on this machine, each pinned to its share "
         "of the CPUs (with --device gpu, implied where JAX's default device is a GPU: one runs "
-        "FetchReach on the GPU, the others PointUMaze in seed parts and the gridworld arms on "
-        "the CPU, at a lower priority than the GPU workers, which may use every CPU); auto: as "
-        "many as CPUs and unfinished arms allow; default 1",
+        "FetchReach on the GPU, the others PointUMaze in seed parts, at a lower priority than "
+        "the GPU workers, which may use every CPU but the gridworld workers', and the gridworld "
+        "arms on the CPU); auto: as many as CPUs and unfinished arms allow; default 1",
     )
     p.add_argument(
         "--mps",

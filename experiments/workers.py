@@ -307,8 +307,8 @@ def plan_workers(
     if tabular_tasks:
         plan += [([*on_host, ",".join(tabular_tasks)], "cpu", "cpu") for _ in range(host)]
     groups = split_cpus(cpus, len(plan))
-    grid = {c for g in groups[grid_from:] for c in g}
-    gpu_cpus = [c for c in sorted(cpus) if c not in grid] or sorted(cpus)
+    grid = {c for g in groups[grid_from:] for c in g}  # never a GPU worker's own share
+    gpu_cpus = [c for c in sorted(cpus) if c not in grid]
     gpu = any(role == "gpu" for _, _, role in plan)
     out = []
     for i, ((a, platforms, role), g) in enumerate(zip(plan, groups)):
