@@ -467,12 +467,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list:
         list_arms(arms, args.out, cpu_devices=args.cpu_devices, shard=args.shard)
         return 0
+    # a call that finds every selected arm finished only redraws the figures and report (for
+    # example on another machine than the one that ran the arms): not a call of the sweep's
+    runs_arms = args.force or not all(finished_on_disk(a, args.out, args.shard) for a in arms)
     started, t0 = R.utc_now(), time.monotonic()
     status, draw, after = _run(args, argv, cfgs, arms)
     # recorded before the figures and report are drawn, so that the report counts this call;
     # not by a worker (its parent records), nor by a host other than the main one (a --workers
     # parent never started JAX: it has no cluster to ask)
-    if not os.environ.get(W.WORKER_ENV) and (args.workers > 1 or distributed.is_main()):
+    if (
+        runs_arms
+        and not os.environ.get(W.WORKER_ENV)
+        and (args.workers > 1 or distributed.is_main())
+    ):
         record_call(args.out, argv, started, time.monotonic() - t0, status, args.workers)
     if draw:
         _draw(args, cfgs)
@@ -522,7 +529,9 @@ def record_call(
     command line, worker count, git commit and the machine (:func:`experiments.results.host_info`
     and the NVIDIA GPUs by name, :func:`experiments.results.gpu_names`). A sweep carried through
     several calls (each bounded by ``--time-limit``, or resumed after a stop) has its whole
-    wall time there; :func:`experiments.report.write_report` sums it."""
+    wall time there; :func:`experiments.report.write_report` sums it. :func:`main` calls it
+    only when some selected arm was unfinished (or ``--force``): a call that finds them all
+    done redraws the figures and report and is not a call of the sweep's."""
     import json
 
     line = {

@@ -29,6 +29,7 @@ _HASH = re.compile(
 _GENERATED = {
     DOCS / "recorded" / "sweep" / "REPORT.md",
     DOCS / "benchmarks" / "data" / "cpu_tasks_scaling.md",
+    DOCS / "benchmarks" / "data" / "h100_sweep_one_call" / "REPORT.md",
 }
 
 

@@ -487,6 +487,9 @@ def test_two_workers_run_each_arm_once_as_one_sweep_would(tmp_path):
     assert "Wall time of the sweep calls on this folder:" in report and "in 1 call(s)" in report
     single = [json.loads(x) for x in (tmp_path / "ref" / S.CALLS_FILE).read_text().splitlines()]
     assert len(single) == 1 and single[0]["workers"] == 1
+    # a call that finds every arm done only redraws (here: nothing): no call of the sweep's
+    assert S.main([*sel, "--out", str(tmp_path / "ref"), "--no-figures", "--no-progress"]) == 0
+    assert (tmp_path / "ref" / S.CALLS_FILE).read_text().count("\n") == 1
 
 
 @pytest.mark.slow
