@@ -777,6 +777,12 @@ class PointMazeWarp(PointMaze):
     :class:`PointMaze`; MuJoCo-Warp's notices that a cap was reached are off, its overflow
     notices on. The arrow-block pairs take the C engine's box-box collider unless
     ``box_box="ccd"`` (:data:`BOX_BOX`).
+
+    Not the C engine's dynamics in distribution: the sphere's contact with the floor, which
+    the C engine (and the recorded reference) gets constraint rows for in about a fifth of the
+    states, where round-off puts the sphere a hair into the floor, gets them here in a few per
+    cent (float32 rounds the sphere's height up more often), so the robot keeps more velocity
+    and a whole training run reaches more goals (``tests/test_point_maze_floor.py``).
     """
 
     physics = "warp"

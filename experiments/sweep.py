@@ -805,7 +805,10 @@ def _run_plan(
             if task in gpu:  # some arms on the GPU, these on the host
                 names = ", ".join(a for t, a in host_arms if t == task)
                 log_line(f"[workers] {task} {names} on the host's MuJoCo C engine (not in "
-                         "--gpu-tasks; its other arms on the GPU)")  # fmt: skip
+                         "--gpu-tasks; its other arms on the GPU): its arms compare across "
+                         "physics backends, which learn alike on FetchReach but not on the "
+                         "point mazes (docs/benchmarks.md, \"The whole paper in one call\"); "
+                         "--gpu-tasks without the task keeps them on the host")  # fmt: skip
                 continue
             if not mujoco_c.warp_installed():
                 why = "warp-lang not installed"

@@ -1,0 +1,227 @@
+"""The point robot's sphere on the floor: a contact that only round-off switches on.
+
+The robot's sphere (radius 0.5, centred 0.5 above the floor plane, no z freedom) rests on the
+floor at distance exactly 0, up to the last bit of its rotated position: the z entry of the
+body's rotation matrix, ``w² + z²`` of its quaternion about z, rounds to 1 or to one ulp below
+it, depending on θ. MuJoCo gives a contact constraint rows only at a negative distance, so the
+floor's friction (μ = 1, hundreds of newtons) acts on the sphere, and takes its planar velocity
+away within the step, only in the states where that rounding comes out below 0.5. In float64
+(the C engine, and the recorded mujoco-maze episodes that the C engine reproduces) that is
+about a fifth of the states; it is part of the reference dynamics. A float32 backend rounds
+otherwise. The MJX port's one-step velocities from the C engine's states are as often higher
+as lower than the C engine's; MuJoCo-Warp's (float32, a contact only below distance 0, its
+sphere z rounding up more often than down) see the floor's friction in a few per cent of the
+states and keep more velocity: under random actions its robot moves about twice as fast and
+its PE off runs reach more of the evaluation goals (docs/benchmarks.md, "The whole paper in
+one call").
+
+The states are those of the C engine under uniform random actions (:func:`c_states`); each
+backend takes one step from them with the same actions (:func:`one_step_speeds`).
+``python -m tests.test_point_maze_floor`` prints the statistics for every backend installed,
+and those of longer random roll-outs on each (planar speed, cells visited).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from envs import mujoco_c
+
+TASK = "PointUMaze-v1"
+COPIES, STEPS, EVERY = 32, 400, 25  # the C engine's roll-outs and the states taken from them
+SPEED_TOL = 1e-2  # a one-step planar speed that differs from the C engine's by more than this
+
+
+def rollout(physics: str, copies: int, steps: int, seed: int = 0):
+    """``(qpos, qvel, actions)``: ``(steps, copies, 3)`` states after each of ``steps``
+    uniform random actions (``(steps + 1, copies, 2)``, the same for every backend with the
+    same ``seed``) from ``copies`` resets on ``physics``."""
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+
+    env = envs.make(TASK, physics=physics)
+    k_reset, k_act = jax.random.split(jax.random.key(seed))
+    bound = jnp.array([1.0, 0.25])  # the action ranges of the task
+    acts = jax.random.uniform(k_act, (steps + 1, copies, 2), minval=-bound, maxval=bound)
+
+    def body(s, a):
+        s = jax.vmap(env.step)(s, a)
+        return s, (s.pipeline_state.qpos, s.pipeline_state.qvel)
+
+    s0 = jax.vmap(env.reset)(jax.random.split(k_reset, copies))
+    qpos, qvel = jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])(s0, acts[:steps])
+    return np.asarray(qpos, np.float64), np.asarray(qvel, np.float64), np.asarray(acts)
+
+
+def c_states(copies: int = COPIES, steps: int = STEPS, every: int = EVERY, seed: int = 0):
+    """``(qpos, qvel, action)``, ``(n, 3)``, ``(n, 3)``, ``(n, 2)``: states of ``copies``
+    roll-outs of ``steps`` uniform random actions on the C engine (:func:`rollout`), every
+    ``every``-th step, each with the action that follows it."""
+    qpos, qvel, acts = rollout("c", copies, steps, seed)
+    take = np.arange(every - 1, steps, every)
+    return (
+        qpos[take].reshape(-1, 3),
+        qvel[take].reshape(-1, 3),
+        acts[take + 1].reshape(-1, 2),
+    )
+
+
+def cells_visited(qpos) -> np.ndarray:
+    """Per copy, the number of distinct 1 × 1 cells of the plane its ``(x, y)`` visited
+    (``qpos`` ``(steps, copies, 3)``)."""
+    cells = np.floor(qpos[..., :2]).astype(np.int64)
+    return np.array([len({tuple(c) for c in cells[:, i]}) for i in range(qpos.shape[1])])
+
+
+def one_step_speeds(physics: str, qpos, qvel, action, **options) -> np.ndarray:
+    """The planar speed ``‖(ẋ, ẏ)‖`` after one env step of ``physics`` (with the task's
+    ``options``) from each state."""
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+
+    env = envs.make(TASK, physics=physics, **options)
+    s = env.reset_to_host(qpos, qvel)
+    out = jax.jit(jax.vmap(env.step))(s, jnp.asarray(action, jnp.float32))
+    return np.linalg.norm(np.asarray(out.pipeline_state.qvel, np.float64)[:, :2], axis=1)
+
+
+def floor_rows_fraction(qpos) -> float:
+    """Of the states ``qpos``, the fraction where MuJoCo C's ``mj_forward`` gives the
+    sphere-floor contact constraint rows (a negative distance)."""
+    import mujoco
+
+    import envs
+
+    m = envs.make(TASK, physics="c").mj_model
+    pair = {m.geom("floor").id, m.geom("pointbody").id}
+    d = mujoco.MjData(m)
+    hits = 0
+    for q in qpos:
+        d.qpos[:], d.qvel[:] = q, 0.0
+        mujoco.mj_forward(m, d)
+        cons = [d.contact[k] for k in range(d.ncon)]
+        hits += any({c.geom1, c.geom2} == pair and c.dist < 0 for c in cons)
+    return hits / len(qpos)
+
+
+def warp_floor_rows_fraction(qpos) -> float:
+    """:func:`floor_rows_fraction` on MuJoCo-Warp (``forward`` of each state put there in
+    float32; its contacts are those below distance 0 too)."""
+    import mujoco
+    import warp
+    from mujoco.mjx.third_party import mujoco_warp as mjw
+
+    import envs
+
+    warp.config.quiet = True
+    m = envs.make(TASK, physics="c").mj_model
+    pair = {m.geom("floor").id, m.geom("pointbody").id}
+    mw, d, hits = mjw.put_model(m), mujoco.MjData(m), 0
+    for q in qpos:
+        d.qpos[:], d.qvel[:] = q, 0.0
+        dw = mjw.put_data(m, d)
+        mjw.forward(mw, dw)
+        n = int(dw.nacon.numpy()[0])
+        geoms, dist = dw.contact.geom.numpy()[:n], dw.contact.dist.numpy()[:n]
+        hits += any({int(a), int(b)} == pair and x < 0 for (a, b), x in zip(geoms, dist))
+    return hits / len(qpos)
+
+
+def speed_bias(speeds, reference) -> tuple[int, int, float]:
+    """``(faster, slower, p)``: of the states whose speed differs from ``reference``'s by more
+    than :data:`SPEED_TOL`, how many are faster and slower, and the two-sided sign-test p."""
+    from scipy import stats
+
+    diff = np.asarray(speeds) - np.asarray(reference)
+    faster, slower = int(np.sum(diff > SPEED_TOL)), int(np.sum(diff < -SPEED_TOL))
+    if faster + slower == 0:
+        return 0, 0, 1.0
+    return faster, slower, float(stats.binomtest(faster, faster + slower).pvalue)
+
+
+@pytest.fixture(scope="module")
+def states():
+    return c_states()
+
+
+def test_the_c_engine_feels_the_floor_in_some_states_only(states):
+    """The reference dynamics: the floor's friction acts in some states, by round-off, not in
+    all or none (a model where the sphere sat into or above the floor would fail here)."""
+    frac = floor_rows_fraction(states[0])
+    assert 0.05 < frac < 0.5, frac
+
+
+def test_speed_bias_counts_and_tests():
+    assert speed_bias([1.0, 2.0, 3.0, 3.0], [1.0, 1.0, 1.0, 4.0])[:2] == (2, 1)
+    assert speed_bias([1.0], [1.0]) == (0, 0, 1.0)
+    assert speed_bias(np.ones(40), np.zeros(40))[2] < 1e-10
+
+
+@pytest.mark.slow
+def test_the_mjx_port_keeps_as_much_velocity_as_the_c_engine(states):
+    """MJX (float32) differs from the C engine in the states where the floor's contact
+    switches, but as often faster as slower."""
+    c = one_step_speeds("c", *states)
+    faster, slower, p = speed_bias(one_step_speeds("mjx", *states), c)
+    assert faster + slower > 50 and p > 1e-3, (faster, slower, p)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not mujoco_c.warp_installed(), reason="warp-lang is not installed")
+@pytest.mark.xfail(
+    strict=True,
+    reason="MuJoCo-Warp in float32 gives the sphere-floor contact rows in a few per cent of "
+    "the states, the C engine in about a fifth: its robot keeps more velocity",
+)
+def test_mujoco_warp_keeps_as_much_velocity_as_the_c_engine(states):
+    c = one_step_speeds("c", *states)
+    faster, slower, p = speed_bias(one_step_speeds("warp", *states), c)
+    assert faster + slower > 50 and p > 1e-3, (faster, slower, p)
+
+
+def main(argv: list[str]) -> int:
+    """Print the floor statistics of every installed backend against the C engine."""
+    qpos, qvel, action = c_states()
+    print(f"{len(qpos)} states of the C engine under random actions")
+    print(f"C engine: sphere-floor contact rows in {floor_rows_fraction(qpos):.1%} of them")
+    c = one_step_speeds("c", qpos, qvel, action)
+    backends = ["mjx", *(["warp"] if mujoco_c.warp_installed() else [])]
+    for physics in backends:
+        speeds = one_step_speeds(physics, qpos, qvel, action)
+        faster, slower, p = speed_bias(speeds, c)
+        if physics == "warp":
+            rows = warp_floor_rows_fraction(qpos)
+            print(f"MuJoCo-Warp: sphere-floor contact rows in {rows:.1%} of them")
+        print(
+            f"{physics}: mean one-step speed {speeds.mean():.4f} against the C engine's "
+            f"{c.mean():.4f}; of the states differing by > {SPEED_TOL}, {faster} faster and "
+            f"{slower} slower (sign test p = {p:.2g})"
+        )
+    if "warp" in backends:  # the solver's caps and the arrow-block collider are not the cause
+        for options in ({"solver_iterations": 100, "ls_iterations": 50}, {"box_box": "ccd"}):
+            faster, slower, p = speed_bias(
+                one_step_speeds("warp", qpos, qvel, action, **options), c
+            )
+            print(f"warp with {options}: {faster} faster and {slower} slower (p = {p:.2g})")
+    copies, steps = 64, 1000
+    print(f"{copies} roll-outs of {steps} random actions, the same on every backend:")
+    for physics in ["c", *backends]:
+        qpos, qvel, _ = rollout(physics, copies, steps)
+        speed = np.linalg.norm(qvel[..., :2], axis=-1).mean()
+        cells = cells_visited(qpos)
+        print(
+            f"{physics}: mean planar speed {speed:.3f}; cells visited {cells.mean():.1f} "
+            f"± {cells.std(ddof=1) / np.sqrt(copies):.1f} (standard error)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
