@@ -273,7 +273,8 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         help="with --workers on a GPU machine: the deep tasks (TASK) or single arms of them "
         "(TASK:ARM) that run on the GPU (on MJX-Warp, where warp-lang is installed); the other "
         "deep arms run on the host's C engine in seed parts (default "
-        f"{','.join(sorted(GPU_TASKS))}: those timed faster on the GPU)",
+        f"{','.join(sorted(GPU_TASKS))}: those timed faster on the GPU that learn there as "
+        "on the C engine; PointUMaze-v1:pe_off adds the arm that would shorten the sweep most)",
     )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument(
@@ -500,13 +501,15 @@ def _auto_device(args: argparse.Namespace) -> None:
 
 
 #: The deep arms that ``--workers`` places on the GPU (on MJX-Warp, where it can run), as
-#: ``--gpu-tasks`` words (``TASK`` or ``TASK:ARM``): FetchReach, whose MJX-Warp arms were timed
-#: faster there than on the host's C engine, and PointUMaze's PE off arm. A PointUMaze arm on
-#: MJX-Warp took 9.9 s (PE off) and 15.0 s (PE on) per evaluation interval on an H200 beside
-#: the other GPU arms, and a one-seed part of PE on 6.3 min on one host core (the whole arm in
-#: ten such parts at once), so PE on stays on the host and PE off takes the GPU's spare room
-#: (``docs/benchmarks.md``, "One PointUMaze arm on the GPU").
-GPU_TASKS = frozenset({"FetchReach-v4", "PointUMaze-v1:pe_off"})
+#: ``--gpu-tasks`` words (``TASK`` or ``TASK:ARM``): FetchReach's, whose MJX-Warp arms were timed
+#: faster there than on the host's C engine and learn as they do on it. The point mazes stay on
+#: the host's C engine in seed parts: their MJX-Warp robot keeps more velocity than the C
+#: engine's (the floor contact that round-off switches on, ``tests/test_point_maze_floor.py``)
+#: and PointUMaze PE off on it reached more goals (success AUC 0.563 against 0.529, same seeds),
+#: so a figure whose PE off arm ran there compares its arms across physics. With PointUMaze PE
+#: off on the GPU (``--gpu-tasks FetchReach-v4,PointUMaze-v1:pe_off``) the whole paper took
+#: 571 s on an H100 (``docs/benchmarks.md``, "The whole paper in one call").
+GPU_TASKS = frozenset({"FetchReach-v4"})
 
 
 #: ``--mps``: NVIDIA's Multi-Process Service for the GPU's deep arms (:func:`mps_arms`).

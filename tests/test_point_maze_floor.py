@@ -35,6 +35,14 @@ COPIES, STEPS, EVERY = 32, 400, 25  # the C engine's roll-outs and the states ta
 SPEED_TOL = 1e-2  # a one-step planar speed that differs from the C engine's by more than this
 
 
+def _device(physics: str):
+    """Where a backend's programs run: the C engine on the CPU also where a GPU is the
+    default (it is a host engine), the others on the default device."""
+    import jax
+
+    return jax.devices("cpu")[0] if physics == "c" else jax.devices()[0]
+
+
 def rollout(physics: str, copies: int, steps: int, seed: int = 0):
     """``(qpos, qvel, actions)``: ``(steps, copies, 3)`` states after each of ``steps``
     uniform random actions (``(steps + 1, copies, 2)``, the same for every backend with the
@@ -53,8 +61,9 @@ def rollout(physics: str, copies: int, steps: int, seed: int = 0):
         s = jax.vmap(env.step)(s, a)
         return s, (s.pipeline_state.qpos, s.pipeline_state.qvel)
 
-    s0 = jax.vmap(env.reset)(jax.random.split(k_reset, copies))
-    qpos, qvel = jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])(s0, acts[:steps])
+    with jax.default_device(_device(physics)):
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, copies))
+        qpos, qvel = jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])(s0, acts[:steps])
     return np.asarray(qpos, np.float64), np.asarray(qvel, np.float64), np.asarray(acts)
 
 
@@ -87,8 +96,9 @@ def one_step_speeds(physics: str, qpos, qvel, action, **options) -> np.ndarray:
     import envs
 
     env = envs.make(TASK, physics=physics, **options)
-    s = env.reset_to_host(qpos, qvel)
-    out = jax.jit(jax.vmap(env.step))(s, jnp.asarray(action, jnp.float32))
+    with jax.default_device(_device(physics)):
+        s = env.reset_to_host(qpos, qvel)
+        out = jax.jit(jax.vmap(env.step))(s, jnp.asarray(action, jnp.float32))
     return np.linalg.norm(np.asarray(out.pipeline_state.qvel, np.float64)[:, :2], axis=1)
 
 

@@ -220,19 +220,28 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
 
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     runs = min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
-    # the default: three GPU workers (FetchReach's arms, PointUMaze's PE off), a part per run
-    # of PointUMaze's PE on arm on the host, a worker per gridworld arm
-    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == 3 + runs + 6
+    # PointUMaze's PE off on the GPU too: three GPU workers (FetchReach's arms, PointUMaze's
+    # PE off), a part per run of PointUMaze's PE on arm on the host, a worker per gridworld arm
+    split = frozenset({"FetchReach-v4", "PointUMaze-v1:pe_off"})
+    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + runs + 6
     # on 8 CPUs PointUMaze's runs on the host take theirs first, the gridworld arms share one
     # worker, and the GPU workers the CPUs left (five of them)
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(8)))
-    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto") == 3 + runs + 1
+    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + runs + 1
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
     # the paper's sweep (ten runs an arm): ten parts of PointUMaze's PE on arm, its three GPU
     # workers sharing five CPUs, one worker left for the six gridworld arms
     full = S.expand(S.load_configs(), ["fig3", "go_phase"])
     assert {a.n_runs for a in full if a.task == "PointUMaze-v1"} == {10}
-    assert S.auto_workers(full, tmp_path, "gpu", mps="auto") == 3 + 10 + 1
+    assert S.auto_workers(full, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + 10 + 1
+    # the default, both PointUMaze arms on the host: a worker per CPU (two GPU workers, six
+    # parts of each PointUMaze arm, two gridworld workers: plan_workers' share-out)
+    assert S.auto_workers(full, tmp_path, "gpu", mps="auto") == 16
+    plan = W.plan_workers([], 16, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
+                          host_arms=[("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")],
+                          parts=10, gpu_arms=fr)  # fmt: skip
+    assert [w.role for w in plan] == ["gpu"] * 2 + ["cpu"] * 14
+    assert sum("--shard" in w.argv for w in plan) == 12
     plan = W.plan_workers([], 14, ["FetchReach-v4", "PointUMaze-v1"], ["G1"], "gpu",
                           cpus=range(16), host_arms=[("PointUMaze-v1", "pe_on")], parts=10,
                           gpu_arms=[("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off"),
@@ -240,7 +249,7 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
     assert [w.cpus for w in plan[:3]] == [list(range(15))] * 3
     assert [w.cpus for w in plan[3:]] == [[c] for c in range(5, 16)]
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(32)))  # room for all six
-    assert S.auto_workers(full, tmp_path, "gpu", mps="auto") == 3 + 10 + 6
+    assert S.auto_workers(full, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + 10 + 6
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
     # FetchReach alone on the GPU, its two workers of two CPUs each: two CPUs fewer
     fr_only = frozenset({"FetchReach-v4"})
@@ -332,8 +341,9 @@ def test_gpu_tasks_words_place_single_arms(tmp_path, monkeypatch, capsys):
 
 
 def test_without_mps_a_split_task_runs_on_the_host_whole(tmp_path, monkeypatch, capsys):
-    """The default placement splits PointUMaze (PE off on the GPU, PE on on the host); without
-    an MPS daemon the sweep keeps one GPU worker and says that PointUMaze runs on the host."""
+    """``--gpu-tasks FetchReach-v4,PointUMaze-v1:pe_off`` splits PointUMaze (PE off on the GPU,
+    PE on on the host); without an MPS daemon the sweep keeps one GPU worker and says that
+    PointUMaze runs on the host."""
     from envs import mujoco_c
 
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
@@ -342,7 +352,8 @@ def test_without_mps_a_split_task_runs_on_the_host_whole(tmp_path, monkeypatch, 
     seen: list = []
     monkeypatch.setattr(W, "run_workers", lambda plan, log: seen.extend(plan) or [0] * len(plan))
     argv = ["--smoke", "--only", "go_phase", "--device", "gpu", "--workers", "8", "--out",
-            str(tmp_path), "--no-figures", "--no-progress"]  # fmt: skip
+            str(tmp_path), "--no-figures", "--no-progress",
+            "--gpu-tasks", "FetchReach-v4,PointUMaze-v1:pe_off"]  # fmt: skip
     args = S.parse_args(argv)
     S._with_workers(args, argv, S._selected_arms(args, S.load_configs()))
     gpu = [w.argv for w in seen if w.role == "gpu"]
@@ -356,7 +367,8 @@ def test_without_mps_a_split_task_runs_on_the_host_whole(tmp_path, monkeypatch, 
 def test_a_resumed_gpu_sweep_places_its_unfinished_arms_as_it_counted_them(
     tmp_path, monkeypatch, capsys
 ):
-    """The second call of a GPU sweep, with every gridworld arm and PointUMaze's host arm
+    """The second call of a GPU sweep with PointUMaze PE off on the GPU (``--gpu-tasks
+    FetchReach-v4,PointUMaze-v1:pe_off``), with every gridworld arm and PointUMaze's host arm
     done: ``--workers auto`` counts a GPU worker per unfinished GPU arm (FetchReach PE on,
     PointUMaze PE off) and the placement agrees, so PointUMaze PE off stays on the GPU where
     its checkpoint was made, beside an MPS daemon, instead of moving to the host's C engine
@@ -381,7 +393,8 @@ def test_a_resumed_gpu_sweep_places_its_unfinished_arms_as_it_counted_them(
     seen: list = []
     monkeypatch.setattr(W, "run_workers", lambda plan, log: seen.extend(plan) or [0] * len(plan))
     argv = ["--smoke", "--only", "fig3,go_phase", "--device", "gpu", "--workers", "auto",
-            "--out", str(tmp_path), "--no-figures", "--no-progress"]  # fmt: skip
+            "--out", str(tmp_path), "--no-figures", "--no-progress",
+            "--gpu-tasks", "FetchReach-v4,PointUMaze-v1:pe_off"]  # fmt: skip
     args = S.parse_args(argv)
     arms = S._selected_arms(args, S.load_configs())
     # the stand-in workers train nothing, so the two arms are left unfinished
@@ -411,14 +424,15 @@ def test_placement_puts_the_tasks_with_warp_on_the_gpu(monkeypatch):
     arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     gpu, host, tabular, parts = S._placement(arms, "gpu")
-    # the default: FetchReach's arms and PointUMaze's PE off arm on the GPU, PE on on the host
-    assert "PointUMaze-v1" not in S.GPU_TASKS and "PointUMaze-v1:pe_off" in S.GPU_TASKS
-    assert gpu == ["FetchReach-v4", "PointUMaze-v1"]
-    assert host == [("PointUMaze-v1", "pe_on")]
-    assert parts == min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
-    gpu, host, _, _ = S._placement(arms, "gpu", frozenset({"FetchReach-v4"}))
+    # the default: FetchReach's arms on the GPU, both PointUMaze arms on the host's C engine
+    assert S.GPU_TASKS == {"FetchReach-v4"}
     assert gpu == ["FetchReach-v4"]
     assert host == [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
+    assert parts == min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
+    split = frozenset({"FetchReach-v4", "PointUMaze-v1:pe_off"})
+    gpu, host, _, _ = S._placement(arms, "gpu", split)
+    assert gpu == ["FetchReach-v4", "PointUMaze-v1"]
+    assert host == [("PointUMaze-v1", "pe_on")]
     assert tabular and all(t.startswith("MiniGrid") for t in tabular)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: False)
     gpu, host, _, _ = S._placement(arms, "gpu")

@@ -316,6 +316,11 @@ bench_cmd() {
     sweep)        echo "-m experiments.sweep --device gpu --out $SWEEP --fuse-arms auto --no-figures --no-progress" ;;
     # the same with PointUMaze on the GPU too (MJX-Warp; one worker per arm through MPS)
     sweep-gpu-pu) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-gpu-pu --gpu-tasks FetchReach-v4,PointUMaze-v1 --no-figures --no-progress" ;;
+    # the same with PointUMaze's PE off arm on the GPU (MJX-Warp) too, PE on on the host's C
+    # engine: the fastest placement measured, its PointUMaze arms on two physics
+    sweep-pu-split) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-pu-split --gpu-tasks FetchReach-v4,PointUMaze-v1:pe_off --fuse-arms auto --no-figures --no-progress" ;;
+    # the point robot's floor contact and one-step velocities on C, MJX and MJX-Warp (GPU)
+    floor-pu) echo "-m tests.test_point_maze_floor" ;;
     # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
     tests-fetch-warp) echo "$s -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
     # PointUMaze's tests on MJX-Warp (the warp-parametrised ones, both tiers: the recorded
@@ -361,7 +366,7 @@ suffix_flags() {
     *-opt1) echo "--xla_backend_optimization_level=1" ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
+NAMES="arm-pu-warp arm-puoff-warp sweep-gpu-pu sweep-pu-split floor-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS (suffix_flags).
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
