@@ -789,7 +789,8 @@ def write_report(
     log: Callable[[str], None] = print,
     **kw,
 ) -> Path | None:
-    """Write ``<results_dir>/REPORT.md`` if missing or older than a results file; its path.
+    """Write ``<results_dir>/REPORT.md`` if missing or older than a results file or the record
+    of the sweep calls (``sweep_calls.jsonl``, whose wall times it sums); its path.
 
     Returns ``None`` (and writes nothing) when there are no results or it is up to date.
     """
@@ -799,7 +800,8 @@ def write_report(
     if not sources:
         log(f"[report] no results under {results_dir}")
         return None
-    newest = max(p.stat().st_mtime for p in sources)
+    calls = results_dir / "sweep_calls.jsonl"
+    newest = max(p.stat().st_mtime for p in [*sources, *([calls] if calls.is_file() else [])])
     if not force and path.exists() and path.stat().st_mtime >= newest:
         log(f"[report] {path}: up to date")
         return None

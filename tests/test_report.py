@@ -491,3 +491,12 @@ def test_report_sums_the_recorded_sweep_calls(synthetic_results):
     (out / "sweep_calls.jsonl").write_text("\n".join(lines) + "\n")
     text = Rep.build_report(out, cfgs, n_resamples=200)
     assert "(workers: 8; on 2× NVIDIA H100 with Xeon, 16 CPUs;" in text
+    # a newer record of the calls makes the written report stale, as a newer results file does
+    import os
+
+    assert Rep.write_report(out, cfgs, n_resamples=200, log=lambda _: None) is not None
+    assert Rep.write_report(out, cfgs, n_resamples=200, log=lambda _: None) is None
+    later = (out / "REPORT.md").stat().st_mtime + 10
+    os.utime(out / "sweep_calls.jsonl", (later, later))
+    assert Rep.write_report(out, cfgs, n_resamples=200, log=lambda _: None) is not None
+    assert "in 2 call(s)" in (out / "REPORT.md").read_text()
