@@ -364,6 +364,34 @@ def test_without_mps_a_split_task_runs_on_the_host_whole(tmp_path, monkeypatch, 
     assert "PointUMaze-v1 on the host's MuJoCo C engine, pe_off too: without an MPS daemon" in out
 
 
+def test_a_task_split_between_gpu_and_host_is_said_to_compare_across_physics(
+    tmp_path, monkeypatch, capsys
+):
+    """With an MPS daemon, ``--gpu-tasks FetchReach-v4,PointUMaze-v1:pe_off`` runs PointUMaze's
+    arms on two backends, and the sweep says so; the default keeps them together (no line)."""
+    import contextlib
+
+    from envs import mujoco_c
+
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    monkeypatch.setattr(W, "mps_daemon", contextlib.contextmanager(lambda log: (yield True)))
+    seen: list = []
+    monkeypatch.setattr(W, "run_workers", lambda plan, log: seen.extend(plan) or [0] * len(plan))
+    argv = ["--smoke", "--only", "go_phase", "--device", "gpu", "--workers", "8", "--out",
+            str(tmp_path), "--no-figures", "--no-progress"]  # fmt: skip
+    split = ["--gpu-tasks", "FetchReach-v4,PointUMaze-v1:pe_off"]
+    for extra, said in [(split, True), ([], False)]:
+        args = S.parse_args(argv + extra)
+        S._with_workers(args, argv + extra, S._selected_arms(args, S.load_configs()))
+        out = capsys.readouterr().out
+        assert ("PointUMaze-v1 pe_on on the host's MuJoCo C engine" in out) == said, out
+        assert ("its arms compare across physics backends" in out) == said, out
+    gpu = [w.argv[w.argv.index("--tasks") + 1] for w in seen if w.role == "gpu"]
+    assert gpu.count("PointUMaze-v1") == 1  # the split run's PE off worker; none by default
+
+
 def test_a_resumed_gpu_sweep_places_its_unfinished_arms_as_it_counted_them(
     tmp_path, monkeypatch, capsys
 ):
