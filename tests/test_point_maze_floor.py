@@ -121,6 +121,34 @@ def floor_rows_fraction(qpos) -> float:
     return hits / len(qpos)
 
 
+def mjx_floor_rows_fraction(qpos) -> float:
+    """:func:`floor_rows_fraction` on the MJX port (its model, ``forward`` of each state in
+    float32): the fraction of states whose sphere-floor contact has a negative distance."""
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    from mujoco import mjx
+
+    import envs
+
+    env = envs.make(TASK, physics="mjx")
+    m = env.mj_model
+    floor, body = m.geom("floor").id, m.geom("pointbody").id
+    d0 = mjx.put_data(m, mujoco.MjData(m))
+
+    def contacts(q):
+        d = mjx.forward(env.mjx_model, d0.replace(qpos=q))
+        c = getattr(d, "_impl", d).contact
+        return c.dist, c.geom
+
+    dist, geom = jax.jit(jax.vmap(contacts))(jnp.asarray(qpos, jnp.float32))
+    dist, geom = np.asarray(dist), np.asarray(geom)
+    pair = ((geom[..., 0] == floor) & (geom[..., 1] == body)) | (
+        (geom[..., 0] == body) & (geom[..., 1] == floor)
+    )
+    return float(np.mean(np.any(pair & (dist < 0), axis=-1)))
+
+
 def warp_floor_rows_fraction(qpos) -> float:
     """:func:`floor_rows_fraction` on MuJoCo-Warp (``forward`` of each state put there in
     float32; its contacts are those below distance 0 too)."""
@@ -206,6 +234,9 @@ def main(argv: list[str]) -> int:
     for physics in backends:
         speeds = one_step_speeds(physics, qpos, qvel, action)
         faster, slower, p = speed_bias(speeds, c)
+        if physics == "mjx":
+            rows = mjx_floor_rows_fraction(qpos)
+            print(f"MJX port: sphere-floor contact below distance 0 in {rows:.1%} of them")
         if physics == "warp":
             rows = warp_floor_rows_fraction(qpos)
             print(f"MuJoCo-Warp: sphere-floor contact rows in {rows:.1%} of them")
