@@ -714,10 +714,15 @@ def _task_section(
     return lines
 
 
+#: One line per sweep call on a results folder (not per worker): ``<out>/sweep_calls.jsonl``,
+#: written by :func:`experiments.sweep.record_call`.
+CALLS_FILE = "sweep_calls.jsonl"
+
+
 def sweep_calls(results_dir: str | os.PathLike) -> list[dict]:
-    """The sweep calls recorded on ``results_dir`` (``sweep_calls.jsonl``, one JSON object a
+    """The sweep calls recorded on ``results_dir`` (:data:`CALLS_FILE`, one JSON object a
     line, written by :func:`experiments.sweep.record_call`); unreadable lines are left out."""
-    path = Path(results_dir) / "sweep_calls.jsonl"
+    path = Path(results_dir) / CALLS_FILE
     calls = []
     if path.is_file():
         for line in path.read_text().splitlines():
@@ -800,8 +805,8 @@ def write_report(
     if not sources:
         log(f"[report] no results under {results_dir}")
         return None
-    calls = results_dir / "sweep_calls.jsonl"
-    newest = max(p.stat().st_mtime for p in [*sources, *([calls] if calls.is_file() else [])])
+    calls = results_dir / CALLS_FILE
+    newest = max(p.stat().st_mtime for p in [*sources, calls] if p.is_file())
     if not force and path.exists() and path.stat().st_mtime >= newest:
         log(f"[report] {path}: up to date")
         return None

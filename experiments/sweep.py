@@ -517,7 +517,7 @@ MPS_CHOICES = ("auto", "on", "off")
 
 
 #: One line per sweep call on a results folder (not per worker): ``<out>/sweep_calls.jsonl``.
-CALLS_FILE = "sweep_calls.jsonl"
+CALLS_FILE = report.CALLS_FILE
 
 
 def record_call(

@@ -102,74 +102,65 @@ def one_step_speeds(physics: str, qpos, qvel, action, **options) -> np.ndarray:
     return np.linalg.norm(np.asarray(out.pipeline_state.qvel, np.float64)[:, :2], axis=1)
 
 
-def floor_rows_fraction(qpos) -> float:
-    """Of the states ``qpos``, the fraction where MuJoCo C's ``mj_forward`` gives the
-    sphere-floor contact constraint rows (a negative distance)."""
+def _contacts(physics: str, qpos) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per state of ``qpos`` (velocities 0), the geom pairs ``(k, 2)`` and distances ``(k,)``
+    of the contacts that ``forward`` finds on ``physics``: ``"c"`` MuJoCo C (float64),
+    ``"mjx"`` the MJX port (its model, float32), ``"warp"`` MuJoCo-Warp (float32)."""
     import mujoco
 
     import envs
 
     m = envs.make(TASK, physics="c").mj_model
-    pair = {m.geom("floor").id, m.geom("pointbody").id}
     d = mujoco.MjData(m)
-    hits = 0
+    if physics == "mjx":
+        import jax
+        import jax.numpy as jnp
+        from mujoco import mjx
+
+        env = envs.make(TASK, physics="mjx")
+        d0 = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
+
+        def contacts(q):
+            dq = mjx.forward(env.mjx_model, d0.replace(qpos=q))
+            c = getattr(dq, "_impl", dq).contact
+            return c.geom, c.dist
+
+        geom, dist = jax.jit(jax.vmap(contacts))(jnp.asarray(qpos, jnp.float32))
+        return list(zip(np.asarray(geom), np.asarray(dist)))
+    if physics == "warp":
+        import warp
+        from mujoco.mjx.third_party import mujoco_warp as mjw
+
+        warp.config.quiet = True
+        mw = mjw.put_model(m)
+    out = []
     for q in qpos:
         d.qpos[:], d.qvel[:] = q, 0.0
-        mujoco.mj_forward(m, d)
-        cons = [d.contact[k] for k in range(d.ncon)]
-        hits += any({c.geom1, c.geom2} == pair and c.dist < 0 for c in cons)
-    return hits / len(qpos)
+        if physics == "warp":
+            dw = mjw.put_data(m, d)
+            mjw.forward(mw, dw)
+            n = int(dw.nacon.numpy()[0])
+            out.append((dw.contact.geom.numpy()[:n], dw.contact.dist.numpy()[:n]))
+        else:
+            mujoco.mj_forward(m, d)
+            cons = [d.contact[k] for k in range(d.ncon)]
+            out.append((np.array([[c.geom1, c.geom2] for c in cons]).reshape(-1, 2),
+                        np.array([c.dist for c in cons])))  # fmt: skip
+    return out
 
 
-def mjx_floor_rows_fraction(qpos) -> float:
-    """:func:`floor_rows_fraction` on the MJX port (its model, ``forward`` of each state in
-    float32): the fraction of states whose sphere-floor contact has a negative distance."""
-    import jax
-    import jax.numpy as jnp
-    import mujoco
-    from mujoco import mjx
-
+def floor_rows_fraction(qpos, physics: str = "c") -> float:
+    """Of the states ``qpos``, the fraction where ``physics`` (:func:`_contacts`) gives the
+    sphere-floor contact constraint rows: a negative distance."""
     import envs
 
-    env = envs.make(TASK, physics="mjx")
-    m = env.mj_model
-    floor, body = m.geom("floor").id, m.geom("pointbody").id
-    d0 = mjx.put_data(m, mujoco.MjData(m))
-
-    def contacts(q):
-        d = mjx.forward(env.mjx_model, d0.replace(qpos=q))
-        c = getattr(d, "_impl", d).contact
-        return c.dist, c.geom
-
-    dist, geom = jax.jit(jax.vmap(contacts))(jnp.asarray(qpos, jnp.float32))
-    dist, geom = np.asarray(dist), np.asarray(geom)
-    pair = ((geom[..., 0] == floor) & (geom[..., 1] == body)) | (
-        (geom[..., 0] == body) & (geom[..., 1] == floor)
-    )
-    return float(np.mean(np.any(pair & (dist < 0), axis=-1)))
-
-
-def warp_floor_rows_fraction(qpos) -> float:
-    """:func:`floor_rows_fraction` on MuJoCo-Warp (``forward`` of each state put there in
-    float32; its contacts are those below distance 0 too)."""
-    import mujoco
-    import warp
-    from mujoco.mjx.third_party import mujoco_warp as mjw
-
-    import envs
-
-    warp.config.quiet = True
     m = envs.make(TASK, physics="c").mj_model
-    pair = {m.geom("floor").id, m.geom("pointbody").id}
-    mw, d, hits = mjw.put_model(m), mujoco.MjData(m), 0
-    for q in qpos:
-        d.qpos[:], d.qvel[:] = q, 0.0
-        dw = mjw.put_data(m, d)
-        mjw.forward(mw, dw)
-        n = int(dw.nacon.numpy()[0])
-        geoms, dist = dw.contact.geom.numpy()[:n], dw.contact.dist.numpy()[:n]
-        hits += any({int(a), int(b)} == pair and x < 0 for (a, b), x in zip(geoms, dist))
-    return hits / len(qpos)
+    pair = np.sort([m.geom("floor").id, m.geom("pointbody").id])
+    hits = [
+        np.any((np.sort(g, axis=1) == pair).all(axis=1) & (x < 0))
+        for g, x in _contacts(physics, qpos)
+    ]
+    return float(np.mean(hits))
 
 
 def speed_bias(speeds, reference) -> tuple[int, int, float]:
@@ -234,12 +225,8 @@ def main(argv: list[str]) -> int:
     for physics in backends:
         speeds = one_step_speeds(physics, qpos, qvel, action)
         faster, slower, p = speed_bias(speeds, c)
-        if physics == "mjx":
-            rows = mjx_floor_rows_fraction(qpos)
-            print(f"MJX port: sphere-floor contact below distance 0 in {rows:.1%} of them")
-        if physics == "warp":
-            rows = warp_floor_rows_fraction(qpos)
-            print(f"MuJoCo-Warp: sphere-floor contact rows in {rows:.1%} of them")
+        rows = floor_rows_fraction(qpos, physics)
+        print(f"{physics}: sphere-floor contact below distance 0 in {rows:.1%} of them")
         print(
             f"{physics}: mean one-step speed {speeds.mean():.4f} against the C engine's "
             f"{c.mean():.4f}; of the states differing by > {SPEED_TOL}, {faster} faster and "
