@@ -6,7 +6,9 @@ Part ``p`` of ``P`` of an arm holds the runs :func:`shard_runs` gives it and is 
 says which parts are on disk (:func:`parts_done`, :func:`hosts_done`), whether an arm is
 finished in either form (:func:`whole_arm_done`, :func:`finished_on_disk`), and whether a part
 about to run would have another physics backend than the arm's parts on disk
-(:func:`physics_clash`; such parts are not merged).
+(:func:`physics_clash`; such parts are not merged), and which cut of an arm into parts has the
+most work on disk (:func:`partition_in_progress`), which a later call resumes rather than cut
+the arm anew.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments import checkpoint as C
 from experiments import results as R
 from experiments.specs import ArmSpec
 
@@ -100,6 +103,43 @@ def finished_on_disk(arm: ArmSpec, out: Path, shard: tuple[int, int] | None = No
     if shard is not None and R.check(arm.path(out, shard_suffix(shard)), h)[0]:
         return True
     return whole_arm_done(arm, out, h) is not None
+
+
+def partition_in_progress(arm: ArmSpec, out: Path) -> tuple[int, list[int]] | None:
+    """``(P, parts left)`` of the cut of ``arm``'s runs into ``P`` seed parts (``P == 1``: the
+    arm whole) with the most work of the arm's current spec on disk under ``out``, or ``None``
+    when no cut has any. Work counts a finished part's runs, and a checkpointed part's runs
+    times the fraction of its evaluations done (:func:`experiments.checkpoint.peek`); the parts
+    left are those without results. ``--workers`` resumes an arm in this cut: a checkpoint is
+    resumed only by a process of its own part, so a call that cut the arm otherwise (fewer arms
+    left, another CPU count) would start those runs from zero."""
+    path = arm.path(out)
+    h = R.spec_hash(arm.spec())
+    finished = parts_done(path, h)
+    counts = set(finished)
+    for q in path.parent.glob(f"{path.stem}.host*of*.npz{C.SUFFIX}"):
+        m = R._HOST_RE.match(q.name[: -len(f".npz{C.SUFFIX}")])
+        if m and m["base"] == path.stem:
+            counts.add(int(m["n"]))
+    if C.path_for(path).exists():
+        counts.add(1)
+    best: tuple[float, int, list[int]] | None = None
+    for n in sorted(counts):
+        if n > arm.n_runs:
+            continue
+        work, left = 0.0, []
+        for k, runs in enumerate(np.array_split(np.arange(arm.n_runs), n)):
+            if k in finished.get(n, []):
+                work += len(runs)
+                continue
+            left.append(k)
+            file = path if n == 1 else arm.path(out, shard_suffix((k, n)))
+            seen = C.peek(C.path_for(file), h)
+            if seen is not None and seen[1] > 0:
+                work += len(runs) * seen[0] / seen[1]
+        if work > 0 and left and (best is None or work > best[0]):
+            best = (work, n, left)
+    return None if best is None else (best[1], best[2])
 
 
 def physics_clash(arm: ArmSpec, out: Path, physics: str | None) -> str | None:

@@ -130,6 +130,7 @@ from experiments.parts import (  # noqa: F401
     finished_on_disk,
     hosts_done,
     parse_shard,
+    partition_in_progress,
     parts_done,
     shard_runs,
     shard_suffix,
@@ -638,7 +639,8 @@ def auto_workers(
     many workers as the CPUs left once each GPU worker could have two (at least one worker):
     they are minutes of work in all, where the GPU workers compile their programs on the CPUs
     they share (:func:`experiments.workers.plan_workers`) at the start of the sweep's critical
-    path.
+    path. A host arm with parts on disk counts one worker per part it has left
+    (:func:`_resumed_cuts`).
     """
     pending = [a for a in arms if not finished_on_disk(a, out, None)]
     cpus = len(W.available_cpus())
@@ -650,12 +652,31 @@ def auto_workers(
         gpu, host_arms, parts, _ = _one_gpu_worker(pending, gpu, host_arms, parts)
     n_gpu = len(pairs) or int(bool(gpu))
     n_tab = sum(a.task in tabular for a in pending)
+    resume = _resumed_cuts(pending, host_arms, out)
+    n_parts = sum(len(left) for _, left in resume.values())
+    n_parts += parts * sum(a not in resume for a in host_arms)
     if n_gpu and host_arms and n_tab:  # fewer gridworld workers before GPU workers go short
-        n_tab = max(1, min(n_tab, cpus - 2 * n_gpu - parts * len(host_arms)))
-    want = n_gpu + parts * len(host_arms) + n_tab
+        n_tab = max(1, min(n_tab, cpus - 2 * n_gpu - n_parts))
+    want = n_gpu + n_parts + n_tab
     spare = n_gpu and not host_arms and want >= 4 and cpus >= 2 * n_gpu + 2
     cap = cpus - n_gpu if spare else cpus
     return max(1, min(cap, want))
+
+
+def _resumed_cuts(
+    arms: Sequence[ArmSpec], host_arms: Sequence[tuple[str, str]], out: Path
+) -> dict[tuple[str, str], tuple[int, list[int]]]:
+    """The cut into seed parts each host arm (``(task, arm)``) resumes, ``(P, parts left)``,
+    where one of its unfinished ``arms`` has work on disk (:func:`partition_in_progress`; of
+    two arms of one task and arm, the first)."""
+    cuts: dict[tuple[str, str], tuple[int, list[int]]] = {}
+    for a in arms:
+        key = (a.task, a.arm)
+        if key in host_arms and key not in cuts:
+            cut = partition_in_progress(a, out)
+            if cut is not None:
+                cuts[key] = cut
+    return cuts
 
 
 def on_gpu(gpu_tasks: Collection[str], task: str, arm: str) -> bool:
@@ -772,6 +793,10 @@ def _with_workers(
         moved: list[tuple[str, str]] = []
         if not pairs:
             gpu, host_arms, parts, moved = _one_gpu_worker(pending, gpu, host_arms, parts)
+        resume = _resumed_cuts(pending, host_arms, args.out) if args.device == "gpu" else {}
+        for (task, arm), (n, left) in resume.items():
+            log_line(f"[workers] {task} {arm}: resumed as cut on disk, {len(left)} of {n} "
+                     f"part(s) left")  # fmt: skip
         plan = W.plan_workers(
             list(argv if argv is not None else sys.argv[1:]),
             args.workers,
@@ -781,6 +806,7 @@ def _with_workers(
             host_arms=host_arms,
             parts=parts,
             gpu_arms=pairs,
+            resume=resume,
         )
         return _run_plan(args, arms, plan, host_arms, gpu, moved)
 

@@ -40,7 +40,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -239,6 +239,7 @@ def plan_workers(
     host_arms: Sequence[tuple[str, str]] = (),
     parts: int = 1,
     gpu_arms: Sequence[tuple[str, str]] = (),
+    resume: Mapping[tuple[str, str], tuple[int, Sequence[int]]] | None = None,
 ) -> list[Worker]:
     """The workers of ``--workers n`` for the parent's ``argv``, given the selected arms' deep
     and gridworld tasks.
@@ -253,8 +254,11 @@ def plan_workers(
     - ``host_arms``, the ``(task, arm)`` deep arms that run faster on the host's MuJoCo C engine
       than on the GPU, are cut into seed parts (``--tasks T --arms A --shard k/p``, ``p <=
       parts``), one host worker per part of an arm, after one host worker is kept for the
-      gridworld tasks; with fewer host workers than such arms, the host workers share their
-      tasks (and the gridworld ones) arm by arm instead;
+      gridworld tasks; an arm of ``resume``, ``{(task, arm): (P, parts left)}``
+      (:func:`experiments.parts.partition_in_progress`), keeps its cut into ``P`` parts
+      and gets a host worker per part left, and the other arms share the host workers left;
+      with fewer host workers than that, the host workers share their tasks (and the
+      gridworld ones) arm by arm instead;
     - the other host workers take the gridworld tasks;
     - a host worker gets ``--device cpu`` and ``JAX_PLATFORMS=cpu``.
 
@@ -291,18 +295,22 @@ def plan_workers(
     if not host_arms and not tabular_tasks:
         host = 0  # deep arms only: one process on the GPU
     on_host = [*base, "--device", "cpu", "--tasks"]
-    per_arm = (host - (1 if tabular_tasks else 0)) // max(len(host_arms), 1)
-    if host_arms and per_arm < 1:  # too few: the host workers share the arms by their locks
+    kept = {a: resume[a] for a in host_arms if a in resume} if resume else {}
+    fresh = [a for a in host_arms if a not in kept]
+    free = host - (1 if tabular_tasks else 0) - sum(len(left) for _, left in kept.values())
+    per_arm = free // max(len(fresh), 1)
+    if host_arms and (free < 0 or (fresh and per_arm < 1)):  # too few: shared by their locks
         shared = ",".join([*host_tasks, *tabular_tasks])
         plan += [([*on_host, shared], "cpu", "cpu") for _ in range(host)]
         host = 0
     elif host_arms:
         p = min(parts, per_arm)
         for task, arm in host_arms:
-            for k in range(p):
-                cut = ["--shard", f"{k}/{p}"] if p > 1 else []
+            n, ks = kept.get((task, arm), (p, range(p)))
+            for k in ks:
+                cut = ["--shard", f"{k}/{n}"] if n > 1 else []
                 plan.append(([*on_host, task, "--arms", arm, *cut], "cpu", "cpu"))
-        host -= p * len(host_arms)
+                host -= 1
     grid_from = len(plan)  # the gridworld workers: plan[grid_from:]
     if tabular_tasks:
         plan += [([*on_host, ",".join(tabular_tasks)], "cpu", "cpu") for _ in range(host)]

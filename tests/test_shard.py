@@ -157,3 +157,46 @@ def test_real_arm_in_two_parts_equals_the_whole_arm(tmp_path):
         np.testing.assert_array_equal(merged[key].arrays[name], value, err_msg=name)
     report = (tmp_path / "parts" / "REPORT.md").read_text()
     assert "LavaGap" in report and (tmp_path / "parts" / "figs" / "fig3.png").exists()
+
+
+def _checkpoint(path, done, total, spec_hash):
+    """A part's checkpoint as far as :func:`experiments.checkpoint.peek` reads it."""
+    from experiments import checkpoint as C
+
+    meta = {"format": C.FORMAT, "done": done, "num_evals": total,
+            "identity": {"spec_hash": spec_hash}}  # fmt: skip
+    path.parent.mkdir(parents=True, exist_ok=True)
+    C.write(C.path_for(path), [("state_0", lambda: np.zeros(3, np.float32))], lambda d: meta)
+
+
+def test_partition_in_progress_resumes_the_cut_with_the_most_work(tmp_path):
+    """The cut a later call resumes: finished parts count their runs, checkpointed ones their
+    runs times the evaluations done; checkpoints of another spec count nothing."""
+    from tests.test_results_physics import _arm, _arrays, _part_meta
+
+    arm = _arm(n_runs=10)
+    h = R.spec_hash(arm.spec())
+    assert S.partition_in_progress(arm, tmp_path) is None
+    six = [S.shard_runs(10, (p, 6)) for p in range(6)]  # runs 2, 2, 2, 2, 1, 1
+    for p in (4, 5):
+        R.write(arm.path(tmp_path, f".host{p}of6"), _arrays(six[p], 0.0),
+                _part_meta(arm, p, 6, six[p]))  # fmt: skip
+    for p in range(4):
+        _checkpoint(arm.path(tmp_path, f".host{p}of6"), 35, 50, h)
+    assert S.partition_in_progress(arm, tmp_path) == (6, [0, 1, 2, 3])  # 2 + 8 * 0.7 runs
+    # the arm whole, checkpointed at 40/50 (8 runs), outweighs the six parts' 7.6 runs
+    _checkpoint(arm.path(tmp_path), 40, 50, h)
+    assert S.partition_in_progress(arm, tmp_path) == (1, [0])
+    arm.path(tmp_path).with_name(arm.path(tmp_path).name + ".ckpt").unlink()
+    # a cut into 8 with six one-run parts finished and two two-run parts half done: 8 runs
+    eight = [S.shard_runs(10, (p, 8)) for p in range(8)]
+    for p in range(2, 8):
+        R.write(arm.path(tmp_path, f".host{p}of8"), _arrays(eight[p], 0.0),
+                _part_meta(arm, p, 8, eight[p]))  # fmt: skip
+    for p in range(2):
+        _checkpoint(arm.path(tmp_path, f".host{p}of8"), 25, 50, h)
+    assert S.partition_in_progress(arm, tmp_path) == (8, [0, 1])
+    # checkpoints of another spec are not the arm's work
+    for p in range(2):
+        _checkpoint(arm.path(tmp_path, f".host{p}of8"), 49, 50, "0" * 16)
+    assert S.partition_in_progress(arm, tmp_path) == (6, [0, 1, 2, 3])

@@ -113,6 +113,29 @@ def test_plan_on_a_gpu_machine_cuts_the_host_deep_arms_into_seed_parts():
     assert all(w.argv[-1] == "FetchReach-v4,PointUMaze-v1,G1" for w in cpu)
 
 
+def test_plan_keeps_the_cut_of_a_host_arm_resumed_from_disk():
+    """An arm with parts on disk (``resume``) gets a worker per part it has left, in its own
+    cut; the other host arms share the host workers left."""
+    argv = ["--device", "gpu", "--workers", "16"]
+    on, off = ("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")
+    plan = W.plan_workers(argv, 16, [], [], "gpu", cpus=range(16), host_arms=[on, off],
+                          parts=10, resume={on: (6, [0, 1, 2, 3])})  # fmt: skip
+    cuts = [(w.argv[w.argv.index("--arms") + 1], w.argv[-1]) for w in plan]
+    # 4 parts left of pe_on's cut into 6; pe_off, fresh, in as many parts as workers are left
+    assert cuts == [("pe_on", f"{k}/6") for k in range(4)] + [
+        ("pe_off", f"{k}/10") for k in range(10)
+    ]
+    # the whole arm in progress (P = 1): one worker, no --shard
+    whole = W.plan_workers(argv, 3, [], ["G1"], "gpu", cpus=range(16), host_arms=[on, off],
+                           parts=10, resume={on: (1, [0]), off: (2, [1])})  # fmt: skip
+    assert [w.argv[-2:] for w in whole] == [["--arms", "pe_on"], ["--shard", "1/2"],
+                                            ["--tasks", "G1"]]  # fmt: skip
+    # fewer workers than parts left: the host workers share the arms by their locks
+    few = W.plan_workers(argv, 3, [], [], "gpu", cpus=range(16), host_arms=[on, off],
+                         parts=10, resume={on: (6, [0, 1, 2, 3])})  # fmt: skip
+    assert [w.argv[-1] for w in few] == ["PointUMaze-v1"] * 3
+
+
 def test_plan_with_mps_gives_each_gpu_arm_a_worker_of_its_own():
     argv = ["--device", "gpu", "--workers", "14", "--mps", "auto", "--fuse-arms", "auto"]
     pu = [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
@@ -432,6 +455,35 @@ def test_a_resumed_gpu_sweep_places_its_unfinished_arms_as_it_counted_them(
               for w in seen}  # fmt: skip
     assert placed == {("FetchReach-v4", "pe_on", "gpu"), ("PointUMaze-v1", "pe_off", "gpu")}
     assert "MuJoCo C engine" not in capsys.readouterr().out
+
+
+def test_a_resumed_gpu_sweep_keeps_the_seed_parts_of_its_checkpoints(
+    tmp_path, monkeypatch, capsys
+):
+    """The second call of the default GPU sweep, with FetchReach and the gridworld arms done
+    and PointUMaze's arms cut into 6 seed parts on disk: the 16 CPUs would cut a fresh arm
+    into 8, but each arm keeps its 6 and gets a worker per part left, whose checkpoint it
+    resumes."""
+    from envs import mujoco_c
+
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    monkeypatch.setattr(W, "mps_control", lambda: None)
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a.task != "PointUMaze-v1")
+    left = {"pe_on": [0, 1, 2, 3], "pe_off": [0, 1, 2, 3, 5]}
+    monkeypatch.setattr(S, "partition_in_progress", lambda a, out: (6, left[a.arm]))
+    seen: list = []
+    monkeypatch.setattr(W, "run_workers", lambda plan, log: seen.extend(plan) or [0] * len(plan))
+    argv = ["--smoke", "--only", "fig3,go_phase", "--device", "gpu", "--workers", "auto",
+            "--out", str(tmp_path), "--no-figures", "--no-progress"]  # fmt: skip
+    args = S.parse_args(argv)
+    arms = S._selected_arms(args, S.load_configs())
+    assert S._run(args, argv, S.load_configs(), arms)[0] == S.EXIT_INCOMPLETE
+    assert args.workers == 9
+    cuts = [(w.argv[w.argv.index("--arms") + 1], w.argv[-1]) for w in seen]
+    assert cuts == [(arm, f"{k}/6") for arm, ks in left.items() for k in ks]
+    out = capsys.readouterr().out
+    assert "PointUMaze-v1 pe_off: resumed as cut on disk, 5 of 6 part(s) left" in out
 
 
 def test_mps_on_without_the_control_program_is_refused(tmp_path, monkeypatch, capsys):
