@@ -457,9 +457,7 @@ def test_a_resumed_gpu_sweep_places_its_unfinished_arms_as_it_counted_them(
     assert "MuJoCo C engine" not in capsys.readouterr().out
 
 
-def test_a_resumed_gpu_sweep_keeps_the_seed_parts_of_its_checkpoints(
-    tmp_path, monkeypatch, capsys
-):
+def test_a_resumed_gpu_sweep_keeps_the_seed_parts_of_its_checkpoints(tmp_path, monkeypatch, capsys):
     """The second call of the default GPU sweep, with FetchReach and the gridworld arms done
     and PointUMaze's arms cut into 6 seed parts on disk: the 16 CPUs would cut a fresh arm
     into 8, but each arm keeps its 6 and gets a worker per part left, whose checkpoint it
