@@ -272,10 +272,22 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="T,...",
         help="with --workers on a GPU machine: the deep tasks (TASK) or single arms of them "
-        "(TASK:ARM) that run on the GPU (on MJX-Warp, where warp-lang is installed); the other "
+        "(TASK:ARM) that run on the GPU (on MJX-Warp, where warp-lang is installed, or on "
+        "--physics's backend); the other "
         "deep arms run on the host's C engine in seed parts (default "
         f"{','.join(sorted(GPU_TASKS))}: those timed faster on the GPU that learn there as "
         "on the C engine; PointUMaze-v1:pe_off adds the arm that would shorten the sweep most)",
+    )
+    p.add_argument(
+        "--physics",
+        default=None,
+        metavar="TASK=BACKEND,...",
+        help="the physics backend of a MuJoCo task's arms in this sweep (c, mjx or warp), in "
+        "place of what physics='auto' picks (the C engine on a CPU; on a GPU MJX-Warp where "
+        "the task has it, else MJX): e.g. --gpu-tasks FetchReach-v4,PointUMaze-v1 --physics "
+        "PointUMaze-v1=c on a GPU machine runs PointUMaze's learning on the GPU and its "
+        "physics on the host's C engine, the reference's. Not part of an arm's spec: its "
+        "results record the physics, and parts of different physics do not merge",
     )
     p.add_argument("--list", action="store_true", help="list arms and budgets, run nothing")
     p.add_argument(
@@ -318,6 +330,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             args.shard = parse_shard(args.shard)
         except ValueError as e:
             p.error(str(e))
+    try:
+        args.physics = parse_physics(args.physics)
+    except ValueError as e:
+        p.error(str(e))
     if args.gpu_tasks is not None:
         from envs import mujoco_c
 
@@ -325,11 +341,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         malformed = sorted(w for w in args.gpu_tasks if w.count(":") > 1 or w.endswith(":"))
         if malformed:
             p.error(f"--gpu-tasks: {', '.join(malformed)}: expected TASK or TASK:ARM")
-        bad = sorted(w for w in args.gpu_tasks if not mujoco_c.has_warp(w.split(":")[0]))
+        bad = sorted(
+            w
+            for w in args.gpu_tasks
+            if not mujoco_c.has_warp(w.split(":")[0])
+            and args.physics.get(w.split(":")[0]) not in GPU_PHYSICS
+        )
         if bad:
             known = ", ".join(sorted(mujoco_c.WARP_TASKS))
             p.error(
-                f"--gpu-tasks: {', '.join(bad)} has no MJX-Warp backend (tasks with one: {known})"
+                f"--gpu-tasks: {', '.join(bad)} has no MJX-Warp backend (tasks with one: {known}); "
+                "--physics TASK=c or TASK=mjx runs another task's learning on the GPU"
             )
     else:
         args.gpu_tasks = GPU_TASKS
@@ -552,14 +574,100 @@ def record_call(
         f.write(json.dumps(line) + "\n")
 
 
+#: ``--physics`` backends that run a task's learning on a GPU without MJX-Warp: the host's C
+#: engine through a host callback, or MJX's JAX implementation.
+GPU_PHYSICS = ("c", "mjx")
+
+
+def parse_physics(text: str | None) -> dict[str, str]:
+    """``--physics``: ``"TASK=BACKEND,..."`` as ``{task: backend}`` (``{}`` for ``None``).
+
+    Raises:
+      ValueError: a word not ``TASK=BACKEND``, a task that is no MuJoCo task, a backend not
+        ``c``, ``mjx`` or ``warp`` (or ``warp`` for a task without MJX-Warp), a task named twice.
+    """
+    from envs import mujoco_c
+    from pe_jax import task_kind
+
+    out: dict[str, str] = {}
+    for word in [] if text is None else [w.strip() for w in text.split(",") if w.strip()]:
+        task, sep, backend = (x.strip() for x in word.partition("="))
+        if not sep or not task or not backend:
+            raise ValueError(f"--physics: {word!r}: expected TASK=BACKEND, e.g. PointUMaze-v1=c")
+        try:
+            deep = task_kind(task) == "deep"
+        except ValueError:
+            deep = False
+        if not deep:
+            raise ValueError(f"--physics: {task!r} is not a MuJoCo task of this project")
+        choices = tuple(c for c in mujoco_c.PHYSICS_CHOICES if c != "auto")
+        if backend not in choices:
+            raise ValueError(f"--physics: {word!r}: BACKEND must be one of {choices}")
+        if backend == "warp" and not mujoco_c.has_warp(task):
+            raise ValueError(f"--physics: {task} has no MJX-Warp backend")
+        if task in out:
+            raise ValueError(f"--physics: {task} is named twice")
+        out[task] = backend
+    if text is not None and not out:
+        raise ValueError(f"--physics {text!r} names nothing (leave the option out for auto)")
+    return out
+
+
+def with_physics(make_config: Callable[..., Any], physics: dict[str, str]) -> Callable[..., Any]:
+    """``make_config`` with ``physics[task]`` as the ``physics`` task option of every config of
+    those tasks (``--physics``); the arm's spec, made from its overrides, is unchanged.
+
+    The made config raises :class:`ValueError` where the arm's overrides fix another physics
+    than the one asked for."""
+    if not physics:
+        return make_config
+
+    def make(task: str, **overrides: Any):
+        if task not in physics:
+            return make_config(task, **overrides)
+        options = dict(overrides.get("task_options") or ())
+        fixed = options.get("physics", "auto")
+        if fixed not in ("auto", physics[task]):
+            raise ValueError(
+                f"--physics {task}={physics[task]}: the arm's config fixes physics={fixed!r}"
+            )
+        options["physics"] = physics[task]
+        return make_config(task, **{**overrides, "task_options": tuple(sorted(options.items()))})
+
+    return make
+
+
+def physics_conflict(arms: Sequence[ArmSpec], physics: dict[str, str]) -> str | None:
+    """Why ``--physics`` cannot apply to ``arms`` (an arm whose config fixes another physics
+    for the task), or ``None``."""
+    for arm in arms:
+        if arm.task not in physics:
+            continue
+        for ov in arm.overrides:
+            fixed = dict(ov.get("task_options") or ()).get("physics", "auto")
+            if fixed not in ("auto", physics[arm.task]):
+                return (f"--physics {arm.task}={physics[arm.task]}: the config of {arm.name} "
+                        f"fixes physics={fixed!r}")  # fmt: skip
+    return None
+
+
 def _run(
     args: argparse.Namespace, argv: Sequence[str] | None, cfgs: dict, arms: list
 ) -> tuple[int, bool, list[str]]:
     """The sweep of ``main`` after the arms are selected, in workers or in this process:
     ``(exit status, whether to draw the figures and report, lines to log after them)``."""
+    clash = physics_conflict(arms, args.physics)
+    if clash is not None:
+        log_line(f"[sweep] error: {clash}; nothing run")
+        return EXIT_USAGE, False, []
     if args.workers == "auto":
         args.workers = auto_workers(
-            arms, args.out, args.device, mps=args.mps, gpu_tasks=args.gpu_tasks
+            arms,
+            args.out,
+            args.device,
+            mps=args.mps,
+            gpu_tasks=args.gpu_tasks,
+            physics=args.physics,
         )
     if args.workers > 1:
         return _with_workers(args, argv, arms)
@@ -583,6 +691,7 @@ def _run(
             tabular_device=args.tabular_device,
             deadline=deadline,
             fuse_arms=args.fuse_arms,
+            make_config=with_physics(default_make_config, args.physics),
         )
     except C.TimeLimit as e:
         log_line(
@@ -622,6 +731,7 @@ def auto_workers(
     *,
     mps: str = "off",
     gpu_tasks: frozenset[str] = GPU_TASKS,
+    physics: dict[str, str] | None = None,
 ) -> int:
     """``--workers auto``: one worker per CPU this process may use, but no more than there are
     unfinished arms to take; 1 means the sweep runs in this process.
@@ -646,7 +756,7 @@ def auto_workers(
     cpus = len(W.available_cpus())
     if device != "gpu":
         return max(1, min(cpus, len(pending)))
-    gpu, host_arms, tabular, parts = _placement(pending, device, gpu_tasks)
+    gpu, host_arms, tabular, parts = _placement(pending, device, gpu_tasks, physics)
     pairs = mps_arms(pending, out, device, mps, _placed(gpu_tasks, gpu))
     if not pairs:
         gpu, host_arms, parts, _ = _one_gpu_worker(pending, gpu, host_arms, parts)
@@ -738,7 +848,10 @@ def mps_arms(
 
 
 def _placement(
-    arms: Sequence[ArmSpec], device: str | None, gpu_tasks: frozenset[str] = GPU_TASKS
+    arms: Sequence[ArmSpec],
+    device: str | None,
+    gpu_tasks: frozenset[str] = GPU_TASKS,
+    physics: dict[str, str] | None = None,
 ) -> tuple[list[str], list[tuple[str, str]], list[str], int]:
     """Where ``--workers`` runs the arms: ``(gpu_tasks, host_arms, tabular_tasks, parts)``.
 
@@ -751,7 +864,10 @@ def _placement(
     PointUMaze env step is bound by launch latency (an H100 took 29.9 s per evaluation
     interval of 10k env steps, 3 ms a batched step) where the C engine takes 1.1-1.4 ms a
     batched step on a 2-core CPU; a FetchReach interval took 10.1 s on MJX-Warp (H200)
-    against 13.5 s on that CPU (``docs/benchmarks.md``). Elsewhere every
+    against 13.5 s on that CPU (``docs/benchmarks.md``). A task of ``physics`` (``--physics``)
+    with ``"c"`` or ``"mjx"`` (:data:`GPU_PHYSICS`) may run there without MJX-Warp: its
+    learning on the GPU, its physics the host's C engine through a host callback or MJX's JAX
+    implementation. Elsewhere every
     deep task is in ``gpu_tasks`` (taken as any task), ``host_arms`` is empty, ``parts`` 1.
     """
     from envs import mujoco_c
@@ -760,7 +876,13 @@ def _placement(
     if device != "gpu":
         return deep, [], tabular, 1
     warp = mujoco_c.warp_installed()
-    eligible = {t for t in deep if warp and mujoco_c.has_warp(t)}
+    physics = physics or {}
+    eligible = {
+        t
+        for t in deep
+        if physics.get(t) in GPU_PHYSICS
+        or (physics.get(t) in (None, "warp") and warp and mujoco_c.has_warp(t))
+    }
     placed = [a.task in eligible and on_gpu(gpu_tasks, a.task, a.arm) for a in arms]
     gpu = list(dict.fromkeys(a.task for a, p in zip(arms, placed) if p))
     host = [a for a, p in zip(arms, placed) if a.task in deep and not p]
@@ -778,7 +900,7 @@ def _with_workers(
     selected arm is finished on disk and 3 when not."""
     # placed as auto_workers counts them: the unfinished arms (the workers skip the others)
     pending = [a for a in arms if not finished_on_disk(a, args.out, None)] or list(arms)
-    gpu, host_arms, tabular, parts = _placement(pending, args.device, args.gpu_tasks)
+    gpu, host_arms, tabular, parts = _placement(pending, args.device, args.gpu_tasks, args.physics)
     if args.mps == "on" and args.device == "gpu" and W.mps_control() is None:
         log_line(f"[sweep] error: --mps on needs NVIDIA's {W.MPS_CONTROL}, not found on PATH")
         return EXIT_USAGE, False, []
@@ -846,6 +968,13 @@ def _run_plan(
             else:
                 why = "no MJX-Warp backend"
             log_line(f"[workers] {task} on the host's MuJoCo C engine ({why})")
+    for task in gpu if args.device == "gpu" else ():
+        backend = args.physics.get(task)
+        if backend in GPU_PHYSICS:
+            what = ("the host's MuJoCo C engine, one host callback a batched env step"
+                    if backend == "c" else "MJX's JAX implementation")  # fmt: skip
+            log_line(f"[workers] {task} learns on the GPU, its physics {what} (--physics "
+                     f"{task}={backend})")  # fmt: skip
     started = time.monotonic()
     previous = _on_sigterm(_terminated)
     try:

@@ -518,6 +518,101 @@ def test_placement_puts_the_tasks_with_warp_on_the_gpu(monkeypatch):
     assert S._placement(arms, None) == (["FetchReach-v4", "PointUMaze-v1"], [], tabular, 1)
 
 
+def test_physics_c_puts_a_task_on_the_gpu_without_warp(monkeypatch, capsys):
+    """``--physics PointUMaze-v1=c`` with the task in ``--gpu-tasks``: its arms learn on the
+    GPU with the host's C engine as their physics, with or without warp-lang; a task left out
+    of ``--gpu-tasks`` stays on the host."""
+    from envs import mujoco_c
+
+    arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
+    both = frozenset({"FetchReach-v4", "PointUMaze-v1"})
+    c = {"PointUMaze-v1": "c"}
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: False)
+    gpu, host, _, _ = S._placement(arms, "gpu", both, c)
+    assert gpu == ["PointUMaze-v1"] and [t for t, _ in host] == ["FetchReach-v4"] * 2
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    gpu, host, _, _ = S._placement(arms, "gpu", both, c)
+    assert gpu == ["FetchReach-v4", "PointUMaze-v1"] and host == []
+    gpu, host, _, _ = S._placement(arms, "gpu", S.GPU_TASKS, c)
+    assert gpu == ["FetchReach-v4"] and [t for t, _ in host] == ["PointUMaze-v1"] * 2
+    # a task without MJX-Warp may be named on the GPU only with such a physics
+    args = S.parse_args(["--gpu-tasks", "Point4Rooms-v1", "--physics", "Point4Rooms-v1=c"])
+    assert args.gpu_tasks == {"Point4Rooms-v1"} and args.physics == {"Point4Rooms-v1": "c"}
+    with pytest.raises(SystemExit):
+        S.parse_args(["--gpu-tasks", "Point4Rooms-v1"])
+    assert "--physics TASK=c or TASK=mjx" in capsys.readouterr().err
+    assert S.parse_args([]).physics == {}
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("PointUMaze-v1", "expected TASK=BACKEND"),
+        ("PointUMaze-v1=", "expected TASK=BACKEND"),
+        ("MiniGrid-FourRooms-v0=c", "is not a MuJoCo task"),
+        ("NoSuchTask-v0=c", "is not a MuJoCo task"),
+        ("PointUMaze-v1=auto", "BACKEND must be one of"),
+        ("PointUMaze-v1=bullet", "BACKEND must be one of"),
+        ("Point4Rooms-v1=warp", "has no MJX-Warp backend"),
+        ("PointUMaze-v1=c,PointUMaze-v1=mjx", "named twice"),
+        (",", "names nothing"),
+    ],
+)
+def test_bad_physics_words_are_command_line_errors(text, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        S.parse_args(["--physics", text])
+    assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_physics_against_an_arm_that_fixes_another_is_refused_before_running(
+    tmp_path, monkeypatch, capsys
+):
+    arms = [a for a in S.expand(S.load_configs(), ["go_phase"], smoke=True)
+            if a.task == "PointUMaze-v1"]  # fmt: skip
+    assert S.physics_conflict(arms, {"PointUMaze-v1": "c"}) is None
+    fixed = arms[0]._replace(overrides=tuple({**ov, "task_options": [["physics", "mjx"]]}
+                                             for ov in arms[0].overrides))  # fmt: skip
+    assert S.physics_conflict([fixed], {"PointUMaze-v1": "mjx"}) is None
+    assert "fixes physics='mjx'" in S.physics_conflict([fixed], {"PointUMaze-v1": "c"})
+    ran: list = []
+    monkeypatch.setattr(S, "run_sweep", lambda *a, **k: ran.append(1) or [])
+    args = S.parse_args(["--smoke", "--out", str(tmp_path), "--physics", "PointUMaze-v1=c"])
+    assert S._run(args, [], S.load_configs(), [fixed])[0] == S.EXIT_USAGE
+    assert ran == [] and "nothing run" in capsys.readouterr().out
+
+
+def test_with_physics_sets_the_task_option_and_keeps_the_spec():
+    """The configs of ``--physics``'s tasks get its backend as their ``physics`` task option
+    (beside their own options); other tasks' configs and every arm's spec are unchanged; a
+    config that fixes another physics is an error."""
+    seen: list = []
+
+    def make(task, **overrides):
+        seen.append((task, overrides))
+        return overrides
+
+    physics = {"PointUMaze-v1": "c"}
+    made = S.with_physics(make, physics)
+    assert made("PointUMaze-v1", total_steps=5) == {
+        "total_steps": 5,
+        "task_options": (("physics", "c"),),
+    }
+    opts = (("physics", "auto"), ("frame_skip", 2))
+    assert made("PointUMaze-v1", task_options=opts)["task_options"] == (
+        ("frame_skip", 2),
+        ("physics", "c"),
+    )
+    assert made("FetchReach-v4", total_steps=5) == {"total_steps": 5}
+    with pytest.raises(ValueError, match="fixes physics='mjx'"):
+        made("PointUMaze-v1", task_options=[["physics", "mjx"]])
+    assert S.with_physics(make, {}) is make
+    arm = next(a for a in S.expand(S.load_configs(), ["go_phase"], smoke=True)
+               if a.task == "PointUMaze-v1")  # fmt: skip
+    cfg = S.with_physics(S.default_make_config, physics)(arm.task, **arm.overrides[0])
+    assert dict(cfg.task_options)["physics"] == "c"
+    assert "physics" not in dict(arm.overrides[0].get("task_options") or ())
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
@@ -747,3 +842,21 @@ def test_a_worker_starts_at_its_niceness_and_pinned_to_its_cpus():
         assert proc.wait(timeout=120) == 0
         reader.join(timeout=5)
     assert any("fig3" in line for line in lines)
+
+
+@pytest.mark.slow
+def test_physics_option_reaches_the_arm_and_its_results(tmp_path):
+    """``--physics PointUMaze-v1=mjx`` on the CPU: the smoke arm trains on MJX's JAX
+    implementation (where auto would pick the C engine) and its results record it, under the
+    same spec hash as the arm without the option."""
+    sel = ["--smoke", "--only", "go_phase", "--tasks", "PointUMaze-v1", "--arms", "pe_on"]
+    got = _sweep(*sel, "--physics", "PointUMaze-v1=mjx", "--out", str(tmp_path / "mjx"),
+                 "--no-figures", timeout=900)  # fmt: skip
+    assert got.returncode == 0, got.stdout + got.stderr
+    arm = next(a for a in S.expand(S.load_configs(), ["go_phase"], smoke=True)
+               if a.task == "PointUMaze-v1" and a.arm == "pe_on")  # fmt: skip
+    res = R.load(arm.path(tmp_path / "mjx"))
+    assert R.recorded_physics(res.meta) == "mjx"
+    assert res.meta["spec_hash"] == R.spec_hash(arm.spec())
+    assert all(dict(map(tuple, c["task_options"]))["physics"] == "mjx"
+               for c in res.meta["configs"])  # fmt: skip
