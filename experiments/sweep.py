@@ -9,7 +9,7 @@ Usage::
                                 [--no-figures] [--total-steps N] [--shard p/P]
                                 [--tabular-device cpu|default] [--time-limit S]
                                 [--fuse-arms off|on|auto] [--workers N] [--mps auto|on|off]
-                                [--gpu-tasks T,...]
+                                [--gpu-tasks T,...] [--physics TASK=BACKEND,...]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -70,7 +70,8 @@ the figures and report once (:mod:`experiments.workers`).
 
 Devices: the deep arms run on the process's default devices (``--device gpu``: the GPU), the
 gridworld arms on one host CPU device (``--tabular-device cpu``, the default; see
-:func:`experiments.arms.arm_mesh`). ``--time-limit S`` bounds one call: on a machine lent for
+:func:`experiments.arms.arm_mesh`); ``--physics TASK=BACKEND`` fixes a MuJoCo task's physics
+backend for the sweep (:func:`with_physics`). ``--time-limit S`` bounds one call: on a machine lent for
 runs of at most a few minutes, one call per run (or, in one shell, ``while python -m
 experiments.sweep --time-limit 500; [ $? -eq 4 ]; do :; done``) carries the sweep through,
 each arm resumed from its checkpoint.
