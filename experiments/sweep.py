@@ -71,8 +71,8 @@ the figures and report once (:mod:`experiments.workers`).
 Devices: the deep arms run on the process's default devices (``--device gpu``: the GPU), the
 gridworld arms on one host CPU device (``--tabular-device cpu``, the default; see
 :func:`experiments.arms.arm_mesh`); ``--physics TASK=BACKEND`` fixes a MuJoCo task's physics
-backend for the sweep (:func:`with_physics`). ``--time-limit S`` bounds one call: on a machine lent for
-runs of at most a few minutes, one call per run (or, in one shell, ``while python -m
+backend for the sweep (:func:`with_physics`). ``--time-limit S`` bounds one call: on a machine
+lent for runs of at most a few minutes, one call per run (or, in one shell, ``while python -m
 experiments.sweep --time-limit 500; [ $? -eq 4 ]; do :; done``) carries the sweep through,
 each arm resumed from its checkpoint.
 
