@@ -216,12 +216,31 @@ def test_mujoco_warp_keeps_as_much_velocity_as_the_c_engine(states):
 
 
 def main(argv: list[str]) -> int:
-    """Print the floor statistics of every installed backend against the C engine."""
+    """Print the floor statistics of every installed backend against the C engine.
+
+    ``--backends mjx,warp`` chooses the backends compared (default: the installed ones);
+    ``--matmul-precision highest`` computes JAX's float32 matrix products in full float32
+    (``jax_default_matmul_precision``; on a GPU the default may take TF32 for them)."""
+    import argparse
+
+    import jax
+
+    ap = argparse.ArgumentParser(prog="python -m tests.test_point_maze_floor")
+    ap.add_argument("--backends", default=None, help="comma-separated: mjx, warp")
+    ap.add_argument("--matmul-precision", default=None, choices=("default", "high", "highest"))
+    args = ap.parse_args(argv)
+    installed = ["mjx", *(["warp"] if mujoco_c.warp_installed() else [])]
+    backends = installed if args.backends is None else args.backends.split(",")
+    unknown = sorted(set(backends) - {"mjx", "warp"})
+    if unknown or ("warp" in backends and "warp" not in installed):
+        ap.error(f"--backends: {args.backends!r}: mjx, or warp where warp-lang is installed")
+    if args.matmul_precision is not None:
+        jax.config.update("jax_default_matmul_precision", args.matmul_precision)
+        print(f"jax_default_matmul_precision={args.matmul_precision}")
     qpos, qvel, action = c_states()
     print(f"{len(qpos)} states of the C engine under random actions")
     print(f"C engine: sphere-floor contact rows in {floor_rows_fraction(qpos):.1%} of them")
     c = one_step_speeds("c", qpos, qvel, action)
-    backends = ["mjx", *(["warp"] if mujoco_c.warp_installed() else [])]
     for physics in backends:
         speeds = one_step_speeds(physics, qpos, qvel, action)
         faster, slower, p = speed_bias(speeds, c)

@@ -327,6 +327,8 @@ bench_cmd() {
     sweep-pu-c) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-pu-c --gpu-tasks FetchReach-v4,PointUMaze-v1 --physics PointUMaze-v1=c --fuse-arms auto --no-figures --no-progress" ;;
     # the point robot's floor contact and one-step velocities on C, MJX and MJX-Warp (GPU)
     floor-pu) echo "-m tests.test_point_maze_floor" ;;
+    # the same for the MJX port alone, its matrix products in full float32 (no TF32)
+    floor-pu-highest) echo "-m tests.test_point_maze_floor --backends mjx --matmul-precision highest" ;;
     # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
     tests-fetch-warp) echo "$s -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
     # PointUMaze's tests on MJX-Warp (the warp-parametrised ones, both tiers: the recorded
@@ -372,7 +374,7 @@ suffix_flags() {
     *-opt1) echo "--xla_backend_optimization_level=1" ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
+NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS (suffix_flags).
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
