@@ -12,12 +12,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from experiments import placement as P
 from experiments import results as R
 from experiments import sweep as S
 from experiments import workers as W
 
 ROOT = Path(__file__).resolve().parents[1]
 TWO_CPUS = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2
+
+
+def _finished(monkeypatch, finished) -> None:
+    """``finished(arm, out, shard)`` as what the sweep and its placement read from disk."""
+    monkeypatch.setattr(S, "finished_on_disk", finished)
+    monkeypatch.setattr(P, "finished_on_disk", finished)
 
 
 def test_split_cpus_shares_them_evenly_and_refuses_too_many_workers():
@@ -234,10 +241,10 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
     fr = [("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off")]
     monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
     gpu = ["FetchReach-v4"]
-    assert S.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == fr
-    assert S.mps_arms(arms, tmp_path, "gpu", "off", gpu) == []
-    assert S.mps_arms(arms, tmp_path, None, "auto", gpu) == []
-    assert S.mps_arms(arms, tmp_path, "gpu", "auto", []) == []  # nothing on the GPU
+    assert P.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == fr
+    assert P.mps_arms(arms, tmp_path, "gpu", "off", gpu) == []
+    assert P.mps_arms(arms, tmp_path, None, "auto", gpu) == []
+    assert P.mps_arms(arms, tmp_path, "gpu", "auto", []) == []  # nothing on the GPU
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
     from envs import mujoco_c
 
@@ -246,20 +253,20 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
     # PointUMaze's PE off on the GPU too: three GPU workers (FetchReach's arms, PointUMaze's
     # PE off), a part per run of PointUMaze's PE on arm on the host, a worker per gridworld arm
     split = frozenset({"FetchReach-v4", "PointUMaze-v1:pe_off"})
-    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + runs + 6
+    assert P.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + runs + 6
     # on 8 CPUs PointUMaze's runs on the host take theirs first, the gridworld arms share one
     # worker, and the GPU workers the CPUs left (five of them)
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(8)))
-    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + runs + 1
+    assert P.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + runs + 1
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
     # the paper's sweep (ten runs an arm): ten parts of PointUMaze's PE on arm, its three GPU
     # workers sharing five CPUs, one worker left for the six gridworld arms
     full = S.expand(S.load_configs(), ["fig3", "go_phase"])
     assert {a.n_runs for a in full if a.task == "PointUMaze-v1"} == {10}
-    assert S.auto_workers(full, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + 10 + 1
+    assert P.auto_workers(full, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + 10 + 1
     # the default, both PointUMaze arms on the host: a worker per CPU (two GPU workers, six
     # parts of each PointUMaze arm, two gridworld workers: plan_workers' share-out)
-    assert S.auto_workers(full, tmp_path, "gpu", mps="auto") == 16
+    assert P.auto_workers(full, tmp_path, "gpu", mps="auto") == 16
     plan = W.plan_workers([], 16, ["FetchReach-v4"], ["G1"], "gpu", cpus=range(16),
                           host_arms=[("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")],
                           parts=10, gpu_arms=fr)  # fmt: skip
@@ -272,11 +279,11 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
     assert [w.cpus for w in plan[:3]] == [list(range(15))] * 3
     assert [w.cpus for w in plan[3:]] == [[c] for c in range(5, 16)]
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(32)))  # room for all six
-    assert S.auto_workers(full, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + 10 + 6
+    assert P.auto_workers(full, tmp_path, "gpu", mps="auto", gpu_tasks=split) == 3 + 10 + 6
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
     # FetchReach alone on the GPU, its two workers of two CPUs each: two CPUs fewer
     fr_only = frozenset({"FetchReach-v4"})
-    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=fr_only) == min(
+    assert P.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=fr_only) == min(
         16, 2 + 2 * runs + 6
     )
     # a fused checkpoint of the pair is resumed by one fused program
@@ -284,21 +291,21 @@ def test_mps_arms_split_the_gpu_arms_only_where_they_can_run_side_by_side(tmp_pa
     ckpt = C.path_for(S.fused_spec(fr_arms).path(tmp_path))
     ckpt.parent.mkdir(parents=True)
     ckpt.write_bytes(b"")
-    assert S.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []
+    assert P.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []
     ckpt.unlink()
     # one GPU arm left: nothing to run beside it
-    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a is fr_arms[0])
-    assert S.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []
-    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: False)
+    _finished(monkeypatch, lambda a, out, shard: a is fr_arms[0])
+    assert P.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []
+    _finished(monkeypatch, lambda a, out, shard: False)
     monkeypatch.setattr(W, "mps_control", lambda: None)
-    assert S.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []  # auto: not installed
-    assert S.mps_arms(arms, tmp_path, "gpu", "on", gpu) == fr  # on: the sweep refuses (below)
+    assert P.mps_arms(arms, tmp_path, "gpu", "auto", gpu) == []  # auto: not installed
+    assert P.mps_arms(arms, tmp_path, "gpu", "on", gpu) == fr  # on: the sweep refuses (below)
 
 
 def test_gpu_tasks_choose_the_deep_tasks_placed_on_the_gpu(tmp_path, monkeypatch, capsys):
     from envs import mujoco_c
 
-    assert S.parse_args([]).gpu_tasks == S.GPU_TASKS
+    assert S.parse_args([]).gpu_tasks == P.GPU_TASKS
     both = S.parse_args(["--gpu-tasks", "FetchReach-v4,PointUMaze-v1"]).gpu_tasks
     assert both == {"FetchReach-v4", "PointUMaze-v1"}
     with pytest.raises(SystemExit) as e:
@@ -307,14 +314,14 @@ def test_gpu_tasks_choose_the_deep_tasks_placed_on_the_gpu(tmp_path, monkeypatch
     assert "Point4Rooms-v1 has no MJX-Warp backend" in capsys.readouterr().err
     arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
-    gpu, host, _, _ = S._placement(arms, "gpu", both)
+    gpu, host, _, _ = P.placement(arms, "gpu", both)
     assert gpu == ["FetchReach-v4", "PointUMaze-v1"] and host == []
     monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
-    pairs = S.mps_arms(arms, tmp_path, "gpu", "auto", gpu)
+    pairs = P.mps_arms(arms, tmp_path, "gpu", "auto", gpu)
     assert [t for t, _ in pairs] == ["FetchReach-v4"] * 2 + ["PointUMaze-v1"] * 2
     # four GPU workers of two CPUs each, one worker per gridworld arm on the other eight
-    assert S.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=both) == 4 + 6
+    assert P.auto_workers(arms, tmp_path, "gpu", mps="auto", gpu_tasks=both) == 4 + 6
     assert "--gpu-tasks" not in W.strip_options(["--gpu-tasks", "A,B", "--smoke"])
 
 
@@ -340,16 +347,16 @@ def test_gpu_tasks_words_place_single_arms(tmp_path, monkeypatch, capsys):
     assert not list(tmp_path.rglob("*.npz"))
     arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
-    gpu, host, tabular, parts = S._placement(arms, "gpu", words)
+    gpu, host, tabular, parts = P.placement(arms, "gpu", words)
     assert gpu == ["FetchReach-v4", "PointUMaze-v1"] and host == [("PointUMaze-v1", "pe_on")]
     # with MPS: a GPU worker per arm placed there
     monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
-    pairs = S.mps_arms(arms, tmp_path, "gpu", "auto", S._placed(words, gpu))
+    pairs = P.mps_arms(arms, tmp_path, "gpu", "auto", P.placed_words(words, gpu))
     assert pairs == [("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off"),
                      ("PointUMaze-v1", "pe_off")]  # fmt: skip
     # without: one GPU worker (a second would take turns with it on the GPU), so the split
     # task goes to the host whole, in seed parts of each of its arms
-    gpu1, host1, parts1, moved = S._one_gpu_worker(arms, gpu, host, parts)
+    gpu1, host1, parts1, moved = P.one_gpu_worker(arms, gpu, host, parts)
     assert gpu1 == ["FetchReach-v4"] and moved == [("PointUMaze-v1", "pe_off")]
     assert host1 == [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")] and parts1 == parts
     plan = W.plan_workers([], 8, gpu1, tabular, "gpu", cpus=range(8), host_arms=host1,
@@ -360,7 +367,7 @@ def test_gpu_tasks_words_place_single_arms(tmp_path, monkeypatch, capsys):
     host_pu = [w.argv for w in plan if w.role == "cpu" and "PointUMaze-v1" in w.argv]
     assert {a[a.index("--arms") + 1] for a in host_pu} == {"pe_on", "pe_off"}
     # nothing split: nothing moved
-    assert S._one_gpu_worker(arms, ["FetchReach-v4"], [], 1) == (["FetchReach-v4"], [], 1, [])
+    assert P.one_gpu_worker(arms, ["FetchReach-v4"], [], 1) == (["FetchReach-v4"], [], 1, [])
 
 
 def test_without_mps_a_split_task_runs_on_the_host_whole(tmp_path, monkeypatch, capsys):
@@ -440,7 +447,7 @@ def test_a_resumed_gpu_sweep_places_its_unfinished_arms_as_it_counted_them(
 
     monkeypatch.setattr(W, "mps_daemon", daemon)
     left = {("FetchReach-v4", "pe_on"), ("PointUMaze-v1", "pe_off")}
-    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: (a.task, a.arm) not in left)
+    _finished(monkeypatch, lambda a, out, shard: (a.task, a.arm) not in left)
     seen: list = []
     monkeypatch.setattr(W, "run_workers", lambda plan, log: seen.extend(plan) or [0] * len(plan))
     argv = ["--smoke", "--only", "fig3,go_phase", "--device", "gpu", "--workers", "auto",
@@ -467,9 +474,9 @@ def test_a_resumed_gpu_sweep_keeps_the_seed_parts_of_its_checkpoints(tmp_path, m
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     monkeypatch.setattr(W, "mps_control", lambda: None)
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
-    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a.task != "PointUMaze-v1")
+    _finished(monkeypatch, lambda a, out, shard: a.task != "PointUMaze-v1")
     left = {"pe_on": [0, 1, 2, 3], "pe_off": [0, 1, 2, 3, 5]}
-    monkeypatch.setattr(S, "partition_in_progress", lambda a, out: (6, left[a.arm]))
+    monkeypatch.setattr(P, "partition_in_progress", lambda a, out: (6, left[a.arm]))
     seen: list = []
     monkeypatch.setattr(W, "run_workers", lambda plan, log: seen.extend(plan) or [0] * len(plan))
     argv = ["--smoke", "--only", "fig3,go_phase", "--device", "gpu", "--workers", "auto",
@@ -501,21 +508,21 @@ def test_placement_puts_the_tasks_with_warp_on_the_gpu(monkeypatch):
 
     arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
-    gpu, host, tabular, parts = S._placement(arms, "gpu")
+    gpu, host, tabular, parts = P.placement(arms, "gpu")
     # the default: FetchReach's arms on the GPU, both PointUMaze arms on the host's C engine
-    assert S.GPU_TASKS == {"FetchReach-v4"}
+    assert P.GPU_TASKS == {"FetchReach-v4"}
     assert gpu == ["FetchReach-v4"]
     assert host == [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
     assert parts == min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
     split = frozenset({"FetchReach-v4", "PointUMaze-v1:pe_off"})
-    gpu, host, _, _ = S._placement(arms, "gpu", split)
+    gpu, host, _, _ = P.placement(arms, "gpu", split)
     assert gpu == ["FetchReach-v4", "PointUMaze-v1"]
     assert host == [("PointUMaze-v1", "pe_on")]
     assert tabular and all(t.startswith("MiniGrid") for t in tabular)
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: False)
-    gpu, host, _, _ = S._placement(arms, "gpu")
+    gpu, host, _, _ = P.placement(arms, "gpu")
     assert gpu == [] and [t for t, _ in host] == ["FetchReach-v4"] * 2 + ["PointUMaze-v1"] * 2
-    assert S._placement(arms, None) == (["FetchReach-v4", "PointUMaze-v1"], [], tabular, 1)
+    assert P.placement(arms, None) == (["FetchReach-v4", "PointUMaze-v1"], [], tabular, 1)
 
 
 def test_physics_c_puts_a_task_on_the_gpu_without_warp(monkeypatch, capsys):
@@ -528,12 +535,12 @@ def test_physics_c_puts_a_task_on_the_gpu_without_warp(monkeypatch, capsys):
     both = frozenset({"FetchReach-v4", "PointUMaze-v1"})
     c = {"PointUMaze-v1": "c"}
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: False)
-    gpu, host, _, _ = S._placement(arms, "gpu", both, c)
+    gpu, host, _, _ = P.placement(arms, "gpu", both, c)
     assert gpu == ["PointUMaze-v1"] and [t for t, _ in host] == ["FetchReach-v4"] * 2
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
-    gpu, host, _, _ = S._placement(arms, "gpu", both, c)
+    gpu, host, _, _ = P.placement(arms, "gpu", both, c)
     assert gpu == ["FetchReach-v4", "PointUMaze-v1"] and host == []
-    gpu, host, _, _ = S._placement(arms, "gpu", S.GPU_TASKS, c)
+    gpu, host, _, _ = P.placement(arms, "gpu", P.GPU_TASKS, c)
     assert gpu == ["FetchReach-v4"] and [t for t, _ in host] == ["PointUMaze-v1"] * 2
     # a task without MJX-Warp may be named on the GPU only with such a physics
     args = S.parse_args(["--gpu-tasks", "Point4Rooms-v1", "--physics", "Point4Rooms-v1=c"])
@@ -569,11 +576,11 @@ def test_physics_against_an_arm_that_fixes_another_is_refused_before_running(
 ):
     arms = [a for a in S.expand(S.load_configs(), ["go_phase"], smoke=True)
             if a.task == "PointUMaze-v1"]  # fmt: skip
-    assert S.physics_conflict(arms, {"PointUMaze-v1": "c"}) is None
+    assert P.physics_conflict(arms, {"PointUMaze-v1": "c"}) is None
     fixed = arms[0]._replace(overrides=tuple({**ov, "task_options": [["physics", "mjx"]]}
                                              for ov in arms[0].overrides))  # fmt: skip
-    assert S.physics_conflict([fixed], {"PointUMaze-v1": "mjx"}) is None
-    assert "fixes physics='mjx'" in S.physics_conflict([fixed], {"PointUMaze-v1": "c"})
+    assert P.physics_conflict([fixed], {"PointUMaze-v1": "mjx"}) is None
+    assert "fixes physics='mjx'" in P.physics_conflict([fixed], {"PointUMaze-v1": "c"})
     ran: list = []
     monkeypatch.setattr(S, "run_sweep", lambda *a, **k: ran.append(1) or [])
     args = S.parse_args(["--smoke", "--out", str(tmp_path), "--physics", "PointUMaze-v1=c"])
@@ -592,7 +599,7 @@ def test_with_physics_sets_the_task_option_and_keeps_the_spec():
         return overrides
 
     physics = {"PointUMaze-v1": "c"}
-    made = S.with_physics(make, physics)
+    made = P.with_physics(make, physics)
     assert made("PointUMaze-v1", total_steps=5) == {
         "total_steps": 5,
         "task_options": (("physics", "c"),),
@@ -605,10 +612,10 @@ def test_with_physics_sets_the_task_option_and_keeps_the_spec():
     assert made("FetchReach-v4", total_steps=5) == {"total_steps": 5}
     with pytest.raises(ValueError, match="fixes physics='mjx'"):
         made("PointUMaze-v1", task_options=[["physics", "mjx"]])
-    assert S.with_physics(make, {}) is make
+    assert P.with_physics(make, {}) is make
     arm = next(a for a in S.expand(S.load_configs(), ["go_phase"], smoke=True)
                if a.task == "PointUMaze-v1")  # fmt: skip
-    cfg = S.with_physics(S.default_make_config, physics)(arm.task, **arm.overrides[0])
+    cfg = P.with_physics(S.default_make_config, physics)(arm.task, **arm.overrides[0])
     assert dict(cfg.task_options)["physics"] == "c"
     assert "physics" not in dict(arm.overrides[0].get("task_options") or ())
 
@@ -730,23 +737,23 @@ def test_workers_auto_counts_cpus_and_unfinished_arms(tmp_path, monkeypatch, cap
     arms = S.expand(S.load_configs(), ["fig3", "go_phase"], smoke=True)
     assert len(arms) == 10  # six gridworld arms, four deep ones
     monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
-    assert S.auto_workers(arms, tmp_path, None) == 10
+    assert P.auto_workers(arms, tmp_path, None) == 10
     from envs import mujoco_c
 
     monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
     runs = min(a.n_runs for a in arms if a.task == "PointUMaze-v1")
     # without MPS: one GPU worker for FetchReach; PointUMaze, split by the default placement,
     # goes to the host whole (one per part of each of its arms); one per gridworld arm
-    assert S.auto_workers(arms, tmp_path, "gpu") == 1 + 2 * runs + 6
+    assert P.auto_workers(arms, tmp_path, "gpu") == 1 + 2 * runs + 6
     fr = frozenset({"FetchReach-v4"})
-    assert S.auto_workers(arms, tmp_path, "gpu", gpu_tasks=fr) == 1 + 2 * runs + 6
-    assert S.auto_workers([a for a in arms if a.task == "FetchReach-v4"], tmp_path, "gpu") == 1
+    assert P.auto_workers(arms, tmp_path, "gpu", gpu_tasks=fr) == 1 + 2 * runs + 6
+    assert P.auto_workers([a for a in arms if a.task == "FetchReach-v4"], tmp_path, "gpu") == 1
     monkeypatch.setattr(W, "available_cpus", lambda: [0, 1])
-    assert S.auto_workers(arms, tmp_path, None) == 2
-    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a.task != arms[0].task)
-    assert S.auto_workers(arms, tmp_path, None) == 2  # FourRooms' two arms left
-    monkeypatch.setattr(S, "finished_on_disk", lambda a, out, shard: a is not arms[0])
-    assert S.auto_workers(arms, tmp_path, None) == 1  # one arm left: this process runs it
+    assert P.auto_workers(arms, tmp_path, None) == 2
+    _finished(monkeypatch, lambda a, out, shard: a.task != arms[0].task)
+    assert P.auto_workers(arms, tmp_path, None) == 2  # FourRooms' two arms left
+    _finished(monkeypatch, lambda a, out, shard: a is not arms[0])
+    assert P.auto_workers(arms, tmp_path, None) == 1  # one arm left: this process runs it
 
 
 @pytest.mark.skipif(not TWO_CPUS, reason="needs two CPUs")
