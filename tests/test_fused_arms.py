@@ -15,7 +15,7 @@ from experiments import results as R
 from experiments import runner
 from experiments import sweep as S
 from tests.test_checkpoint import _assert_same, _walk_cfgs
-from tests.test_time_limit import walk_sweep
+from tests.test_time_limit import arms_start_in_time, walk_sweep
 
 _sweep = walk_sweep
 
@@ -106,12 +106,13 @@ def test_cli_fuse_arms():
         S.parse_args(["--fuse-arms", "yes"])
 
 
-def test_an_arm_with_its_own_checkpoint_resumes_alone(tmp_path):
+def test_an_arm_with_its_own_checkpoint_resumes_alone(tmp_path, monkeypatch):
     """An arm interrupted in a separate run keeps its progress: the group is not fused."""
     arms = S.expand(_walk_cfgs(tmp_path))
     ref, out = tmp_path / "ref", tmp_path / "r"
     _sweep(arms, ref, [], checkpoint_every_s=None)
-    with pytest.raises(C.TimeLimit):
+    with monkeypatch.context() as m, pytest.raises(C.TimeLimit):
+        arms_start_in_time(m)
         _sweep(arms[:1], out, [], checkpoint_every_s=3600.0, deadline=time.monotonic() + 1e-3)
     own = C.path_for(arms[0].path(out))
     done = C.peek(own)[0]

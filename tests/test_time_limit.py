@@ -22,6 +22,20 @@ from tests import toy_trainer as toy
 from tests.test_checkpoint import Walk, _assert_same, _walk_cfgs, walk_config
 
 
+def arms_start_in_time(monkeypatch) -> None:
+    """The sweep's check before each arm (``experiments.arms``' clock) runs 1000 s behind, so a
+    deadline just ahead is reached during the arm however long the process took to get there
+    (under load, more than a millisecond), and the runner's clock stops it after a chunk."""
+    import types
+
+    clock = types.SimpleNamespace(
+        monotonic=lambda: time.monotonic() - 1000.0,
+        perf_counter=time.perf_counter,
+        process_time=time.process_time,
+    )
+    monkeypatch.setattr(A, "time", clock)
+
+
 def test_runner_stops_at_its_deadline_saved_and_resumes_bitwise(tmp_path):
     configs = toy.make_configs(3, num_evals=6, steps_per_eval=7)
     keys = jax.random.split(jax.random.key(5), 3)
@@ -90,7 +104,7 @@ def _run_sweep(arms, out, logs, **kw):
     return walk_sweep(arms, out, logs, checkpoint_every_s=3600.0, **kw)
 
 
-def test_sweep_stops_at_the_limit_and_the_next_call_finishes_bitwise(tmp_path):
+def test_sweep_stops_at_the_limit_and_the_next_call_finishes_bitwise(tmp_path, monkeypatch):
     arms = S.expand(_walk_cfgs(tmp_path))  # two arms of 10 evaluations
     ref_out, out = tmp_path / "ref", tmp_path / "res"
     _run_sweep(arms, ref_out, [])
@@ -100,7 +114,8 @@ def test_sweep_stops_at_the_limit_and_the_next_call_finishes_bitwise(tmp_path):
         _run_sweep(arms, out, logs, deadline=time.monotonic() - 1.0)
     assert not any(out.rglob("*.npz*"))
     # a deadline reached during the first arm: it stops after a chunk, checkpointed
-    with pytest.raises(C.TimeLimit):
+    with monkeypatch.context() as m, pytest.raises(C.TimeLimit):
+        arms_start_in_time(m)
         _run_sweep(arms, out, logs, deadline=time.monotonic() + 1e-3)
     ckpt = C.path_for(arms[0].path(out))
     done, total = C.peek(ckpt)
