@@ -76,25 +76,33 @@ def parse_physics(text: str | None) -> dict[str, str]:
     return out
 
 
+def _fixed_physics(task: str, overrides: dict[str, Any], physics: dict[str, str]) -> str | None:
+    """The physics that ``overrides`` (one run's config overrides) fix for ``task`` where it
+    is not the one ``physics`` (``--physics``) asks for, else ``None``."""
+    if task not in physics:
+        return None
+    fixed = dict(overrides.get("task_options") or ()).get("physics", "auto")
+    return None if fixed in ("auto", physics[task]) else fixed
+
+
 def with_physics(make_config: Callable[..., Any], physics: dict[str, str]) -> Callable[..., Any]:
     """``make_config`` with ``physics[task]`` as the ``physics`` task option of every config of
     those tasks (``--physics``); the arm's spec, made from its overrides, is unchanged.
 
     The made config raises :class:`ValueError` where the arm's overrides fix another physics
-    than the one asked for."""
+    than the one asked for (:func:`physics_conflict` says so before a sweep runs)."""
     if not physics:
         return make_config
 
     def make(task: str, **overrides: Any):
         if task not in physics:
             return make_config(task, **overrides)
-        options = dict(overrides.get("task_options") or ())
-        fixed = options.get("physics", "auto")
-        if fixed not in ("auto", physics[task]):
+        fixed = _fixed_physics(task, overrides, physics)
+        if fixed is not None:
             raise ValueError(
                 f"--physics {task}={physics[task]}: the arm's config fixes physics={fixed!r}"
             )
-        options["physics"] = physics[task]
+        options = {**dict(overrides.get("task_options") or ()), "physics": physics[task]}
         return make_config(task, **{**overrides, "task_options": tuple(sorted(options.items()))})
 
     return make
@@ -104,11 +112,9 @@ def physics_conflict(arms: Sequence[ArmSpec], physics: dict[str, str]) -> str | 
     """Why ``--physics`` cannot apply to ``arms`` (an arm whose config fixes another physics
     for the task), or ``None``."""
     for arm in arms:
-        if arm.task not in physics:
-            continue
         for ov in arm.overrides:
-            fixed = dict(ov.get("task_options") or ()).get("physics", "auto")
-            if fixed not in ("auto", physics[arm.task]):
+            fixed = _fixed_physics(arm.task, ov, physics)
+            if fixed is not None:
                 return (f"--physics {arm.task}={physics[arm.task]}: the config of {arm.name} "
                         f"fixes physics={fixed!r}")  # fmt: skip
     return None
