@@ -72,6 +72,9 @@ def _episodes(go_phase, post_explore, task="ToyReach-v0", seed=0):
     return cfg, st, jax.tree.map(np.asarray, eps), np.asarray(pi)
 
 
+# post_explore is a config leaf: its two values share one compiled program per task and
+# go phase, compiled once on the one xdist worker of the group.
+@pytest.mark.xdist_group("go_phase_episode_lengths")
 @pytest.mark.parametrize("task", ["ToyReach-v0", TERM])
 @pytest.mark.parametrize("go_phase", ["until_reached", "full_episode"])
 @pytest.mark.parametrize("post_explore", [1.0, 0.0])

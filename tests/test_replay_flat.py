@@ -116,6 +116,9 @@ def test_config_sizes_the_ring_in_transitions():
         toy_config(replay="transitions", buffer_slack=4.0)
 
 
+# post_explore is a leaf of the config: both values run the same two compiled programs, so
+# they share one xdist worker and compile once (``--dist loadgroup`` in the Makefile).
+@pytest.mark.xdist_group("replay_flat_bitwise")
 @pytest.mark.parametrize("pe", [1.0, 0.0])
 def test_training_is_bitwise_the_slot_layout_until_it_overwrites(pe):
     # both layouts big enough never to overwrite in 400 steps: the same run, bit for bit
