@@ -309,6 +309,7 @@ bench_cmd() {
     # the same arm with its learning on the GPU and its physics on the host's C engine (one
     # jax.pure_callback a batched env step): the reference's dynamics on the GPU machine
     arm-puoff-c) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 3 --physics c" ;;
+    breakdown-puoff-c3) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --seeds 3 --chunks 2 --physics c --breakdown" ;;
     breakdown-puoff-c) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics c --breakdown" ;;
     # both arms of a task in one program (--fuse-arms)
     arm-fr-fused) echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
@@ -375,7 +376,7 @@ suffix_flags() {
     *-opt1) echo "--xla_backend_optimization_level=1" ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c breakdown-puoff-c sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
+NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c breakdown-puoff-c breakdown-puoff-c3 sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS (suffix_flags).
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
