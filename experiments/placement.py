@@ -128,9 +128,15 @@ def auto_workers(
     mps: str = "off",
     gpu_tasks: frozenset[str] = GPU_TASKS,
     physics: dict[str, str] | None = None,
+    host_parts: str = "cores",
 ) -> int:
     """``--workers auto``: one worker per CPU this process may use, but no more than there are
     unfinished arms to take; 1 means the sweep runs in this process.
+
+    ``host_parts="seeds"`` (``--host-parts seeds``, with ``device == "gpu"``): each deep arm
+    on the host counts one worker per seed run (per part left when resumed), and the
+    gridworld arms a worker each up to the CPUs the GPU workers leave, however many CPUs
+    there are: these workers share every CPU (:func:`experiments.workers.plan_workers`).
 
     With ``device == "gpu"`` (:func:`placement`): one worker for the GPU's deep arms (one per
     such arm with an MPS daemon, :func:`mps_arms`; without, :func:`one_gpu_worker`), one per
@@ -161,6 +167,8 @@ def auto_workers(
     resume = resumed_cuts(pending, host_arms, out)
     n_parts = sum(len(left) for _, left in resume.values())
     n_parts += parts * sum(a not in resume for a in host_arms)
+    if host_parts == "seeds" and host_arms:  # every worker on every CPU: no cap
+        return n_gpu + n_parts + (max(1, min(n_tab, cpus - n_gpu)) if n_tab else 0)
     if n_gpu and host_arms and n_tab:  # fewer gridworld workers before GPU workers go short
         n_tab = max(1, min(n_tab, cpus - 2 * n_gpu - n_parts))
     want = n_gpu + n_parts + n_tab

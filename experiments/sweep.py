@@ -9,7 +9,8 @@ Usage::
                                 [--no-figures] [--total-steps N] [--shard p/P]
                                 [--tabular-device cpu|default] [--time-limit S]
                                 [--fuse-arms off|on|auto] [--workers N] [--mps auto|on|off]
-                                [--gpu-tasks T,...] [--physics TASK=BACKEND,...]
+                                [--gpu-tasks T,...] [--host-parts cores|seeds]
+                                [--physics TASK=BACKEND,...]
 
 Each figure is one data file in ``experiments/configs/`` (``fig3.json`` ...). A config names its
 **arms** (e.g. PE on / off, each a dict of config overrides, any field of ``pe_jax.config``,
@@ -67,7 +68,8 @@ SIGTERM).
 
 ``--workers N`` shares the arms among N sweep processes pinned to shares of the CPUs, then draws
 the figures and report once (:mod:`experiments.workers`; on a GPU machine the arms are placed
-by :mod:`experiments.placement`).
+by :mod:`experiments.placement`, and ``--host-parts seeds`` cuts the deep arms the host runs
+into one part per seed run, every worker sharing every CPU).
 
 Devices: the deep arms run on the process's default devices (``--device gpu``: the GPU), the
 gridworld arms on one host CPU device (``--tabular-device cpu``, the default; see
@@ -296,6 +298,16 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         "on the C engine; PointUMaze-v1:pe_off adds the arm that would shorten the sweep most)",
     )
     p.add_argument(
+        "--host-parts",
+        choices=HOST_PARTS_CHOICES,
+        default="cores",
+        help="with --workers on a GPU machine: how the deep arms that run on the host's C "
+        "engine are cut. cores (default): into as many seed parts as there are CPUs for them, "
+        "each part pinned to a CPU of its own; seeds: one part per seed run, more workers than "
+        "CPUs, every worker on every CPU and the parts at a lower priority, so that the "
+        "system's scheduler keeps every core busy until the last part ends",
+    )
+    p.add_argument(
         "--physics",
         default=None,
         metavar="TASK=BACKEND,...",
@@ -375,8 +387,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.workers == "auto" and (args.force or args.shard or args.cpu_devices is not None):
         args.workers = 1  # auto: one process where workers cannot be used
     if args.workers not in (1, "auto"):
-        try:
-            W.split_cpus(W.available_cpus(), args.workers)
+        try:  # with --host-parts seeds the workers may outnumber the CPUs they share
+            n = min(args.workers, 1) if args.host_parts == "seeds" else args.workers
+            W.split_cpus(W.available_cpus(), n)
         except ValueError as e:
             p.error(str(e))
         for opt, given in (("--shard", args.shard), ("--cpu-devices", args.cpu_devices)):
@@ -492,6 +505,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = parse_args(argv)
     _auto_device(args)
+    cpus = len(W.available_cpus())
+    if args.device != "gpu" and args.workers not in (1, "auto") and args.workers > cpus:
+        log_line(  # --host-parts seeds lets workers share the CPUs only on a GPU machine
+            f"[sweep] error: --workers {args.workers} needs at least {args.workers} CPUs without "
+            f"--device gpu (--host-parts seeds shares them on a GPU machine); this process may "
+            f"use {cpus}"
+        )
+        return EXIT_USAGE
     if args.device is not None:
         # on a GPU the CPU backend stays beside CUDA (default devices: CUDA's) for the
         # gridworld arms (--tabular-device cpu)
@@ -542,6 +563,8 @@ def _auto_device(args: argparse.Namespace) -> None:
 
 #: ``--mps``: NVIDIA's Multi-Process Service for the GPU's deep arms (:func:`mps_arms`).
 MPS_CHOICES = ("auto", "on", "off")
+#: ``--host-parts``: how the deep arms on a GPU machine's host are cut (:func:`W.plan_workers`).
+HOST_PARTS_CHOICES = ("cores", "seeds")
 
 
 #: One line per sweep call on a results folder (not per worker): ``<out>/sweep_calls.jsonl``.
@@ -596,6 +619,7 @@ def _run(
             mps=args.mps,
             gpu_tasks=args.gpu_tasks,
             physics=args.physics,
+            host_parts=args.host_parts,
         )
     if args.workers > 1:
         return _with_workers(args, argv, arms)
@@ -690,6 +714,7 @@ def _with_workers(
             parts=parts,
             gpu_arms=pairs,
             resume=resume,
+            share_cpus=args.host_parts == "seeds",
         )
         return _run_plan(args, arms, plan, host_arms, gpu, moved)
 

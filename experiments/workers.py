@@ -52,6 +52,7 @@ _PARENT_ONLY = {
     "--no-figures": False,
     "--mps": True,
     "--gpu-tasks": True,
+    "--host-parts": True,
 }
 
 
@@ -240,6 +241,7 @@ def plan_workers(
     parts: int = 1,
     gpu_arms: Sequence[tuple[str, str]] = (),
     resume: Mapping[tuple[str, str], tuple[int, Sequence[int]]] | None = None,
+    share_cpus: bool = False,
 ) -> list[Worker]:
     """The workers of ``--workers n`` for the parent's ``argv``, given the selected arms' deep
     and gridworld tasks.
@@ -274,8 +276,15 @@ def plan_workers(
     to compile, against 33 s for one alone on the machine; on every CPU beside niced host
     workers, 49 s (an H200 on a host of the same kind; docs/benchmarks.md).
 
+    With ``share_cpus`` (``--host-parts seeds``) and ``device == "gpu"`` every worker may use
+    every CPU and there may be more workers than CPUs: the deep arms' seed parts, at niceness
+    :data:`HOST_NICENESS`, take what the GPU and gridworld workers leave, as the system's
+    scheduler shares it out, so that one-run parts keep every core busy until the last ends
+    (pinned one to a CPU, 20 runs on 13 CPUs make parts of two runs, whose CPUs run on after
+    the one-run parts' have gone idle).
+
     Raises:
-      ValueError: more workers than CPUs.
+      ValueError: more workers than CPUs (without ``share_cpus``).
     """
     cpus = available_cpus() if cpus is None else list(cpus)
     base = strip_options(argv) + ["--no-figures"]
@@ -314,9 +323,13 @@ def plan_workers(
     grid_from = len(plan)  # the gridworld workers: plan[grid_from:]
     if tabular_tasks:
         plan += [([*on_host, ",".join(tabular_tasks)], "cpu", "cpu") for _ in range(host)]
-    groups = split_cpus(cpus, len(plan))
-    grid = {c for g in groups[grid_from:] for c in g}  # never a GPU worker's own share
-    gpu_cpus = [c for c in sorted(cpus) if c not in grid]
+    if share_cpus:
+        groups = [sorted(cpus)] * len(plan)
+        gpu_cpus = sorted(cpus)
+    else:
+        groups = split_cpus(cpus, len(plan))
+        grid = {c for g in groups[grid_from:] for c in g}  # never a GPU worker's own share
+        gpu_cpus = [c for c in sorted(cpus) if c not in grid]
     gpu = any(role == "gpu" for _, _, role in plan)
     out = []
     for i, ((a, platforms, role), g) in enumerate(zip(plan, groups)):

@@ -867,3 +867,91 @@ def test_physics_option_reaches_the_arm_and_its_results(tmp_path):
     assert res.meta["spec_hash"] == R.spec_hash(arm.spec())
     assert all(dict(map(tuple, c["task_options"]))["physics"] == "mjx"
                for c in res.meta["configs"])  # fmt: skip
+
+
+def test_plan_with_shared_cpus_gives_each_host_run_a_part_on_every_cpu():
+    """``--host-parts seeds``: one part per seed run of each host arm, more workers than CPUs,
+    every worker on every CPU, the parts yielding to the GPU and gridworld workers."""
+    pu = [("PointUMaze-v1", "pe_on"), ("PointUMaze-v1", "pe_off")]
+    fr = [("FetchReach-v4", "pe_on"), ("FetchReach-v4", "pe_off")]
+    kw = dict(cpus=range(16), host_arms=pu, parts=10, gpu_arms=fr)
+    plan = W.plan_workers([], 28, ["FetchReach-v4"], ["G1"], "gpu", share_cpus=True, **kw)
+    assert [w.role for w in plan] == ["gpu"] * 2 + ["cpu"] * 26
+    assert all(w.cpus == list(range(16)) for w in plan)
+    shards = [w.argv[w.argv.index("--shard") + 1] for w in plan if "--shard" in w.argv]
+    assert shards == [f"{k}/10" for k in range(10)] * 2
+    assert [w.niceness for w in plan] == [0, 0] + [W.HOST_NICENESS] * 20 + [0] * 6
+    assert all(w.argv[-2:] == ["--tasks", "G1"] for w in plan[22:])
+    with pytest.raises(ValueError, match="--workers 28 needs at least 28 CPUs"):
+        W.plan_workers([], 28, ["FetchReach-v4"], ["G1"], "gpu", **kw)
+    # a resumed arm keeps its cut on disk beside the fresh arm's one part per run
+    resumed = W.plan_workers([], 2 + 2 + 10 + 1, ["FetchReach-v4"], ["G1"], "gpu",
+                             share_cpus=True, resume={pu[0]: (6, [1, 4])}, **kw)  # fmt: skip
+    shards = [w.argv[w.argv.index("--shard") + 1] for w in resumed if "--shard" in w.argv]
+    assert shards == ["1/6", "4/6"] + [f"{k}/10" for k in range(10)]
+    assert all(w.cpus == list(range(16)) for w in resumed)
+
+
+def test_auto_workers_with_host_parts_seeds_counts_a_worker_per_host_run(tmp_path, monkeypatch):
+    monkeypatch.setattr(W, "mps_control", lambda: "/usr/bin/" + W.MPS_CONTROL)
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(16)))
+    from envs import mujoco_c
+
+    monkeypatch.setattr(mujoco_c, "warp_installed", lambda: True)
+    full = S.expand(S.load_configs(), ["fig3", "go_phase"])
+    # FetchReach's two arms on the GPU, PointUMaze's 2 x 10 runs a part each, a worker per
+    # gridworld arm: more workers than the 16 CPUs
+    assert P.auto_workers(full, tmp_path, "gpu", mps="auto", host_parts="seeds") == 2 + 20 + 6
+    assert P.auto_workers(full, tmp_path, "gpu", mps="auto") == 16  # cores: one per CPU
+    monkeypatch.setattr(W, "available_cpus", lambda: list(range(4)))
+    # the gridworld workers are fewer than the CPUs the GPU workers leave
+    assert P.auto_workers(full, tmp_path, "gpu", mps="auto", host_parts="seeds") == 2 + 20 + 2
+    # only FetchReach left: nothing on the host, the GPU workers alone
+    fr = [a for a in full if a.task == "FetchReach-v4"]
+    assert P.auto_workers(fr, tmp_path, "gpu", mps="auto", host_parts="seeds") == 2
+    # not on a GPU machine: a worker per CPU, as with cores
+    assert P.auto_workers(full, tmp_path, None, host_parts="seeds") == 4
+
+
+def test_host_parts_on_the_command_line(tmp_path, capsys, no_run):
+    assert S.parse_args([]).host_parts == "cores"
+    args = S.parse_args(["--workers", "64", "--host-parts", "seeds", "--device", "gpu"])
+    assert (args.workers, args.host_parts) == (64, "seeds")  # more workers than CPUs: allowed
+    assert W.strip_options(["--host-parts", "seeds", "--smoke"]) == ["--smoke"]
+    with pytest.raises(SystemExit) as e:
+        S.parse_args(["--host-parts", "runs"])
+    assert e.value.code == 2 and "invalid choice: 'runs'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        S.parse_args(["--workers", "64", "--device", "cpu"])  # cores: at most one per CPU
+    assert e.value.code == 2 and "--workers 64 needs at least 64 CPUs" in capsys.readouterr().err
+    # seeds shares the CPUs only on a GPU machine: elsewhere the same refusal, nothing run
+    argv = ["--workers", "64", "--host-parts", "seeds", "--device", "cpu", "--only", "fig3",
+            "--out", str(tmp_path / "r"), "--no-figures"]  # fmt: skip
+    assert S.main(argv) == 2
+    assert "--workers 64 needs at least 64 CPUs without --device gpu" in capsys.readouterr().out
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.slow
+def test_gpu_sweep_with_host_parts_seeds_runs_more_workers_than_cpus(tmp_path):
+    """``--host-parts seeds`` with no MJX-Warp (no GPU, no warp-lang): PointUMaze's two arms
+    of two runs as four one-run parts, four workers on every CPU of a machine that may have
+    two, and the parts merge into the arms."""
+    import importlib.util
+
+    if importlib.util.find_spec("warp") is not None:
+        pytest.skip("warp-lang is installed: FetchReach would be placed on the GPU")
+    cpus = W.available_cpus()
+    sel = ["--smoke", "--only", "go_phase", "--tasks", "PointUMaze-v1"]
+    got = _sweep(*sel, "--device", "gpu", "--workers", "auto", "--host-parts", "seeds",
+                 "--out", str(tmp_path / "w"), "--no-figures")  # fmt: skip
+    log = got.stdout + got.stderr
+    assert got.returncode == 0, log
+    assert "4 workers ended" in log, log
+    every = f"CPUs {cpus[0]}-{cpus[-1]}" if len(cpus) > 1 else f"CPU {cpus[0]}"
+    assert log.count(f"(cpu, {every})") == 4, log
+    for arm in ("pe_on", "pe_off"):
+        for k in range(2):
+            assert log.count(f"[done] go_phase/PointUMaze-v1__{arm} part {k}/2:") == 1, log
+        merged = R.load_dir(tmp_path / "w")[("go_phase", "PointUMaze-v1", arm)]
+        assert merged.arrays["success"].shape[0] == 2

@@ -319,6 +319,7 @@ bench_cmd() {
     # the paper's sweep on the GPU machine, resumable across calls (its out folder stays while
     # the machine does; pass --time-limit S to bound a call, exit 4 = stopped in time)
     sweep)        echo "-m experiments.sweep --device gpu --out $SWEEP --fuse-arms auto --no-figures --no-progress" ;;
+    sweep-seeds)  echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-seeds --host-parts seeds --fuse-arms auto --no-figures --no-progress" ;;
     # the same with PointUMaze on the GPU too (MJX-Warp; one worker per arm through MPS)
     sweep-gpu-pu) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-gpu-pu --gpu-tasks FetchReach-v4,PointUMaze-v1 --no-figures --no-progress" ;;
     # the same with PointUMaze's PE off arm on the GPU (MJX-Warp) too, PE on on the host's C
@@ -376,7 +377,7 @@ suffix_flags() {
     *-opt1) echo "--xla_backend_optimization_level=1" ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c breakdown-puoff-c breakdown-puoff-c3 sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
+NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c breakdown-puoff-c breakdown-puoff-c3 sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep sweep-seeds arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS (suffix_flags).
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
