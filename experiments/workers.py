@@ -278,7 +278,8 @@ def plan_workers(
 
     With ``share_cpus`` (``--host-parts seeds``) and ``device == "gpu"`` every worker may use
     every CPU and there may be more workers than CPUs: the deep arms' seed parts, at niceness
-    :data:`HOST_NICENESS`, take what the GPU and gridworld workers leave, as the system's
+    :data:`HOST_NICENESS` (also without a GPU worker), take what the GPU and gridworld
+    workers leave, as the system's
     scheduler shares it out, so that one-run parts keep every core busy until the last ends
     (pinned one to a CPU, 20 runs on 13 CPUs make parts of two runs, whose CPUs run on after
     the one-run parts' have gone idle).
@@ -336,7 +337,8 @@ def plan_workers(
         if role == "gpu":
             out.append(Worker(a, gpu_cpus, platforms, role))
         else:
-            out.append(Worker(a, g, platforms, role, HOST_NICENESS if gpu and i < grid_from else 0))
+            yields = (gpu or share_cpus) and i < grid_from  # a deep arm's part on the host
+            out.append(Worker(a, g, platforms, role, HOST_NICENESS if yields else 0))
     return out
 
 

@@ -949,7 +949,8 @@ def test_gpu_sweep_with_host_parts_seeds_runs_more_workers_than_cpus(tmp_path):
     assert got.returncode == 0, log
     assert "4 workers ended" in log, log
     every = f"CPUs {cpus[0]}-{cpus[-1]}" if len(cpus) > 1 else f"CPU {cpus[0]}"
-    assert log.count(f"(cpu, {every})") == 4, log
+    # the parts yield to the gridworld workers there would be, GPU worker or none
+    assert log.count(f"(cpu, {every}, niceness +{W.HOST_NICENESS})") == 4, log
     for arm in ("pe_on", "pe_off"):
         for k in range(2):
             assert log.count(f"[done] go_phase/PointUMaze-v1__{arm} part {k}/2:") == 1, log
