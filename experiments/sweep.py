@@ -387,9 +387,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.workers == "auto" and (args.force or args.shard or args.cpu_devices is not None):
         args.workers = 1  # auto: one process where workers cannot be used
     if args.workers not in (1, "auto"):
-        try:  # with --host-parts seeds the workers may outnumber the CPUs they share
-            n = min(args.workers, 1) if args.host_parts == "seeds" else args.workers
-            W.split_cpus(W.available_cpus(), n)
+        # with --host-parts seeds the workers may outnumber the CPUs they share (main checks
+        # that once it knows whether the arms are placed as on a GPU machine)
+        shared = args.host_parts == "seeds" and args.workers >= 1
+        try:
+            W.split_cpus(W.available_cpus(), 1 if shared else args.workers)
         except ValueError as e:
             p.error(str(e))
         for opt, given in (("--shard", args.shard), ("--cpu-devices", args.cpu_devices)):
@@ -505,14 +507,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = parse_args(argv)
     _auto_device(args)
-    cpus = len(W.available_cpus())
-    if args.device != "gpu" and args.workers not in (1, "auto") and args.workers > cpus:
-        log_line(  # --host-parts seeds lets workers share the CPUs only on a GPU machine
-            f"[sweep] error: --workers {args.workers} needs at least {args.workers} CPUs without "
-            f"--device gpu (--host-parts seeds shares them on a GPU machine); this process may "
-            f"use {cpus}"
-        )
-        return EXIT_USAGE
+    if args.host_parts == "seeds" and args.device != "gpu" and args.workers not in (1, "auto"):
+        cpus = len(W.available_cpus())  # seeds shares the CPUs only on a GPU machine
+        if args.workers > cpus:
+            log_line(
+                f"[sweep] error: --workers {args.workers} needs at least {args.workers} CPUs "
+                f"without --device gpu (--host-parts seeds shares them on a GPU machine); this "
+                f"process may use {cpus}"
+            )
+            return EXIT_USAGE
     if args.device is not None:
         # on a GPU the CPU backend stays beside CUDA (default devices: CUDA's) for the
         # gridworld arms (--tabular-device cpu)

@@ -309,8 +309,8 @@ bench_cmd() {
     # the same arm with its learning on the GPU and its physics on the host's C engine (one
     # jax.pure_callback a batched env step): the reference's dynamics on the GPU machine
     arm-puoff-c) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 3 --physics c" ;;
-    breakdown-puoff-c3) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --seeds 3 --chunks 2 --physics c --breakdown" ;;
     breakdown-puoff-c) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics c --breakdown" ;;
+    breakdown-puoff-c3) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --seeds 3 --chunks 2 --physics c --breakdown" ;;
     # both arms of a task in one program (--fuse-arms)
     arm-fr-fused) echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_on,pe_off --chunks 2" ;;
     arm-fourrooms-evals) echo "-m benchmarks.time_arm --figure fig3 --task MiniGrid-FourRooms-v0 --arm pe_on --chunks 2" ;;
