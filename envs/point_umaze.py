@@ -96,6 +96,17 @@ actions are float64) one-step position errors vs the recording are median 1.1e-5
 attribute); whole episodes stay within 1e-3 for a median of 7 (C) and 4 (MJX) steps, within
 0.1 for 21 and 25.5. Kinematics, clip, manual collision, observation, reward and done are
 exact (reward and done match everywhere).
+
+Which states get that floor contact is decided by the last bit of ``w² + z²``, the z entry of
+the body's rotation matrix, from ``w = cos(θ/2)`` and ``z = sin(θ/2)`` of the hinge. XLA's
+float32 ``cos`` and ``sin`` on a GPU round one ulp high in about a tenth of the states (on the
+CPU they are nearly always correctly rounded), which made the sum round to 1, so no contact,
+more often, and MJX's robot on a GPU faster than the C engine's. On accelerators the port
+therefore traces its ``cos`` and ``sin`` (the kinematic update's and MJX's) as float64 values
+rounded to float32 (:mod:`envs.mjx_trig`, ``PE_JAX_MJX_TRIG``); on an H200 that makes its
+one-step speeds from the C engine's states as often higher as lower (sign test p = 0.24
+against 1e-9 before) and its random roll-outs as fast as the C engine's (1.400 against 1.397,
+1.826 before). The CPU keeps XLA's own functions and so its results' bits.
 """
 
 # ruff: noqa: E402  (mujoco.mjx is imported after envs.mjx_import silences its Warp notices)
@@ -119,6 +130,7 @@ from mujoco import mjx
 from envs import mujoco_c
 from envs.base import check_options
 from envs.mjx_linalg import plain_cholesky
+from envs.mjx_trig import accurate_trig
 from envs.mjx_warp import WarpData, batch_data, over_copies
 from envs.mjx_warp import put_data as put_warp_data
 from envs.mjx_warp import put_model as put_warp_model
@@ -507,8 +519,9 @@ def kinematic_update(qpos: jax.Array, qvel: jax.Array, action: jax.Array):
     theta = jnp.where(
         theta < -jnp.pi, theta + 2 * jnp.pi, jnp.where(theta > jnp.pi, theta - 2 * jnp.pi, theta)
     )
-    x = qpos[0] + jnp.cos(theta) * action[0]
-    y = qpos[1] + jnp.sin(theta) * action[0]
+    with accurate_trig():  # float64-rounded on accelerators: see envs.mjx_trig
+        x = qpos[0] + jnp.cos(theta) * action[0]
+        y = qpos[1] + jnp.sin(theta) * action[0]
     qpos = jnp.stack([x, y, theta])
     return qpos, jnp.clip(qvel, -VELOCITY_LIMIT, VELOCITY_LIMIT)
 
@@ -539,7 +552,9 @@ def rk4_step(model: mjx.Model, data: mjx.Data) -> mjx.Data:
     def stage(carry, ab):
         sum_v, sum_a, k_v, k_a, _ = carry
         a, b = ab[0], ab[1]
-        with plain_cholesky():  # no LAPACK potrf on the CPU: see envs.mjx_linalg
+        # no LAPACK potrf on the CPU (envs.mjx_linalg); on accelerators the hinge's cos and
+        # sin rounded from float64, which decide the floor contact (envs.mjx_trig)
+        with plain_cholesky(), accurate_trig():
             d = mjx.forward(model, data.replace(qpos=q0 + a * h * k_v, qvel=v0 + a * h * k_a))
         return (sum_v + b * d.qvel, sum_a + b * d.qacc, d.qvel, d.qacc, d.qacc), None
 

@@ -9,7 +9,10 @@ away within the step, only in the states where that rounding comes out below 0.5
 (the C engine, and the recorded mujoco-maze episodes that the C engine reproduces) that is
 about a fifth of the states; it is part of the reference dynamics. A float32 backend rounds
 otherwise. The MJX port's one-step velocities from the C engine's states are as often higher
-as lower than the C engine's; MuJoCo-Warp's (float32, a contact only below distance 0, its
+as lower than the C engine's, on a GPU too since it computes the hinge's ``cos`` and ``sin``
+there in float64 rounded to float32 (:mod:`envs.mjx_trig`; with XLA's float32 functions,
+which round one ulp high in about a tenth of the states there, 166 faster and 75 slower,
+p = 4.5e-9, on an H200); MuJoCo-Warp's (float32, a contact only below distance 0, its
 sphere z rounding up more often than down) see the floor's friction in a few per cent of the
 states and keep more velocity: under random actions its robot moves about twice as fast and
 its PE off runs reach more of the evaluation goals (docs/benchmarks.md, "The whole paper in
@@ -18,7 +21,9 @@ one call").
 The states are those of the C engine under uniform random actions (:func:`c_states`); each
 backend takes one step from them with the same actions (:func:`one_step_speeds`).
 ``python -m tests.test_point_maze_floor`` prints the statistics for every backend installed,
-and those of longer random roll-outs on each (planar speed, cells visited).
+and those of longer random roll-outs on each (planar speed, cells visited); with ``--states``
+the MJX port state by state and the last bits of the hinge's ``cos`` / ``sin`` on the default
+device (``--save FILE.npz`` keeps the arrays).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import numpy as np
 import pytest
 
 from envs import mujoco_c
+from envs.mjx_trig import accurate_trig
 
 TASK = "PointUMaze-v1"
 COPIES, STEPS, EVERY = 32, 400, 25  # the C engine's roll-outs and the states taken from them
@@ -121,7 +127,8 @@ def _contacts(physics: str, qpos) -> list[tuple[np.ndarray, np.ndarray]]:
         d0 = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
 
         def contacts(q):
-            dq = mjx.forward(env.mjx_model, d0.replace(qpos=q))
+            with accurate_trig():  # as the task's physics traces it
+                dq = mjx.forward(env.mjx_model, d0.replace(qpos=q))
             c = getattr(dq, "_impl", dq).contact
             return c.geom, c.dist
 
@@ -187,6 +194,18 @@ def test_the_c_engine_feels_the_floor_in_some_states_only(states):
     assert 0.05 < frac < 0.5, frac
 
 
+def test_ulp_offsets_and_sums_below_one():
+    ref = np.array([1.0, 0.5, -0.25, 0.75], np.float32)
+    vals = np.nextafter(ref, np.float32(np.inf))  # one ulp up in value: -0.25's magnitude down
+    vals[3] = ref[3]
+    assert ulp_offsets(vals, ref) == {-1: 1, 0: 1, 1: 2}
+    w = np.float32(np.cos(np.float32(0.3)))
+    z = np.float32(np.sin(np.float32(0.3)))
+    assert below_one([1.0, 0.0], [0.0, 1.0]) == 0.0
+    assert below_one([np.nextafter(np.float32(1), np.float32(0))], [0.0]) == 1.0
+    assert below_one([w], [z]) == float(w * w + z * z < 1)
+
+
 def test_speed_bias_counts_and_tests():
     assert speed_bias([1.0, 2.0, 3.0, 3.0], [1.0, 1.0, 1.0, 4.0])[:2] == (2, 1)
     assert speed_bias([1.0], [1.0]) == (0, 0, 1.0)
@@ -215,12 +234,105 @@ def test_mujoco_warp_keeps_as_much_velocity_as_the_c_engine(states):
     assert faster + slower > 50 and p > 1e-3, (faster, slower, p)
 
 
+def ulp_offsets(values: np.ndarray, reference: np.ndarray) -> dict[int, int]:
+    """How many of ``values`` lie k ulps from ``reference`` (float32, same signs), per k."""
+    k = np.abs(values).view(np.int32).astype(np.int64) - np.abs(reference).view(np.int32)
+    keys, counts = np.unique(k, return_counts=True)
+    return {int(a): int(b) for a, b in zip(keys, counts)}
+
+
+def below_one(w: np.ndarray, z: np.ndarray) -> float:
+    """The fraction of ``w·w + z·z`` (float32, no fused multiply-add) below 1."""
+    w, z = np.asarray(w, np.float32), np.asarray(z, np.float32)
+    return float(np.mean(w * w + z * z < np.float32(1)))
+
+
+def floor_distances(physics: str, qpos: np.ndarray) -> np.ndarray:
+    """Per state, the least sphere-floor contact distance ``forward`` finds (``inf``: none)."""
+    import envs
+
+    m = envs.make(TASK, physics="c").mj_model
+    pair = np.sort([m.geom("floor").id, m.geom("pointbody").id])
+    out = []
+    for g, x in _contacts(physics, qpos):
+        sel = (np.sort(g, axis=1) == pair).all(axis=1) if len(g) else np.zeros(0, bool)
+        out.append(float(x[sel].min()) if sel.any() else np.inf)
+    return np.array(out)
+
+
+def state_table() -> dict[str, np.ndarray]:
+    """Per C-engine state (:func:`c_states`): the states and actions, ``cos(θ/2)`` / ``sin(θ/2)``
+    in float32 as JAX computes them on the default device (``*_native``), as :mod:`envs.mjx_trig`
+    does (``*_f64``) and rounded from NumPy's float64 (``*_rounded``), the one-step planar speeds
+    of the C engine and the MJX port, and their sphere-floor distances before the step
+    (:func:`floor_distances`); ``device``: the JAX device's kind."""
+    import jax
+    import jax.numpy as jnp
+
+    from envs import mjx_trig
+
+    qpos, qvel, act = c_states()
+    half = jnp.asarray(qpos[:, 2], jnp.float32) / 2
+    res: dict[str, np.ndarray] = dict(qpos=qpos, qvel=qvel, action=act)
+    res["device"] = np.array(str(jax.devices()[0].device_kind))
+    h64 = np.asarray(half, np.float64)
+    res["w_rounded"], res["z_rounded"] = (
+        np.cos(h64).astype(np.float32),
+        np.sin(h64).astype(np.float32),
+    )
+    res["w_native"] = np.asarray(jax.jit(jnp.cos)(half))
+    res["z_native"] = np.asarray(jax.jit(jnp.sin)(half))
+    res["w_f64"] = np.asarray(jax.jit(mjx_trig.cos)(half))
+    res["z_f64"] = np.asarray(jax.jit(mjx_trig.sin)(half))
+    res["c_speed"] = one_step_speeds("c", qpos, qvel, act)
+    res["mjx_speed"] = one_step_speeds("mjx", qpos, qvel, act)
+    res["c_floor"] = floor_distances("c", qpos)
+    res["mjx_floor"] = floor_distances("mjx", qpos)
+    return res
+
+
+def state_report(res: dict[str, np.ndarray]) -> list[str]:
+    """The printed lines for :func:`state_table`'s arrays: the factors' ulps from the rounded
+    values, how often ``w² + z²`` rounds below 1 from them, and the speeds by contact."""
+    from envs import mjx_trig
+
+    n = len(res["qpos"])
+    lines = [f"{n} C-engine states; JAX on {res['device']}; the task's trig: {mjx_trig.mode()}"
+             f" ({'float64-rounded' if mjx_trig.use_f64() else 'XLA float32'} here)"]  # fmt: skip
+    for tag in ("native", "f64"):
+        w, z = res[f"w_{tag}"], res[f"z_{tag}"]
+        lines.append(
+            f"{tag:6s} cos(θ/2) ulps from rounded {ulp_offsets(w, res['w_rounded'])}, "
+            f"|sin(θ/2)| {ulp_offsets(z, res['z_rounded'])}; w²+z² < 1 in {below_one(w, z):.1%}"
+        )
+    lines.append(f"rounded: w²+z² < 1 in {below_one(res['w_rounded'], res['z_rounded']):.1%}")
+    cf, mf = res["c_floor"] < 0, res["mjx_floor"] < 0
+    faster, slower, p = speed_bias(res["mjx_speed"], res["c_speed"])
+    lines.append(
+        f"floor contact before the step: C {cf.mean():.1%}, MJX {mf.mean():.1%}; one-step speed "
+        f"MJX {res['mjx_speed'].mean():.4f} against C {res['c_speed'].mean():.4f}: {faster} "
+        f"faster, {slower} slower (p = {p:.2g})"
+    )
+    diff = res["mjx_speed"] - res["c_speed"]
+    for name, sel in (("both", cf & mf), ("C only", cf & ~mf), ("MJX only", ~cf & mf),
+                      ("neither", ~cf & ~mf)):  # fmt: skip
+        d = diff[sel]
+        lines.append(
+            f"  contact {name:8s}: {int(sel.sum()):3d} states, {int(np.sum(d > SPEED_TOL)):3d} "
+            f"faster, {int(np.sum(d < -SPEED_TOL)):3d} slower"
+        )
+    return lines
+
+
 def main(argv: list[str]) -> int:
     """Print the floor statistics of every installed backend against the C engine.
 
     ``--backends mjx,warp`` chooses the backends compared (default: the installed ones);
     ``--matmul-precision highest`` computes JAX's float32 matrix products in full float32
-    (``jax_default_matmul_precision``; on a GPU the default may take TF32 for them)."""
+    (``jax_default_matmul_precision``; on a GPU the default may take TF32 for them).
+    ``--states`` prints :func:`state_report` instead (the MJX port state by state, and the
+    hinge's ``cos`` / ``sin`` on the default device against float64 rounded), ``--save FILE``
+    writes :func:`state_table`'s arrays to an ``.npz``."""
     import argparse
 
     import jax
@@ -228,7 +340,22 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.test_point_maze_floor")
     ap.add_argument("--backends", default=None, help="comma-separated: mjx, warp")
     ap.add_argument("--matmul-precision", default=None, choices=("default", "high", "highest"))
+    ap.add_argument(
+        "--states",
+        action="store_true",
+        help="instead: the MJX port state by state and the hinge's cos/sin bits (state_table)",
+    )
+    ap.add_argument("--save", default=None, help="with --states: write its arrays to this .npz")
     args = ap.parse_args(argv)
+    if args.save and not args.states:
+        ap.error("--save goes with --states")
+    if args.states:
+        res = state_table()
+        print("\n".join(state_report(res)))
+        if args.save:
+            np.savez(args.save, **res)
+            print(f"saved {args.save}")
+        return 0
     installed = ["mjx", *(["warp"] if mujoco_c.warp_installed() else [])]
     backends = installed if args.backends is None else args.backends.split(",")
     unknown = sorted(set(backends) - {"mjx", "warp"})
