@@ -796,8 +796,11 @@ class PointMazeWarp(PointMaze):
     Not the C engine's dynamics in distribution: the sphere's contact with the floor, which
     the C engine (and the recorded reference) gets constraint rows for in about a fifth of the
     states, where round-off puts the sphere a hair into the floor, gets them here in a few per
-    cent (float32 rounds the sphere's height up more often), so the robot keeps more velocity
-    and a whole training run reaches more goals (``tests/test_point_maze_floor.py``).
+    cent (MuJoCo-Warp normalises the body's quaternion in float32 and places the sphere with the
+    quaternion, not with the rotation matrix, which leaves its height at 0.5 more often), so
+    the robot keeps more velocity and a whole training run reaches more goals
+    (``tests/test_point_maze_floor.py``; on warp-lang's CPU build too). :mod:`envs.mjx_trig`
+    does not reach MuJoCo-Warp's kernels.
     """
 
     physics = "warp"

@@ -305,7 +305,8 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         "engine are cut. cores (default): into as many seed parts as there are CPUs for them, "
         "each part pinned to a CPU of its own; seeds: one part per seed run, more workers than "
         "CPUs, every worker on every CPU and the parts at a lower priority, so that the "
-        "system's scheduler keeps every core busy until the last part ends",
+        "system's scheduler keeps every core busy until the last part ends (timed on a "
+        "16-core host: about twice as slow as cores, docs/sweep.md)",
     )
     p.add_argument(
         "--physics",

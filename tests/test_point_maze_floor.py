@@ -12,11 +12,12 @@ otherwise. The MJX port's one-step velocities from the C engine's states are as 
 as lower than the C engine's, on a GPU too since it computes the hinge's ``cos`` and ``sin``
 there in float64 rounded to float32 (:mod:`envs.mjx_trig`; with XLA's float32 functions,
 which round one ulp high in about a tenth of the states there, 166 faster and 75 slower,
-p = 4.5e-9, on an H200); MuJoCo-Warp's (float32, a contact only below distance 0, its
-sphere z rounding up more often than down) see the floor's friction in a few per cent of the
-states and keep more velocity: under random actions its robot moves about twice as fast and
-its PE off runs reach more of the evaluation goals (docs/benchmarks.md, "The whole paper in
-one call").
+p = 4.5e-9, on an H200); MuJoCo-Warp's (float32, a contact only below distance 0; it
+normalises the body's quaternion in float32 and places the sphere with the quaternion rather
+than the rotation matrix, which leaves its height at 0.5 more often) see the floor's friction
+in a few per cent of the states and keep more velocity: under random actions its robot moves
+about twice as fast and its PE off runs reach more of the evaluation goals (docs/benchmarks.md,
+"The whole paper in one call").
 
 The states are those of the C engine under uniform random actions (:func:`c_states`); each
 backend takes one step from them with the same actions (:func:`one_step_speeds`).
@@ -206,6 +207,15 @@ def test_ulp_offsets_and_sums_below_one():
     assert below_one([w], [z]) == float(w * w + z * z < 1)
 
 
+def test_warp_sphere_heights_follow_the_quaternion_formula():
+    theta = np.linspace(-np.pi, np.pi, 101)
+    w, z = np.cos(theta / 2).astype(np.float32), np.sin(theta / 2).astype(np.float32)
+    h = warp_sphere_heights(w, z)
+    assert h.dtype == np.float32
+    np.testing.assert_allclose(h, 0.5, atol=1e-7)  # a rotation about z keeps the height
+    assert warp_sphere_heights(np.float32([2.0]), np.float32([0.0]))[0] == 0.5  # normalised
+
+
 def test_speed_bias_counts_and_tests():
     assert speed_bias([1.0, 2.0, 3.0, 3.0], [1.0, 1.0, 1.0, 4.0])[:2] == (2, 1)
     assert speed_bias([1.0], [1.0]) == (0, 0, 1.0)
@@ -245,6 +255,19 @@ def below_one(w: np.ndarray, z: np.ndarray) -> float:
     """The fraction of ``w·w + z·z`` (float32, no fused multiply-add) below 1."""
     w, z = np.asarray(w, np.float32), np.asarray(z, np.float32)
     return float(np.mean(w * w + z * z < np.float32(1)))
+
+
+def warp_sphere_heights(w: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """The sphere centre's height (float32) as MuJoCo-Warp's kinematics computes it from the
+    hinge quaternion ``(w, 0, 0, z)``: the quaternion normalised in float32, then the geom's
+    offset ``v = (0, 0, 0.5)`` rotated by it as ``2 (u·v) u + (s² − u·u) v`` (MuJoCo C: the
+    rotation matrix's ``w² + z²`` times 0.5). Plain float32 operations, no fused
+    multiply-add."""
+    w, z = np.asarray(w, np.float32), np.asarray(z, np.float32)
+    n = np.sqrt(w * w + z * z)
+    w, z = w / n, z / n
+    half = np.float32(0.5)
+    return np.float32(2) * ((z * half) * z) + (w * w - z * z) * half
 
 
 def floor_distances(physics: str, qpos: np.ndarray) -> np.ndarray:
@@ -305,7 +328,11 @@ def state_report(res: dict[str, np.ndarray]) -> list[str]:
             f"{tag:6s} cos(θ/2) ulps from rounded {ulp_offsets(w, res['w_rounded'])}, "
             f"|sin(θ/2)| {ulp_offsets(z, res['z_rounded'])}; w²+z² < 1 in {below_one(w, z):.1%}"
         )
-    lines.append(f"rounded: w²+z² < 1 in {below_one(res['w_rounded'], res['z_rounded']):.1%}")
+    wr, zr = res["w_rounded"], res["z_rounded"]
+    lines.append(
+        f"rounded: w²+z² < 1 in {below_one(wr, zr):.1%}; MuJoCo-Warp's normalise-then-rotate "
+        f"puts the sphere below 0.5 in {np.mean(warp_sphere_heights(wr, zr) < 0.5):.1%}"
+    )
     cf, mf = res["c_floor"] < 0, res["mjx_floor"] < 0
     faster, slower, p = speed_bias(res["mjx_speed"], res["c_speed"])
     lines.append(
