@@ -45,8 +45,10 @@ included), all ``typing.Protocol`` classes checkable with ``isinstance``;
 
 from __future__ import annotations
 
+import contextlib
 import inspect
-from collections.abc import Callable, Mapping
+import os
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -218,6 +220,34 @@ def contract_problems(task: Any, state: Any) -> list[str]:
         if got_shape != shape or not ok:
             problems.append(f"{k}: {got_shape} {got_dtype}, want {shape} {dtype}")
     return problems
+
+
+def env_switch(var: str, modes: tuple[str, ...]) -> str:
+    """The value of the environment variable ``var``, lower-cased and stripped, one of
+    ``modes``; ``modes[0]`` where it is unset or empty.
+
+    Raises:
+      ValueError: the variable holds something else (the message names it and ``modes``).
+    """
+    value = os.environ.get(var, modes[0]).strip().lower() or modes[0]
+    if value not in modes:
+        raise ValueError(f"{var} must be one of {modes}, got {value!r}")
+    return value
+
+
+@contextlib.contextmanager
+def swapped(obj: Any, **values: Any) -> Iterator[None]:
+    """Within the block, ``obj``'s attributes named by ``values`` are those values; the
+    originals come back on exit, also after an exception (not thread-safe: the attributes are
+    the object's, seen by every thread)."""
+    saved = {name: getattr(obj, name) for name in values}
+    for name, value in values.items():
+        setattr(obj, name, value)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(obj, name, value)
 
 
 def check_options(

@@ -35,12 +35,13 @@ well-conditioned matrices; tested against NumPy).
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Iterator
 
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
+
+from envs.base import env_switch, swapped
 
 MODES = ("auto", "jax", "native")
 ENV_VAR = "PE_JAX_MJX_CHOLESKY"
@@ -52,10 +53,7 @@ def mode() -> str:
     Raises:
       ValueError: the variable holds something other than ``auto``, ``jax`` or ``native``.
     """
-    value = os.environ.get(ENV_VAR, "auto").strip().lower() or "auto"
-    if value not in MODES:
-        raise ValueError(f"{ENV_VAR} must be one of {MODES}, got {value!r}")
-    return value
+    return env_switch(ENV_VAR, MODES)
 
 
 def use_plain(backend: str | None = None) -> bool:
@@ -158,10 +156,5 @@ def plain_cholesky(enabled: bool | None = None) -> Iterator[None]:
     if not enabled:
         yield
         return
-    lin = jax.scipy.linalg
-    saved = (lin.cho_factor, lin.cho_solve)
-    lin.cho_factor, lin.cho_solve = cho_factor, cho_solve
-    try:
+    with swapped(jax.scipy.linalg, cho_factor=cho_factor, cho_solve=cho_solve):
         yield
-    finally:
-        lin.cho_factor, lin.cho_solve = saved

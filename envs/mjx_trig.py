@@ -29,11 +29,12 @@ tasks wrap around the tracing of their physics: inside it ``jax.numpy.sin`` and
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Iterator
 
 import jax
 import jax.numpy as jnp
+
+from envs.base import env_switch, swapped
 
 MODES = ("auto", "f64", "native")
 ENV_VAR = "PE_JAX_MJX_TRIG"
@@ -48,10 +49,7 @@ def mode() -> str:
     Raises:
       ValueError: the variable holds something other than ``auto``, ``f64`` or ``native``.
     """
-    value = os.environ.get(ENV_VAR, "auto").strip().lower() or "auto"
-    if value not in MODES:
-        raise ValueError(f"{ENV_VAR} must be one of {MODES}, got {value!r}")
-    return value
+    return env_switch(ENV_VAR, MODES)
 
 
 def use_f64(backend: str | None = None) -> bool:
@@ -97,9 +95,5 @@ def accurate_trig(enabled: bool | None = None) -> Iterator[None]:
     if not enabled:
         yield
         return
-    saved = (jnp.sin, jnp.cos)
-    jnp.sin, jnp.cos = sin, cos
-    try:
+    with swapped(jnp, sin=sin, cos=cos):
         yield
-    finally:
-        jnp.sin, jnp.cos = saved

@@ -80,6 +80,23 @@ def test_mode_and_backends(monkeypatch):
         T.mode()
 
 
+@pytest.mark.parametrize("mode", ["native", "f64"])
+def test_point_umaze_traces_float64_trig_only_where_asked(monkeypatch, mode):
+    """The MJX task's step, lowered (not compiled): float64 operations (the hinge's and the
+    kinematic update's ``cos`` / ``sin``) with ``f64``, none with ``native``, the CPU's
+    default."""
+    monkeypatch.setenv(T.ENV_VAR, mode)
+    env = envs.make("PointUMaze-v1", physics="mjx")
+    s = env.reset_to_host(np.zeros((2, 3)), np.zeros((2, 3)))
+    text = jax.jit(jax.vmap(env.step)).lower(s, jnp.zeros((2, 2), jnp.float32)).as_text()
+    f64_ops = [ln for ln in text.splitlines() if "f64" in ln]
+    if mode == "native":
+        assert f64_ops == []
+    else:
+        assert any("cosine" in ln for ln in f64_ops) and any("sine" in ln for ln in f64_ops)
+
+
+@pytest.mark.slow
 def test_point_umaze_step_with_float64_rounded_trig(monkeypatch):
     """The MJX task traced with the float64-rounded functions (as on a GPU) steps the same
     states to within float32 round-off of the CPU's own functions: the same physics, other
