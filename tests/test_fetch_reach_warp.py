@@ -345,3 +345,29 @@ def test_carried_velocities_follow_the_refreshed_ones(warp_task):
     a, b = np.asarray(grips(warp_task)), np.asarray(grips(carry))
     dev = np.abs(a - b).max()
     assert 0 < dev < 1e-4, dev
+
+
+@needs_warp
+@pytest.mark.slow
+def test_warp_roll_outs_are_bitwise_reproducible(warp_task):
+    """The same batched roll-out (16 copies, 10 env steps of fixed random actions), compiled
+    twice and run twice, gives bitwise the same states: the project's rule for one device. On
+    a GPU this checks MuJoCo-Warp's kernels (run it there: ``run.sh bench tests-warp-repro``),
+    here its CPU build."""
+    task = warp_task
+    keys = jax.random.split(jax.random.key(3), 16)
+    actions = jax.random.uniform(jax.random.key(4), (10, 16, 4), minval=-1.0, maxval=1.0)
+
+    def roll_out(keys, actions):
+        s = jax.vmap(task.reset)(keys)
+        return jax.lax.scan(lambda s, a: (jax.vmap(task.step)(s, a), None), s, actions)[0]
+
+    runs = []
+    for _ in range(2):
+        jax.clear_caches()  # a second compilation, as a second process would make
+        runs.append(jax.block_until_ready(jax.jit(roll_out)(keys, actions)))
+    runs.append(jax.jit(roll_out)(keys, actions))  # the same executable again
+    for other in runs[1:]:
+        for a, b in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(other)):
+            a, b = np.asarray(a), np.asarray(b)
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
