@@ -334,6 +334,7 @@ bench_cmd() {
     floor-pu-highest) echo "-m tests.test_point_maze_floor --backends mjx --matmul-precision highest" ;;
     floor-states) echo "-m tests.test_point_maze_floor --states --save $OUT/floor-states.npz" ;;
     arm-puoff-mjx) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics mjx" ;;
+    trace-arm-puoff-mjx) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics mjx --trace $ROOT/.gpu/trace/arm-puoff-mjx" ;;
     # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
     tests-warp-repro) echo "-m pytest tests/test_fetch_reach_warp.py -k reproducible -q -rA -p no:cacheprovider" ;;
     tests-fetch-warp) echo "$s -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
@@ -380,7 +381,7 @@ suffix_flags() {
     *-opt1) echo "--xla_backend_optimization_level=1" ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c breakdown-puoff-c breakdown-puoff-c3 sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest floor-states arm-puoff-mjx curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-warp-repro tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep sweep-seeds arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
+NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c breakdown-puoff-c breakdown-puoff-c3 sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest floor-states arm-puoff-mjx trace-arm-puoff-mjx curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-warp-repro tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep sweep-seeds arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS (suffix_flags).
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
