@@ -14,11 +14,12 @@ p ≈ 1e-9). Matrix products in full float32, the plain-JAX Cholesky and flushin
 did not change that; the trigonometric functions' last bit does.
 
 :func:`sin` and :func:`cos` compute float32 arguments in float64 (inside
-``jax.enable_x64``) and round the result to float32: the correctly rounded value but for
-double-rounding ties, on every backend. :func:`accurate_trig` is a context manager the MJX
-tasks wrap around the tracing of their physics: inside it ``jax.numpy.sin`` and
-``jax.numpy.cos`` are these two (restored on exit, also on error). Which the tasks use is
-:func:`mode` (environment variable ``PE_JAX_MJX_TRIG``):
+``jax.enable_x64``) and round the result to float32: the correctly rounded float32 value
+except in rare near-ties, on every backend. :func:`accurate_trig` is a context manager the
+point mazes' MJX port (:mod:`envs.point_umaze`) wraps around the tracing of its physics and
+kinematic update: inside it ``jax.numpy.sin`` and ``jax.numpy.cos`` are these two (restored on
+exit, also on error). Which it uses is :func:`mode` (environment variable
+``PE_JAX_MJX_TRIG``):
 
 * ``"auto"`` (default): float64-rounded on accelerators, XLA's own on the CPU (nearly correctly
   rounded there; the CPU's results keep their bits);
