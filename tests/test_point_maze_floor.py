@@ -157,18 +157,24 @@ def _contacts(physics: str, qpos) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def floor_rows_fraction(qpos, physics: str = "c") -> float:
-    """Of the states ``qpos``, the fraction where ``physics`` (:func:`_contacts`) gives the
-    sphere-floor contact constraint rows: a negative distance."""
+def floor_distances(physics: str, qpos: np.ndarray) -> np.ndarray:
+    """Per state, the least sphere-floor contact distance ``forward`` finds on ``physics``
+    (:func:`_contacts`; ``inf``: none)."""
     import envs
 
     m = envs.make(TASK, physics="c").mj_model
     pair = np.sort([m.geom("floor").id, m.geom("pointbody").id])
-    hits = [
-        np.any((np.sort(g, axis=1) == pair).all(axis=1) & (x < 0))
-        for g, x in _contacts(physics, qpos)
-    ]
-    return float(np.mean(hits))
+    out = []
+    for g, x in _contacts(physics, qpos):
+        sel = (np.sort(g, axis=1) == pair).all(axis=1)
+        out.append(float(x[sel].min()) if sel.any() else np.inf)
+    return np.array(out)
+
+
+def floor_rows_fraction(qpos, physics: str = "c") -> float:
+    """Of the states ``qpos``, the fraction where ``physics`` gives the sphere-floor contact
+    constraint rows: a negative distance (:func:`floor_distances`)."""
+    return float(np.mean(floor_distances(physics, qpos) < 0))
 
 
 def speed_bias(speeds, reference) -> tuple[int, int, float]:
@@ -268,19 +274,6 @@ def warp_sphere_heights(w: np.ndarray, z: np.ndarray) -> np.ndarray:
     w, z = w / n, z / n
     half = np.float32(0.5)
     return np.float32(2) * ((z * half) * z) + (w * w - z * z) * half
-
-
-def floor_distances(physics: str, qpos: np.ndarray) -> np.ndarray:
-    """Per state, the least sphere-floor contact distance ``forward`` finds (``inf``: none)."""
-    import envs
-
-    m = envs.make(TASK, physics="c").mj_model
-    pair = np.sort([m.geom("floor").id, m.geom("pointbody").id])
-    out = []
-    for g, x in _contacts(physics, qpos):
-        sel = (np.sort(g, axis=1) == pair).all(axis=1) if len(g) else np.zeros(0, bool)
-        out.append(float(x[sel].min()) if sel.any() else np.inf)
-    return np.array(out)
 
 
 def state_table() -> dict[str, np.ndarray]:

@@ -332,11 +332,14 @@ bench_cmd() {
     floor-pu) echo "-m tests.test_point_maze_floor" ;;
     # the same for the MJX port alone, its matrix products in full float32 (no TF32)
     floor-pu-highest) echo "-m tests.test_point_maze_floor --backends mjx --matmul-precision highest" ;;
+    # the MJX port state by state against the C engine, and the hinge's cos/sin bits
     floor-states) echo "-m tests.test_point_maze_floor --states --save $OUT/floor-states.npz" ;;
+    # Fig. 5's PointUMaze PE off arm on MJX's JAX physics, and its profile
     arm-puoff-mjx) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics mjx" ;;
     trace-arm-puoff-mjx) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics mjx --trace $ROOT/.gpu/trace/arm-puoff-mjx" ;;
-    # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
+    # a batched MJX-Warp roll-out compiled and run twice: bitwise the same?
     tests-warp-repro) echo "-m pytest tests/test_fetch_reach_warp.py -k reproducible -q -rA -p no:cacheprovider" ;;
+    # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
     tests-fetch-warp) echo "$s -m pytest tests/test_fetch_reach.py -k 'mjx and not static_facts' -q -rA -s -p no:cacheprovider" ;;
     # PointUMaze's tests on MJX-Warp (the warp-parametrised ones, both tiers: the recorded
     # episodes, the C engine's box-box contacts)
