@@ -5,7 +5,7 @@ Usage::
     python -m benchmarks.time_arm --figure fig5 --task FetchReach-v4 [--arm pe_on[,pe_off]]
                                    [--chunks 2] [--chunk-evals 1] [--seeds N] [--smoke]
                                    [--physics auto|mjx|warp|c] [--breakdown] [--trace DIR]
-                                   [--set KEY=VALUE ...]
+                                   [--digest] [--set KEY=VALUE ...]
 
 Builds the arm exactly as ``python -m experiments.sweep`` does (same configs, keys, runner), then
 runs ``init`` and ``--chunks`` chunks of ``--chunk-evals`` evaluation intervals each and prints:
@@ -30,7 +30,10 @@ interval's loop, storage, normaliser): a cycle's piece times the cycles of the i
 most of any run: the vmapped loop runs until the last run is done), physics as the loop's
 batched steps times the time of one batched step at that shape. ``--trace DIR`` records one
 more chunk in ``jax.profiler.trace(DIR)`` and prints its kernels, their time and the idle
-time between them (:mod:`benchmarks.trace_summary`).
+time between them (:mod:`benchmarks.trace_summary`). ``--digest`` prints the SHA-256 of the
+arm's state and of its metrics after the timed chunks (:func:`experiments.runner.state_digest`):
+two processes that run the same command on the same device must print the same digests, as the
+sweep's reproducibility promises; a physics backend that does not keep it shows here.
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ def time_arm(
     breakdown: bool = False,
     overrides: dict | None = None,
     trace_dir: str | None = None,
+    digest: bool = False,
 ) -> dict:
     """Run the first ``chunks`` chunks of an arm; timings and the whole-arm estimate (s).
 
@@ -78,7 +82,10 @@ def time_arm(
     config fields set in every run on top of the arm's (e.g. ``{"early_stop": False}``);
     ``trace_dir``: after the timed chunks (and the breakdown), one more chunk runs in
     ``jax.profiler.trace(trace_dir)`` under a ``TraceAnnotation`` named ``"<arm> chunk"``,
-    summarised (:func:`benchmarks.trace_summary.summarize_dir`) under ``"trace"``.
+    summarised (:func:`benchmarks.trace_summary.summarize_dir`) under ``"trace"``;
+    ``digest``: the digests (:func:`experiments.runner.state_digest`) of the state and of the
+    last chunk's metrics after the timed chunks, under ``"state_digest"`` and
+    ``"metrics_digest"`` (before the breakdown and the trace, which leave the state as it is).
 
     Raises:
       SystemExit: no such arm; ValueError: an override that is not a field of the config."""
@@ -116,6 +123,11 @@ def time_arm(
             grads.append(np.asarray(metrics["grad_steps"])[: plan.n_runs, -1])
     stages = {k: v - c0[k] for k, v in RU.compile_stages().items()}
     compile_s = sum(stages.values())
+    digests = (
+        {"state_digest": RU.state_digest(state), "metrics_digest": RU.state_digest(metrics)}
+        if digest
+        else {}
+    )
     steady = walls[1:] or walls
     per_eval = statistics.median(steady) / chunk_evals
     per_eval_cpu = statistics.median(cpus[1:] or cpus) / chunk_evals
@@ -140,6 +152,7 @@ def time_arm(
             "load": [round(x, 2) for x in os.getloadavg()],
             "device": RS.describe_device(RS.device_info()),
         }
+        | digests
         | (
             {
                 "breakdown": interval_breakdown(
@@ -250,6 +263,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="trace one more chunk with jax.profiler into DIR and print where its time went",
     )
     p.add_argument(
+        "--digest",
+        action="store_true",
+        help="print the SHA-256 of the arm's state and metrics after the timed chunks",
+    )
+    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -284,6 +302,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         breakdown=a.breakdown,
         overrides=overrides,
         trace_dir=a.trace,
+        digest=a.digest,
     )
     print(
         f"{r['arm']}: {r['runs']} runs × {r['total_steps']} steps, {r['num_evals']} evals "
@@ -299,6 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         + f" load {r['load']}; {r['device']}",
         flush=True,
     )
+    if a.digest:
+        print(f"state sha256 {r['state_digest']}, metrics sha256 {r['metrics_digest']}", flush=True)
     if a.breakdown:
         b = r["breakdown"]
         for kind in ("", "_cpu"):

@@ -19,7 +19,7 @@ from the cache, Warp's kernels: minutes on the CPU the first time). Rows:
    ``com_pos``, then MJX's JAX ``com_vel``).
 4. ``20 x kinematics+com_pos``: the Warp part of the velocity fix alone.
 5. ``env step (mjx-jax)``: row 1 on MJX's JAX implementation (``physics="mjx"``), unless
-   ``--no-jax``.
+   ``--no-jax``. ``--no-warp`` keeps this row alone (of either task).
 
 Rows 2-4 build the batch's ``mjx.Data`` as the env step does inside its step
 (``FetchReach._warp_step_batch``): ``jax.vmap`` over the copies' ``WarpData.into(shared)``
@@ -53,7 +53,7 @@ message and the MJX-JAX row still runs.
 Usage::
 
     python -m benchmarks.warp_step [--task FetchReach-v4|PointUMaze-v1] [--n 20 200 1350]
-                                   [--steps 10] [--repeats 5] [--no-jax]
+                                   [--steps 10] [--repeats 5] [--no-jax | --no-warp]
                                    [--variant KEY=VALUE[,KEY=VALUE] ...] [--json PATH]
                                    [--trace DIR]
 
@@ -459,6 +459,7 @@ def run(
     log: Callable[[str], None] = print,
     variants: Sequence[dict[str, Any]] = (),
     task_id: str = "FetchReach-v4",
+    warp_rows: bool = True,
 ) -> tuple[list[dict], list[str]]:
     """All rows (see the module docstring): ``(rows, skipped)``, ``skipped`` the messages of
     rows that could not run (no ``warp-lang``: the MJX-Warp rows).
@@ -470,16 +471,22 @@ def run(
     ``{"warp_calls": "step"}``) adds an env step row on MJX-Warp with those options, after
     row 1, named ``env step (warp, KEY=VALUE ...)``. ``task_id``: one of :data:`TASKS`; for
     PointUMaze the rows are ``ROW_WARP``, ``ROW_RK4``, ``ROW_RK4_CARRIED`` and ``ROW_JAX``
-    (module docstring).
+    (module docstring). ``warp_rows=False`` leaves the MJX-Warp rows out (the MJX-JAX row
+    alone, whether or not ``warp-lang`` is installed).
 
     Raises:
-      ValueError: a batch size, ``steps`` or ``repeats`` below 1, an unknown task, or
-        ``variants`` for a task other than FetchReach.
+      ValueError: a batch size, ``steps`` or ``repeats`` below 1, an unknown task,
+        ``variants`` for a task other than FetchReach or without the MJX-Warp rows, or no
+        rows at all (``jax_rows`` and ``warp_rows`` both false).
     """
     if task_id not in TASKS:
         raise ValueError(f"task must be one of {TASKS}, got {task_id!r}")
     if variants and task_id != "FetchReach-v4":
         raise ValueError(f"variants are FetchReach options; {task_id} takes none")
+    if variants and not warp_rows:
+        raise ValueError("variants are MJX-Warp env step rows; warp_rows=False leaves them out")
+    if not (jax_rows or warp_rows):
+        raise ValueError("nothing to time: jax_rows and warp_rows are both false")
     maze = task_id != "FetchReach-v4"
     trip = steps if maze else N_SUBSTEPS
     if not n_list or min(n_list) < 1:
@@ -487,13 +494,13 @@ def run(
     if steps < 1 or repeats < 1:
         raise ValueError(f"steps and repeats must be >= 1, got steps={steps}, repeats={repeats}")
     skipped = []
-    missing = warp_missing()
+    missing = warp_missing() if warp_rows else None
     warp_task, variant_tasks = None, []
     names = (ROW_WARP, ROW_RK4, ROW_RK4_CARRIED) if maze else WARP_ROWS
-    if missing:
+    if warp_rows and missing:
         skipped.append(f"skipped the MJX-Warp rows ({', '.join(names)}): {missing}")
         log(skipped[-1])
-    else:
+    elif warp_rows:
         warp_task = envs.make(task_id, physics="warp")
         variant_tasks = [
             (variant_row(v), envs.make(task_id, physics="warp", **v)) for v in variants
@@ -664,6 +671,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--repeats", type=_positive_int, default=5, help="timed calls (median)")
     ap.add_argument("--no-jax", action="store_true", help="skip the MJX-JAX env step row")
     ap.add_argument(
+        "--no-warp", action="store_true", help="skip the MJX-Warp rows (the MJX-JAX row alone)"
+    )
+    ap.add_argument(
         "--variant",
         type=parse_variant,
         action="append",
@@ -689,6 +699,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     args = ap.parse_args(argv)
     if args.variant and args.task != TASKS[0]:
         ap.error(f"--variant takes FetchReach options; {args.task} has none")
+    if args.no_warp and (args.no_jax or args.variant):
+        ap.error("--no-warp leaves the MJX-JAX row alone: not with --no-jax or --variant")
     missing = warp_missing()
     if missing and args.no_jax:
         raise SystemExit(f"warp_step: nothing to time: {missing}, and --no-jax")
@@ -703,6 +715,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
         log=lambda s: print(s, flush=True),
         variants=args.variant,
         task_id=args.task,
+        warp_rows=not args.no_warp,
     )
     print()
     print(table(rows))

@@ -138,10 +138,30 @@ def _fingerprint(trainer, treedef, leaves: Sequence[np.ndarray], key_data, key_i
     stacked config leaf and the raw keys: equal exactly when an arm computes the same runs."""
     h = hashlib.sha256()
     h.update(f"{getattr(trainer, '__name__', repr(trainer))}|{treedef}|{key_impl}".encode())
-    for x in (*leaves, key_data):
+    _hash_arrays(h, (*leaves, key_data))
+    return h.hexdigest()[:16]
+
+
+def _hash_arrays(h, arrays) -> None:
+    """Feed each array's dtype, shape and bytes (C order) to the hash ``h``."""
+    for x in arrays:
         x = np.ascontiguousarray(x)
         h.update(f"|{x.dtype.str}{x.shape}|".encode())
         h.update(x.tobytes())
+
+
+def state_digest(state: Any) -> str:
+    """SHA-256 (16 hex digits) of every leaf of a pytree (an arm's state, metrics), in tree
+    order: dtype, shape and bytes of its host copy, a typed PRNG key as its raw key data. Two
+    states have the same digest exactly when they are bitwise the same (up to SHA-256
+    collisions), so two runs of one arm can be compared by their digests alone."""
+    leaves = [
+        jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x
+        for x in jax.tree.leaves(state)
+    ]
+    h = hashlib.sha256()
+    h.update(f"{len(leaves)} leaves".encode())
+    _hash_arrays(h, jax.device_get(leaves))
     return h.hexdigest()[:16]
 
 

@@ -279,3 +279,22 @@ def test_to_host_without_a_cpu_backend(monkeypatch):
     out = runner._to_host(FakeAccelArray(data))
     np.testing.assert_array_equal(out, data)
     assert isinstance(out, np.ndarray)
+
+
+def test_state_digest_is_bitwise_equality():
+    """Equal trees (device or host arrays, typed keys as their key data) have equal digests;
+    one bit, a dtype, a shape or the leaf order changes it."""
+    tree = {"a": jnp.arange(6, dtype=jnp.float32).reshape(2, 3), "k": jax.random.key(3),
+            "n": np.int32(7)}  # fmt: skip
+    d = runner.state_digest(tree)
+    assert len(d) == 16 and d == runner.state_digest(jax.device_get(tree))
+    flipped = np.asarray(tree["a"]).copy()
+    flipped.view(np.uint32)[0, 1] ^= 1  # the last bit of one float
+    others = [
+        {**tree, "a": jnp.asarray(flipped)},
+        {**tree, "a": tree["a"].astype(jnp.int32)},
+        {**tree, "a": tree["a"].reshape(3, 2)},
+        {**tree, "k": jax.random.key(4)},
+        [tree["n"], tree["a"], tree["k"]],
+    ]
+    assert len({d, *map(runner.state_digest, others)}) == 1 + len(others)

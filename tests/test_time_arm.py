@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from tests.sweep_fixtures import Reached, options, tripwire
@@ -148,3 +150,20 @@ def test_time_arm_traces_one_more_chunk(tmp_path, capsys):
     assert list((tmp_path / "tr").rglob("*.xplane.pb"))
     assert "fig3/MiniGrid-FourRooms-v0__pe_on chunk: no accelerator plane" in out
     assert "chunks " in out and out.count(" s (env steps") == 1  # one timed chunk
+
+
+def test_time_arm_digests_repeat_and_tell_states_apart(capsys):
+    """``--digest``: the same command run twice prints the same state and metrics digests; one
+    more chunk gives another state (and another digest)."""
+    from benchmarks import time_arm as T
+
+    argv = ["--figure", "fig3", "--task", "MiniGrid-FourRooms-v0", "--smoke", "--digest"]
+    lines = []
+    for chunks in ("1", "1", "2"):
+        assert T.main([*argv, "--chunks", chunks]) == 0
+        out = capsys.readouterr().out
+        found = re.findall(r"state sha256 ([0-9a-f]{16}), metrics sha256 ([0-9a-f]{16})", out)
+        assert len(found) == 1, out
+        lines.append(found[0])
+    assert lines[0] == lines[1]
+    assert lines[2][0] != lines[0][0]

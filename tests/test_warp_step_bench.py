@@ -189,6 +189,37 @@ def test_without_warp_the_warp_rows_are_skipped(monkeypatch, capsys):
         W.main(["--n", "2", "--no-jax"])
 
 
+def test_no_warp_times_the_mjx_jax_row_alone(monkeypatch, capsys):
+    """``warp_rows=False`` builds no MJX-Warp task even where warp-lang is installed, skips
+    nothing and times the MJX-JAX row alone; it refuses to leave no row, or variants."""
+    built, timed = [], []
+    monkeypatch.setattr(W, "warp_missing", lambda: None)  # as if warp-lang were installed
+    monkeypatch.setattr(W.envs, "make", lambda task, physics: built.append(physics) or physics)
+    monkeypatch.setattr(W, "env_step_program", lambda task, n, steps: (task, (n,)))
+    monkeypatch.setattr(
+        W,
+        "time_program",
+        lambda fn, args, repeats, trace, label, trip: timed.append((fn, label))
+        or {"compile_s": 0.1, "run_s": 0.02, "runs_s": [0.02], "hlo": {}},
+    )
+    rows, skipped = W.run([2, 3], steps=2, repeats=1, warp_rows=False, log=lambda s: None,
+                          task_id="PointUMaze-v1")  # fmt: skip
+    assert built == ["mjx"] and skipped == []
+    assert [r["row"] for r in rows] == [W.ROW_JAX, W.ROW_JAX] and [r["n"] for r in rows] == [2, 3]
+    assert [fn for fn, _ in timed] == ["mjx", "mjx"]
+    assert rows[0]["ms_per_env_step"] == pytest.approx(10.0)
+    with pytest.raises(ValueError, match="nothing to time"):
+        W.run([2], jax_rows=False, warp_rows=False)
+    with pytest.raises(ValueError, match="warp_rows=False leaves them out"):
+        W.run([2], warp_rows=False, variants=[{"warp_calls": "step"}])
+    for argv in (["--no-warp", "--no-jax"], ["--no-warp", "--variant", "warp_calls=step"]):
+        with pytest.raises(SystemExit) as e:
+            W.main(argv)
+        assert e.value.code == 2 and "--no-warp leaves the MJX-JAX row alone" in (
+            capsys.readouterr().err
+        )
+
+
 def test_warp_missing_follows_find_spec():
     assert (W.warp_missing() is None) == HAS_WARP
 

@@ -337,6 +337,17 @@ bench_cmd() {
     # Fig. 5's PointUMaze PE off arm on MJX's JAX physics, and its profile
     arm-puoff-mjx) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics mjx" ;;
     trace-arm-puoff-mjx) echo "-m benchmarks.time_arm --figure go_phase --task PointUMaze-v1 --arm pe_off --chunks 2 --physics mjx --trace $ROOT/.gpu/trace/arm-puoff-mjx" ;;
+    # the same arm with XLA's command buffers (CUDA graphs) for every command, loops included
+    arm-puoff-mjx-graphs) bench_cmd arm-puoff-mjx ;;
+    # PointUMaze's env step on MJX's JAX physics alone (no MJX-Warp rows), its HLO counts, and
+    # the same traced kernel by kernel; the first also with XLA's command buffers
+    step-pu-mjx | step-pu-mjx-graphs) echo "-m benchmarks.warp_step --task PointUMaze-v1 --n 20 200 --no-warp --json $OUT/$1.json" ;;
+    trace-step-pu-mjx) echo "-m benchmarks.warp_step --task PointUMaze-v1 --n 20 --steps 10 --repeats 3 --no-warp --trace $ROOT/.gpu/trace/step-pu-mjx --json $OUT/trace-step-pu-mjx.json" ;;
+    # learning curves of PointUMaze on MJX's JAX physics (GPU) against the C engine (host)
+    curves-pu-mjx) echo "-m tests.test_physics_curves --task PointUMaze-v1 --physics mjx,c --seeds 32" ;;
+    # one interval of FetchReach PE off on MJX-Warp, the digests of its state and metrics:
+    # run twice, two processes on one machine must print the same
+    digest-fr-warp) echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_off --chunks 1 --physics warp --digest" ;;
     # a batched MJX-Warp roll-out compiled and run twice: bitwise the same?
     tests-warp-repro) echo "-m pytest tests/test_fetch_reach_warp.py -k reproducible -q -rA -p no:cacheprovider" ;;
     # the MJX side of the FetchReach tests on MJX-Warp (physics="warp" over the tests' "mjx")
@@ -384,7 +395,7 @@ suffix_flags() {
     *-opt1) echo "--xla_backend_optimization_level=1" ;;
   esac
 }
-NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c breakdown-puoff-c breakdown-puoff-c3 sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest floor-states arm-puoff-mjx trace-arm-puoff-mjx curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-warp-repro tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep sweep-seeds arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
+NAMES="arm-pu-warp arm-puoff-warp arm-puoff-c breakdown-puoff-c breakdown-puoff-c3 sweep-gpu-pu sweep-pu-split sweep-pu-c floor-pu floor-pu-highest floor-states arm-puoff-mjx arm-puoff-mjx-graphs trace-arm-puoff-mjx step-pu-mjx step-pu-mjx-graphs trace-step-pu-mjx curves-pu-mjx digest-fr-warp curves-warp mjx-jax mjx-warp mjx-gpu parity-warp deep-jax deep-warp deep2-jax deep2-warp tests-fetch tests-fetch-warp tests-warp-repro tests-pu-warp tests-fetch-carry tests-fetch-one warp-step warp-step-pu warp-step-pu-graphs warp-launches-pu trace-step-pu trace-step-fr trace-step-fr-calls trace-arm-puoff warp-step-carry warp-step-variants arm-fr-carry arm-fr-one arm-fr arm-pu arm-fr-fused arm-fourrooms-evals arm-fourrooms sweep sweep-seeds arm-fr-autotune0 arm-fr-opt1 sweep-autotune0"
 
 # What the benchmarks named *-graphs add to XLA_FLAGS (suffix_flags).
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
