@@ -199,8 +199,10 @@ def test_no_warp_times_the_mjx_jax_row_alone(monkeypatch, capsys):
     monkeypatch.setattr(
         W,
         "time_program",
-        lambda fn, args, repeats, trace, label, trip: timed.append((fn, label))
-        or {"compile_s": 0.1, "run_s": 0.02, "runs_s": [0.02], "hlo": {}},
+        lambda fn, args, repeats, trace, label, trip: (
+            timed.append((fn, label))
+            or {"compile_s": 0.1, "run_s": 0.02, "runs_s": [0.02], "hlo": {}}
+        ),
     )
     rows, skipped = W.run([2, 3], steps=2, repeats=1, warp_rows=False, log=lambda s: None,
                           task_id="PointUMaze-v1")  # fmt: skip
