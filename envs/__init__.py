@@ -12,8 +12,9 @@ Options of every task: ``checked=True`` (a step that checks its action, :mod:`en
 The MuJoCo tasks (``PointUMaze-v1``, ``Point4Rooms-v1``, ``PointLongCorridor-v1``,
 ``FetchReach-v4``) take ``physics=``: ``"mjx"`` (MuJoCo MJX, traced JAX), ``"warp"`` (FetchReach
 on MJX-Warp, NVIDIA GPUs), ``"c"`` (the MuJoCo C engine called from inside ``jit``, float64,
-:mod:`envs.mujoco_c`) or ``"auto"`` (the default: C on the CPU; on an accelerator MJX-Warp where
-the task has it and :func:`envs.mujoco_c.warp_usable`, else MJX); that option is what makes a
+:mod:`envs.mujoco_c`) or ``"auto"`` (the default: C on the CPU; on an accelerator MJX-Warp for
+FetchReach where :func:`envs.mujoco_c.warp_usable`, else MJX, the point mazes' too:
+:data:`envs.mujoco_c.WARP_AUTO_TASKS`); that option is what makes a
 task a deep-agent task (``pe_jax.task_kind``). The point mazes also take ``geom_solimp=``:
 ``"reference"`` (default, ``point.xml``'s ``solimp`` on the robot geoms) or
 ``"mujoco_default"`` (without it, the model of the PointUMaze runs recorded before it was

@@ -275,6 +275,15 @@ IMPL_PHYSICS = {"jax": "mjx", "warp": "warp"}
 WARP_TASKS = frozenset({"FetchReach-v4", "PointUMaze-v1"})
 
 
+#: The tasks whose ``physics="auto"`` is MJX-Warp on an NVIDIA GPU (where it can run): those
+#: whose MJX-Warp backend follows the reference. FetchReach's does (its learning curves match
+#: the C engine's); PointUMaze's does not: MuJoCo-Warp's float32 kinematics put the point
+#: robot's sphere on the floor in about 7 % of states where the C engine has 18 % (a faster
+#: robot), so there ``"auto"`` is MJX's JAX implementation, which follows the C engine on a
+#: GPU too (:mod:`envs.mjx_trig`), and MJX-Warp is ``physics="warp"``.
+WARP_AUTO_TASKS = frozenset({"FetchReach-v4"})
+
+
 def has_warp(task: str) -> bool:
     """Whether ``task`` has an MJX-Warp backend (:data:`WARP_TASKS`); says nothing of this
     machine."""
@@ -310,8 +319,9 @@ def warp_usable() -> bool:
 def resolve_physics(task: str, physics: str, impl: str | None = None) -> str:
     """``"mjx"``, ``"warp"`` or ``"c"`` for ``physics=``.
 
-    ``"auto"`` is the C engine on the CPU and, on an accelerator, MJX-Warp where the task has
-    it (:func:`has_warp`) and :func:`warp_usable`, else MJX's JAX implementation. ``impl`` (MJX's
+    ``"auto"`` is the C engine on the CPU and, on an accelerator, MJX-Warp for the tasks of
+    :data:`WARP_AUTO_TASKS` where :func:`warp_usable`, else MJX's JAX implementation (the point
+    mazes: PointUMaze's MJX-Warp, ``"warp"``, departs from the reference). ``impl`` (MJX's
     implementation, ``"jax"`` or ``"warp"``) implies the physics it names
     (:data:`IMPL_PHYSICS`): with ``"auto"`` it picks it, with another physics it must agree.
 
@@ -338,5 +348,5 @@ def resolve_physics(task: str, physics: str, impl: str | None = None) -> str:
     if physics == "auto":
         if jax.default_backend() == "cpu":
             return "c"
-        return "warp" if warp and warp_usable() else "mjx"
+        return "warp" if task in WARP_AUTO_TASKS and warp_usable() else "mjx"
     return physics

@@ -75,8 +75,9 @@ engine and NumPy in float64 from inside ``jit`` (one batched host callback,
 :func:`envs.mujoco_c.batched_callback`), the same computation as the reference loop of
 ``benchmarks/reference_loops.py``; ``"warp"`` (:class:`PointUMazeWarp`) is the MJX port with
 the physics step on MJX-Warp (MuJoCo-Warp's own RK4 ``step``, one call per env step for the
-batch; NVIDIA GPUs, the CPU too, slowly); ``"auto"`` (default) is C on the CPU and, on an
-accelerator, MJX-Warp where it can run (:func:`envs.mujoco_c.warp_usable`), else MJX.
+batch; NVIDIA GPUs, the CPU too, slowly); ``"auto"`` (default) is C on the CPU and MJX on an
+accelerator: MJX-Warp's float32 kinematics put the sphere on the floor less often than the C
+engine does (a faster robot), MJX's port follows it (:data:`envs.mujoco_c.WARP_AUTO_TASKS`).
 
 Parity with the recording (``tests/data/point_umaze_v1.npz``, measured in
 ``tests/test_point_umaze.py``): with ``point.xml``'s ``solimp="0.9 0.99 0.001"`` on the robot

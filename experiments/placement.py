@@ -32,8 +32,11 @@ from experiments.specs import ArmSpec
 #: engine's (the floor contact that round-off switches on, ``tests/test_point_maze_floor.py``)
 #: and PointUMaze PE off on it reached more goals (success AUC 0.563 against 0.529, same seeds),
 #: so a figure whose PE off arm ran there compares its arms across physics. With PointUMaze PE
-#: off on the GPU (``--gpu-tasks FetchReach-v4,PointUMaze-v1:pe_off``) the whole paper took
-#: 571 s on an H100 (``docs/benchmarks.md``, "The whole paper in one call").
+#: off on MJX-Warp on the GPU (``--gpu-tasks FetchReach-v4,PointUMaze-v1:pe_off --physics
+#: PointUMaze-v1=warp``) the whole paper took 571 s on an H100 (``docs/benchmarks.md``, "The
+#: whole paper in one call"); a PointUMaze arm named in ``--gpu-tasks`` without ``--physics``
+#: runs on its ``physics="auto"`` there, MJX's JAX implementation (slower; it follows the C
+#: engine).
 GPU_TASKS = frozenset({"FetchReach-v4"})
 
 
@@ -263,7 +266,9 @@ def placement(
     :data:`GPU_TASKS`) names, by its task or as ``TASK:ARM``, runs there when its task has
     MJX-Warp and ``warp-lang`` is installed (:func:`envs.mujoco_c.has_warp`,
     :func:`envs.mujoco_c.warp_installed`); ``gpu_tasks`` returned are the tasks with an arm
-    there. The other deep arms, ``(task, arm)``, run on the host's C engine in at most
+    there, on their ``physics="auto"`` unless ``physics`` names one (FetchReach: MJX-Warp;
+    PointUMaze: MJX's JAX implementation, :data:`envs.mujoco_c.WARP_AUTO_TASKS`). The other
+    deep arms, ``(task, arm)``, run on the host's C engine in at most
     ``parts`` seed parts each (the fewest runs of those arms). On MJX's JAX implementation a
     PointUMaze env step is bound by launch latency (an H100 took 29.9 s per evaluation
     interval of 10k env steps, 3 ms a batched step) where the C engine takes 1.1-1.4 ms a

@@ -71,8 +71,9 @@ def test_takes_option_reads_the_factory_without_building_the_task():
 
 @pytest.mark.parametrize("warp_installed", [True, False])
 def test_auto_physics_picks_warp_on_a_gpu_where_it_is_installed(monkeypatch, warp_installed):
-    """``physics="auto"``: the C engine on the CPU; on a GPU MJX-Warp for the task that has it
-    (FetchReach) where ``warp-lang`` is found, MJX otherwise and for the point mazes."""
+    """``physics="auto"``: the C engine on the CPU; on a GPU MJX-Warp for FetchReach where
+    ``warp-lang`` is found, MJX otherwise and for every point maze, PointUMaze too, whose
+    MJX-Warp (``physics="warp"``) departs from the reference's floor contact."""
     import importlib.util
 
     from envs import mujoco_c
@@ -92,7 +93,9 @@ def test_auto_physics_picks_warp_on_a_gpu_where_it_is_installed(monkeypatch, war
     assert mujoco_c.warp_usable() is warp_installed
     expected = "warp" if warp_installed else "mjx"
     assert mujoco_c.resolve_physics("FetchReach-v4", "auto") == expected
-    assert mujoco_c.resolve_physics("PointUMaze-v1", "auto") == expected
+    assert mujoco_c.resolve_physics("PointUMaze-v1", "auto") == "mjx"
+    assert mujoco_c.resolve_physics("PointUMaze-v1", "warp") == "warp"
+    assert mujoco_c.WARP_AUTO_TASKS <= mujoco_c.WARP_TASKS
     assert mujoco_c.resolve_physics("Point4Rooms-v1", "auto") == "mjx"  # no MJX-Warp backend
     # asked for by name, impl or physics, the choice does not depend on the machine
     assert mujoco_c.resolve_physics("FetchReach-v4", "auto", "jax") == "mjx"

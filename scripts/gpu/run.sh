@@ -321,10 +321,10 @@ bench_cmd() {
     sweep)        echo "-m experiments.sweep --device gpu --out $SWEEP --fuse-arms auto --no-figures --no-progress" ;;
     sweep-seeds)  echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-seeds --host-parts seeds --fuse-arms auto --no-figures --no-progress" ;;
     # the same with PointUMaze on the GPU too (MJX-Warp; one worker per arm through MPS)
-    sweep-gpu-pu) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-gpu-pu --gpu-tasks FetchReach-v4,PointUMaze-v1 --no-figures --no-progress" ;;
+    sweep-gpu-pu) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-gpu-pu --gpu-tasks FetchReach-v4,PointUMaze-v1 --physics PointUMaze-v1=warp --no-figures --no-progress" ;;
     # the same with PointUMaze's PE off arm on the GPU (MJX-Warp) too, PE on on the host's C
     # engine: the fastest placement measured, its PointUMaze arms on two physics
-    sweep-pu-split) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-pu-split --gpu-tasks FetchReach-v4,PointUMaze-v1:pe_off --fuse-arms auto --no-figures --no-progress" ;;
+    sweep-pu-split) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-pu-split --gpu-tasks FetchReach-v4,PointUMaze-v1:pe_off --physics PointUMaze-v1=warp --fuse-arms auto --no-figures --no-progress" ;;
     # the same with both PointUMaze arms on the GPU too, learning there with the host's C
     # engine as their physics (a jax.pure_callback a batched env step): the reference's dynamics
     sweep-pu-c) echo "-m experiments.sweep --device gpu --out $ROOT/.gpu/sweep-pu-c --gpu-tasks FetchReach-v4,PointUMaze-v1 --physics PointUMaze-v1=c --fuse-arms auto --no-figures --no-progress" ;;
