@@ -314,8 +314,8 @@ def _run_options(p: argparse.ArgumentParser) -> None:
         metavar="TASK=BACKEND,...",
         help="the physics backend of a MuJoCo task's arms in this sweep (c, mjx or warp), in "
         "place of what physics='auto' picks (the C engine on a CPU; on a GPU MJX-Warp for "
-        "FetchReach, MJX for the point mazes): e.g. --gpu-tasks FetchReach-v4,PointUMaze-v1 --physics "
-        "PointUMaze-v1=c on a GPU machine runs PointUMaze's learning on the GPU and its "
+        "FetchReach, MJX for the point mazes): e.g. --gpu-tasks FetchReach-v4,PointUMaze-v1 "
+        "--physics PointUMaze-v1=c on a GPU machine runs PointUMaze's learning on the GPU and its "
         "physics on the host's C engine, the reference's. Not part of an arm's spec: its "
         "results record the physics, and parts of different physics do not merge",
     )
