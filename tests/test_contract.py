@@ -55,12 +55,13 @@ def test_one_set_of_metric_names(which):
     cfg = _tab() if which == "tabular" else toy_config()
     tr = pe_jax.trainer(cfg)
     key = jax.random.key(2)
-    state = jax.jit(tr.init)(cfg, key)
-    state, per_eval = jax.jit(tr.run_evals, static_argnums=2)(cfg, state, cfg.num_evals)
-    final = tr.final_metrics(cfg, state)
+    # the names are those of the traced programs' outputs: shapes suffice (nothing compiles)
+    state = jax.eval_shape(tr.init, cfg, key)
+    state, per_eval = jax.eval_shape(lambda s: tr.run_evals(cfg, s, cfg.num_evals), state)
+    final = jax.eval_shape(lambda s: tr.final_metrics(cfg, s), state)
     assert "visit_counts" in final
     assert not any(k.startswith("final_") for k in final)
-    _, full = jax.jit(pe_jax.train)(cfg, key)
+    _, full = jax.eval_shape(pe_jax.train, cfg, key)
     assert full.keys() == contract.merge_metrics(per_eval, final).keys()
     if which == "tabular":  # the names of docs/recorded/sweep/fig3 files
         assert {"visit_counts", "final_visit_counts", "final_trace_pos"} <= set(full)
