@@ -45,7 +45,10 @@ carried`` (the same physics with the batch's whole ``mjx.Data`` carried from ste
 :func:`carried_physics_program`: what the rebuild costs) and the env step on MJX-JAX; the
 line below the table gives what the physics leaves of the env step (the kinematic update,
 the maze's collision, the reward), and the HLO counts are those of one iteration of the
-``--steps`` loop (one env step). ``--variant`` is FetchReach's only.
+``--steps`` loop (one env step). A line per batch size gives the MJX-JAX row's Newton solver
+iterations along the timed roll-out (:func:`solver_iterations`): per copy, and for the batch,
+whose vmapped solver loop runs as often as its slowest copy. ``--variant`` is FetchReach's
+only.
 
 Without ``warp-lang`` (no module ``warp`` to import) the MJX-Warp rows are skipped with a
 message and the MJX-JAX row still runs.
@@ -88,6 +91,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import envs  # (sets the XLA CPU flags before JAX starts)
 from benchmarks.bench import _version, device_name, metadata
@@ -298,6 +302,32 @@ def env_step_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable,
         return jax.lax.scan(body, states, actions)[0]
 
     return fn, (states, actions)
+
+
+def solver_iterations(task, n: int, steps: int, seed: int = 0) -> dict[str, Any]:
+    """The Newton solver's iterations along the roll-out that :func:`env_step_program` times
+    (same states and actions), for a point maze on MJX's JAX physics: at each of the ``steps``
+    env steps, :func:`envs.point_umaze.rk4_solver_iterations` of every copy from the batch's
+    state before the step. ``mean``: per copy and RK4 stage; ``batch_max``: the mean over
+    steps and stages of the most of any copy, what a vmapped ``while_loop`` runs (it iterates
+    until every copy is done); ``max``; ``cap``: the model's ``opt.iterations``."""
+    from envs.point_umaze import rk4_solver_iterations
+
+    fn, (states, actions) = env_step_program(task, n, steps, seed)
+    model = task.mjx_model
+    count = jax.jit(jax.vmap(lambda d: rk4_solver_iterations(model, d)))
+    step = jax.jit(jax.vmap(task.step))
+    per_step = []
+    for a in actions:
+        per_step.append(np.asarray(count(states.pipeline_state)))  # (n, 4)
+        states = step(states, a)
+    it = np.stack(per_step)  # (steps, n, 4)
+    return {
+        "mean": float(it.mean()),
+        "batch_max": float(it.max(axis=1).mean()),
+        "max": int(it.max()),
+        "cap": int(task.mj_model.opt.iterations),
+    }
 
 
 def physics_program(task, n: int, steps: int, seed: int = 0) -> tuple[Callable, tuple]:
@@ -549,6 +579,8 @@ def run(
             warp_ms = ms if name == ROW_WARP else warp_ms
             row["pct_of_warp_step"] = 100.0 * ms / warp_ms if warp_ms else None
             row["hlo"] = t["hlo"]
+            if maze and name == ROW_JAX:
+                row["solver_iterations"] = solver_iterations(jax_task, n, steps)
             rows.append(row)
             log(f"  done: {name:26s} N={n:<6d} {ms:10.3f} ms/env step")
     return rows, skipped
@@ -613,6 +645,13 @@ def table(rows: Sequence[dict]) -> str:
                 f"{r['row']:{w}s} {n:6d} {r['compile_s']:9.2f} {r['ms_per_env_step']:11.4g} "
                 f"{_fmt(r['ms_per_substep'], '.4g', 10)} {_fmt(r['pct_of_warp_step'], '.1f', 11)} "
                 f"{_fmt(r['env_steps_per_s'], '.4g', 11)}"
+            )
+        for r in (r for r in rows if r["n"] == n and r.get("solver_iterations")):
+            it = r["solver_iterations"]
+            lines.append(
+                f"  N={n}: {r['row']}: Newton iterations a RK4 stage {it['mean']:.2f} per copy, "
+                f"{it['batch_max']:.2f} for the batch (the most of any copy), max {it['max']} "
+                f"of {it['cap']}"
             )
         rest = rest_of_step(rows, n)
         if rest is not None:

@@ -547,6 +547,19 @@ def rk4_step(model: mjx.Model, data: mjx.Data) -> mjx.Data:
     is the input's ``qacc_warmstart``; the result carries the last stage's ``qacc`` as the next
     warm start, as MJX does.
     """
+    return _rk4(model, data, count=False)[0]
+
+
+def rk4_solver_iterations(model: mjx.Model, data: mjx.Data) -> jax.Array:
+    """The Newton solver's iterations in each of :func:`rk4_step`'s four stages from ``data``
+    (``(4,)`` int32, MJX's ``solver_niter``): how often the solver's loop ran, a diagnostic of
+    what one env step costs (each iteration runs a line search of ``ls_iterations`` steps)."""
+    return _rk4(model, data, count=True)[1]
+
+
+def _rk4(model: mjx.Model, data: mjx.Data, count: bool) -> tuple[mjx.Data, jax.Array | None]:
+    """:func:`rk4_step`'s result and, with ``count``, the solver iterations of its stages
+    (``None`` without: the step's traced program is then the step's alone)."""
     h = model.opt.timestep
     q0, v0 = data.qpos, data.qvel
 
@@ -557,18 +570,21 @@ def rk4_step(model: mjx.Model, data: mjx.Data) -> mjx.Data:
         # sin rounded from float64, which decide the floor contact (envs.mjx_trig)
         with plain_cholesky(), accurate_trig():
             d = mjx.forward(model, data.replace(qpos=q0 + a * h * k_v, qvel=v0 + a * h * k_a))
-        return (sum_v + b * d.qvel, sum_a + b * d.qacc, d.qvel, d.qacc, d.qacc), None
+        carry = (sum_v + b * d.qvel, sum_a + b * d.qacc, d.qvel, d.qacc, d.qacc)
+        return carry, (d._impl.solver_niter if count else None)
 
     zero = jnp.zeros_like(v0)
     carry0 = (zero, zero, zero, zero, zero)
-    (sum_v, sum_a, _, _, qacc), _ = jax.lax.scan(stage, carry0, jnp.asarray(_RK4_STAGES, v0.dtype))
-    return data.replace(
+    stages = jnp.asarray(_RK4_STAGES, v0.dtype)
+    (sum_v, sum_a, _, _, qacc), niter = jax.lax.scan(stage, carry0, stages)
+    out = data.replace(
         qpos=q0 + h * sum_v,
         qvel=v0 + h * sum_a,
         qacc=qacc,
         qacc_warmstart=qacc,
         time=data.time + h,
     )
+    return out, (niter.astype(jnp.int32) if count else None)
 
 
 class PointMaze(Env):

@@ -349,11 +349,18 @@ def test_carried_velocities_follow_the_refreshed_ones(warp_task):
 
 @needs_warp
 @pytest.mark.slow
+@pytest.mark.xfail(
+    condition=jax.default_backend() == "gpu",
+    reason="MuJoCo-Warp's GPU kernels are not run-to-run deterministic (its contacts are "
+    "counted with atomics, so their order varies; an H200 gave different states here)",
+    strict=False,
+)
 def test_warp_roll_outs_are_bitwise_reproducible(warp_task):
     """The same batched roll-out (16 copies, 10 env steps of fixed random actions), compiled
-    twice and run twice, gives bitwise the same states: the project's rule for one device. On
-    a GPU this checks MuJoCo-Warp's kernels (run it there: ``run.sh bench tests-warp-repro``),
-    here its CPU build."""
+    twice and run twice, gives bitwise the same states: the project's rule for one device. It
+    holds on MuJoCo-Warp's CPU build and not on a GPU (an H200, ``run.sh bench
+    tests-warp-repro``), where it is an expected failure: MuJoCo-Warp 3.17 has no
+    deterministic mode."""
     task = warp_task
     keys = jax.random.split(jax.random.key(3), 16)
     actions = jax.random.uniform(jax.random.key(4), (10, 16, 4), minval=-1.0, maxval=1.0)
@@ -367,7 +374,10 @@ def test_warp_roll_outs_are_bitwise_reproducible(warp_task):
         jax.clear_caches()  # a second compilation, as a second process would make
         runs.append(jax.block_until_ready(jax.jit(roll_out)(keys, actions)))
     runs.append(jax.jit(roll_out)(keys, actions))  # the same executable again
-    for other in runs[1:]:
-        for a, b in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(other)):
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_leaves_with_path(runs[0])]
+    which = ("compiled again", "the same executable again")
+    for name, other in zip(which, runs[1:]):
+        for path, a, b in zip(paths, jax.tree.leaves(runs[0]), jax.tree.leaves(other)):
             a, b = np.asarray(a), np.asarray(b)
-            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+            differ = int(np.sum(~((a == b) | (np.isnan(a) & np.isnan(b)))))
+            assert a.dtype == b.dtype and differ == 0, f"{name}: {path}: {differ} values differ"

@@ -196,6 +196,7 @@ def test_no_warp_times_the_mjx_jax_row_alone(monkeypatch, capsys):
     monkeypatch.setattr(W, "warp_missing", lambda: None)  # as if warp-lang were installed
     monkeypatch.setattr(W.envs, "make", lambda task, physics: built.append(physics) or physics)
     monkeypatch.setattr(W, "env_step_program", lambda task, n, steps: (task, (n,)))
+    monkeypatch.setattr(W, "solver_iterations", lambda task, n, steps: {"task": task, "n": n})
     monkeypatch.setattr(
         W,
         "time_program",
@@ -209,6 +210,10 @@ def test_no_warp_times_the_mjx_jax_row_alone(monkeypatch, capsys):
     assert built == ["mjx"] and skipped == []
     assert [r["row"] for r in rows] == [W.ROW_JAX, W.ROW_JAX] and [r["n"] for r in rows] == [2, 3]
     assert [fn for fn, _ in timed] == ["mjx", "mjx"]
+    assert [r["solver_iterations"] for r in rows] == [
+        {"task": "mjx", "n": 2},
+        {"task": "mjx", "n": 3},
+    ]
     assert rows[0]["ms_per_env_step"] == pytest.approx(10.0)
     with pytest.raises(ValueError, match="nothing to time"):
         W.run([2], jax_rows=False, warp_rows=False)
@@ -312,3 +317,34 @@ def test_carried_point_maze_physics_equals_the_rebuilt_one_without_its_rebuild()
     ]
     assert counts[0]["fusion"] > 50 and counts[1]["fusion"] == 0, counts
     assert counts[0]["custom-call"] == counts[1]["custom-call"] == 1, counts
+
+
+@pytest.mark.slow  # three MJX programs compiled: ~16 s
+def test_solver_iterations_of_the_point_maze_roll_out():
+    """The MJX-JAX row's Newton iterations: the first RK4 stage's count is MJX's own
+    ``solver_niter`` of ``forward`` from the same state; the summary is ordered and capped."""
+    from mujoco import mjx
+
+    import envs
+    from envs import point_umaze as PU
+    from envs.mjx_linalg import plain_cholesky
+    from envs.mjx_trig import accurate_trig
+
+    task = envs.make("PointUMaze-v1", physics="mjx")
+    data = W._states(task, 2, 0).pipeline_state
+    got = jax.jit(jax.vmap(lambda d: PU.rk4_solver_iterations(task.mjx_model, d)))(data)
+    assert got.shape == (2, 4) and got.dtype == jnp.int32
+
+    def own(d):
+        with plain_cholesky(), accurate_trig():
+            return mjx.forward(task.mjx_model, d)._impl.solver_niter
+
+    np.testing.assert_array_equal(np.asarray(got)[:, 0], np.asarray(jax.jit(jax.vmap(own))(data)))
+    it = W.solver_iterations(task, 2, 2)
+    assert it["cap"] == task.mj_model.opt.iterations == 10
+    assert 0 <= it["mean"] <= it["batch_max"] <= it["max"] <= it["cap"]
+    row = {"row": W.ROW_JAX, "n": 2, "task": "PointUMaze-v1", "compile_s": 1.0,
+           "ms_per_env_step": 1.0, "ms_per_substep": None, "pct_of_warp_step": None,
+           "env_steps_per_s": None, "solver_iterations": it,
+           "hlo": {"loop": None, "overall": {k: 1 for k in W.KINDS}}}  # fmt: skip
+    assert f"Newton iterations a RK4 stage {it['mean']:.2f} per copy" in W.table([row])
