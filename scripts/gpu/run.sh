@@ -346,7 +346,7 @@ bench_cmd() {
     # learning curves of PointUMaze on MJX's JAX physics (GPU) against the C engine (host)
     curves-pu-mjx) echo "-m tests.test_physics_curves --task PointUMaze-v1 --physics mjx,c --seeds 32" ;;
     # one interval of FetchReach PE off on MJX-Warp, the digests of its state and metrics:
-    # run twice, two processes on one machine must print the same
+    # run twice, two processes on one machine (an H200 printed two different ones)
     digest-fr-warp) echo "-m benchmarks.time_arm --figure go_phase --task FetchReach-v4 --arm pe_off --chunks 1 --physics warp --digest" ;;
     # a batched MJX-Warp roll-out compiled and run twice: bitwise the same?
     tests-warp-repro) echo "-m pytest tests/test_fetch_reach_warp.py -k reproducible -q -rA -p no:cacheprovider" ;;
