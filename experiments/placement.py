@@ -300,6 +300,27 @@ def placement(
     return gpu, host_arms, tabular, parts
 
 
+def gpu_physics_line(task: str, backend: str | None) -> str | None:
+    """The ``[workers]`` line (without its prefix) that says what physics the GPU arms of the
+    deep ``task`` step, ``backend`` its ``--physics`` (``None``: its ``physics="auto"``), or
+    ``None`` where that is MJX-Warp, the GPU's physics for the tasks of
+    :data:`envs.mujoco_c.WARP_AUTO_TASKS`."""
+    from envs import mujoco_c
+
+    if backend == "c":
+        return (f"{task} learns on the GPU, its physics the host's MuJoCo C engine, one host "
+                f"callback a batched env step (--physics {task}=c)")  # fmt: skip
+    if backend == "mjx":
+        return (
+            f"{task} learns on the GPU, its physics MJX's JAX implementation (--physics {task}=mjx)"
+        )
+    if backend is None and task not in mujoco_c.WARP_AUTO_TASKS:
+        return (f"{task} learns on the GPU, its physics MJX's JAX implementation (its "
+                "physics='auto' there: MJX-Warp departs from the reference's floor contact; "
+                f"--physics {task}=warp runs MJX-Warp)")  # fmt: skip
+    return None
+
+
 def tasks_by_kind(arms: Sequence[ArmSpec]) -> tuple[list[str], list[str]]:
     """The arms' tasks in order, split into deep (MuJoCo) and the others (gridworld; also a
     task that is not registered, such as a test's toy)."""

@@ -144,6 +144,7 @@ from experiments.placement import (  # noqa: F401  (re-exported: the sweep's API
     GPU_PHYSICS,
     GPU_TASKS,
     auto_workers,
+    gpu_physics_line,
     mps_arms,
     on_gpu,
     one_gpu_worker,
@@ -759,12 +760,9 @@ def _run_plan(
                 why = "no MJX-Warp backend"
             log_line(f"[workers] {task} on the host's MuJoCo C engine ({why})")
     for task in gpu if args.device == "gpu" else ():
-        backend = args.physics.get(task)
-        if backend in GPU_PHYSICS:
-            what = ("the host's MuJoCo C engine, one host callback a batched env step"
-                    if backend == "c" else "MJX's JAX implementation")  # fmt: skip
-            log_line(f"[workers] {task} learns on the GPU, its physics {what} (--physics "
-                     f"{task}={backend})")  # fmt: skip
+        line = gpu_physics_line(task, args.physics.get(task))
+        if line:
+            log_line(f"[workers] {line}")
     started = time.monotonic()
     previous = _on_sigterm(_terminated)
     try:

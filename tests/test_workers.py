@@ -956,3 +956,15 @@ def test_gpu_sweep_with_host_parts_seeds_runs_more_workers_than_cpus(tmp_path):
             assert log.count(f"[done] go_phase/PointUMaze-v1__{arm} part {k}/2:") == 1, log
         merged = R.load_dir(tmp_path / "w")[("go_phase", "PointUMaze-v1", arm)]
         assert merged.arrays["success"].shape[0] == 2
+
+
+def test_the_gpu_physics_line_names_what_a_gpu_arm_steps():
+    """A deep task's GPU arms: a line for the C engine and for MJX's JAX physics, asked for or
+    (the point mazes) ``physics="auto"``'s choice there; none for FetchReach on MJX-Warp."""
+    assert P.gpu_physics_line("FetchReach-v4", None) is None
+    assert P.gpu_physics_line("FetchReach-v4", "warp") is None
+    assert P.gpu_physics_line("PointUMaze-v1", "warp") is None
+    auto = P.gpu_physics_line("PointUMaze-v1", None)
+    assert "MJX's JAX implementation" in auto and "--physics PointUMaze-v1=warp" in auto
+    assert "one host callback" in P.gpu_physics_line("PointUMaze-v1", "c")
+    assert P.gpu_physics_line("FetchReach-v4", "mjx").endswith("(--physics FetchReach-v4=mjx)")
