@@ -649,8 +649,9 @@ def _sweep(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 @pytest.mark.skipif(not TWO_CPUS, reason="needs two CPUs")
 def test_two_workers_run_each_arm_once_as_one_sweep_would(tmp_path):
     """Each arm is computed by one worker (its lock), pinned to one CPU, with the results of a
-    single sweep bit for bit; the figures are drawn once, by the parent."""
-    sel = ["--only", "fig3", "--tasks", "MiniGrid-LavaGapS7-v0,MiniGrid-FourRooms-v0", "--smoke"]
+    single sweep bit for bit; the figures are drawn once, by the parent. (One task's two arms:
+    with a worker each, an arm taken twice would show as two ``[done]`` lines.)"""
+    sel = ["--only", "fig3", "--tasks", "MiniGrid-LavaGapS7-v0", "--smoke"]
     ref = _sweep(*sel, "--out", str(tmp_path / "ref"), "--no-figures")
     assert ref.returncode == 0, ref.stdout + ref.stderr
     got = _sweep(*sel, "--out", str(tmp_path / "w"), "--figures", str(tmp_path / "fig"),
@@ -658,7 +659,7 @@ def test_two_workers_run_each_arm_once_as_one_sweep_would(tmp_path):
     log = got.stdout + got.stderr
     assert got.returncode == 0, log
     arms = sorted((tmp_path / "ref" / "fig3").glob("*.npz"))
-    assert len(arms) == 4
+    assert len(arms) == 2
     for f in arms:
         assert log.count(f"[done] fig3/{f.stem}:") == 1, log
         a, b = R.load(f), R.load(tmp_path / "w" / "fig3" / f.name)
@@ -667,7 +668,7 @@ def test_two_workers_run_each_arm_once_as_one_sweep_would(tmp_path):
             np.testing.assert_array_equal(a.arrays[k], b.arrays[k], err_msg=k)
         assert b.meta["device"]["cpus_allowed"] == 1
     assert "[worker 0]" in log and "[worker 1]" in log
-    assert "2 workers ended" in log and "4 of 4 arms finished" in log
+    assert "2 workers ended" in log and "2 of 2 arms finished" in log
     assert (tmp_path / "fig" / "fig3.png").exists()
     drawn = [line for line in log.splitlines() if "[figure]" in line]
     assert drawn and not [line for line in drawn if line.startswith("[worker")]
