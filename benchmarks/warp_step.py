@@ -313,15 +313,15 @@ def solver_iterations(task, n: int, steps: int, seed: int = 0) -> dict[str, Any]
     until every copy is done); ``max``; ``cap``: the model's ``opt.iterations``."""
     from envs.point_umaze import rk4_solver_iterations
 
-    fn, (states, actions) = env_step_program(task, n, steps, seed)
-    model = task.mjx_model
-    count = jax.jit(jax.vmap(lambda d: rk4_solver_iterations(model, d)))
-    step = jax.jit(jax.vmap(task.step))
-    per_step = []
-    for a in actions:
-        per_step.append(np.asarray(count(states.pipeline_state)))  # (n, 4)
-        states = step(states, a)
-    it = np.stack(per_step)  # (steps, n, 4)
+    _, (states, actions) = env_step_program(task, n, steps, seed)
+    count = jax.vmap(lambda d: rk4_solver_iterations(task.mjx_model, d))
+    step = jax.vmap(task.step)
+
+    def body(s, a):
+        return step(s, a), count(s.pipeline_state)
+
+    roll_out = jax.jit(lambda s, acts: jax.lax.scan(body, s, acts)[1])
+    it = np.asarray(roll_out(states, actions))  # (steps, n, 4)
     return {
         "mean": float(it.mean()),
         "batch_max": float(it.max(axis=1).mean()),
@@ -527,7 +527,7 @@ def run(
     missing = warp_missing() if warp_rows else None
     warp_task, variant_tasks = None, []
     names = (ROW_WARP, ROW_RK4, ROW_RK4_CARRIED) if maze else WARP_ROWS
-    if warp_rows and missing:
+    if missing:
         skipped.append(f"skipped the MJX-Warp rows ({', '.join(names)}): {missing}")
         log(skipped[-1])
     elif warp_rows:

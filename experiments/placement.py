@@ -307,18 +307,19 @@ def gpu_physics_line(task: str, backend: str | None) -> str | None:
     :data:`envs.mujoco_c.WARP_AUTO_TASKS`."""
     from envs import mujoco_c
 
-    if backend == "c":
-        return (f"{task} learns on the GPU, its physics the host's MuJoCo C engine, one host "
-                f"callback a batched env step (--physics {task}=c)")  # fmt: skip
-    if backend == "mjx":
-        return (
-            f"{task} learns on the GPU, its physics MJX's JAX implementation (--physics {task}=mjx)"
-        )
-    if backend is None and task not in mujoco_c.WARP_AUTO_TASKS:
-        return (f"{task} learns on the GPU, its physics MJX's JAX implementation (its "
-                "physics='auto' there: MJX-Warp departs from the reference's floor contact; "
-                f"--physics {task}=warp runs MJX-Warp)")  # fmt: skip
-    return None
+    what = {
+        "c": "the host's MuJoCo C engine, one host callback a batched env step",
+        "mjx": "MJX's JAX implementation",
+    }
+    if backend in what:
+        why = f"--physics {task}={backend}"
+    elif backend is None and task not in mujoco_c.WARP_AUTO_TASKS:
+        backend = "mjx"
+        why = ("its physics='auto' there: MJX-Warp departs from the reference's floor contact; "
+               f"--physics {task}=warp runs MJX-Warp")  # fmt: skip
+    else:
+        return None
+    return f"{task} learns on the GPU, its physics {what[backend]} ({why})"
 
 
 def tasks_by_kind(arms: Sequence[ArmSpec]) -> tuple[list[str], list[str]]:
